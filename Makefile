@@ -1,0 +1,42 @@
+# Two commands for a fresh machine: `make reproduce` and `make test`.
+SHELL := /bin/bash
+PY    := .venv/bin/python
+STAMP := .venv/.installed
+LLVM  := /usr/lib/x86_64-linux-gnu/libLLVM.so.19.1
+export DRJIT_LIBLLVM_PATH ?= $(LLVM)
+
+.PHONY: setup reproduce test test-fast bench lint clean regen-regression
+
+setup: $(STAMP)
+
+# Dr.Jit's LLVM backend needs libLLVM >= 17; LLVM 15/16 abort at the first render.
+$(STAMP): pyproject.toml
+	@if [ ! -e $(LLVM) ] && command -v apt-get >/dev/null; then \
+	  echo "installing libllvm19 (Dr.Jit LLVM backend)"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libllvm19; \
+	fi
+	@test -x $(PY) || python3 -m venv .venv
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e ".[dev]"
+	@touch $(STAMP)
+
+reproduce: setup
+	.venv/bin/linescan reproduce --reports reports
+
+test: setup
+	$(PY) -m pytest -q
+
+test-fast: setup
+	$(PY) -m pytest -q -m "not slow"
+
+bench: setup
+	$(PY) benchmarks/run_all.py
+
+lint: setup
+	.venv/bin/ruff check .
+
+regen-regression: setup
+	$(PY) -m tests.regression.regenerate
+
+clean:
+	rm -rf .venv build *.egg-info .pytest_cache

@@ -1,0 +1,44 @@
+"""Calibration of stereo line-scan cameras for 2-D measurement (Wang, Zhao & Zheng 2022).
+
+SYNOPSIS::
+
+    import calib
+    model = calib.calibrate(observations_df, method="wang2022")   # or "ma2014"
+    X_w, Y_w = model.measure(u1_px, u2_px)
+    sX, sY = model.uncertainty(u1_px, u2_px, sigma_px=0.4)
+    model.to_json("model.json"); model = calib.load_model("model.json")
+
+Conventions (units, pixel centres, frames, signs): ``docs/conventions.md``.
+"""
+
+from importlib import import_module
+
+from .errors import (  # noqa: F401
+    ConvergenceError,
+    DegenerateDataError,
+    DistortionNotInvertibleError,
+    ImageError,
+    InputError,
+    LinescanError,
+    MeasurementError,
+    ModelFileError,
+    RenderError,
+    RigError,
+)
+from .model import TABLE1, CameraParams, project  # noqa: F401
+
+# Public names re-exported lazily, so that importing the package stays cheap.
+_LAZY = {
+    "calibrate": "calib.stereo",
+    "StereoModel": "calib.stereo",
+    "load_model": "calib.modelfile",
+    "detect_line": "calib.detect",
+    "detect_image": "calib.detect",
+    "read_line_image": "calib.detect",
+}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        return getattr(import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'calib' has no attribute {name!r}")
