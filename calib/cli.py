@@ -14,7 +14,7 @@ from importlib import import_module
 from .errors import LinescanError
 
 #: Modules that contribute sub-commands (each defines ``add_parsers``).
-_COMMAND_MODULES = ("calib.cli_calib", "sim.cli", "experiments.cli")
+_COMMAND_MODULES = ("calib.cli_calib", "calib.cli_detect", "sim.cli", "experiments.cli")
 
 EPILOG = """examples:
   linescan calibrate obs.csv --out model.json
@@ -52,6 +52,10 @@ def main(argv=None) -> int:
         rc = args.func(args)
     except LinescanError as exc:
         print(f"linescan {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # unreadable or missing files named on the command line
+        print(f"linescan {args.command}: error: {exc.strerror or exc}: {exc.filename}",
+              file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"linescan {args.command}: interrupted", file=sys.stderr)
