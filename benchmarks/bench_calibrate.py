@@ -1,0 +1,81 @@
+"""Benchmark: full stereo calibration (issue #2 item 11) against a plain least-squares solve.
+
+Times, on Table 1's rig with 2 cameras × 56 points (n = 7, σ = 0.43 px):
+
+* ``calibrate_arrays`` — linear init (Eq. 10–13), both per-camera LM fits with the
+  analytic Jacobian (Eq. 14), the joint fit (Eq. 15), lens checks and covariances;
+* ``calibrate`` — the same plus checking the pandas observations table;
+* the baseline: for each camera one plain ``scipy.optimize.least_squares(method="lm")``
+  from the same start with a 2-point finite-difference Jacobian (no joint fit, no
+  covariance), run in the same process.
+
+Prints the median of many repeats, and the ratios. Target: ``calibrate_arrays``
+below 3 ms and no slower than the plain solve.
+
+    .venv/bin/python benchmarks/bench_calibrate.py [--repeats 300]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from calib import calibrate, synthetic
+from calib.init_linear import init_camera
+from calib.observations import validate_observations
+from calib.refine import residual_jacobian
+from calib.stereo import calibrate_arrays
+
+
+def plain_solve(per_camera):
+    out = []
+    for cid in (1, 2):
+        X, Y, u = per_camera[cid]
+        p0 = init_camera(cid, X, Y, u).to_vector()
+        g = 1 if cid == 1 else -1
+        res = least_squares(lambda p: residual_jacobian(p, g, X, Y, u, want_jac=False)[0], p0,
+                            jac="2-point", method="lm", x_scale="jac", ftol=1e-12, xtol=1e-12,
+                            gtol=1e-12)
+        out.append(res)
+    return out
+
+
+def median_time(fn, repeats):
+    fn()  # warm up
+    t = np.empty(repeats)
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        t[i] = time.perf_counter() - t0
+    return float(np.median(t))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=300)
+    args = ap.parse_args(argv)
+    obs = synthetic.observe(synthetic.table1_rig(), synthetic.target_points(), 0.43,
+                            np.random.default_rng(20220621))
+    per = validate_observations(obs)
+    model = calibrate_arrays(per)
+    plain = plain_solve(per)
+    rms_plain = [float(np.sqrt(np.mean(r.fun**2))) for r in plain]
+    print(f"problem: 2 cameras x {per[1][0].size} points; RMS ours {model.rms_px[0]:.6f}, "
+          f"{model.rms_px[1]:.6f} px; plain {rms_plain[0]:.6f}, {rms_plain[1]:.6f} px; "
+          f"nfev ours {model.fit_info['camera1']['nfev']}+{model.fit_info['camera2']['nfev']}"
+          f"+{model.fit_info['joint']['nfev']}, plain {plain[0].nfev}+{plain[1].nfev}")
+    t_full = median_time(lambda: calibrate_arrays(per), args.repeats)
+    t_df = median_time(lambda: calibrate(obs), args.repeats)
+    t_plain = median_time(lambda: plain_solve(per), args.repeats)
+    print(f"full calibration (calibrate_arrays): {t_full * 1e3:8.3f} ms  (target < 3 ms)")
+    print(f"calibrate(DataFrame)               : {t_df * 1e3:8.3f} ms")
+    print(f"plain least_squares, 2-point FD    : {t_plain * 1e3:8.3f} ms")
+    print(f"ratio full / plain                 : {t_full / t_plain:8.3f}  (target <= 1)")
+    print(f"ratio calibrate(DataFrame) / plain : {t_df / t_plain:8.3f}")
+
+
+if __name__ == "__main__":
+    main()

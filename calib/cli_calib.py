@@ -1,0 +1,128 @@
+"""``linescan calibrate`` and ``linescan measure``: thin wrappers over the Python API.
+
+Errors are raised as :class:`~calib.errors.LinescanError`; ``calib.cli`` turns
+them into one line on stderr and exit status 2. Output files are written
+atomically, and nothing is written when anything fails.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import sys
+
+import numpy as np
+import pandas as pd
+
+from .errors import InputError
+from .observations import read_observations_csv, validate_observations
+
+CALIBRATE_EPILOG = """examples:
+  linescan calibrate obs.csv --out model.json
+  linescan calibrate obs.csv --out model.json --method ma2014
+  linescan calibrate obs.csv --out model.json --sigma-px 0.43
+
+OBS.csv has a header line and the columns camera (1 or 2), X_w, Y_w (mm) and
+u (px, as observed; pixel i is centred at u = i), plus optional translation, rod.
+See docs/conventions.md.
+"""
+
+MEASURE_EPILOG = """examples:
+  linescan measure model.json pairs.csv --out points.csv
+  linescan measure model.json pairs.csv --out points.csv --sigma-px 0.3 --invalid nan
+
+PAIRS.csv has columns u1, u2 (px); other columns are copied to POINTS.csv, which
+adds X_w, Y_w (mm) and their 1-sigma sigma_X, sigma_Y (mm) from the calibration's
+covariance plus pixel noise sigma_px on the pairs (default: the calibration's).
+"""
+
+
+def _write_text_atomic(text: str, path) -> None:
+    from .modelfile import _write_atomic
+    _write_atomic(text, path)
+
+
+def cmd_calibrate(args) -> int:
+    from .stereo import calibrate
+    df = read_observations_csv(args.obs)
+    validate_observations(df, source=str(args.obs))  # CSV line numbers in messages
+    model = calibrate(df, method=args.method, sigma_px=args.sigma_px)
+    model.to_json(args.out)
+    print(model.summary())
+    print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_measure(args) -> int:
+    from .modelfile import load_model
+    model = load_model(args.model)
+    df = read_observations_csv(args.pairs)
+    missing = [c for c in ("u1", "u2") if c not in df.columns]
+    if missing:
+        raise InputError(f"{args.pairs}: missing column(s) {', '.join(missing)}; "
+                         f"found: {', '.join(map(str, df.columns))}")
+    clash = [c for c in ("X_w", "Y_w", "sigma_X", "sigma_Y") if c in df.columns]
+    if clash:
+        raise InputError(f"{args.pairs}: already has output column(s) {', '.join(clash)}; "
+                         "rename them first")
+    u = {}
+    for c in ("u1", "u2"):
+        v = pd.to_numeric(df[c], errors="coerce")
+        bad = v.isna() & df[c].notna()
+        if bad.any():
+            i = int(np.flatnonzero(bad.to_numpy())[0])
+            raise InputError(f"{args.pairs} line {i + 2}: column {c!r} is not numeric: "
+                             f"{df[c].iloc[i]!r}")
+        u[c] = v.to_numpy(dtype=float)
+    on_invalid = args.invalid
+    X, Y = model.measure(u["u1"], u["u2"], on_invalid=on_invalid)
+    out = df.copy()
+    out["X_w"], out["Y_w"] = X, Y
+    if model.covariance[0] is not None:
+        ok = np.isfinite(X) & np.isfinite(Y)
+        sX = np.full(X.shape, np.nan)
+        sY = np.full(X.shape, np.nan)
+        if ok.any():
+            sX[ok], sY[ok] = model.uncertainty(u["u1"][ok], u["u2"][ok], sigma_px=args.sigma_px)
+        out["sigma_X"], out["sigma_Y"] = sX, sY
+    else:
+        print(f"note: model {args.model} ({model.method}) has no parameter covariance; "
+              "sigma_X, sigma_Y not written", file=sys.stderr)
+    buf = io.StringIO()
+    out.to_csv(buf, index=False)  # shortest round-trip repr; input columns unchanged
+    _write_text_atomic(buf.getvalue(), args.out)
+    n_bad = int((~np.isfinite(X)).sum())
+    print(f"measured {len(out)} pairs ({n_bad} invalid, NaN)" if n_bad
+          else f"measured {len(out)} pairs", f"-> {args.out}")
+    return 0
+
+
+def add_parsers(subparsers) -> None:
+    """Register ``calibrate`` and ``measure`` with the ``linescan`` parser."""
+    fmt = argparse.RawDescriptionHelpFormatter
+    p = subparsers.add_parser(
+        "calibrate", help="calibrate a stereo rig from target observations (Eq. 10-15)",
+        description="Calibrate both cameras from OBS.csv and write a model file; prints a "
+                    "summary like Table 1 of Wang et al. (2022) with 1-sigma.",
+        epilog=CALIBRATE_EPILOG, formatter_class=fmt)
+    p.add_argument("obs", metavar="OBS.csv", help="observations table")
+    p.add_argument("--out", metavar="MODEL.json", required=True, help="model file to write")
+    p.add_argument("--method", choices=("wang2022", "ma2014"), default="wang2022",
+                   help="calibration method (default: wang2022)")
+    p.add_argument("--sigma-px", type=float, default=None, metavar="S",
+                   help="known pixel noise for the covariance (default: from the residuals)")
+    p.set_defaults(func=cmd_calibrate)
+
+    m = subparsers.add_parser(
+        "measure", help="measure (X_w, Y_w) of pixel pairs with a model (Eq. 16)",
+        description="Triangulate the pixel pairs u1, u2 of PAIRS.csv with MODEL.json.",
+        epilog=MEASURE_EPILOG, formatter_class=fmt)
+    m.add_argument("model", metavar="MODEL.json", help="model file from 'linescan calibrate'")
+    m.add_argument("pairs", metavar="PAIRS.csv", help="table with columns u1, u2 (px)")
+    m.add_argument("--out", metavar="POINTS.csv", required=True, help="table to write")
+    m.add_argument("--sigma-px", type=float, default=None, metavar="S",
+                   help="pixel noise of the pairs (default: the calibration's sigma_px)")
+    m.add_argument("--invalid", choices=("raise", "nan"), default="raise",
+                   help="invalid pairs (NaN, off the sensor, parallel rays): error (default) "
+                        "or NaN in the output")
+    m.set_defaults(func=cmd_measure)

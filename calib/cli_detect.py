@@ -1,0 +1,112 @@
+"""``linescan detect``: rod centres in a directory of line images → observations CSV.
+
+The algorithm is described in ``docs/detection.md``; the directory layout is that
+of ``linescan render`` (``camK_tNN.png``, ``targets.csv``, optional ``rig.json``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+from pathlib import Path
+
+from .errors import InputError
+
+EXAMPLES = """examples:
+  linescan detect out/render --out obs.csv
+  linescan detect grabbed/ --orientation 1:-1,2:+1 --saturation-level 4095 --out obs.csv
+"""
+
+
+def parse_orientation(text: str) -> dict[int, int]:
+    """``"1:+1,2:-1"`` → ``{1: 1, 2: -1}``."""
+    out = {}
+    for item in text.split(","):
+        cam, sep, val = item.strip().partition(":")
+        try:
+            k, o = int(cam), int(val)
+        except ValueError:
+            k = o = None
+        if not sep or k not in (1, 2) or o not in (1, -1):
+            raise InputError(f"--orientation: expected CAM:±1 items like 1:+1,2:-1, got {item!r}")
+        out[k] = o
+    return out
+
+
+def write_csv_atomic(df, path) -> None:
+    """Write ``df`` to ``path`` through a temporary file in the same directory."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            df.to_csv(f, index=False)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def summarize(obs, report, max_lines: int = 20) -> str:
+    """Short text summary: per camera images, rods kept, problems; then the problems."""
+    lines = []
+    cams = sorted(set(obs["camera"]) | set(report["camera"]))
+    for k in cams:
+        o = obs[obs["camera"] == k]
+        r = report[report["camera"] == k]
+        n_img = len(set(o["translation"]) | set(r["translation"]))
+        counts = {p: int((r["problem"] == p).sum())
+                  for p in ("missing", "saturated", "ambiguous", "extra", "unidentified")}
+        lines.append(f"camera {k}: {n_img} image(s) with rods, {len(o)} rod centre(s) kept; "
+                     + ", ".join(f"{v} {p}" for p, v in counts.items()))
+    for row in report.head(max_lines).itertuples():
+        rod = "" if row.rod < 0 else f" rod {row.rod}"
+        lines.append(f"  {row.image}{rod}: {row.problem} ({row.detail})")
+    if len(report) > max_lines:
+        lines.append(f"  ... {len(report) - max_lines} more problem(s); see --report")
+    return "\n".join(lines)
+
+
+def run_detect(args) -> int:
+    from .detect import detect_directory
+
+    out = Path(args.out)
+    if not out.parent.is_dir():
+        raise InputError(f"--out: directory {out.parent} does not exist")
+    orientation = parse_orientation(args.orientation) if args.orientation else None
+    obs, report = detect_directory(args.dir, estimator=args.estimator, orientation=orientation,
+                                   saturation_level=args.saturation_level,
+                                   rod_diameter_mm=args.rod_diameter_mm,
+                                   keep_flagged=args.keep_flagged)
+    if obs.empty:
+        raise InputError(f"{args.dir}: no rod centres detected; nothing written")
+    write_csv_atomic(obs, out)
+    if args.report:
+        write_csv_atomic(report, args.report)
+    print(summarize(obs, report))
+    print(f"wrote {len(obs)} observation(s) to {out}")
+    return 0
+
+
+def add_parsers(subparsers) -> None:
+    p = subparsers.add_parser(
+        "detect", help="detect rod centres in line images and write observations",
+        description=__doc__.splitlines()[0], epilog=EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("dir", metavar="DIR", help="directory with camK_tNN.png and targets.csv")
+    p.add_argument("--out", required=True, metavar="OBS.csv",
+                   help="observations: camera, translation, rod, X_w, Y_w, u")
+    p.add_argument("--estimator", choices=("centroid", "gaussian", "parabola"),
+                   default="centroid", help="sub-pixel centre estimator (default: centroid)")
+    p.add_argument("--orientation", metavar="1:+1,2:-1",
+                   help="rod order per camera (+1: rod 0 at the smallest u); needed without "
+                        "DIR/rig.json")
+    p.add_argument("--report", metavar="REPORT.csv", help="write the problems found per image")
+    p.add_argument("--saturation-level", type=float, metavar="DN",
+                   help="sensor clipping level (default: manifest.json's bit depth, else the "
+                        "file's: 255 or 65535)")
+    p.add_argument("--rod-diameter-mm", type=float, default=10.0,
+                   help="rod diameter, only to predict occlusions (default: 10)")
+    p.add_argument("--keep-flagged", action="store_true",
+                   help="also write saturated and ambiguous rods")
+    p.set_defaults(func=run_detect)

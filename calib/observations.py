@@ -1,0 +1,180 @@
+"""Checking and reading calibration observations (the observations table).
+
+SYNOPSIS::
+
+    from calib.observations import read_observations_csv, validate_observations
+    df = read_observations_csv("obs.csv")
+    per_cam = validate_observations(df)       # {1: (X_w, Y_w, u), 2: (X_w, Y_w, u)}
+
+The table's columns and units are defined in ``docs/conventions.md``
+("Observations table"). Every defect raises :class:`~calib.errors.InputError`
+or :class:`~calib.errors.DegenerateDataError` with a one-line message naming
+the column, the row and the problem.
+"""
+
+from __future__ import annotations
+
+import difflib
+
+import numpy as np
+import pandas as pd
+
+from .errors import DegenerateDataError, InputError
+from .init_linear import check_not_collinear
+from .model import N_PARAMS
+
+REQUIRED_COLUMNS = ("camera", "X_w", "Y_w", "u")
+OPTIONAL_COLUMNS = ("translation", "rod")
+
+
+def _where(i: int, source: str | None) -> str:
+    # 0-based table row; in a CSV with a header the data row i is on line i + 2
+    return f"row {i}" if source is None else f"{source} line {i + 2}"
+
+
+def _check_columns(df: pd.DataFrame) -> None:
+    cols = [str(c) for c in df.columns]
+    missing = [c for c in REQUIRED_COLUMNS if c not in cols]
+    if not missing:
+        return
+    hints = []
+    for c in missing:
+        close = [x for x in cols if x.strip().lower() == c.lower()]
+        close = close or difflib.get_close_matches(c, cols, n=1, cutoff=0.6)
+        if close:
+            hints.append(f"{close[0]!r} for {c!r}?")
+    hint = f" (did you mean {', '.join(hints)})" if hints else ""
+    raise InputError(f"observations lack column(s) {', '.join(missing)}{hint}; "
+                     f"required: {', '.join(REQUIRED_COLUMNS)}; found: {', '.join(cols)}")
+
+
+def _numeric(df: pd.DataFrame, col: str, source: str | None) -> np.ndarray:
+    s = df[col]
+    if s.dtype == bool:
+        raise InputError(f"column {col!r} must be numeric, got booleans")
+    conv = pd.to_numeric(s, errors="coerce")
+    bad = conv.isna() & s.notna()
+    if bad.any():
+        i = int(np.flatnonzero(bad.to_numpy())[0])
+        v = s.iloc[i]
+        v = v.item() if isinstance(v, np.generic) else v
+        raise InputError(f"column {col!r} is not numeric at {_where(i, source)}: {v!r}")
+    a = conv.to_numpy(dtype=float)
+    nonfinite = ~np.isfinite(a)
+    if nonfinite.any():
+        i = int(np.flatnonzero(nonfinite)[0])
+        raise InputError(f"column {col!r} has a non-finite value ({a[i]}) at "
+                         f"{_where(i, source)} ({int(nonfinite.sum())} such rows)")
+    return a
+
+
+def validate_observations(df, *, width_px: int | None = 2048,
+                          source: str | None = None) -> dict[int, tuple]:
+    """Check an observations table and split it per camera.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        Columns ``camera`` (1 or 2), ``X_w``, ``Y_w`` (mm), ``u`` (px, distorted,
+        as observed); extra columns are ignored.
+    width_px : int or None
+        Sensor width; every ``u`` must lie on the sensor ``[-0.5, width_px - 0.5]``
+        (``docs/conventions.md``). ``None`` skips the check.
+    source : str, optional
+        File name, used to report CSV line numbers instead of row indices.
+
+    Returns
+    -------
+    dict
+        ``{camera_id: (X_w, Y_w, u)}`` for ids 1 and 2, each a float64 array of
+        shape (N_k,).
+
+    Raises
+    ------
+    InputError
+        Missing or misnamed columns; non-numeric, NaN or inf values; a camera id
+        other than 1 or 2; one camera missing; ``u`` off the sensor.
+    DegenerateDataError
+        Fewer points than the 8 parameters of a camera; collinear points (a
+        single translation of the target, n = 1); constant ``u``; duplicated points.
+    """
+    if not isinstance(df, pd.DataFrame):
+        raise InputError(f"observations must be a pandas DataFrame, got {type(df).__name__}")
+    if len(df) == 0:
+        raise InputError("observations table is empty")
+    _check_columns(df)
+    cam = _numeric(df, "camera", source)
+    X = _numeric(df, "X_w", source)
+    Y = _numeric(df, "Y_w", source)
+    u = _numeric(df, "u", source)
+    bad_id = ~np.isin(cam, (1.0, 2.0))
+    if bad_id.any():
+        i = int(np.flatnonzero(bad_id)[0])
+        v = df["camera"].iloc[i]
+        v = v.item() if isinstance(v, np.generic) else v
+        raise InputError(f"camera id must be 1 or 2, got {v!r} at "
+                         f"{_where(i, source)}")
+    if width_px is not None:
+        off = (u < -0.5) | (u > width_px - 0.5)
+        if off.any():
+            i = int(np.flatnonzero(off)[0])
+            raise InputError(f"u = {u[i]} at {_where(i, source)} is off the sensor "
+                             f"[-0.5, {width_px - 0.5}] px ({int(off.sum())} such rows)")
+    out = {}
+    for cid in (1, 2):
+        sel = np.flatnonzero(cam == cid)
+        if sel.size == 0:
+            present = sorted({int(c) for c in cam})
+            raise InputError(f"no observations for camera {cid} (cameras present: {present}); "
+                             "both cameras 1 and 2 are needed")
+        Xk, Yk, uk = X[sel], Y[sel], u[sel]
+        if sel.size < N_PARAMS:
+            raise DegenerateDataError(f"camera {cid} has {sel.size} points, fewer than its "
+                                      f"{N_PARAMS} parameters")
+        _check_duplicates(cid, Xk, Yk, sel, source)
+        try:
+            check_not_collinear(Xk, Yk)
+        except DegenerateDataError as exc:
+            raise DegenerateDataError(f"camera {cid}: {exc}") from None
+        if np.ptp(uk) == 0.0:
+            raise DegenerateDataError(f"camera {cid}: all u are equal ({uk[0]}): "
+                                      "the camera sees no variation")
+        out[cid] = (Xk, Yk, uk)
+    return out
+
+
+def _check_duplicates(cid, X, Y, rows, source):
+    order = np.lexsort((Y, X))
+    same = (np.diff(X[order]) == 0.0) & (np.diff(Y[order]) == 0.0)
+    if same.any():
+        j = int(np.flatnonzero(same)[0])
+        a, b = sorted((int(rows[order[j]]), int(rows[order[j + 1]])))
+        raise DegenerateDataError(
+            f"camera {cid}: duplicated point (X_w, Y_w) = ({X[order[j]]}, {Y[order[j]]}) at "
+            f"{_where(a, source)} and {_where(b, source)} ({int(same.sum())} duplicates)")
+
+
+def read_observations_csv(path) -> pd.DataFrame:
+    """Read an observations CSV (header line, comma-separated) into a DataFrame.
+
+    Values are not checked here; pass the result to :func:`validate_observations`
+    (with ``source=path``) or to :func:`calib.calibrate`.
+
+    Raises
+    ------
+    InputError
+        If the file is empty, not valid CSV, or not text.
+    OSError
+        If it cannot be opened.
+    """
+    try:
+        df = pd.read_csv(path, skipinitialspace=True)
+    except pd.errors.EmptyDataError:
+        raise InputError(f"{path}: file is empty (no header line)") from None
+    except pd.errors.ParserError as exc:
+        msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else "parse error"
+        raise InputError(f"{path}: malformed CSV: {msg}") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a text CSV file (cannot decode as UTF-8)") from None
+    df.columns = [str(c).strip() for c in df.columns]
+    return df

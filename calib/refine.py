@@ -1,0 +1,329 @@
+"""Non-linear refinement: per camera (Eq. 14) and joint stereo (Eq. 15).
+
+SYNOPSIS::
+
+    from calib.refine import refine_camera, refine_stereo
+    fit1 = refine_camera(cam1_init, X1, Y1, u1)       # LM over 8 parameters, from k = 0
+    fit2 = refine_camera(cam2_init, X2, Y2, u2)
+    joint = refine_stereo(fit1.camera, fit2.camera, (X1, Y1, u1), (X2, Y2, u2))
+    joint.cameras, joint.rms_px, joint.phi_rad, joint.T_mm
+
+Both fits are ``scipy.optimize.least_squares(method="lm")`` with the analytic
+Jacobian of :func:`calib.model.jacobian_params`, re-implemented here as small
+numba kernels on plain vectors (no ``CameraParams`` per evaluation) because this
+is the hot path (``benchmarks/bench_calibrate.py``).
+Parameters are scaled by ``x_scale`` since they span seven orders of
+magnitude (α ≈ 1400 px, k ≈ 0.1). Why Eq. 15 changes nothing when the
+viewing planes are coplanar, and the optional baseline constraint that does:
+``docs/method.md``. Parameter order and frames: ``docs/conventions.md``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from scipy.optimize import least_squares
+
+from .errors import ConvergenceError
+from .model import N_PARAMS, CameraParams, camera_coords
+
+#: Typical size of each parameter (PARAM_NAMES order), the solver's ``x_scale``.
+X_SCALE = np.array([100.0, 10.0, 0.01, 10.0, 10.0, 0.01, 0.01, 0.01])
+MAX_NFEV = 1000
+_TOL = dict(ftol=1e-15, xtol=1e-15, gtol=1e-15)
+
+
+@njit(cache=True)
+def _residual(p, g, X, Y, u, out):
+    a, u0, th, tx, tz, k0, k1, k2 = p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7]
+    s, c = math.sin(th), math.cos(th)
+    for i in range(X.size):
+        x = (-s * X[i] + c * Y[i] + tx) / (g * (c * X[i] + s * Y[i]) + tz)
+        x2 = x * x
+        out[i] = a * (x + x2 * (k0 + x * (k1 + k2 * x2))) + u0 - u[i]
+
+
+@njit(cache=True)
+def _jacobian(p, g, X, Y, J):
+    a, th, tx, tz, k0, k1, k2 = p[0], p[2], p[3], p[4], p[5], p[6], p[7]
+    s, c = math.sin(th), math.cos(th)
+    for i in range(X.size):
+        Xc = -s * X[i] + c * Y[i] + tx
+        iz = 1.0 / (g * (c * X[i] + s * Y[i]) + tz)
+        x = Xc * iz
+        x2 = x * x
+        x3 = x2 * x
+        dz = a * (1.0 + 2.0 * k0 * x + 3.0 * k1 * x2 + 5.0 * k2 * x2 * x2) * iz
+        J[i, 0] = x + k0 * x2 + k1 * x3 + k2 * x3 * x2
+        J[i, 1] = 1.0
+        # dx/dθ = (dXc/dθ − x dZc/dθ) / Zc with dXc/dθ = −c X − s Y, dZc/dθ = g(−s X + c Y)
+        J[i, 2] = dz * ((-c * X[i] - s * Y[i]) - x * (g * (-s * X[i] + c * Y[i])))
+        J[i, 3] = dz
+        J[i, 4] = -dz * x
+        J[i, 5] = a * x2
+        J[i, 6] = a * x3
+        J[i, 7] = a * x3 * x2
+
+
+def residual_jacobian(p, g, X, Y, u, want_jac=True):
+    """Residuals ``project(p; X, Y) − u`` (Eq. 14) and their Jacobian.
+
+    Parameters
+    ----------
+    p : ndarray, shape (8,)
+        Camera parameters in ``PARAM_NAMES`` order (θ in radians).
+    g : int
+        Sign of Eq. 2 (+1 camera 1, −1 camera 2).
+    X, Y : ndarray, shape (N,)
+        World points, mm (float64, contiguous).
+    u : ndarray, shape (N,)
+        Observed pixel coordinates, px.
+
+    Returns
+    -------
+    r : ndarray, shape (N,)
+        Reprojection residuals, px.
+    J : ndarray, shape (N, 8) or None
+        ∂r/∂p, equal to :func:`calib.model.jacobian_params`.
+    """
+    p = np.asarray(p, dtype=float)
+    r = np.empty(X.size)
+    _residual(p, float(g), X, Y, u, r)
+    if not want_jac:
+        return r, None
+    J = np.empty((X.size, N_PARAMS))
+    _jacobian(p, float(g), X, Y, J)
+    return r, J
+
+
+@dataclass(frozen=True)
+class CameraFit:
+    """Result of :func:`refine_camera`.
+
+    Attributes: ``camera`` (CameraParams at the optimum), ``residuals_px`` (N,),
+    ``jacobian`` (N, 8) at the optimum, ``rms_px``, ``nfev``, ``njev``,
+    ``status`` (scipy's), ``message``.
+    """
+
+    camera: CameraParams
+    residuals_px: np.ndarray
+    jacobian: np.ndarray
+    rms_px: float
+    nfev: int
+    njev: int
+    status: int
+    message: str
+
+
+def _check_result(res, what: str):
+    if res.status <= 0 or not (np.all(np.isfinite(res.x)) and np.all(np.isfinite(res.fun))):
+        raise ConvergenceError(f"{what} did not converge (status {res.status}: "
+                               f"{res.message.strip()}) after {res.nfev} evaluations")
+
+
+def refine_camera(cam0: CameraParams, X_w, Y_w, u_px, *, max_nfev: int | None = None,
+                  start_with_k_zero: bool = True) -> CameraFit:
+    """Levenberg–Marquardt refinement of one camera over all 8 parameters (Eq. 14).
+
+    Parameters
+    ----------
+    cam0 : CameraParams
+        Start, usually :func:`calib.init_linear.init_camera`; its distortion is
+        replaced by ``k = 0`` when ``start_with_k_zero`` (as in the paper).
+    X_w, Y_w : array-like, shape (N,)
+        World points, mm.
+    u_px : array-like, shape (N,)
+        Observed (distorted) pixel coordinates, px.
+    max_nfev : int, optional
+        Evaluation budget (default :data:`MAX_NFEV`); exceeding it raises.
+
+    Raises
+    ------
+    ConvergenceError
+        If the solver stops without convergence, or the optimum is not finite or
+        puts a point behind the camera (``tz <= 0`` or ``Z_c <= 0``).
+    """
+    X = np.ascontiguousarray(X_w, dtype=float)
+    Y = np.ascontiguousarray(Y_w, dtype=float)
+    u = np.ascontiguousarray(u_px, dtype=float)
+    g = cam0.sign
+    p0 = cam0.to_vector()
+    if start_with_k_zero:
+        p0[5:] = 0.0
+    n = X.size
+    fg = float(g)
+
+    def fun(p):  # LM rejects some steps: compute J only when asked for it
+        r = np.empty(n)
+        _residual(p, fg, X, Y, u, r)
+        return r
+
+    def jac(p):
+        J = np.empty((n, N_PARAMS))
+        _jacobian(p, fg, X, Y, J)
+        return J
+
+    with np.errstate(all="ignore"):
+        res = least_squares(fun, p0, jac=jac, method="lm", x_scale=X_SCALE,
+                            max_nfev=max_nfev or MAX_NFEV, **_TOL)
+    _check_result(res, f"refinement of camera {cam0.id} (Eq. 14)")
+    r, J = residual_jacobian(res.x, g, X, Y, u)
+    cam = _camera_from_vector(cam0, res.x, "Eq. 14", X, Y)
+    return CameraFit(camera=cam, residuals_px=_ro(r), jacobian=_ro(J),
+                     rms_px=float(np.sqrt(np.mean(r * r))), nfev=int(res.nfev),
+                     njev=int(res.njev or 0), status=int(res.status), message=res.message)
+
+
+def _camera_from_vector(cam0, p, what, X=None, Y=None):
+    if p[0] <= 0 or p[4] <= 0:
+        raise ConvergenceError(f"refinement of camera {cam0.id} ({what}) left the valid region "
+                               f"(alpha = {p[0]:.6g}, tz = {p[4]:.6g})")
+    cam = CameraParams.from_vector(cam0.id, p, width_px=cam0.width_px)
+    if X is not None and not np.all(camera_coords(cam, X, Y)[1] > 0):
+        raise ConvergenceError(f"refinement of camera {cam0.id} ({what}) converged to a pose "
+                               "with calibration points behind the camera")
+    return cam
+
+
+def _ro(a):
+    a = np.asarray(a)
+    a.flags.writeable = False
+    return a
+
+
+# -- joint stereo fit (Eq. 15) ---------------------------------------------------------
+
+def reflection(phi):
+    """In-plane R of ``docs/conventions.md`` ("Stereo pose") and its derivative dR/dφ."""
+    c, s = math.cos(phi), math.sin(phi)
+    return np.array([[c, s], [s, -c]]), np.array([[-s, c], [c, s]])
+
+
+def relative_pose(cam1: CameraParams, cam2: CameraParams):
+    """``(φ, T)`` with ``P_c2 = R(φ) P_c1 + T``: φ = θ1 − θ2 (rad), T (2,) mm."""
+    phi = cam1.theta_rad - cam2.theta_rad
+    R, _ = reflection(phi)
+    return phi, np.array([cam2.tx_mm, cam2.tz_mm]) - R @ np.array([cam1.tx_mm, cam1.tz_mm])
+
+
+@dataclass(frozen=True)
+class StereoFit:
+    """Result of :func:`refine_stereo`: both cameras, the relative pose and solver info."""
+
+    cameras: tuple[CameraParams, CameraParams]
+    phi_rad: float
+    T_mm: np.ndarray
+    rms_px: tuple[float, float]
+    cost: float
+    nfev: int
+    njev: int
+    status: int
+    message: str
+
+
+def _cam2_vector(q, baseline_mm):
+    """Camera 2's (8,) vector and d p2 / d q (8, len(q)) from the joint vector q."""
+    p1 = q[:8]
+    th1, t1 = p1[2], p1[3:5]
+    if baseline_mm is None:
+        phi, T = q[10], q[11:13]
+        ks = q[13:16]
+        dT_dq = np.zeros((2, q.size))
+        dT_dq[:, 11:13] = np.eye(2)
+        k_cols = slice(13, 16)
+    else:  # |T| fixed, T = b (cos β, sin β)
+        phi, beta = q[10], q[11]
+        T = baseline_mm * np.array([math.cos(beta), math.sin(beta)])
+        ks = q[12:15]
+        dT_dq = np.zeros((2, q.size))
+        dT_dq[:, 11] = baseline_mm * np.array([-math.sin(beta), math.cos(beta)])
+        k_cols = slice(12, 15)
+    R, dR = reflection(phi)
+    t2 = R @ t1 + T
+    p2 = np.array([q[8], q[9], th1 - phi, t2[0], t2[1], *ks])
+    D = np.zeros((8, q.size))
+    D[0, 8] = D[1, 9] = 1.0
+    D[2, 2], D[2, 10] = 1.0, -1.0
+    D[3:5, 3:5] = R
+    D[3:5, 10] = dR @ t1
+    D[3:5] += dT_dq
+    D[5:8, k_cols] = np.eye(3)
+    return p2, D
+
+
+def refine_stereo(cam1: CameraParams, cam2: CameraParams, obs1, obs2, *,
+                  baseline_mm: float | None = None, max_nfev: int | None = None) -> StereoFit:
+    """Joint refinement of both cameras (Eq. 15), camera 2 given by (R, T) relative to camera 1.
+
+    Unknowns: camera 1's 8 parameters; camera 2's α, u0, k0..k2; and the relative
+    pose φ (R of ``docs/conventions.md``) and ``T = (T_x, T_z)`` mm — 16 in all,
+    the same as two separate cameras, so unconstrained the cost separates and
+    the optimum equals the per-camera optima of Eq. 14 (``docs/method.md``).
+    With ``baseline_mm`` the distance between the projection centres,
+    ``|T|``, is held at that value (T = b(cos β, sin β), 15 unknowns), which
+    couples the cameras.
+
+    Parameters
+    ----------
+    cam1, cam2 : CameraParams
+        Start (e.g. the per-camera optima); distortion is kept.
+    obs1, obs2 : tuple of 3 arrays, each shape (N_k,)
+        ``(X_w mm, Y_w mm, u px)`` of each camera.
+    baseline_mm : float, optional
+        Known distance between the two projection centres, mm.
+
+    Raises
+    ------
+    ConvergenceError
+        If the solver stops without convergence or leaves the valid region.
+    """
+    X1, Y1, u1 = (np.ascontiguousarray(a, dtype=float) for a in obs1)
+    X2, Y2, u2 = (np.ascontiguousarray(a, dtype=float) for a in obs2)
+    n1 = X1.size
+    phi, T = relative_pose(cam1, cam2)
+    p1, p2 = cam1.to_vector(), cam2.to_vector()
+    if baseline_mm is None:
+        q0 = np.concatenate([p1, p2[:2], [phi], T, p2[5:]])
+        scale = np.concatenate([X_SCALE, X_SCALE[:2], [0.01, 10.0, 10.0], X_SCALE[5:]])
+    else:
+        if not (baseline_mm > 0 and math.isfinite(baseline_mm)):
+            raise ValueError(f"baseline_mm must be finite and > 0, got {baseline_mm}")
+        q0 = np.concatenate([p1, p2[:2], [phi, math.atan2(T[1], T[0])], p2[5:]])
+        scale = np.concatenate([X_SCALE, X_SCALE[:2], [0.01, 0.01], X_SCALE[5:]])
+    n = n1 + X2.size
+
+    def fun(q):
+        pp2, _ = _cam2_vector(q, baseline_mm)
+        r = np.empty(n)
+        _residual(q[:8], 1.0, X1, Y1, u1, r[:n1])
+        _residual(pp2, -1.0, X2, Y2, u2, r[n1:])
+        return r
+
+    def jac(q):
+        pp2, D = _cam2_vector(q, baseline_mm)
+        J1 = np.empty((n1, N_PARAMS))
+        J2 = np.empty((X2.size, N_PARAMS))
+        _jacobian(q[:8], 1.0, X1, Y1, J1)
+        _jacobian(pp2, -1.0, X2, Y2, J2)
+        J = np.zeros((n, q.size))
+        J[:n1, :8] = J1
+        J[n1:] = J2 @ D
+        return J
+
+    with np.errstate(all="ignore"):
+        res = least_squares(fun, q0, jac=jac, method="lm", x_scale=scale,
+                            max_nfev=max_nfev or MAX_NFEV, **_TOL)
+    _check_result(res, "joint stereo refinement (Eq. 15)")
+    pp2, _ = _cam2_vector(res.x, baseline_mm)
+    c1 = _camera_from_vector(cam1, res.x[:8], "Eq. 15", X1, Y1)
+    c2 = _camera_from_vector(cam2, pp2, "Eq. 15", X2, Y2)
+    r = res.fun
+    phi, T = relative_pose(c1, c2)
+    return StereoFit(cameras=(c1, c2), phi_rad=phi, T_mm=_ro(T),
+                     rms_px=(float(np.sqrt(np.mean(r[:n1] ** 2))),
+                             float(np.sqrt(np.mean(r[n1:] ** 2)))),
+                     cost=float(0.5 * r @ r), nfev=int(res.nfev), njev=int(res.njev or 0),
+                     status=int(res.status), message=res.message)

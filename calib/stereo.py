@@ -1,0 +1,357 @@
+"""Stereo calibration end to end and the immutable calibrated model.
+
+SYNOPSIS::
+
+    import calib
+    model = calib.calibrate(obs_df)                   # Eq. 10–15, method="wang2022"
+    X_w, Y_w = model.measure(u1_px, u2_px)            # Eq. 16
+    sX, sY = model.uncertainty(u1_px, u2_px, sigma_px=0.43)
+    print(model.summary())                            # like Table 1, with 1σ
+    model.to_json("model.json")
+
+``method="wang2022"`` is the paper's method: linear initialisation (Eq. 10–13),
+per-camera Levenberg–Marquardt (Eq. 14), the joint fit (Eq. 15) and the
+parameter covariance (``calib.uncertainty``). ``method="ma2014"`` is the
+baseline of ``calib.baselines.ma2014``. Units, frames and names:
+``docs/conventions.md``; method details: ``docs/method.md``.
+"""
+
+from __future__ import annotations
+
+import math
+import types
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import uncertainty as unc
+from .distortion import monotonic_interval
+from .errors import DistortionNotInvertibleError, InputError
+from .init_linear import init_camera
+from .model import N_PARAMS, PARAM_NAMES, CameraParams, camera_coords
+from .observations import validate_observations
+from .refine import refine_camera, refine_stereo, relative_pose, residual_jacobian
+
+METHODS = ("wang2022", "ma2014")
+
+
+def wang_lens_coeffs(cam: CameraParams) -> np.ndarray:
+    """Eq. 7 as the 6 polynomial coefficients ``[0, 1, k0, k1, 0, k2]`` of x̃ → x̃'."""
+    return np.array([0.0, 1.0, cam.k0, cam.k1, 0.0, cam.k2])
+
+
+def _ro(a):
+    a = np.array(a, dtype=float)
+    a.flags.writeable = False
+    return a
+
+
+def _freeze(d):
+    return types.MappingProxyType({k: _freeze(v) if isinstance(v, dict) else v
+                                   for k, v in dict(d).items()})
+
+
+@dataclass(frozen=True, eq=False)
+class StereoModel:
+    """A calibrated stereo line-scan rig (immutable; arrays are read-only).
+
+    Attributes
+    ----------
+    method : str
+        ``"wang2022"``, ``"ma2014"`` (or ``"truth"`` for a ground-truth rig file).
+    cameras : (CameraParams, CameraParams)
+        Cameras 1 and 2 (for ma2014: its 5 parameters, k = 0).
+    lens_coeffs : (ndarray (6,), ndarray (6,))
+        Lens polynomial x̃ → x̃' of each camera (Eq. 7: ``[0, 1, k0, k1, 0, k2]``).
+    covariance : (ndarray (8, 8) or None, ndarray (8, 8) or None)
+        Parameter covariance per camera, ``PARAM_NAMES`` order; None when unknown.
+    sigma_px : (float, float)
+        Pixel noise σ per camera used for the covariance (estimated from the
+        residuals, or as given to :func:`calibrate`), px.
+    rms_px : (float, float)
+        RMS reprojection error per camera, px.
+    n_points : (int, int)
+        Observations used per camera.
+    fit_info : mapping
+        Solver report: per camera and joint ``nfev``, ``njev``, ``status``.
+    """
+
+    method: str
+    cameras: tuple
+    lens_coeffs: tuple
+    covariance: tuple = (None, None)
+    sigma_px: tuple = (math.nan, math.nan)
+    rms_px: tuple = (math.nan, math.nan)
+    n_points: tuple = (0, 0)
+    fit_info: types.MappingProxyType = field(default_factory=dict)
+
+    def __post_init__(self):
+        cams = tuple(self.cameras)
+        if len(cams) != 2 or [c.id for c in cams] != [1, 2]:
+            raise InputError("a stereo model needs cameras with ids 1 and 2, in that order")
+        lens = tuple(_ro(c) for c in self.lens_coeffs)
+        if len(lens) != 2 or any(c.shape != (6,) for c in lens):
+            raise InputError("lens_coeffs must be two arrays of 6 coefficients")
+        cov = tuple(None if C is None else _ro(C) for C in self.covariance)
+        if len(cov) != 2 or any(C is not None and C.shape != (N_PARAMS, N_PARAMS) for C in cov):
+            raise InputError("covariance must be two 8x8 matrices (or None)")
+        object.__setattr__(self, "cameras", cams)
+        object.__setattr__(self, "lens_coeffs", lens)
+        object.__setattr__(self, "covariance", cov)
+        object.__setattr__(self, "sigma_px", tuple(float(v) for v in self.sigma_px))
+        object.__setattr__(self, "rms_px", tuple(float(v) for v in self.rms_px))
+        object.__setattr__(self, "n_points", tuple(int(v) for v in self.n_points))
+        object.__setattr__(self, "fit_info", _freeze(self.fit_info))
+
+    def __eq__(self, other):
+        if not isinstance(other, StereoModel):
+            return NotImplemented
+
+        def same(a, b):
+            if a is None or b is None:
+                return a is None and b is None
+            return np.array_equal(a, b)
+        return (self.method == other.method and self.cameras == other.cameras
+                and all(same(a, b) for a, b in zip(self.lens_coeffs, other.lens_coeffs))
+                and all(same(a, b) for a, b in zip(self.covariance, other.covariance))
+                and np.array_equal(self.sigma_px, other.sigma_px, equal_nan=True)
+                and np.array_equal(self.rms_px, other.rms_px, equal_nan=True)
+                and self.n_points == other.n_points
+                and _thaw(self.fit_info) == _thaw(other.fit_info))
+
+    __hash__ = None
+
+    # -- using the model -------------------------------------------------------------
+    def measure(self, u1_px, u2_px, on_invalid: str = "raise"):
+        """World coordinates of pixel pairs (Eq. 16, with the lens inverted iteratively).
+
+        Parameters
+        ----------
+        u1_px, u2_px : array-like, shape (N,)
+            Observed (distorted) pixel coordinates in cameras 1 and 2, px.
+        on_invalid : {"raise", "nan"}
+            NaN, off-sensor, non-invertible or near-parallel pairs raise
+            :class:`~calib.errors.MeasurementError`, or give NaN (see
+            :func:`calib.triangulate.triangulate`).
+
+        Returns
+        -------
+        X_w, Y_w : ndarray, shape (N,)
+            mm.
+        """
+        from .triangulate import triangulate  # helper B's module; imported when used
+        c1, c2 = self.cameras
+        return triangulate(c1, c2, u1_px, u2_px, coeffs1=self.lens_coeffs[0],
+                           coeffs2=self.lens_coeffs[1], on_invalid=on_invalid)
+
+    def uncertainty(self, u1_px, u2_px, sigma_px=None, on_invalid: str = "raise"):
+        """1σ of measured points from calibration noise plus the pairs' pixel noise.
+
+        Parameters
+        ----------
+        u1_px, u2_px : array-like, shape (N,)
+            Pixel pairs, px (measured with :meth:`measure` first).
+        sigma_px : float or (float, float), optional
+            Pixel noise of the pairs, px; default the calibration's ``sigma_px``;
+            0 gives the calibration part alone.
+
+        Returns
+        -------
+        sigma_X, sigma_Y : ndarray, shape (N,)
+            mm.
+
+        Raises
+        ------
+        InputError
+            If the model has no covariance (ma2014, ground-truth rigs).
+        """
+        return unc.sigma_xy(self.point_covariance(u1_px, u2_px, sigma_px, on_invalid))
+
+    def point_covariance(self, u1_px, u2_px, sigma_px=None, on_invalid: str = "raise"):
+        """Full 2×2 covariance of each measured point, shape (N, 2, 2), mm²."""
+        if self.method != "wang2022" or any(C is None for C in self.covariance):
+            raise InputError(f"uncertainty is not available for this model (method "
+                             f"{self.method!r} has no parameter covariance)")
+        X, Y = self.measure(u1_px, u2_px, on_invalid=on_invalid)
+        s = self.sigma_px if sigma_px is None else sigma_px
+        return unc.point_covariance(self.cameras, self.covariance, X, Y, sigma_px=s)
+
+    def project(self, camera_id: int, X_w, Y_w):
+        """Observed pixel u′ of world points in camera ``camera_id`` (Eq. 2, 7, 8), px."""
+        if camera_id not in (1, 2):
+            raise InputError(f"camera id must be 1 or 2, got {camera_id!r}")
+        cam, c = self.cameras[camera_id - 1], self.lens_coeffs[camera_id - 1]
+        X_c, Z_c = camera_coords(cam, X_w, Y_w)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = np.where(Z_c > 0, X_c / Z_c, np.nan)
+        return cam.alpha_px * np.polynomial.polynomial.polyval(x, c) + cam.u0_px
+
+    def stereo_pose(self):
+        """Relative pose of Eq. 15: ``(phi_deg, T_mm (2,))`` (``docs/conventions.md``)."""
+        phi, T = relative_pose(*self.cameras)
+        return math.degrees(phi), T
+
+    def to_json(self, path) -> None:
+        """Write the model file (``calib.modelfile``), atomically."""
+        from .modelfile import save_model
+        save_model(self, path)
+
+    def summary(self) -> str:
+        """Text table like Table 1 of the paper, each value ± 1σ where known."""
+        rows = [("alpha_px", "px", 0, 1.0), ("u0_px", "px", 1, 1.0),
+                ("theta_deg", "deg", 2, 180.0 / math.pi), ("tx_mm", "mm", 3, 1.0),
+                ("tz_mm", "mm", 4, 1.0), ("k0", "", 5, 1.0), ("k1", "", 6, 1.0),
+                ("k2", "", 7, 1.0)]
+        lines = [f"method: {self.method}",
+                 f"{'parameter':<11}{'camera 1':>28}{'camera 2':>28}"]
+        for name, unit, i, f in rows:
+            cells = []
+            for cam, C in zip(self.cameras, self.covariance):
+                v = getattr(cam, name)
+                txt = f"{v:.6g}" if abs(v) < 1e-2 and v != 0 else f"{v:.4f}"
+                if C is not None:
+                    sd = math.sqrt(C[i, i]) * f
+                    txt += f" ± {sd:.2g}"
+                cells.append(f"{txt} {unit}".rstrip())
+            lines.append(f"{name:<11}{cells[0]:>28}{cells[1]:>28}")
+        if self.method == "ma2014":
+            for k, c in enumerate(self.lens_coeffs, 1):
+                lines.append(f"lens {k}: " + ", ".join(f"c{j}={v:.6g}" for j, v in enumerate(c)))
+        lines.append(f"{'RMS':<11}{self.rms_px[0]:>25.4g} px{self.rms_px[1]:>25.4g} px")
+        lines.append(f"{'points':<11}{self.n_points[0]:>28d}{self.n_points[1]:>28d}")
+        phi, T = self.stereo_pose()
+        lines.append(f"stereo pose (Eq. 15): phi = {phi:.4f} deg, T = ({T[0]:.4f}, {T[1]:.4f}) mm")
+        if self.covariance[0] is None:
+            lines.append("(no parameter covariance for this model)")
+        else:
+            lines.append(f"1σ from sigma_px = ({self.sigma_px[0]:.4g}, {self.sigma_px[1]:.4g}) px")
+        return "\n".join(lines)
+
+
+def _thaw(m):
+    return {k: _thaw(v) if isinstance(v, types.MappingProxyType | dict) else v
+            for k, v in m.items()}
+
+
+def _check_lens_on_calibrated_range(cam: CameraParams, X, Y) -> None:
+    """Raise unless Eq. 7 increases over the calibration points' x̃ (where it was fitted).
+
+    Beyond them, towards the sensor edges, a noisy k2 x̃⁵ may fold; that is not
+    an error of the calibration (``docs/method.md``, "Invertibility").
+    """
+    X_c, Z_c = camera_coords(cam, X, Y)
+    x = X_c / Z_c
+    lo, hi = monotonic_interval(cam.k)
+    if not (lo < x.min() and x.max() < hi):
+        bad = lo if lo >= x.min() else hi
+        raise DistortionNotInvertibleError(
+            f"camera {cam.id}: fitted distortion k=({cam.k0:.6g}, {cam.k1:.6g}, {cam.k2:.6g}) "
+            f"is not invertible over the calibrated field: dx'/dx = 0 at x = {bad:.4g}, "
+            f"inside the calibration points' range [{x.min():.4g}, {x.max():.4g}]")
+
+
+def calibrate_arrays(per_camera: dict, sigma_px=None, width_px: int = 2048) -> StereoModel:
+    """The paper's calibration (Eq. 10–15) on already validated arrays.
+
+    Parameters
+    ----------
+    per_camera : dict
+        ``{1: (X_w, Y_w, u), 2: (X_w, Y_w, u)}`` as returned by
+        :func:`calib.observations.validate_observations`.
+    sigma_px : float or (float, float), optional
+        Known pixel noise; default: estimated from the residuals.
+
+    Raises
+    ------
+    ConvergenceError, DistortionNotInvertibleError, DegenerateDataError
+    """
+    fits = {}
+    for cid in (1, 2):
+        X, Y, u = per_camera[cid]
+        cam0 = init_camera(cid, X, Y, u, width_px=width_px)
+        fits[cid] = refine_camera(cam0, X, Y, u)
+    joint = refine_stereo(fits[1].camera, fits[2].camera, per_camera[1], per_camera[2])
+    given = (None, None) if sigma_px is None else unc._pair(sigma_px, "sigma_px")
+    covs, sigmas, rms = [], [], []
+    for cam, s in zip(joint.cameras, given):
+        X, Y, u = per_camera[cam.id]
+        _check_lens_on_calibrated_range(cam, X, Y)
+        r, J = residual_jacobian(cam.to_vector(), cam.sign, X, Y, u)
+        C, s_used = unc.parameter_covariance(J, r, sigma_px=s)
+        covs.append(C)
+        sigmas.append(s_used)
+        rms.append(float(np.sqrt(np.mean(r * r))))
+    info = {f"camera{cid}": {"nfev": f.nfev, "njev": f.njev, "status": f.status}
+            for cid, f in fits.items()}
+    info["joint"] = {"nfev": joint.nfev, "njev": joint.njev, "status": joint.status}
+    return StereoModel(method="wang2022", cameras=joint.cameras,
+                       lens_coeffs=tuple(wang_lens_coeffs(c) for c in joint.cameras),
+                       covariance=tuple(covs), sigma_px=tuple(sigmas), rms_px=tuple(rms),
+                       n_points=(per_camera[1][0].size, per_camera[2][0].size), fit_info=info)
+
+
+def _calibrate_ma2014(observations, per_camera, width_px) -> StereoModel:
+    from .baselines import ma2014  # helper B's module
+    result = ma2014.fit(observations)
+    if isinstance(result, dict):
+        result = (result[1], result[2])
+    cams, lens = [], []
+    for cam, coeffs in result:
+        cams.append(cam if cam.width_px == width_px else cam.replace(width_px=width_px))
+        lens.append(np.asarray(coeffs, dtype=float))
+    model = StereoModel(method="ma2014", cameras=tuple(cams), lens_coeffs=tuple(lens),
+                        n_points=(per_camera[1][0].size, per_camera[2][0].size),
+                        fit_info={"solver": "linear least squares (ma2014)"})
+    rms, sig = [], []
+    for cid in (1, 2):
+        X, Y, u = per_camera[cid]
+        r = model.project(cid, X, Y) - u
+        # unknowns: 5 camera parameters + the polynomial's terms beyond c0, c1 (which α, u0 absorb)
+        n_par = 5 + int(np.count_nonzero(lens[cid - 1][2:]))
+        rms.append(float(np.sqrt(np.mean(r * r))))
+        sig.append(float(np.sqrt(r @ r / max(r.size - n_par, 1))))
+    return StereoModel(method="ma2014", cameras=model.cameras, lens_coeffs=model.lens_coeffs,
+                       sigma_px=tuple(sig), rms_px=tuple(rms), n_points=model.n_points,
+                       fit_info=model.fit_info)
+
+
+def calibrate(observations, method: str = "wang2022", sigma_px=None,
+              width_px: int = 2048) -> StereoModel:
+    """Calibrate a stereo line-scan rig from target observations.
+
+    Parameters
+    ----------
+    observations : pandas.DataFrame
+        The observations table of ``docs/conventions.md``: ``camera`` (1 or 2),
+        ``X_w``, ``Y_w`` (mm), ``u`` (px, as observed), optionally ``translation``, ``rod``.
+    method : {"wang2022", "ma2014"}
+        The paper's method (Eq. 10–15) or the Ma et al. (2014) baseline.
+    sigma_px : float or (float, float), optional
+        Known pixel noise for the covariance (wang2022); default estimated from
+        the residuals, ``σ̂² = SSR / (N − 8)``.
+    width_px : int
+        Sensor width of both cameras, px.
+
+    Returns
+    -------
+    StereoModel
+
+    Raises
+    ------
+    InputError, DegenerateDataError
+        Bad observations (:func:`calib.observations.validate_observations`).
+    ConvergenceError
+        The non-linear fit failed.
+    DistortionNotInvertibleError
+        The fitted distortion cannot be inverted over the sensor.
+    """
+    if method not in METHODS:
+        raise InputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    per_camera = validate_observations(observations, width_px=width_px)
+    if method == "ma2014":
+        return _calibrate_ma2014(observations, per_camera, width_px)
+    return calibrate_arrays(per_camera, sigma_px=sigma_px, width_px=width_px)
+
+
+__all__ = ["METHODS", "PARAM_NAMES", "StereoModel", "calibrate", "calibrate_arrays",
+           "wang_lens_coeffs"]

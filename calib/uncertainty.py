@@ -1,0 +1,159 @@
+"""Uncertainty: parameter covariance (beyond the paper) and its propagation to measured points.
+
+SYNOPSIS::
+
+    from calib.uncertainty import parameter_covariance, point_covariance
+    C1, s1 = parameter_covariance(fit1.jacobian, fit1.residuals_px)     # σ̂ from residuals
+    C1, s1 = parameter_covariance(fit1.jacobian, sigma_px=0.43)         # given pixel σ
+    S = point_covariance((cam1, cam2), (C1, C2), X_w, Y_w, sigma_px=(0.43, 0.43))
+    sigma_X, sigma_Y = np.sqrt(S[:, 0, 0]), np.sqrt(S[:, 1, 1])
+
+Covariance of one camera at the optimum of Eq. 14 is ``σ² (JᵀJ)⁻¹`` (Gauss–Newton;
+the Cramér–Rao bound for i.i.d. Gaussian pixel noise when evaluated at the
+truth). A measured point solves ``project_k(p_k; X, Y) = u_k`` for k = 1, 2
+(Eq. 16); by the implicit function theorem, with ``J_w`` the 2×2 matrix whose
+row k is ``∂u_k/∂(X_w, Y_w)``::
+
+    ∂(X, Y)/∂u = J_w⁻¹,     ∂(X, Y)/∂p_k = −J_w⁻¹[:, k] · ∂u_k/∂p_k
+
+so that, the two cameras being calibrated from independent data,
+``Σ_XY = Σ_k (∂u_k/∂p_k C_k ∂u_k/∂p_kᵀ + σ_k²) a_k a_kᵀ`` with ``a_k = J_w⁻¹[:, k]``.
+Derivation and assumptions: ``docs/method.md``; parameter order:
+``docs/conventions.md``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import DegenerateDataError, InputError
+from .model import N_PARAMS, jacobian_params, jacobian_world
+
+
+def parameter_covariance(jacobian, residuals_px=None, sigma_px=None):
+    """Covariance of one camera's parameters at the optimum of Eq. 14.
+
+    Parameters
+    ----------
+    jacobian : ndarray, shape (N, 8)
+        ∂u/∂p at the optimum (``PARAM_NAMES`` order, θ in rad).
+    residuals_px : ndarray, shape (N,), optional
+        Residuals at the optimum; gives ``σ̂² = SSR / (N − 8)`` when ``sigma_px``
+        is not given.
+    sigma_px : float, optional
+        Known pixel noise σ, px.
+
+    Returns
+    -------
+    C : ndarray, shape (8, 8)
+        Covariance, units of ``PARAM_NAMES`` squared.
+    sigma_px : float
+        The σ used.
+
+    Raises
+    ------
+    DegenerateDataError
+        If ``JᵀJ`` is singular (the parameters are not determined) or N ≤ 8
+        without a given σ.
+    """
+    J = np.asarray(jacobian, dtype=float)
+    n, m = J.shape
+    if sigma_px is None:
+        if residuals_px is None:
+            raise InputError("parameter_covariance needs residuals_px or sigma_px")
+        if n <= m:
+            raise DegenerateDataError(f"cannot estimate sigma from {n} points and {m} parameters")
+        r = np.asarray(residuals_px, dtype=float)
+        sigma_px = float(np.sqrt(r @ r / (n - m)))
+    elif not (np.isfinite(sigma_px) and sigma_px >= 0):
+        raise InputError(f"sigma_px must be finite and >= 0, got {sigma_px}")
+    # Scale columns so the normal matrix is well conditioned (α ~ 1e3 vs k ~ 1e-1).
+    d = np.sqrt(np.einsum("ij,ij->j", J, J))
+    if np.any(d == 0):
+        raise DegenerateDataError("a camera parameter has no influence on the observations")
+    Js = J / d
+    u, s, vt = np.linalg.svd(Js, full_matrices=False)
+    if s[-1] <= 1e-12 * s[0]:
+        raise DegenerateDataError("the camera parameters are not determined by the observations "
+                                  f"(JᵀJ is singular, condition {s[0] / max(s[-1], 1e-300):.3g})")
+    inv = (vt.T / s**2) @ vt
+    C = sigma_px**2 * inv / np.outer(d, d)
+    return 0.5 * (C + C.T), float(sigma_px)
+
+
+def _pair(v, name):
+    if np.ndim(v) == 0:
+        v = (v, v)
+    v = tuple(float(x) for x in v)
+    if len(v) != 2 or not all(np.isfinite(x) and x >= 0 for x in v):
+        raise InputError(f"{name} must be finite and >= 0 (one value or one per camera), got {v}")
+    return v
+
+
+def point_covariance(cameras, covariances, X_w, Y_w, sigma_px=0.0, lens_jacobians=None):
+    """Covariance of measured points from calibration and pixel noise.
+
+    Parameters
+    ----------
+    cameras : (CameraParams, CameraParams)
+        The calibrated cameras 1 and 2.
+    covariances : (ndarray (8, 8) or None, ndarray (8, 8) or None)
+        Parameter covariance of each camera; ``None`` counts as zero.
+    X_w, Y_w : array-like, shape (N,)
+        The measured points, mm (where the two rays meet).
+    sigma_px : float or (float, float)
+        Pixel noise σ of the measured pair ``(u1, u2)``, px (0: calibration only).
+    lens_jacobians : optional
+        For models other than Eq. 7: a callable ``(k, X_w, Y_w) -> (J_params
+        (N, m), J_world (N, 2))`` replacing the Eq. 7 Jacobians of camera k.
+
+    Returns
+    -------
+    ndarray, shape (N, 2, 2)
+        Covariance of ``(X_w, Y_w)``, mm².
+
+    Raises
+    ------
+    DegenerateDataError
+        Where the two rays are parallel (``J_w`` singular).
+    """
+    X = np.atleast_1d(np.asarray(X_w, dtype=float)).ravel()
+    Y = np.atleast_1d(np.asarray(Y_w, dtype=float)).ravel()
+    s1, s2 = _pair(sigma_px, "sigma_px")
+    Jw = np.empty((X.size, 2, 2))
+    var_u = []
+    for k, (cam, C, s) in enumerate(zip(cameras, covariances, (s1, s2))):
+        if lens_jacobians is None:
+            Jp, Jw[:, k, :] = jacobian_params(cam, X, Y), jacobian_world(cam, X, Y)
+        else:
+            Jp, Jw[:, k, :] = lens_jacobians(k + 1, X, Y)
+        v = np.full(X.size, s * s)
+        if C is not None:
+            C = np.asarray(C, dtype=float)
+            if C.shape != (Jp.shape[1],) * 2:
+                raise InputError(f"camera {cam.id}: covariance must be {Jp.shape[1]}x"
+                                 f"{Jp.shape[1]}, got {C.shape}")
+            v = v + np.einsum("ni,ij,nj->n", Jp, C, Jp)
+        var_u.append(v)
+    det = Jw[:, 0, 0] * Jw[:, 1, 1] - Jw[:, 0, 1] * Jw[:, 1, 0]
+    scale = np.abs(Jw).reshape(X.size, 4).max(axis=1) ** 2
+    finite = np.isfinite(det)
+    if np.any(finite & (np.abs(det) <= 1e-12 * scale)):
+        raise DegenerateDataError("rays of the two cameras are parallel at a measured point: "
+                                  "its position is not determined")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inv = np.stack([np.stack([Jw[:, 1, 1], -Jw[:, 0, 1]], -1),
+                        np.stack([-Jw[:, 1, 0], Jw[:, 0, 0]], -1)], 1) / det[:, None, None]
+    S = np.zeros((X.size, 2, 2))
+    for k in range(2):
+        a = inv[:, :, k]
+        S += var_u[k][:, None, None] * a[:, :, None] * a[:, None, :]
+    return S
+
+
+def sigma_xy(S):
+    """``(sigma_X, sigma_Y)`` mm, each shape (N,), from covariances of shape (N, 2, 2)."""
+    return np.sqrt(S[:, 0, 0]), np.sqrt(S[:, 1, 1])
+
+
+__all__ = ["N_PARAMS", "parameter_covariance", "point_covariance", "sigma_xy"]

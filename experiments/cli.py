@@ -1,0 +1,100 @@
+"""``linescan reproduce | sweep | report``: the experiments' command line (thin layer).
+
+Each sub-command calls one function of :mod:`experiments`; see ``docs/experiments.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+REPRODUCE_EPILOG = """examples:
+  linescan reproduce                           # rendered when the renderer works, else analytic
+  linescan reproduce --data analytic --trials 50 --reports reports
+  linescan reproduce --data rendered --spp 64 --seed 7
+"""
+
+SWEEP_EPILOG = """examples:
+  linescan sweep experiments/noise.toml --trials 8 --out out/noise
+  linescan sweep experiments/translations.toml --tiny --out /tmp/tr   # dry run
+  linescan sweep experiments/noise.toml --scheduler tcp://10.0.0.5:8786 --out out/noise
+  linescan report out/noise                    # -> reports/noise.{md,png}
+"""
+
+
+def _reproduce(args) -> int:
+    from . import reproduce
+
+    result = reproduce.run(args.reports, data=args.data, trials=args.trials, spp=args.spp,
+                           seed=args.seed, rig_path=args.rig, progress=not args.quiet)
+    print("\n".join(reproduce.summary_lines(result)))
+    return 0
+
+
+def _sweep(args) -> int:
+    from . import sweep
+
+    result = sweep.run_sweep(args.config, args.out, trials=args.trials, workers=args.workers,
+                             scheduler=args.scheduler, tiny=args.tiny, data=args.data,
+                             spp=args.spp, progress=not args.quiet)
+    print(sweep.summary_line(result))
+    return 0
+
+
+def _report(args) -> int:
+    from . import report
+
+    for path in report.write_report(args.dir, args.reports):
+        print(f"wrote {path}")
+    return 0
+
+
+def add_parsers(subparsers) -> None:
+    """Register ``reproduce``, ``sweep`` and ``report`` on the ``linescan`` parser."""
+    raw = argparse.RawDescriptionHelpFormatter
+    p = subparsers.add_parser("reproduce", help="reproduce Tables 1 and 2 with both methods",
+                              description="Reproduce the paper's Tables 1 and 2 (both methods) "
+                              "and write reports.", epilog=REPRODUCE_EPILOG, formatter_class=raw)
+    p.add_argument("--reports", default="reports", help="output folder (default: reports)")
+    p.add_argument("--data", choices=("auto", "rendered", "analytic"), default="auto",
+                   help="rendered line images or analytic observations (default: auto = "
+                   "rendered when the renderer is available)")
+    p.add_argument("--trials", type=int, default=None,
+                   help="repeated trials for the spread (default: 10)")
+    p.add_argument("--spp", type=int, default=None, help="samples per pixel (rendered)")
+    p.add_argument("--seed", type=int, default=None, help="seed (default: 20220621)")
+    p.add_argument("--rig", default=None, help="rig TOML overriding the default (rendered)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_reproduce_defaults)
+
+    s = subparsers.add_parser("sweep", help="run a sensitivity sweep from a config TOML",
+                              description="Run a sweep (render, detect, calibrate, measure; "
+                              "plus analytic) on dask.distributed; resumable.",
+                              epilog=SWEEP_EPILOG, formatter_class=raw)
+    s.add_argument("config", help="sweep config TOML (experiments/*.toml)")
+    s.add_argument("--out", required=True, help="output folder (results.parquet inside)")
+    s.add_argument("--trials", type=int, default=None, help="trials per point (default: config)")
+    s.add_argument("--workers", type=int, default=None,
+                   help="local dask workers (default: one per core); 0 = run in this process")
+    s.add_argument("--scheduler", default=None, help="address of an existing dask scheduler")
+    s.add_argument("--tiny", action="store_true",
+                   help="dry run: 1 trial, low spp, first and last value of each sweep")
+    s.add_argument("--data", choices=("auto", "rendered", "analytic"), default="auto",
+                   help="auto = rendered + analytic when the renderer is available")
+    s.add_argument("--spp", type=int, default=None, help="samples per pixel (default: config)")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=_sweep)
+
+    r = subparsers.add_parser("report", help="turn a sweep's results into reports/<config>.*",
+                              description="Write reports/<config>.{md,png} from a sweep folder.",
+                              epilog=SWEEP_EPILOG, formatter_class=raw)
+    r.add_argument("dir", help="sweep output folder (holds results.parquet, sweep.json)")
+    r.add_argument("--reports", default="reports", help="output folder (default: reports)")
+    r.set_defaults(func=_report)
+
+
+def _reproduce_defaults(args) -> int:
+    from . import reproduce
+
+    args.trials = reproduce.DEFAULT_TRIALS if args.trials is None else args.trials
+    args.seed = reproduce.DEFAULT_SEED if args.seed is None else args.seed
+    return _reproduce(args)

@@ -1,0 +1,136 @@
+"""Figures of the reports (PNG, matplotlib, Agg): error maps, line profiles, sweep curves.
+
+SYNOPSIS::
+
+    figures.error_map(models, true_cameras, points_df, "reports/error_map.png")
+    figures.line_profiles(profiles, "reports/line_profiles.png")
+
+Units and frames: ``docs/conventions.md``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Ellipse  # noqa: E402
+
+from calib.model import project  # noqa: E402
+
+from . import protocol  # noqa: E402
+
+
+def model_error_grid(model, true_cameras, nx: int = 41, ny: int = 33):
+    """Error of ``model`` over the field on noise-free pixel pairs (calibration error only).
+
+    Returns
+    -------
+    X, Y : ndarray, shape (ny, nx)
+        Grid over :data:`experiments.protocol.FIELD_MM`, mm.
+    err : ndarray, shape (ny, nx)
+        ``|measured − true|``, mm; NaN where the pair cannot be measured.
+    """
+    (x0, x1), (y0, y1) = protocol.FIELD_MM
+    X, Y = np.meshgrid(np.linspace(x0, x1, nx), np.linspace(y0, y1, ny))
+    u1 = project(true_cameras[0], X.ravel(), Y.ravel())
+    u2 = project(true_cameras[1], X.ravel(), Y.ravel())
+    Xm, Ym = model.measure(u1, u2, on_invalid="nan")
+    err = np.hypot(Xm - X.ravel(), Ym - Y.ravel()).reshape(X.shape)
+    return X, Y, err
+
+
+def error_map(models: dict, true_cameras, points, path, title: str = "",
+              arrow_scale_mm: float = 50.0):
+    """One panel per method: calibration error over the field, test-point errors, 1σ.
+
+    Parameters
+    ----------
+    models : dict
+        Method → ``StereoModel``.
+    true_cameras : (CameraParams, CameraParams)
+    points : pandas.DataFrame
+        Table 2 long format (both methods) of the same trial.
+    path : path-like
+        Output PNG.
+    arrow_scale_mm : float
+        Drawing scale: 1 mm of error is drawn as ``arrow_scale_mm`` mm in the
+        field (so are the ellipses).
+
+    Notes
+    -----
+    The colour map is ``|Δ|`` of noise-free pairs through the calibrated model
+    (the calibration error alone). Arrows are the measured errors of the test
+    points (calibration error plus the noise of the test pair); ellipses are
+    their predicted 1σ (from ``StereoModel.point_covariance``; none for ma2014,
+    which has no parameter covariance).
+    """
+    methods = [m for m in protocol.METHODS if m in models]
+    fig, axes = plt.subplots(1, len(methods), figsize=(6.2 * len(methods), 5.0), squeeze=False)
+    grids = {m: model_error_grid(models[m], true_cameras) for m in methods}
+    vmax = max(float(np.nanmax(g[2])) for g in grids.values()) or 1.0
+    for ax, m in zip(axes[0], methods):
+        X, Y, err = grids[m]
+        im = ax.pcolormesh(X, Y, err, shading="auto", cmap="viridis", vmin=0, vmax=vmax)
+        p = points[points["method"] == m]
+        ax.quiver(p["X_true"], p["Y_true"], p["dX"] * arrow_scale_mm, p["dY"] * arrow_scale_mm,
+                  angles="xy", scale_units="xy", scale=1, color="w", width=0.004)
+        for _, r in p.iterrows():
+            C = np.array([[r["sigma_X"] ** 2, r.get("cov_XY", 0.0)],
+                          [r.get("cov_XY", 0.0), r["sigma_Y"] ** 2]])
+            if np.all(np.isfinite(C)):
+                w, V = np.linalg.eigh(C)
+                ang = np.degrees(np.arctan2(V[1, 1], V[0, 1]))
+                ax.add_patch(Ellipse((r["X_true"], r["Y_true"]),
+                                     2 * np.sqrt(w[1]) * arrow_scale_mm,
+                                     2 * np.sqrt(max(w[0], 0.0)) * arrow_scale_mm, angle=ang,
+                                     fill=False, ec="tab:red", lw=1.0))
+        ax.plot(p["X_true"], p["Y_true"], "k.", ms=3)
+        rx = np.sqrt(np.nanmean(p["dX"] ** 2))
+        ry = np.sqrt(np.nanmean(p["dY"] ** 2))
+        ax.set_title(f"{m}: RMS ΔX {rx:.3f} mm, ΔY {ry:.3f} mm")
+        ax.set_xlabel("X_w (mm)")
+        ax.set_ylabel("Y_w (mm)")
+        ax.set_aspect("equal")
+        fig.colorbar(im, ax=ax, shrink=0.8, label="|Δ| noise-free pairs (mm)")
+    fig.suptitle(f"{title}\narrows: test-point errors ×{arrow_scale_mm:g}; "
+                 f"red: predicted 1σ ×{arrow_scale_mm:g}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def line_profiles(profiles: list, path, title: str = ""):
+    """One line profile per camera with the detected and true centres.
+
+    Parameters
+    ----------
+    profiles : list of dict
+        Each ``{"camera": k, "translation": t, "profile": (W,) row-mean DN,
+        "u_detected": (R,), "u_true": (R,)}``.
+    path : path-like
+    """
+    fig, axes = plt.subplots(len(profiles), 1, figsize=(11, 2.6 * len(profiles)), squeeze=False)
+    for ax, p in zip(axes[:, 0], profiles):
+        prof = np.asarray(p["profile"], float)
+        ax.plot(np.arange(len(prof)), prof, lw=0.7, color="k")
+        for u in np.asarray(p.get("u_true", []), float):
+            ax.axvline(u, color="tab:green", lw=0.8, ls=":")
+        ud = np.asarray(p["u_detected"], float)
+        ud = ud[np.isfinite(ud)]
+        ax.plot(ud, np.interp(ud, np.arange(len(prof)), prof), "rv", ms=6,
+                label="detected centre")
+        ax.set_title(f"camera {p['camera']}, translation {p['translation']} "
+                     f"(dotted: true rod-axis projection)", fontsize=9)
+        ax.set_xlabel("u (px)")
+        ax.set_ylabel("row mean (DN)")
+        ax.legend(loc="upper right", fontsize=8)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)

@@ -1,0 +1,117 @@
+"""Scoring one calibrated model: Table 2 errors, their RMS and max, parameter errors.
+
+SYNOPSIS::
+
+    pts = metrics.measure_points(model, u1_px, u2_px, points_mm, sigma_px)
+    summary = metrics.summarise(model, pts, true_cameras)
+
+Units and frames: ``docs/conventions.md``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from calib.errors import LinescanError
+from calib.model import PARAM_NAMES
+
+#: Long-format columns of ``table2.csv`` (issue #2, item 1).
+TABLE2_COLUMNS = ("point", "method", "X_true", "Y_true", "X_meas", "Y_meas", "dX", "dY",
+                  "sigma_X", "sigma_Y")
+
+
+def measure_points(model, u1_px, u2_px, points_mm, sigma_px) -> pd.DataFrame:
+    """Measure test points with ``model`` (Eq. 16) and their predicted 1σ.
+
+    Parameters
+    ----------
+    model : calib.stereo.StereoModel
+    u1_px, u2_px : array, shape (M,)
+        Observed (distorted) pixel pair of each test point.
+    points_mm : array, shape (M, 2)
+        True ``(X_w, Y_w)``, mm.
+    sigma_px : float or (float, float)
+        Pixel noise of the measured pair, px, for the predicted uncertainty.
+
+    Returns
+    -------
+    pandas.DataFrame
+        :data:`TABLE2_COLUMNS`, ``point`` numbered from 1 as in Table 2. A pair
+        that cannot be measured gives NaN in ``X_meas`` and the columns after it;
+        ``sigma_X, sigma_Y`` are NaN where the model has no covariance (ma2014).
+        An extra column ``cov_XY`` (mm²) completes the 2×2 covariance.
+    """
+    P = np.asarray(points_mm, dtype=float)
+    u1, u2 = np.asarray(u1_px, float), np.asarray(u2_px, float)
+    X, Y = model.measure(u1, u2, on_invalid="nan")
+    C = np.full((len(P), 2, 2), np.nan)
+    ok = np.isfinite(X) & np.isfinite(Y)
+    if ok.any():
+        try:
+            C[ok] = model.point_covariance(u1[ok], u2[ok], sigma_px)
+        except LinescanError:
+            pass     # a model without a covariance (documented): sigma stays NaN
+    return pd.DataFrame({
+        "point": np.arange(1, len(P) + 1), "method": model.method,
+        "X_true": P[:, 0], "Y_true": P[:, 1], "X_meas": X, "Y_meas": Y,
+        "dX": X - P[:, 0], "dY": Y - P[:, 1],
+        "sigma_X": np.sqrt(C[:, 0, 0]), "sigma_Y": np.sqrt(C[:, 1, 1]),
+        "cov_XY": C[:, 0, 1],
+    })
+
+
+def _rms(a) -> float:
+    a = np.asarray(a, float)
+    return float(np.sqrt(np.mean(a ** 2)))
+
+
+def summarise(model, points_df: pd.DataFrame, true_cameras) -> dict:
+    """One results row: RMS and max |Δ| over the test points, parameter errors, σ.
+
+    Parameters
+    ----------
+    model : calib.stereo.StereoModel
+    points_df : pandas.DataFrame
+        Output of :func:`measure_points`.
+    true_cameras : (CameraParams, CameraParams)
+
+    Returns
+    -------
+    dict
+        ``rms_px_cam1/2`` (reprojection RMS), ``rms_x_mm, rms_y_mm``,
+        ``max_abs_dx_mm, max_abs_dy_mm``, ``n_failed`` (pairs that gave no
+        point), ``pred_sigma_x_mm, pred_sigma_y_mm`` (RMS of the predicted 1σ
+        over the test points, what ``rms_*`` should equal on average) and
+        ``err_cam{k}_{param}`` (estimate − truth; angles in degrees; for
+        ``ma2014`` the distortion entries are NaN: its lens is a polynomial,
+        not Eq. 7).
+    """
+    ok = np.isfinite(points_df["dX"].to_numpy()) & np.isfinite(points_df["dY"].to_numpy())
+    d = points_df[ok]
+    row = {
+        "rms_px_cam1": float(model.rms_px[0]), "rms_px_cam2": float(model.rms_px[1]),
+        "rms_x_mm": _rms(d["dX"]) if len(d) else np.nan,
+        "rms_y_mm": _rms(d["dY"]) if len(d) else np.nan,
+        "max_abs_dx_mm": float(np.abs(d["dX"]).max()) if len(d) else np.nan,
+        "max_abs_dy_mm": float(np.abs(d["dY"]).max()) if len(d) else np.nan,
+        "n_failed": int((~ok).sum()),
+        "pred_sigma_x_mm": _rms(d["sigma_X"]) if len(d) else np.nan,
+        "pred_sigma_y_mm": _rms(d["sigma_Y"]) if len(d) else np.nan,
+    }
+    row.update(param_errors(model, true_cameras))
+    return row
+
+
+def param_errors(model, true_cameras) -> dict:
+    """``err_cam{k}_{name}`` = estimate − truth for each of the 8 parameters."""
+    out = {}
+    for est, true in zip(model.cameras, true_cameras):
+        e = est.to_vector() - true.to_vector()
+        e[2] = np.degrees(e[2])
+        for name, v in zip(PARAM_NAMES, e):
+            name = "theta_deg" if name == "theta_rad" else name
+            if model.method != "wang2022" and name in ("k0", "k1", "k2"):
+                v = np.nan
+            out[f"err_cam{true.id}_{name}"] = float(v)
+    return out

@@ -1,0 +1,162 @@
+"""Rendered trial data: render, add sensor noise, detect, for both protocols and the test points.
+
+SYNOPSIS::
+
+    from experiments import rendered
+    rig = rendered.load_rig()
+    data = rendered.rendered_data(rig, spp=64, seed=1, point=0, trial=0)   # a TrialData
+
+Per trial, in memory (no PNG round trip; the same steps as ``linescan render``
+then ``linescan detect``):
+
+1. radiance lines from :func:`sim.render.render_lines` (cached on disk) of the
+   n translations of the 8-rod target (wang2022), one rod at each of the 15
+   special locations (ma2014) and one rod at each of Table 2's 21 points;
+2. sensor noise (:func:`sim.noise.apply_sensor`) drawn from the trial's own
+   ``sensor`` stream, so trials differ in their sensor noise;
+3. rod centres by :func:`calib.detect.detect_image` with the rig's nominal
+   cameras for the predicted order and occlusions, as ``detect_directory`` does;
+   saturated or ambiguous rods are left out, as there.
+
+The renderer's Monte Carlo seed is one per sweep/run (``render`` stream of
+trial 0, point 0), not per trial: Monte Carlo sampling noise is a numerical
+artefact of the renderer, not a property of the rig, and a fixed seed lets the
+cache serve every trial of the same geometry. The renderer then also uses a
+fixed thread count (:data:`RENDER_THREADS`), so that cache keys and bits do not
+depend on how many workers run.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from . import protocol, seeds
+from .trial import TrialData, detection_rms
+
+#: Dr.Jit threads per process for renders in experiments (cache keys include it).
+RENDER_THREADS = 1
+
+
+def load_rig(path=None, overrides=None):
+    """The rig (``scenes/default.toml`` + optional file + overrides)."""
+    from sim.rig import load_rig as _load
+
+    return _load(path, overrides)
+
+
+def _set_threads() -> None:
+    from sim.mitsuba_env import configure_llvm_path
+
+    configure_llvm_path()
+    import drjit as dr
+
+    if dr.thread_count() != RENDER_THREADS:
+        dr.set_thread_count(RENDER_THREADS)
+
+
+def _detect(rig, cam, image, X, Y):
+    """Detected u per rod of one image (NaN where missing, saturated or ambiguous)."""
+    from calib.detect import detect_image, occluded_rods
+    from calib.model import camera_coords, project
+
+    pred = project(cam, X, Y)
+    _, Z_c = camera_coords(cam, X, Y)
+    pred[~(Z_c > 0)] = np.nan
+    occ = occluded_rods(cam, X, Y, rig.target.rod_diameter_mm) if len(X) > 1 else None
+    res = detect_image(image, len(X), predicted_u=pred, occluded=occ,
+                       saturation_level=float(rig.sensor.max_dn))
+    u = res["u_px"].to_numpy(float).copy()
+    bad = ~res["found"].to_numpy(bool) | res["saturated"].to_numpy(bool) \
+        | res["ambiguous"].to_numpy(bool)
+    u[bad] = np.nan
+    return u
+
+
+def _observe_sets(rig, sets, render_seed, spp, rng, keep_profiles):
+    """Render, add noise and detect a list of rod sets; both cameras.
+
+    Returns the observations table (NaN-free), per-image profiles and the
+    number of rods that were not detected.
+    """
+    from sim.noise import apply_sensor
+    from sim.render import render_lines
+
+    rows, profiles, missing = [], [], 0
+    for cam in rig.cameras:
+        lines = render_lines(rig, [xy for _, xy in sets], cam.id, spp=spp, seed=render_seed)
+        for (t, xy), line in zip(sets, lines):
+            img = apply_sensor(line, rig.sensor, rng)
+            u = _detect(rig, cam, img, xy[:, 0], xy[:, 1])
+            missing += int(np.isnan(u).sum())
+            for r in range(len(xy)):
+                rows.append((cam.id, t, r, xy[r, 0], xy[r, 1], u[r]))
+            if keep_profiles and t == 0:
+                profiles.append({"camera": cam.id, "translation": t,
+                                 "profile": img.mean(axis=0), "u_detected": u})
+    obs = pd.DataFrame(rows, columns=["camera", "translation", "rod", "X_w", "Y_w", "u"])
+    return obs, profiles, missing
+
+
+def _sets(positions: pd.DataFrame):
+    return [(int(t), g.sort_values("rod")[["X_w", "Y_w"]].to_numpy(float))
+            for t, g in positions.groupby("translation", sort=True)]
+
+
+def rendered_data(rig, spp: int | None, seed: int, point: int, trial: int,
+                  points_mm=protocol.TEST_POINTS_MM, keep_profiles: bool = False) -> TrialData:
+    """One rendered trial: both calibration protocols and the test points, detected.
+
+    Parameters
+    ----------
+    rig : sim.rig.Rig
+        The true rig (its cameras are the truth, its target the wang2022 protocol).
+    spp : int or None
+        Samples per pixel (None: ``rig.sensor.spp``).
+    seed, point, trial : int
+        Seeds (:mod:`experiments.seeds`); the sensor noise is per trial.
+    points_mm : array, shape (M, 2)
+        Test points, mm.
+    keep_profiles : bool
+        Keep translation 0's row-mean profile per camera (for the figure).
+
+    Returns
+    -------
+    TrialData
+        ``data="rendered"``; ``sigma_px=None`` (covariances from the residuals);
+        ``detection_rms_px`` against :func:`sim.truth.ground_truth`;
+        ``extra`` = ``n_missing_calib`` (wang2022 + ma2014 rods not detected)
+        and ``n_missing_test``.
+    """
+    from sim.truth import ground_truth
+
+    _set_threads()
+    render_seed = seeds.int_seed(seed, 0, 0, "render")
+    rng = seeds.rng(seed, point, trial, "sensor")
+    obs, profiles, miss = {}, [], 0
+    for method in protocol.METHODS:
+        pos = (rig.target.positions() if method == "wang2022"
+               else protocol.calibration_points("ma2014"))
+        o, prof, m = _observe_sets(rig, _sets(pos), render_seed, spp, rng,
+                                   keep_profiles and method == "wang2022")
+        obs[method], miss = o, miss + m
+        profiles += prof
+    P = np.asarray(points_mm, float)
+    test_pos = pd.DataFrame({"translation": np.arange(len(P)), "rod": 0,
+                             "X_w": P[:, 0], "Y_w": P[:, 1]})
+    t_obs, _, miss_t = _observe_sets(rig, _sets(test_pos), render_seed, spp, rng, False)
+    u1 = t_obs[t_obs["camera"] == 1].sort_values("translation")["u"].to_numpy()
+    u2 = t_obs[t_obs["camera"] == 2].sort_values("translation")["u"].to_numpy()
+    w = obs["wang2022"]
+    truth = ground_truth(rig, rig.target.positions())
+    truth = w.merge(truth[["camera", "translation", "rod", "u_true"]],
+                    on=["camera", "translation", "rod"], how="left")
+    det = detection_rms(rig.cameras, truth, truth["u_true"].to_numpy(float))
+    if keep_profiles:
+        for p in profiles:
+            t = truth[(truth["camera"] == p["camera"]) & (truth["translation"] == 0)]
+            p["u_true"] = t.sort_values("rod")["u_true"].to_numpy()
+    obs = {m: o.dropna(subset=["u"]).reset_index(drop=True) for m, o in obs.items()}
+    return TrialData("rendered", obs, (u1, u2), P, None, det,
+                     extra={"n_missing_calib": miss, "n_missing_test": miss_t},
+                     aux={"profiles": profiles} if keep_profiles else {})

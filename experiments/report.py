@@ -1,0 +1,161 @@
+"""``linescan report DIR``: a sweep's results as ``reports/<config>.{md,png}``.
+
+SYNOPSIS::
+
+    from experiments import report
+    report.write_report("out/noise", "reports")     # reports/noise.md, reports/noise.png
+
+The table gives, per swept value, data (rendered / analytic) and method, the
+mean ± sd over trials of Table 2's RMS per axis, the predicted σ and the
+failures. The plot has one row per sub-sweep and one column per axis: RMS
+against the swept value for both methods and both data, error bars the sd
+over trials, the Cramér–Rao curve (wang2022's predicted RMS on analytic data,
+the covariance propagated to the 21 points) and the paper's operating point
+(Table 2's RMS at the paper's value of the swept parameter).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from calib import synthetic  # noqa: E402
+from calib.errors import InputError  # noqa: E402
+
+from . import protocol  # noqa: E402
+from .sweep import load_results  # noqa: E402
+from .tables import to_markdown  # noqa: E402
+
+_STYLE = {("wang2022", "rendered"): dict(color="tab:blue", ls="-", marker="o"),
+          ("ma2014", "rendered"): dict(color="tab:orange", ls="-", marker="s"),
+          ("wang2022", "analytic"): dict(color="tab:blue", ls="--", marker="o", mfc="none"),
+          ("ma2014", "analytic"): dict(color="tab:orange", ls="--", marker="s", mfc="none")}
+
+
+def aggregate(df: pd.DataFrame) -> pd.DataFrame:
+    """Mean and sd over trials per (sweep, x, data, method); failures counted, not averaged."""
+    ok = df[df["status"] == "ok"]
+    keys = ["sweep", "point", "x", "data", "method"]
+    g = ok.groupby(keys)
+    agg = g.agg(n_ok=("trial", "size"), rms_x_mm=("rms_x_mm", "mean"),
+                sd_x_mm=("rms_x_mm", "std"), rms_y_mm=("rms_y_mm", "mean"),
+                sd_y_mm=("rms_y_mm", "std"), pred_x_mm=("pred_sigma_x_mm", "mean"),
+                pred_y_mm=("pred_sigma_y_mm", "mean"), det_px=("detection_rms_px", "mean"),
+                max_dx_mm=("max_abs_dx_mm", "mean"), max_dy_mm=("max_abs_dy_mm", "mean"))
+    n = df.groupby(keys).size().rename("n_trials")
+    out = agg.join(n, how="right").reset_index()
+    out["n_ok"] = out["n_ok"].fillna(0).astype(int)
+    return out.sort_values(["point", "data", "method"]).reset_index(drop=True)
+
+
+def _fmt_table(agg: pd.DataFrame, params: dict) -> pd.DataFrame:
+    def pm(m, s):
+        if not np.isfinite(m):
+            return "–"
+        return f"{m:.3f}" + (f" ± {s:.3f}" if np.isfinite(s) else "")
+    rows = []
+    for _, r in agg.iterrows():
+        rows.append({"sweep": r["sweep"], params.get(r["sweep"], "x"): f"{r['x']:g}",
+                     "data": r["data"], "method": r["method"],
+                     "ok/trials": f"{r['n_ok']}/{r['n_trials']}",
+                     "det. RMS (px)": f"{r['det_px']:.3f}" if np.isfinite(r["det_px"]) else "–",
+                     "RMS ΔX (mm)": pm(r["rms_x_mm"], r["sd_x_mm"]),
+                     "RMS ΔY (mm)": pm(r["rms_y_mm"], r["sd_y_mm"]),
+                     "pred. σX (mm)": f"{r['pred_x_mm']:.3f}" if np.isfinite(r["pred_x_mm"])
+                     else "–",
+                     "pred. σY (mm)": f"{r['pred_y_mm']:.3f}" if np.isfinite(r["pred_y_mm"])
+                     else "–"})
+    df = pd.DataFrame(rows)
+    # one column per parameter name: merge the per-sweep columns into "value"
+    value_cols = [c for c in df.columns if c in params.values() or c == "x"]
+    df.insert(1, "value", df[value_cols].bfill(axis=1).iloc[:, 0])
+    return df.drop(columns=value_cols)
+
+
+def plot(agg: pd.DataFrame, sweeps: list, title: str, path) -> Path:
+    """RMS against the swept value, both methods and data, CRLB and the paper's point."""
+    paper = synthetic.TABLE2_PAPER_SUMMARY.set_index(["method", "stat"])
+    fig, axes = plt.subplots(len(sweeps), 2, figsize=(11, 3.6 * len(sweeps)), squeeze=False)
+    for row, sw in zip(axes, sweeps):
+        a = agg[agg["sweep"] == sw["name"]]
+        use_det = sw.get("x_axis") == "detection_rms_px"
+        for ax, axis in zip(row, ("x", "y")):
+            for (method, data), st in _STYLE.items():
+                s = a[(a["method"] == method) & (a["data"] == data)].sort_values("x")
+                if not len(s):
+                    continue
+                xv = s["det_px"] if use_det else s["x"]
+                ax.errorbar(xv, s[f"rms_{axis}_mm"], yerr=s[f"sd_{axis}_mm"], capsize=2,
+                            label=f"{method} ({data})", lw=1.2, ms=4, **st)
+            crlb = a[(a["method"] == "wang2022") & (a["data"] == "analytic")].sort_values("x")
+            if len(crlb):
+                ax.plot(crlb["det_px"] if use_det else crlb["x"], crlb[f"pred_{axis}_mm"],
+                        color="k", ls=":", lw=1.5, label="CRLB (wang2022, predicted)")
+            px = protocol.SIGMA_PX if use_det else sw.get("paper")
+            if px is not None:
+                for method, mk in (("wang2022", "*"), ("ma2014", "P")):
+                    ax.plot([px], [paper.loc[(method, "rms"), f"d{axis.upper()}"]], mk,
+                            color=_STYLE[(method, "rendered")]["color"], ms=12, mec="k",
+                            label=f"paper: {method}", ls="none")
+            ax.set_xlabel(("equivalent detection σ (px)" if use_det else sw.get("label"))
+                          or sw["param"])
+            ax.set_ylabel(f"RMS Δ{axis.upper()}_w over 21 points (mm)")
+            ax.set_title(f"{sw['name']}: {axis.upper()}", fontsize=10)
+            ax.grid(alpha=0.3)
+        row[0].legend(fontsize=7, loc="best")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return Path(path)
+
+
+def write_report(sweep_dir, reports_dir="reports") -> list[Path]:
+    """Write ``<reports_dir>/<config>.md`` and ``.png`` from a sweep folder.
+
+    Raises
+    ------
+    InputError
+        The folder holds no sweep (no ``sweep.json`` or no results).
+    """
+    d = Path(sweep_dir)
+    man = d / "sweep.json"
+    if not man.is_file():
+        raise InputError(f"{d}: not a sweep folder (no sweep.json)")
+    ident = json.loads(man.read_text())["identity"]
+    df = load_results(d)
+    agg = aggregate(df)
+    out = Path(reports_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    name = ident["name"] + ("_tiny" if ident.get("tiny") else "")
+    sweeps = ident["sweeps"]
+    n_trials = int(df.groupby("point")["trial"].nunique().max())
+    title = (f"{ident['name']}: {n_trials} trials per point, data {ident['data']}, "
+             f"spp {ident['spp']}, seed {ident['seed']}")
+    png = plot(agg, sweeps, title, out / f"{name}.png")
+    params = {sw["name"]: sw["param"] for sw in sweeps}
+    fails = df[df["status"] != "ok"]
+    lines = [f"# Sweep `{ident['name']}`\n", f"{title}.\n",
+             f"Rig overrides: `{json.dumps(ident['rig'])}`; sub-sweeps: "
+             + ", ".join(f"`{sw['name']}` ({sw['param']} = {sw['values']}, paper/default "
+                         f"{sw.get('paper')})" for sw in sweeps) + ".\n",
+             f"![{name}]({png.name})\n",
+             "Mean ± sd over trials of Table 2's RMS; `pred. σ` is the covariance-propagated "
+             "RMS (on analytic wang2022 rows: the Cramér–Rao prediction); `det. RMS` is the "
+             "RMS of observed − true rod centres over the calibration images.\n",
+             to_markdown(_fmt_table(agg, params))]
+    if len(fails):
+        kinds = fails["status"].str.split(":").str[0].value_counts()
+        lines.append(f"\n{len(fails)} of {len(df)} calibrations failed: "
+                     + ", ".join(f"{k} × {v}" for k, v in kinds.items())
+                     + " (excluded from the means; `ok/trials` counts them).\n")
+    md = out / f"{name}.md"
+    md.write_text("\n".join(lines))
+    return [md, png]

@@ -1,0 +1,202 @@
+"""``linescan reproduce``: the paper's Tables 1 and 2 on our rig, with both methods.
+
+SYNOPSIS::
+
+    from experiments import reproduce
+    summary = reproduce.run("reports", data="analytic", trials=20, seed=20220621)
+
+Protocol (every default from the paper; see :mod:`experiments.protocol`):
+Table 1's rig, n = 7 translations of the 8-rod target for ``wang2022``, one rod
+at each of the 15 special locations for ``ma2014``, and Table 2's 21 test
+points. ``data="analytic"`` observes by exact projection plus i.i.d. Gaussian
+pixel noise σ = 0.43 px; ``data="rendered"`` renders, detects and measures line
+images (:mod:`experiments.rendered`). The first trial in which both methods
+calibrate fills the tables and figures (failures are counted and reported);
+all trials give the spread of Table 2's RMS per method and axis.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import pandas as pd
+from tqdm import tqdm
+
+from . import figures, protocol, tables, trial
+
+#: Paper's seed-free experiment: our default seed is the paper's publication date.
+DEFAULT_SEED = 20220621
+#: Trials per run: enough for a spread (sd of an RMS of 21 points to about ±16 %).
+DEFAULT_TRIALS = 10
+#: Samples per pixel of rendered lines (the renderer's own default is the reference).
+DEFAULT_SPP = None
+
+
+def rendered_available() -> bool:
+    """True when the rendering chain (``sim.render``) and the detector can be imported."""
+    try:
+        import calib.detect  # noqa: F401
+        import sim.render  # noqa: F401
+    except Exception:  # noqa: BLE001 - any import failure means "not available"
+        return False
+    return True
+
+
+def _spread(rows: pd.DataFrame) -> pd.DataFrame:
+    """sd over trials of each parameter estimate (estimate − truth has the same sd)."""
+    out = []
+    ok = rows[rows["status"] == "ok"]
+    for method, g in ok.groupby("method"):
+        for c in g.columns:
+            if c.startswith("err_cam") and g[c].notna().sum() > 1:
+                cam, name = int(c[7]), c[9:]
+                out.append({"method": method, "camera": cam, "parameter": name,
+                            "sd_over_trials": float(g[c].std(ddof=1))})
+        for k in (1, 2):
+            if len(g) > 1:
+                out.append({"method": method, "camera": k, "parameter": "rms_px",
+                            "sd_over_trials": float(g[f"rms_px_cam{k}"].std(ddof=1))})
+    return pd.DataFrame(out, columns=["method", "camera", "parameter", "sd_over_trials"])
+
+
+def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
+        spp: int | None = DEFAULT_SPP, seed: int = DEFAULT_SEED, rig_path=None,
+        progress: bool = True) -> dict:
+    """Run the reproduction and write the reports.
+
+    Parameters
+    ----------
+    reports_dir : path-like
+        Output folder: ``table1.{md,csv,tex}``, ``table2.{md,csv,tex}``,
+        ``error_map.png``, ``line_profiles.png`` (rendered only),
+        ``trials.csv`` and ``reproduce.json``.
+    data : {"auto", "rendered", "analytic"}
+        ``auto`` renders when the renderer is available, else analytic.
+    trials : int
+        Repeated trials (seeds derived from ``seed`` and the trial index).
+    spp : int or None
+        Samples per pixel of rendered lines (None: the rig's default).
+    seed : int
+    rig_path : path-like, optional
+        A rig TOML overriding the default rig (rendered data only).
+
+    Returns
+    -------
+    dict
+        ``data``, ``trials``, ``seconds``, ``files`` and the verdict lines.
+    """
+    from calib.errors import InputError
+
+    if int(trials) < 1:
+        raise InputError(f"--trials must be >= 1, got {trials}")
+    if data == "auto":
+        data = "rendered" if rendered_available() else "analytic"
+        if data == "analytic":
+            print("linescan reproduce: renderer not available; using analytic observations")
+    if data not in ("rendered", "analytic"):
+        raise InputError(f"--data must be rendered or analytic, got {data!r}")
+    t0 = time.perf_counter()
+    out = Path(reports_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if data == "rendered":
+        from . import rendered
+
+        rig = rendered.load_rig(rig_path)
+        cameras = rig.cameras
+
+        def make(t):
+            return rendered.rendered_data(rig, spp=spp, seed=seed, point=0, trial=t,
+                                          keep_profiles=True)
+    else:
+        if rig_path is not None:
+            raise InputError("--rig applies to rendered data only")
+        cameras = protocol.DEFAULT_CAMERAS
+
+        def make(t):
+            return trial.analytic_data(cameras, protocol.SIGMA_PX, seed, 0, t)
+
+    all_rows, first = [], None
+    for t in tqdm(range(int(trials)), desc=f"reproduce ({data})", unit="trial",
+                  disable=not progress):
+        d = make(t)
+        rows, points, models = trial.evaluate(d, cameras)
+        all_rows += [{"trial": t, **r} for r in rows]
+        if first is None and len(models) == len(protocol.METHODS):
+            first = (t, d, points, models)
+    rows = pd.DataFrame(all_rows)
+    if first is None:
+        raise InputError("calibration failed in every trial: "
+                         + "; ".join(sorted(set(rows.loc[rows["status"] != "ok", "status"]))))
+    shown, d0, points, models = first
+    files = _write(out, data, shown, d0, points, models, rows, cameras, trials, seed, spp)
+    seconds = time.perf_counter() - t0
+    summary = tables.trials_summary(rows[rows["status"] == "ok"])
+    verdict = tables.verdict(summary)
+    manifest = {"command": "reproduce", "data": data, "trials": int(trials), "seed": int(seed),
+                "spp": spp, "rig": None if rig_path is None else str(rig_path),
+                "sigma_px": protocol.SIGMA_PX if data == "analytic" else None,
+                "n_translations": protocol.N_TRANSLATIONS, "shown_trial": first[0],
+                "failed_calibrations": int((rows["status"] != "ok").sum()),
+                "seconds": round(seconds, 2),
+                "versions": _versions(), "verdict": verdict}
+    (out / "reproduce.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    files.append(out / "reproduce.json")
+    return {"data": data, "trials": int(trials), "seconds": seconds, "files": files,
+            "verdict": verdict}
+
+
+def _write(out, data, shown, d0, points, models, rows, cameras, trials, seed, spp):
+    bad = rows.loc[rows["status"] != "ok", "status"].str.split(":").str[0]
+    n_fail = len(bad)
+    fails = (f" {n_fail} of {len(rows)} calibrations failed over the {trials} trials "
+             f"({', '.join(sorted(set(bad)))}); "
+             f"the tables show trial {shown}, the first in which both methods calibrated."
+             if n_fail else f" Trial {shown} shown.")
+    if data == "analytic":
+        how = (f"Analytic observations: exact projection through Table 1's rig plus i.i.d. "
+               f"Gaussian pixel noise σ = {protocol.SIGMA_PX} px; seed {seed}.{fails}")
+    else:
+        how = (f"Rendered observations (Mitsuba, detected rod centres; detection RMS vs truth "
+               f"{d0.detection_rms_px:.3f} px); spp {spp or 'rig default'}, seed {seed}.{fails}")
+    cap1 = (how + " Estimates ± 1σ from the model covariance; `true` is the rig (Table 1 "
+            "as published); sd(trials) is the spread over " f"{trials} trials.")
+    cap2 = (how + " `paper` columns are the published Table 2 errors. wang2022 = Wang et al. "
+            "2022 (n = 7 translations of the 8-rod target); ma2014 = Ma et al. 2014 baseline "
+            "(one rod at its 15 special locations).")
+    files = tables.write_table1(tables.table1_long(cameras, models, _spread(rows)), out, cap1)
+    ok = rows[rows["status"] == "ok"]
+    files += tables.write_table2(points, ok, out, cap2)
+    files.append(figures.error_map(models, cameras, points, out / "error_map.png",
+                                   title=f"Table 2 points, {data} data, trial {shown}"))
+    if "profiles" in d0.aux:
+        files.append(figures.line_profiles(d0.aux["profiles"], out / "line_profiles.png",
+                                           title=f"rendered line profiles, trial {shown}"))
+    rows.to_csv(out / "trials.csv", index=False, float_format="%.10g")
+    files.append(out / "trials.csv")
+    return files
+
+
+def _versions() -> dict:
+    import importlib.metadata as md
+
+    out = {}
+    for pkg in ("linescan-testbench", "numpy", "scipy", "mitsuba", "drjit"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def summary_lines(result: dict) -> list[str]:
+    """Lines the CLI prints after a run."""
+    lines = [f"reproduce ({result['data']}, {result['trials']} trials) "
+             f"in {result['seconds']:.1f} s"]
+    lines += [f"  {s}" for s in result["verdict"]]
+    lines += [f"  wrote {p}" for p in result["files"]]
+    return lines
+
+
+__all__ = ["run", "summary_lines", "rendered_available", "DEFAULT_SEED", "DEFAULT_TRIALS"]

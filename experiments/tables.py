@@ -1,0 +1,261 @@
+"""Tables 1 and 2 of the paper, rebuilt from our runs: Markdown, CSV and LaTeX.
+
+SYNOPSIS::
+
+    t1 = tables.table1_long(true_cameras, models, estimates_over_trials)
+    tables.write_table1(t1, "reports")              # table1.md, table1.csv, table1.tex
+    tables.write_table2(points_df, trials_df, "reports")
+
+Units: ``docs/conventions.md``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from calib import synthetic
+
+from . import protocol
+
+#: Rows of Table 1: (name, unit) in the paper's order.
+TABLE1_ROWS = (("alpha_px", "px"), ("u0_px", "px"), ("theta_deg", "deg"), ("tx_mm", "mm"),
+               ("tz_mm", "mm"), ("k0", ""), ("k1", ""), ("k2", ""))
+_FMT = {"alpha_px": "{:.4f}", "u0_px": "{:.4f}", "theta_deg": "{:.4f}", "tx_mm": "{:.4f}",
+        "tz_mm": "{:.4f}", "k0": "{:.4e}", "k1": "{:.4e}", "k2": "{:.4e}", "rms_px": "{:.4f}"}
+
+
+def _camera_values(cam) -> dict:
+    return {"alpha_px": cam.alpha_px, "u0_px": cam.u0_px, "theta_deg": cam.theta_deg,
+            "tx_mm": cam.tx_mm, "tz_mm": cam.tz_mm, "k0": cam.k0, "k1": cam.k1, "k2": cam.k2}
+
+
+def _sigmas(model, k: int) -> dict:
+    """1σ of each parameter of camera index k from the model's covariance (θ in degrees)."""
+    C = None if model.covariance is None else model.covariance[k]
+    out = dict.fromkeys((n for n, _ in TABLE1_ROWS), np.nan)
+    if C is None:
+        return out
+    d = np.sqrt(np.clip(np.diag(np.asarray(C, float)), 0, None))
+    for i, (name, _) in enumerate(TABLE1_ROWS[:len(d)]):
+        out[name] = float(np.degrees(d[i]) if name == "theta_deg" else d[i])
+    return out
+
+
+def table1_long(true_cameras, models: dict, spread: pd.DataFrame | None = None) -> pd.DataFrame:
+    """Table 1 in long form: one row per (camera, parameter, method).
+
+    Parameters
+    ----------
+    true_cameras : (CameraParams, CameraParams)
+    models : dict
+        Method → ``StereoModel`` of the reported trial.
+    spread : pandas.DataFrame, optional
+        Rows ``method, camera, parameter, sd_over_trials`` (standard deviation of
+        the estimate over repeated trials).
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``camera, parameter, unit, method, estimate, sigma, true, error, paper,
+        sd_over_trials``; ``paper`` is Table 1 as published; ``rms_px`` rows
+        hold the reprojection RMS. ma2014's distortion rows are NaN (its lens
+        is a polynomial, not Eq. 7).
+    """
+    paper = protocol.DEFAULT_CAMERAS
+    rows = []
+    for method, model in models.items():
+        for k, (est, true) in enumerate(zip(model.cameras, true_cameras)):
+            e, t, p, s = (_camera_values(est), _camera_values(true), _camera_values(paper[k]),
+                          _sigmas(model, k))
+            for name, unit in TABLE1_ROWS:
+                v = e[name] if (method == "wang2022" or name not in ("k0", "k1", "k2")) else np.nan
+                rows.append({"camera": true.id, "parameter": name, "unit": unit,
+                             "method": method, "estimate": v, "sigma": s[name], "true": t[name],
+                             "error": v - t[name], "paper": p[name]})
+            rows.append({"camera": true.id, "parameter": "rms_px", "unit": "px", "method": method,
+                         "estimate": float(model.rms_px[k]), "sigma": np.nan, "true": np.nan,
+                         "error": np.nan, "paper": synthetic.TABLE1_RMS_PX[k]})
+    df = pd.DataFrame(rows)
+    if spread is not None and len(spread):
+        df = df.merge(spread, on=["method", "camera", "parameter"], how="left")
+    else:
+        df["sd_over_trials"] = np.nan
+    return df
+
+
+def _fmt(name, v) -> str:
+    return "–" if v is None or not np.isfinite(v) else _FMT.get(name, "{:.4g}").format(v)
+
+
+def _pm(name, v, s) -> str:
+    if not np.isfinite(v):
+        return "–"
+    return _fmt(name, v) if not np.isfinite(s) else f"{_fmt(name, v)} ± {_fmt(name, s)}"
+
+
+def table1_wide(t1: pd.DataFrame) -> pd.DataFrame:
+    """Table 1 laid out as in the paper: parameters down, cameras across, strings."""
+    methods = [m for m in protocol.METHODS if m in set(t1["method"])]
+    out = []
+    for name, _unit in (*TABLE1_ROWS, ("rms_px", "px")):
+        r = {"parameter": name}
+        for cam in (1, 2):
+            sub = t1[(t1["camera"] == cam) & (t1["parameter"] == name)]
+            first = sub.iloc[0]
+            r[f"cam{cam} true"] = _fmt(name, first["paper"] if name == "rms_px" else first["true"])
+            for m in methods:
+                x = sub[sub["method"] == m].iloc[0]
+                r[f"cam{cam} {m}"] = _pm(name, x["estimate"], x["sigma"])
+                if np.isfinite(x.get("sd_over_trials", np.nan)):
+                    r[f"cam{cam} {m} sd(trials)"] = _fmt(name, x["sd_over_trials"])
+        out.append(r)
+    return pd.DataFrame(out)
+
+
+def to_markdown(df: pd.DataFrame) -> str:
+    """A pipe table (no third-party dependency)."""
+    cols = list(df.columns)
+    lines = ["| " + " | ".join(map(str, cols)) + " |", "|" + "---|" * len(cols)]
+    for _, r in df.iterrows():
+        lines.append("| " + " | ".join(str(r[c]) for c in cols) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def to_latex(df: pd.DataFrame, caption: str) -> str:
+    """A booktabs tabular, strings escaped for LaTeX."""
+    def esc(s):
+        return (str(s).replace("\\", r"\textbackslash{}").replace("_", r"\_")
+                .replace("%", r"\%").replace("±", r"$\pm$").replace("–", "--")
+                .replace("|Δ|", r"$|\Delta|$").replace("Δ", r"$\Delta$"))
+    cols = list(df.columns)
+    lines = [r"\begin{table}[ht]", r"\centering", rf"\caption{{{esc(caption)}}}",
+             r"\begin{tabular}{" + "l" * len(cols) + "}", r"\toprule",
+             " & ".join(esc(c) for c in cols) + r" \\", r"\midrule"]
+    lines += [" & ".join(esc(r[c]) for c in cols) + r" \\" for _, r in df.iterrows()]
+    lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
+    return "\n".join(lines) + "\n"
+
+
+def table2_wide(points: pd.DataFrame) -> pd.DataFrame:
+    """Table 2 as in the paper plus the paper's published errors, with |Δ|max and RMS rows."""
+    paper = synthetic.TABLE2_PAPER
+    methods = [m for m in ("ma2014", "wang2022") if m in set(points["method"])]
+    base = points[points["method"] == methods[0]][["point", "X_true", "Y_true"]]
+    out = base.rename(columns={"X_true": "X_w true", "Y_true": "Y_w true"}).reset_index(drop=True)
+    for m in methods:
+        p = points[points["method"] == m].sort_values("point").reset_index(drop=True)
+        out[f"{m} X_w"], out[f"{m} Y_w"] = p["X_meas"], p["Y_meas"]
+        out[f"{m} ΔX"], out[f"{m} ΔY"] = p["dX"], p["dY"]
+    for m in methods:
+        q = paper[paper["method"] == m].sort_values("point").reset_index(drop=True)
+        out[f"paper {m} ΔX"], out[f"paper {m} ΔY"] = q["dX"], q["dY"]
+    num = out.copy()
+    delta_cols = [c for c in out.columns if "Δ" in c]
+    fmt = out.astype(object)
+    for c in out.columns[1:]:
+        fmt[c] = [f"{v:.2f}" if np.isfinite(v) else "–" for v in out[c]]
+    amax = {"point": "|Δ|max", **{c: f"{np.nanmax(np.abs(num[c])):.2f}" for c in delta_cols}}
+    rms = {"point": "RMS",
+           **{c: f"{np.sqrt(np.nanmean(num[c].to_numpy(float) ** 2)):.3f}" for c in delta_cols}}
+    return pd.concat([fmt, pd.DataFrame([amax, rms])], ignore_index=True).fillna("")
+
+
+def trials_summary(trials: pd.DataFrame) -> pd.DataFrame:
+    """Spread of Table 2's RMS over repeated trials, per method and axis.
+
+    Parameters
+    ----------
+    trials : pandas.DataFrame
+        One row per (trial, method): ``trial, method, rms_x_mm, rms_y_mm``.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``axis, method, mean_mm, sd_mm, median_mm`` plus, on the ``ma2014`` rows,
+        the paired difference ma2014 − wang2022 (mean, sd) and the fraction of
+        trials in which wang2022 has the smaller RMS.
+    """
+    rows = []
+    for axis in ("x", "y"):
+        col = f"rms_{axis}_mm"
+        piv = trials.pivot_table(index="trial", columns="method", values=col)
+        for m in piv.columns:
+            rows.append({"axis": axis.upper(), "method": m, "n_trials": int(piv[m].notna().sum()),
+                         "mean_mm": piv[m].mean(), "sd_mm": piv[m].std(ddof=1),
+                         "median_mm": piv[m].median()})
+        if {"wang2022", "ma2014"} <= set(piv.columns):
+            d = (piv["ma2014"] - piv["wang2022"]).dropna()
+            rows[-1].update({"diff_ma_minus_wang_mm": d.mean(),
+                             "diff_sd_mm": d.std(ddof=1) if len(d) > 1 else np.nan,
+                             "wang_wins_frac": float((d > 0).mean()) if len(d) else np.nan})
+    return pd.DataFrame(rows)
+
+
+def verdict(summary: pd.DataFrame) -> list[str]:
+    """One sentence per axis: which method wins Table 2's RMS, by how much, with spread."""
+    out = []
+    for axis, g in summary.groupby("axis", sort=True):
+        g = g.set_index("method")
+        if not {"wang2022", "ma2014"} <= set(g.index):
+            continue
+        w, m = g.loc["wang2022"], g.loc["ma2014"]
+        d, sd, frac = m["diff_ma_minus_wang_mm"], m["diff_sd_mm"], m["wang_wins_frac"]
+        win = "wang2022" if d > 0 else "ma2014"
+        sd_s = f" (sd {sd:.3f} mm)" if np.isfinite(sd) else ""
+        out.append(f"{axis}: {win} wins; RMS wang2022 {w['mean_mm']:.3f} ± {w['sd_mm']:.3f} mm, "
+                   f"ma2014 {m['mean_mm']:.3f} ± {m['sd_mm']:.3f} mm (mean ± sd over "
+                   f"{int(w['n_trials'])} trials); ma2014 − wang2022 = {d:+.3f} mm{sd_s}; "
+                   f"wang2022 smaller in {100 * frac:.0f}% of trials.")
+    return out
+
+
+def fmt_summary(summary: pd.DataFrame) -> pd.DataFrame:
+    """Summary table as strings for Markdown/LaTeX."""
+    s = summary.copy().astype(object)
+    for c in summary.columns:
+        if c.endswith("_mm"):
+            s[c] = [f"{v:.3f}" if isinstance(v, float) and np.isfinite(v) else "" for v in s[c]]
+        elif c == "wang_wins_frac":
+            s[c] = [f"{v:.2f}" if isinstance(v, float) and np.isfinite(v) else "" for v in s[c]]
+    return s
+
+
+def write_table1(t1: pd.DataFrame, out_dir, caption: str, tex: bool = True) -> list[Path]:
+    """Write ``table1.csv`` (long), ``table1.md`` (and ``table1.tex``); return the paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    wide = table1_wide(t1)
+    paths = [out / "table1.csv", out / "table1.md"]
+    t1.to_csv(paths[0], index=False, float_format="%.10g")
+    paths[1].write_text(f"# Table 1: calibration results\n\n{caption}\n\n{to_markdown(wide)}")
+    if tex:
+        paths.append(out / "table1.tex")
+        paths[-1].write_text(to_latex(wide, "Calibration results (Table 1). " + caption))
+    return paths
+
+
+def write_table2(points: pd.DataFrame, trials: pd.DataFrame, out_dir, caption: str,
+                 tex: bool = True) -> list[Path]:
+    """Write ``table2.csv`` (long, TABLE2_COLUMNS), ``table2.md`` (and ``table2.tex``)."""
+    from .metrics import TABLE2_COLUMNS
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    wide = table2_wide(points)
+    summ = trials_summary(trials)
+    lines = verdict(summ)
+    paths = [out / "table2.csv", out / "table2.md"]
+    points[list(TABLE2_COLUMNS)].to_csv(paths[0], index=False, float_format="%.10g")
+    md = [f"# Table 2: 2-D coordinate measurement\n\n{caption}\n", to_markdown(wide),
+          f"\n## Spread over {summ['n_trials'].max()} trials (Table 2's RMS)\n",
+          to_markdown(fmt_summary(summ)), "\n" + "\n".join(f"- {s}" for s in lines) + "\n"]
+    paths[1].write_text("\n".join(md))
+    if tex:
+        paths.append(out / "table2.tex")
+        paths[-1].write_text(to_latex(wide, "2-D coordinate measurement (Table 2). " + caption)
+                             + "\n" + to_latex(fmt_summary(summ), "Spread over trials. "
+                                               + " ".join(lines)))
+    return paths

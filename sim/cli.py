@@ -1,0 +1,79 @@
+"""``linescan render``: a thin wrapper over :func:`sim.render.render_dataset`.
+
+Errors (bad rig file, unknown variant, unwritable output) are raised as
+:class:`~calib.errors.LinescanError`; ``calib.cli`` prints them on one line and
+exits with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+RENDER_EPILOG = """examples:
+  linescan render --out out/render
+  linescan render --rig my_rig.toml --translations 5 --spp 64 --seed 3 --out out/quick
+  linescan render --variant scalar_rgb --no-cache --out out/slow
+
+writes DIR/camK_tNN.png (16-bit, rows x 2048), targets.csv, truth.csv, rig.json and
+manifest.json (layout: docs/rendering.md). A rig file overrides only the keys it sets
+(keys: docs/rig.md). Renders are cached in $LINESCAN_CACHE (default ~/.cache/linescan).
+"""
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+    return v
+
+
+def cmd_render(args) -> int:
+    from .cache import RenderCache
+    from .render import render_dataset
+    from .rig import load_rig
+    rig = load_rig(args.rig)
+    cache = RenderCache(args.cache_dir, enabled=not args.no_cache)
+    out = render_dataset(rig, args.out, translations=args.translations, spp=args.spp,
+                         seed=args.seed, progress=not args.quiet, variant=args.variant,
+                         cache=cache, integrator=args.integrator)
+    if not args.quiet:
+        print(f"wrote {out}")
+    return 0
+
+
+def add_parsers(subparsers) -> None:
+    """Add the ``render`` sub-command to ``linescan``."""
+    p = subparsers.add_parser(
+        "render", help="render a calibration data set of the rig with Mitsuba",
+        description="Render line images of the rod target at each translation, for both "
+                    "cameras, with ground truth.",
+        epilog=RENDER_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--rig", metavar="RIG.toml", help="rig file (default: scenes/default.toml)")
+    p.add_argument("--translations", type=_positive_int, metavar="N",
+                   help="number of target placements (default: the rig's)")
+    p.add_argument("--spp", type=_positive_int, metavar="S",
+                   help="samples per pixel (default: the rig's sensor.spp)")
+    p.add_argument("--seed", type=_seed, metavar="K", help="base seed (default: sensor.seed)")
+    p.add_argument("--variant", metavar="V",
+                   help="Mitsuba variant (default llvm_ad_rgb; scalar_rgb if LLVM is missing)")
+    p.add_argument("--integrator", choices=("direct", "path"), default="direct",
+                   help="direct lighting only (default) or path tracing, 3 bounces")
+    p.add_argument("--no-cache", action="store_true", help="neither read nor write the cache")
+    p.add_argument("--cache-dir", metavar="DIR", help="cache directory (default "
+                   "$LINESCAN_CACHE or ~/.cache/linescan)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.set_defaults(func=cmd_render)

@@ -1,0 +1,304 @@
+"""Render line images of a rig: data sets, single lines, single rods at test points.
+
+SYNOPSIS::
+
+    from sim.rig import load_rig
+    from sim.render import render_dataset, render_lines, render_points
+    rig = load_rig()
+    render_dataset(rig, "out/render")                  # PNGs, targets/truth CSV, rig/manifest JSON
+    L = render_lines(rig, rig.target.positions(), camera_id=1, spp=64, seed=3)  # (7, 2048)
+    imgs = render_points(rig, [[0, 0], [250, -300]], spp=256, seed=1)
+    imgs[1]                                            # camera 1 radiance, (2, 2048)
+
+Radiance comes from :class:`sim.scene.RigScene` (one scene per rig and settings,
+kept for the process: moving rods recompiles nothing); sensor noise from
+:func:`sim.noise.apply_sensor`. Every render goes through :class:`sim.cache.RenderCache`.
+Seeds: the Mitsuba seed of an image and the generator of its sensor noise are
+derived from ``(seed, camera, image index)`` by :func:`derive_seed`, so any image
+can be re-rendered alone and gives the same bits (same spp, variant, thread count).
+The directory layout is that of ``docs/rendering.md``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from calib.errors import ImageError, RenderError, RigError
+
+from .cache import RenderCache, code_version
+from .mitsuba_env import mitsuba, thread_count, versions
+from .scene import RigScene
+
+_scenes: dict = {}
+#: Sensor fields that do not change the radiance (only the noise model), left out of cache keys.
+_NOISE_ONLY = ("rows", "bit_depth", "exposure", "gain_dn_per_e", "full_well_e", "read_noise_e",
+               "dark_offset_dn", "spp", "seed")
+
+
+def derive_seed(seed: int, *parts) -> int:
+    """A 32-bit seed from ``seed`` and labels (camera id, image index, purpose)."""
+    text = ":".join(str(p) for p in (int(seed), *parts))
+    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:4], "little")
+
+
+def get_scene(rig, *, max_rods=None, rod_shape="mesh", integrator="direct", variant=None,
+              plate="auto") -> RigScene:
+    """A :class:`RigScene` for these settings, built once per process and reused."""
+    mi = mitsuba(variant)
+    n = int(max_rods if max_rods is not None else rig.target.rods)
+    key = (rig.content_hash(), n, rod_shape, integrator, mi.variant(), str(plate))
+    if key not in _scenes:
+        _scenes[key] = RigScene(rig, max_rods=n, rod_shape=rod_shape, integrator=integrator,
+                                variant=mi.variant(), plate=plate)
+    return _scenes[key]
+
+
+def radiance_key_parts(rig) -> dict:
+    """The parts of the resolved rig that affect the radiance (not the noise model)."""
+    d = rig.to_dict()
+    d["sensor"] = {k: v for k, v in d["sensor"].items() if k not in _NOISE_ONLY}
+    return d
+
+
+def _rod_sets(positions) -> list[tuple[int, np.ndarray]]:
+    """``[(image_index, xy (K, 2)), ...]`` from a positions DataFrame or a list of arrays."""
+    if isinstance(positions, pd.DataFrame):
+        for col in ("X_w", "Y_w"):
+            if col not in positions:
+                raise RenderError(f"positions need a {col!r} column")
+        if "translation" not in positions:
+            return [(0, positions[["X_w", "Y_w"]].to_numpy(dtype=float))]
+        return [(int(t), g[["X_w", "Y_w"]].to_numpy(dtype=float))
+                for t, g in positions.groupby("translation", sort=True)]
+    out = []
+    for i, xy in enumerate(positions):
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        out.append((i, xy))
+    return out
+
+
+def render_lines(rig, positions, camera_id: int, spp: int | None = None, seed: int | None = None,
+                 *, cache: RenderCache | None = None, variant: str | None = None,
+                 rod_shape: str = "mesh", integrator: str = "direct", max_rods=None,
+                 plate="auto", progress=None) -> np.ndarray:
+    """Radiance lines of camera ``camera_id`` for a sequence of rod placements.
+
+    Parameters
+    ----------
+    rig : sim.rig.Rig
+    positions : DataFrame(translation, rod, X_w, Y_w) or sequence of arrays (K_i, 2)
+        Map positions of the rods of each image, mm. Images are taken in order of
+        ``translation`` (or of the sequence); that index also labels the seed.
+    camera_id : int
+        1 or 2.
+    spp, seed : int, optional
+        Samples per pixel and base seed (default ``rig.sensor.spp`` / ``.seed``).
+    cache : RenderCache, optional
+        Default: ``RenderCache()`` (``$LINESCAN_CACHE`` or ``~/.cache/linescan``).
+    variant, rod_shape, integrator, max_rods, plate :
+        See :class:`sim.scene.RigScene`.
+    progress : tqdm, optional
+        Advanced by one per image.
+
+    Returns
+    -------
+    ndarray, shape (n_images, width_px)
+        Radiance per pixel (Mitsuba units, see ``docs/rendering.md``).
+    """
+    spp = int(rig.sensor.spp if spp is None else spp)
+    seed = int(rig.sensor.seed if seed is None else seed)
+    if camera_id not in (1, 2):
+        raise RenderError(f"camera id must be 1 or 2, got {camera_id!r}")
+    if spp < 1:
+        raise RenderError(f"spp must be >= 1, got {spp}")
+    sets = _rod_sets(positions)
+    n_rods = max([len(xy) for _, xy in sets] + [int(max_rods or rig.target.rods)])
+    cache = RenderCache() if cache is None else cache
+    mi = mitsuba(variant)
+    base = {"rig": radiance_key_parts(rig), "camera": camera_id, "spp": spp,
+            "variant": mi.variant(), "threads": thread_count(), "rod_shape": rod_shape,
+            "integrator": integrator, "max_rods": n_rods, "plate": str(plate)}
+    lines = []
+    for index, xy in sets:
+        s = derive_seed(seed, camera_id, index, "render")
+        key = cache.key(**base, rods=xy, seed=s)
+
+        def compute(xy=xy, s=s):
+            sc = get_scene(rig, max_rods=n_rods, rod_shape=rod_shape, integrator=integrator,
+                           variant=variant, plate=plate)
+            sc.place_rods(xy[:, 0], xy[:, 1])
+            return sc.render_line(camera_id, spp, s)
+
+        lines.append(cache.get_or_compute(key, compute, camera=camera_id, image=index))
+        if progress is not None:
+            progress.update(1)
+    return np.stack(lines) if lines else np.zeros((0, rig.camera(camera_id).width_px))
+
+
+def noisy_image(rig, radiance_line, seed: int, camera_id: int, index) -> np.ndarray:
+    """uint16 image (rows, W) of one radiance line through :func:`sim.noise.apply_sensor`."""
+    from .noise import apply_sensor
+    rng = np.random.default_rng(derive_seed(seed, camera_id, index, "noise"))
+    return apply_sensor(np.asarray(radiance_line, dtype=float), rig.sensor, rng)
+
+
+def write_png(path, image) -> None:
+    """Write a uint16 image as a 16-bit PNG (``cv2.imwrite``); raise on failure."""
+    import cv2
+    img = np.asarray(image)
+    if img.dtype != np.uint16 or img.ndim != 2:
+        raise ImageError(f"expected a 2-D uint16 image, got {img.dtype} {img.shape}")
+    if not cv2.imwrite(str(path), img):
+        raise ImageError(f"cannot write image {str(path)!r}")
+
+
+def _progress(total: int, enabled: bool, desc: str):
+    from tqdm import tqdm
+    return tqdm(total=total, desc=desc, unit="line", disable=not enabled, leave=False)
+
+
+def _manifest(rig, *, spp, seed, cache, integrator, rod_shape, extra) -> dict:
+    mi = mitsuba()
+    return {"generator": "linescan render", "rig": rig.to_dict(),
+            "rig_hash": rig.content_hash(), "spp": spp, "seed": seed, "variant": mi.variant(),
+            "threads": thread_count(), "integrator": integrator, "rod_shape": rod_shape,
+            "code_version": code_version(), "versions": versions(),
+            "cache": {"dir": str(cache.root), "enabled": cache.enabled},
+            "saturation_dn": rig.sensor.max_dn, **extra}
+
+
+def _resolve_translations(rig, translations):
+    if translations is None:
+        return rig
+    n = int(translations)
+    if n < 1:
+        raise RigError(f"translations must be >= 1, got {translations}")
+    if rig.target.placement == "zigzag":
+        return rig.with_overrides({"target": {"translations": n}})
+    if n > len(rig.target.placement):
+        raise RigError(f"translations = {n} but the rig's explicit placement lists only "
+                       f"{len(rig.target.placement)}")
+    return rig.with_overrides({"target": {"placement": [list(p) for p in
+                                                        rig.target.placement[:n]]}})
+
+
+def render_dataset(rig, out_dir, translations: int | None = None, spp: int | None = None,
+                   seed: int | None = None, progress: bool = True, *, variant=None,
+                   cache: RenderCache | None = None, integrator="direct") -> Path:
+    """Render a calibration data set into ``out_dir`` (layout: ``docs/rendering.md``).
+
+    Writes ``camK_tNN.png`` (16-bit, rows × width), ``targets.csv``, ``truth.csv``
+    (:func:`sim.truth.ground_truth`), ``rig.json`` (ground-truth cameras,
+    :func:`calib.modelfile.cameras_to_json`) and ``manifest.json``.
+
+    Parameters
+    ----------
+    rig : sim.rig.Rig
+    out_dir : str or Path
+    translations : int, optional
+        Number of target placements (default ``rig.target.translations``).
+    spp, seed : int, optional
+        Default ``rig.sensor.spp`` / ``rig.sensor.seed``.
+    progress : bool
+        Show a tqdm bar.
+
+    Returns
+    -------
+    Path of ``out_dir``.
+    """
+    from calib.modelfile import cameras_to_json
+
+    from .truth import ground_truth
+    rig = _resolve_translations(rig, translations)
+    spp = int(rig.sensor.spp if spp is None else spp)
+    seed = int(rig.sensor.seed if seed is None else seed)
+    cache = RenderCache() if cache is None else cache
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RenderError(f"cannot create output directory {str(out)!r}: "
+                          f"{exc.strerror or exc}") from None
+    pos = rig.target.positions()
+    n_img = pos["translation"].nunique()
+    bar = _progress(2 * n_img, progress, "render")
+    try:
+        for cam in rig.cameras:
+            lines = render_lines(rig, pos, cam.id, spp, seed, cache=cache, variant=variant,
+                                 integrator=integrator, progress=bar)
+            for t, line in zip(sorted(pos["translation"].unique()), lines):
+                write_png(out / f"cam{cam.id}_t{int(t):02d}.png",
+                          noisy_image(rig, line, seed, cam.id, int(t)))
+    finally:
+        bar.close()
+    pos.to_csv(out / "targets.csv", index=False)
+    truth = ground_truth(rig, pos)
+    truth[["camera", "translation", "rod", "X_w", "Y_w", "u_true", "visible"]].to_csv(
+        out / "truth.csv", index=False, float_format="%.17g")
+    cameras_to_json(rig.cameras, out / "rig.json")
+    man = _manifest(rig, spp=spp, seed=seed, cache=cache, integrator=integrator,
+                    rod_shape="mesh", extra={"translations": int(n_img),
+                                             "cache_hits": cache.hits,
+                                             "cache_misses": cache.misses})
+    (out / "manifest.json").write_text(json.dumps(man, indent=1, sort_keys=True))
+    return out
+
+
+def render_points(rig, points_mm, spp: int | None = None, seed: int | None = None,
+                  out_dir=None, *, cache: RenderCache | None = None, variant=None,
+                  integrator="direct", progress: bool = False) -> dict[int, np.ndarray]:
+    """Render a single rod standing at each of the points, seen by both cameras.
+
+    Parameters
+    ----------
+    rig : sim.rig.Rig
+    points_mm : array-like, shape (N, 2)
+        Map positions ``(X_w, Y_w)`` of the rod, mm (e.g. Table 2's test points).
+    spp, seed : int, optional
+        Default ``rig.sensor.spp`` / ``rig.sensor.seed``.
+    out_dir : str or Path, optional
+        If given, also write ``camK_pNN.png`` (noisy 16-bit images), ``points.csv``
+        (``point, X_w, Y_w``), ``truth.csv`` (``camera, point, X_w, Y_w, u_true,
+        visible``) and ``manifest.json``.
+
+    Returns
+    -------
+    dict
+        ``{camera_id: radiance (N, width_px)}`` for cameras 1 and 2.
+    """
+    P = np.asarray(points_mm, dtype=float)
+    if P.ndim != 2 or P.shape[1] != 2 or not np.all(np.isfinite(P)):
+        raise RenderError(f"points must be a finite (N, 2) array in mm, got shape {P.shape}")
+    spp = int(rig.sensor.spp if spp is None else spp)
+    seed = int(rig.sensor.seed if seed is None else seed)
+    cache = RenderCache() if cache is None else cache
+    bar = _progress(2 * len(P), progress, "render points")
+    try:
+        out = {cam.id: render_lines(rig, [p[None] for p in P], cam.id, spp, seed, cache=cache,
+                                    variant=variant, integrator=integrator, max_rods=1,
+                                    progress=bar) for cam in rig.cameras}
+    finally:
+        bar.close()
+    if out_dir is not None:
+        from .truth import ground_truth
+        d = Path(out_dir)
+        d.mkdir(parents=True, exist_ok=True)
+        for cid, lines in out.items():
+            for i, line in enumerate(lines):
+                write_png(d / f"cam{cid}_p{i:02d}.png", noisy_image(rig, line, seed, cid, i))
+        pts = pd.DataFrame({"point": np.arange(len(P)), "X_w": P[:, 0], "Y_w": P[:, 1]})
+        pts.to_csv(d / "points.csv", index=False)
+        truth = ground_truth(rig, pd.DataFrame({"translation": np.arange(len(P)),
+                                                "rod": 0, "X_w": P[:, 0], "Y_w": P[:, 1]}))
+        truth = truth.rename(columns={"translation": "point"})
+        truth[["camera", "point", "X_w", "Y_w", "u_true", "visible"]].to_csv(
+            d / "truth.csv", index=False, float_format="%.17g")
+        man = _manifest(rig, spp=spp, seed=seed, cache=cache, integrator=integrator,
+                        rod_shape="mesh", extra={"points": P.tolist()})
+        (d / "manifest.json").write_text(json.dumps(man, indent=1, sort_keys=True))
+    return out

@@ -1,0 +1,341 @@
+"""The rig as one Mitsuba scene: plate, coordinate map, rods, two laser sheets, two cameras.
+
+SYNOPSIS::
+
+    from sim.rig import load_rig
+    from sim.scene import RigScene
+    rs = RigScene(load_rig())                     # loads once; kernels compile on first render
+    rs.place_rods(X_w_mm, Y_w_mm)                 # map positions (N,), N <= rs.max_rods
+    radiance = rs.render_line(camera_id=1, spp=256, seed=7)   # (2048,) float64
+
+What is in the scene and why (``docs/rendering.md``):
+
+* **Cameras** ``cam1``, ``cam2``: :mod:`sim.sensor` plugins posed by
+  :func:`sim.geometry.camera_pose_3d` (misalignment tilts included).
+* **Rods**: one trimesh cylinder (``rod_segments`` facets, foot at the origin,
+  along ``+Z``) in a ``shapegroup``, drawn by ``max_rods`` ``instance`` shapes whose
+  ``to_world`` matrices are set through ``mi.traverse`` — moving the target
+  reloads and recompiles nothing. ``rod_shape="cylinder"`` uses Mitsuba's
+  analytic cylinder instead (it self-shadows in float32; kept for the test
+  that shows it). Unused instances are parked under the plate.
+* **Lasers**: ``projector`` emitters whose irradiance texture has three rows
+  (dark, bright, dark, nearest-neighbour lookup), so the sheet is centred on
+  the projector's axis plane; the texel pitch equals the sheet's angular
+  thickness at the field centre.
+* **Plate**: an iron box (rough conductor, the rig's eta/k) under a diffuse
+  rectangle carrying the printed grid (a repeating bitmap tile).
+* **Integrator**: ``direct`` (one emitter sample, no BSDF samples: the lasers
+  are delta lights) by default; ``path`` with ``max_depth`` 3 adds one bounce of
+  interreflection between rods and map.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from calib.errors import RenderError
+
+from . import geometry
+from .mitsuba_env import mitsuba
+from .sensor import register, sensor_dict
+
+ROD_SHAPES = ("mesh", "cylinder")
+INTEGRATORS = ("direct", "path")
+#: Height of the map rectangle above the iron's top face, mm (avoids coplanar faces).
+MAP_LIFT_MM = 0.05
+#: Texture rows of a laser sheet: odd, the bright one in the middle.
+SHEET_ROWS = 3
+
+
+def _matrix(R=None, t=None) -> np.ndarray:
+    m = np.eye(4)
+    if R is not None:
+        m[:3, :3] = R
+    if t is not None:
+        m[:3, 3] = t
+    return m
+
+
+def rod_trimesh(diameter_mm: float, height_mm: float, segments: int):
+    """Closed trimesh cylinder centred at the origin along +Z, mm: the rod before
+    :func:`rod_transforms` (together they give exactly :func:`sim.truth.rod_meshes`)."""
+    import trimesh
+    if segments < 3:
+        raise RenderError(f"rod_segments must be >= 3, got {segments}")
+    return trimesh.creation.cylinder(radius=diameter_mm / 2.0, height=height_mm,
+                                     sections=segments)
+
+
+def rod_transforms(rig, X_w_mm, Y_w_mm) -> np.ndarray:
+    """``to_world`` matrices (N, 4, 4) of rods standing at map positions (N,), mm.
+
+    Foot and axis come from :func:`sim.geometry.rod_axes` (plate and rod tilts); the
+    matrix rotates +Z onto the axis and puts the centred mesh's middle at
+    ``foot + axis · rod_height_mm / 2``, as :func:`sim.truth.rod_meshes` does.
+    """
+    import pandas as pd
+    import trimesh
+    feet, axes = geometry.rod_axes(rig, pd.DataFrame({"X_w": X_w_mm, "Y_w": Y_w_mm}))
+    out = np.empty((len(feet), 4, 4))
+    for i, (f, a) in enumerate(zip(feet, axes)):
+        out[i] = trimesh.geometry.align_vectors([0.0, 0.0, 1.0], a)
+        out[i, :3, 3] = f + a * (0.5 * rig.target.rod_height_mm)
+    return out
+
+
+def plate_to_world(rig) -> np.ndarray:
+    """Plate tilt (4, 4): :func:`sim.geometry.plate_rotation` about the plate's top centre."""
+    cx, cy = rig.plate.center_mm
+    c = np.array([cx, cy, rig.plate.z_mm])
+    mis = rig.misalignment
+    Rp = geometry.plate_rotation(mis.plate_tilt_deg, mis.plate_tilt_azimuth_deg)
+    return _matrix(Rp, c - Rp @ c)
+
+
+def _mitsuba_mesh(mi, name, tm, bsdf: dict):
+    import drjit as dr
+    props = mi.Properties()
+    props["bsdf"] = mi.load_dict(bsdf)
+    mesh = mi.Mesh(name, len(tm.vertices), len(tm.faces), props=props,
+                   has_vertex_normals=False, has_vertex_texcoords=False)
+    p = mi.traverse(mesh)
+    p["vertex_positions"] = dr.ravel(mi.Point3f(np.asarray(tm.vertices, dtype=np.float32).T))
+    p["faces"] = dr.ravel(mi.Vector3u(np.asarray(tm.faces, dtype=np.uint32).T))
+    p.update()
+    return mesh
+
+
+def sheet_texels(sheet) -> tuple[int, float]:
+    """Texture width W of a sheet and its texel pitch in the tangent plane (rad-like units).
+
+    ``W = round(2 tan(half_fan) d / thickness)``; the pitch ``2 tan(half_fan) / W`` is
+    the sheet's thickness per unit distance along the laser axis (``thickness_mm / d``
+    up to the rounding of W).
+    """
+    half_tan = math.tan(sheet.half_fan_rad)
+    width = max(1, round(2.0 * half_tan * sheet.ref_distance_mm / sheet.thickness_mm))
+    return width, 2.0 * half_tan / width
+
+
+def laser_emitter(mi, laser) -> dict:
+    """``projector`` entry of one laser sheet.
+
+    The sheet is :func:`sim.geometry.laser_sheet` (rig pose plus the laser
+    offset/tilt misalignment): the projector sits at its origin, looks along its
+    aim and has ``up`` = the sheet normal. The texture is ``SHEET_ROWS`` × W
+    texels, square in the projector's tangent plane; the horizontal field of view
+    is exactly ``fan_deg`` and W is chosen so that one texel is ``thickness_mm``
+    thick at the aim point's distance ``d`` (to within 1/(2W), from rounding W).
+    The sheet thus has a constant angular thickness, as ``sim.truth`` assumes.
+    ``scale = power·d²/π`` makes the irradiance on a surface facing the laser at
+    the aim point equal ``power`` (Mitsuba's projector multiplies its texture by
+    π / z², z the distance along the axis).
+    """
+    sheet = geometry.laser_sheet(laser)
+    origin, aim_dir, up = sheet.origin, sheet.aim_dir, sheet.normal
+    d = sheet.ref_distance_mm
+    width, _ = sheet_texels(sheet)
+    fov_deg = math.degrees(2.0 * sheet.half_fan_rad)
+    tex = np.zeros((SHEET_ROWS, width, 3), dtype=np.float32)
+    tex[SHEET_ROWS // 2] = 1.0
+    return {
+        "type": "projector", "fov": fov_deg, "fov_axis": "x",
+        "scale": float(laser.power) * d * d / math.pi,
+        "irradiance": {"type": "bitmap", "bitmap": mi.Bitmap(tex), "raw": True,
+                       "filter_type": "nearest", "wrap_mode": "clamp"},
+        "to_world": mi.ScalarTransform4f().look_at(
+            origin=origin.tolist(), target=(origin + aim_dir).tolist(), up=up.tolist()),
+    }
+
+
+def _grid_tile(pmap) -> np.ndarray:
+    """One repeating tile (n, n, 3) of the printed map: a line along two edges."""
+    texel = pmap.line_width_mm / 3.0
+    n = max(4, int(round(pmap.pitch_mm / texel)))
+    w = max(1, int(round(pmap.line_width_mm / (pmap.pitch_mm / n))))
+    tile = np.full((n, n), pmap.reflectance, dtype=np.float32)
+    tile[:w, :] = pmap.line_reflectance
+    tile[:, :w] = pmap.line_reflectance
+    return np.repeat(tile[:, :, None], 3, axis=2)
+
+
+def plate_entries(mi, plate, plate_to_world: np.ndarray) -> dict:
+    """The iron box and the printed map (rectangle) of the plate, in world coordinates."""
+    cx, cy = plate.center_mm
+    box = _matrix(t=[cx, cy, plate.z_mm - plate.thickness_mm / 2.0]) @ np.diag(
+        [plate.size_mm[0] / 2.0, plate.size_mm[1] / 2.0, plate.thickness_mm / 2.0, 1.0])
+    rect = _matrix(t=[cx, cy, plate.z_mm + MAP_LIFT_MM]) @ np.diag(
+        [plate.map.size_mm[0] / 2.0, plate.map.size_mm[1] / 2.0, 1.0, 1.0])
+    tiles = (plate.map.size_mm[0] / plate.map.pitch_mm, plate.map.size_mm[1] / plate.map.pitch_mm)
+    return {
+        "plate": {"type": "cube",
+                  "to_world": mi.ScalarTransform4f((plate_to_world @ box).tolist()),
+                  "bsdf": {"type": "roughconductor", "alpha": 0.2,
+                           "eta": {"type": "rgb", "value": list(plate.eta)},
+                           "k": {"type": "rgb", "value": list(plate.k)}}},
+        "map": {"type": "rectangle",
+                "to_world": mi.ScalarTransform4f((plate_to_world @ rect).tolist()),
+                "bsdf": {"type": "diffuse", "reflectance": {
+                    "type": "bitmap", "bitmap": mi.Bitmap(_grid_tile(plate.map)), "raw": True,
+                    "wrap_mode": "repeat", "filter_type": "nearest",
+                    "to_uv": mi.ScalarTransform3f().scale(list(tiles))}}},
+    }
+
+
+def _plate_corners(rig) -> np.ndarray:
+    """World corners (8, 3) of the plate box with the map on top, mm."""
+    pl = rig.plate
+    cx, cy = pl.center_mm
+    hx = max(pl.size_mm[0], pl.map.size_mm[0]) / 2.0
+    hy = max(pl.size_mm[1], pl.map.size_mm[1]) / 2.0
+    c = np.array([[cx + sx * hx, cy + sy * hy, z] for sx in (-1, 1) for sy in (-1, 1)
+                  for z in (pl.z_mm - pl.thickness_mm, pl.z_mm + MAP_LIFT_MM)])
+    T = plate_to_world(rig)
+    return c @ T[:3, :3].T + T[:3, 3]
+
+
+def plate_matters(rig, integrator: str, margin_mm: float = 1.0) -> bool:
+    """Whether the plate can change a direct-lighting render.
+
+    With the ``direct`` integrator the plate contributes only if a camera sees it
+    or it cuts a laser sheet. Both are slabs (a camera sees ``|Y_c| <= Z_c/(2 alpha)``,
+    a sheet is ``|distance| <= half thickness``), and the plate is a convex box,
+    so it is out of a slab when all its corners lie beyond one face of the slab by
+    more than ``margin_mm``. ``path`` always needs it (interreflection).
+    """
+    if integrator != "direct":
+        return True
+    P = _plate_corners(rig)
+    mis = rig.misalignment
+
+    def outside(dist, half):
+        return bool(np.all(dist > half + margin_mm) or np.all(dist < -half - margin_mm))
+
+    for i, cam in enumerate(rig.cameras):
+        R, t = geometry.camera_pose_3d(cam, mis.camera_tilt_pixel_axis_deg[i],
+                                       mis.camera_tilt_optical_axis_deg[i])
+        Pc = P @ R.T + t
+        if not outside(Pc[:, 1], np.abs(Pc[:, 2]) / (2.0 * cam.alpha_px)):
+            return True
+    for las in rig.lasers:
+        sh = geometry.laser_sheet(las)
+        along = np.abs((P - sh.origin) @ sh.aim_dir)
+        half = 0.5 * sh.thickness_mm * along / sh.ref_distance_mm
+        if las.power > 0 and not outside(geometry.sheet_distance(sh, P), half):
+            return True
+    return False
+
+
+class RigScene:
+    """A loaded Mitsuba scene of ``rig`` with ``max_rods`` movable rods.
+
+    Parameters
+    ----------
+    rig : sim.rig.Rig
+    max_rods : int, optional
+        Number of rod instances (default ``rig.target.rods``).
+    rod_shape : {"mesh", "cylinder"}
+    integrator : {"direct", "path"}
+    plate : {"auto", True, False}
+        Include the plate and map. ``"auto"`` (default) leaves them out when
+        :func:`plate_matters` proves they cannot change the image: with the
+        ``direct`` integrator on a rig whose plate is far from every viewing slab
+        and laser sheet (the default rig). This halves the render time, because
+        most camera rays miss the rods and would otherwise traverse a scene whose
+        bounds the plate dominates.
+    variant : str, optional
+        Mitsuba variant (default: :func:`sim.mitsuba_env.choose_variant`).
+    """
+
+    def __init__(self, rig, *, max_rods: int | None = None, rod_shape: str = "mesh",
+                 integrator: str = "direct", plate="auto", variant: str | None = None):
+        if rod_shape not in ROD_SHAPES:
+            raise RenderError(f"rod_shape must be one of {ROD_SHAPES}, got {rod_shape!r}")
+        if integrator not in INTEGRATORS:
+            raise RenderError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
+        self.mi = mi = mitsuba(variant)
+        register(mi)
+        self.rig = rig
+        self.variant = mi.variant()
+        self.rod_shape = rod_shape
+        self.integrator = integrator
+        self.max_rods = int(max_rods if max_rods is not None else rig.target.rods)
+        if self.max_rods < 1:
+            raise RenderError(f"max_rods must be >= 1, got {self.max_rods}")
+        tgt = rig.target
+        self._park_z_mm = rig.plate.z_mm - rig.plate.thickness_mm - tgt.rod_height_mm - 100.0
+        bsdf = {"type": "diffuse", "reflectance": {"type": "rgb", "value": tgt.rod_reflectance}}
+        if rod_shape == "mesh":
+            rod = _mitsuba_mesh(mi, "rod", rod_trimesh(tgt.rod_diameter_mm, tgt.rod_height_mm,
+                                                       tgt.rod_segments), bsdf)
+        else:
+            rod = {"type": "cylinder", "p0": [0.0, 0.0, 0.0], "p1": [0.0, 0.0, tgt.rod_height_mm],
+                   "radius": tgt.rod_diameter_mm / 2.0, "bsdf": bsdf}
+        d = {"type": "scene",
+             "integrator": ({"type": "direct", "emitter_samples": 1, "bsdf_samples": 0}
+                            if integrator == "direct" else {"type": "path", "max_depth": 3})}
+        mis = rig.misalignment
+        for i, cam in enumerate(rig.cameras):
+            R, t = geometry.camera_pose_3d(cam, mis.camera_tilt_pixel_axis_deg[i],
+                                           mis.camera_tilt_optical_axis_deg[i])
+            d[f"cam{cam.id}"] = sensor_dict(cam, R, t, rig.sensor.psf_sigma_px)
+            d[f"cam{cam.id}"]["camera_id"] = cam.id
+        for las in rig.lasers:
+            if las.power > 0:
+                d[f"laser{las.id}"] = laser_emitter(mi, las)
+        self.has_plate = plate_matters(rig, integrator) if plate == "auto" else bool(plate)
+        if self.has_plate:
+            d.update(plate_entries(mi, rig.plate, plate_to_world(rig)))
+        d["rods"] = {"type": "shapegroup", "rod": rod}
+        park = mi.ScalarTransform4f(_matrix(t=[0.0, 0.0, self._park_z_mm]).tolist())
+        for j in range(self.max_rods):
+            d[f"rod{j}"] = {"type": "instance", "shapegroup": {"type": "ref", "id": "rods"},
+                            "to_world": park}
+        try:
+            self.scene = mi.load_dict(d)
+        except RuntimeError as exc:
+            raise RenderError(f"Mitsuba could not load the rig scene: {exc}") from None
+        self.params = mi.traverse(self.scene)
+        ids = [getattr(s, "camera_id", None) for s in self.scene.sensors()]
+        self._sensor_index = {cid: ids.index(cid) for cid in (1, 2)}
+        self.rod_transforms = np.repeat(_matrix(t=[0, 0, self._park_z_mm])[None], self.max_rods, 0)
+
+    # -- target ----------------------------------------------------------------------------------
+    def set_rod_transforms(self, matrices) -> None:
+        """Set the instances' ``to_world`` (K, 4, 4), K <= max_rods; the rest are parked."""
+        mi = self.mi
+        m = np.asarray(matrices, dtype=float).reshape(-1, 4, 4)
+        if len(m) > self.max_rods:
+            raise RenderError(f"{len(m)} rods given, the scene has {self.max_rods}")
+        park = _matrix(t=[0.0, 0.0, self._park_z_mm])
+        full = np.concatenate([m, np.repeat(park[None], self.max_rods - len(m), 0)])
+        for j in range(self.max_rods):
+            if not np.array_equal(full[j], self.rod_transforms[j]):
+                self.params[f"rod{j}.to_world"] = mi.ScalarTransform4f(full[j].tolist())
+        self.params.update()
+        self.rod_transforms = full
+
+    def place_rods(self, X_w_mm, Y_w_mm) -> None:
+        """Stand rods at map positions ``(X_w, Y_w)`` (N,), mm, with the rig's plate/rod tilts."""
+        X = np.atleast_1d(np.asarray(X_w_mm, dtype=float))
+        Y = np.atleast_1d(np.asarray(Y_w_mm, dtype=float))
+        if X.shape != Y.shape or X.ndim != 1 or not np.all(np.isfinite(X) & np.isfinite(Y)):
+            raise RenderError("rod positions must be two finite 1-D arrays of equal length")
+        self.set_rod_transforms(rod_transforms(self.rig, X, Y))
+
+    # -- rendering -------------------------------------------------------------------------------
+    def sensor(self, camera_id: int):
+        """The :mod:`sim.sensor` plugin object of camera ``camera_id``."""
+        return self.scene.sensors()[self._sensor_index[camera_id]]
+
+    def render_line(self, camera_id: int, spp: int, seed: int) -> np.ndarray:
+        """Radiance seen by each pixel of camera ``camera_id``, shape (width,), float64."""
+        if camera_id not in self._sensor_index:
+            raise RenderError(f"camera id must be 1 or 2, got {camera_id!r}")
+        if int(spp) < 1:
+            raise RenderError(f"spp must be >= 1, got {spp}")
+        img = self.mi.render(self.scene, sensor=self._sensor_index[camera_id], spp=int(spp),
+                             seed=int(seed))
+        return np.asarray(img, dtype=np.float64)[0].mean(axis=-1)

@@ -1,0 +1,69 @@
+"""``linescan detect`` on synthetic directories (no rendering)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from calib.cli import main
+from calib.cli_detect import parse_orientation
+from calib.errors import InputError
+from tests.test_detect import make_dir
+
+
+def test_cli_detect_writes_observations(tmp_path, capsys):
+    truth = make_dir(tmp_path / "d", drop={(2, 1, 0)})
+    out, rep = tmp_path / "obs.csv", tmp_path / "report.csv"
+    rc = main(["detect", str(tmp_path / "d"), "--out", str(out), "--report", str(rep),
+               "--estimator", "gaussian"])
+    assert rc == 0
+    obs = pd.read_csv(out)
+    assert list(obs.columns) == ["camera", "translation", "rod", "X_w", "Y_w", "u"]
+    m = obs.merge(truth, on=["camera", "translation", "rod"], validate="1:1")
+    assert len(m) == len(truth) and np.abs(m["u"] - m["u_true"]).max() < 0.05
+    report = pd.read_csv(rep)
+    assert report[["camera", "translation", "rod", "problem"]].values.tolist() == [
+        [2, 1, 0, "missing"]]
+    text = capsys.readouterr().out
+    assert "camera 1:" in text and "camera 2:" in text and "1 missing" in text
+    assert not list(tmp_path.glob(".*.tmp"))          # no temporary file left behind
+
+
+def test_cli_detect_orientation_option(tmp_path):
+    make_dir(tmp_path / "d", rig=False, n_translations=2)
+    out = tmp_path / "obs.csv"
+    assert main(["detect", str(tmp_path / "d"), "--out", str(out),
+                 "--orientation", "1:-1,2:+1"]) == 0
+    assert len(pd.read_csv(out)) == 2 * 2 * 8
+
+
+@pytest.mark.parametrize("case", ["no_dir", "no_targets", "no_orientation", "bad_orientation",
+                                  "corrupt_image", "out_dir_missing"])
+def test_cli_detect_bad_input_exit_2(case, tmp_path, capsys):
+    d = tmp_path / "d"
+    args = ["detect", str(d), "--out", str(tmp_path / "obs.csv")]
+    if case != "no_dir":
+        make_dir(d, n_translations=2, rig=case not in ("no_orientation",))
+    if case == "no_targets":
+        (d / "targets.csv").unlink()
+    elif case == "bad_orientation":
+        args += ["--orientation", "1:+2"]
+    elif case == "corrupt_image":
+        (d / "cam2_t00.png").write_bytes(b"\x89PNG\r\n\x1a\n garbage")
+    elif case == "out_dir_missing":
+        args[3] = str(tmp_path / "nowhere" / "obs.csv")
+    capsys.readouterr()
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("linescan detect: error: ")
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert not (tmp_path / "obs.csv").exists()
+
+
+def test_parse_orientation():
+    assert parse_orientation("1:+1,2:-1") == {1: 1, 2: -1}
+    assert parse_orientation(" 2:-1 ") == {2: -1}
+    for bad in ("1", "3:+1", "1:0", "a:b"):
+        with pytest.raises(InputError):
+            parse_orientation(bad)

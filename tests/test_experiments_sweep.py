@@ -1,0 +1,161 @@
+"""Sweeps: configs dry-run, resume after a kill, determinism across worker counts."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from calib.errors import InputError
+from experiments import config, sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SMALL = """
+name = "small"
+seed = 11
+trials = 3
+[[sweep]]
+name = "sigma"
+param = "pixel_sigma_px"
+values = [0.1, 0.3]
+analytic_sigma_px = "$x"
+analytic_only = true
+[[sweep]]
+name = "n"
+param = "n_translations"
+values = [3, 5]
+analytic_sigma_px = 0.2
+[sweep.set]
+"target.translations" = "$x"
+"""
+
+
+@pytest.fixture
+def small_cfg(tmp_path):
+    p = tmp_path / "small.toml"
+    p.write_text(SMALL)
+    return p
+
+
+def _run(cfg, out, **kw):
+    kw.setdefault("workers", 0)
+    return sweep.run_sweep(cfg, out, data="analytic", progress=False, **kw)
+
+
+@pytest.mark.parametrize("path", config.config_paths(), ids=lambda p: p.stem)
+def test_config_dry_run_analytic(path, tmp_path):
+    """Every version-controlled config builds and runs in tiny mode (1 trial, 2 values)."""
+    cfg = config.load_config(path)
+    assert cfg.name == path.stem
+    r = _run(path, tmp_path / "out", tiny=True)
+    df = sweep.load_results(tmp_path / "out")
+    pts = cfg.points(tiny=True)
+    assert r["n_trials"] == 1 and len(pts) == len(df["point"].unique())
+    assert set(df["method"]) == {"wang2022", "ma2014"} and set(df["data"]) == {"analytic"}
+    assert len(df) == 2 * len(pts)
+    assert list(df.columns) == sweep._columns(cfg)
+    ok = df[df["status"] == "ok"]
+    assert len(ok) > 0 and np.all(np.isfinite(ok["rms_x_mm"]))
+
+
+def test_resume_after_interrupt_equals_uninterrupted(small_cfg, tmp_path):
+    full = _run(small_cfg, tmp_path / "full", chunk_trials=1)
+    assert full["chunks_run"] == 12
+    part = _run(small_cfg, tmp_path / "resumed", chunk_trials=1, stop_after_chunks=5)
+    assert part["chunks_run"] == 5
+    parts = tmp_path / "resumed" / "results.parquet"
+    before = {f.name: f.stat().st_mtime_ns for f in parts.glob("part-*")}
+    again = _run(small_cfg, tmp_path / "resumed", chunk_trials=1)
+    assert again["chunks_run"] == 7 and again["chunks_skipped"] == 5     # repeats none
+    after = {f.name: f.stat().st_mtime_ns for f in parts.glob("part-*")}
+    assert all(after[k] == v for k, v in before.items())                 # finished kept as is
+    pd.testing.assert_frame_equal(sweep.load_results(tmp_path / "full"),
+                                  sweep.load_results(tmp_path / "resumed"))
+    assert _run(small_cfg, tmp_path / "resumed")["chunks_run"] == 0
+
+
+def test_more_trials_later_extends(small_cfg, tmp_path):
+    _run(small_cfg, tmp_path / "a", trials=2)
+    _run(small_cfg, tmp_path / "a", trials=3)
+    _run(small_cfg, tmp_path / "b", trials=3)
+    pd.testing.assert_frame_equal(sweep.load_results(tmp_path / "a"),
+                                  sweep.load_results(tmp_path / "b"))
+
+
+def test_resume_after_sigkill(small_cfg, tmp_path):
+    """A real process killed mid-sweep; restarted, it completes to the same result."""
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "calib.cli", "sweep", str(small_cfg), "--out", str(out),
+           "--data", "analytic", "--workers", "0", "--trials", "3", "--quiet"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    parts = out / "results.parquet"
+    t0 = time.time()
+    while time.time() - t0 < 60 and not len(list(parts.glob("part-*"))) and proc.poll() is None:
+        time.sleep(0.01)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    n_done = len(list(parts.glob("part-*")))
+    r = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    _run(small_cfg, tmp_path / "ref")
+    pd.testing.assert_frame_equal(sweep.load_results(tmp_path / "ref"), sweep.load_results(out))
+    assert n_done <= 6
+
+
+def test_deterministic_across_worker_counts_dask(small_cfg, tmp_path):
+    """Same seed and arguments: identical rows with 0 (in-process), 1 and 2 dask workers."""
+    a = sweep.load_results(_run(small_cfg, tmp_path / "w0", trials=2)["out"])
+    b = sweep.load_results(_run(small_cfg, tmp_path / "w2", trials=2, workers=2,
+                                chunk_trials=1)["out"])
+    pd.testing.assert_frame_equal(a, b)
+
+
+def test_rerun_with_other_settings_refused(small_cfg, tmp_path):
+    _run(small_cfg, tmp_path / "x", trials=1)
+    with pytest.raises(InputError, match="different settings"):
+        _run(small_cfg, tmp_path / "x", trials=1, tiny=True)
+
+
+def test_seeds_depend_only_on_point_and_trial(small_cfg, tmp_path):
+    df = sweep.load_results(_run(small_cfg, tmp_path / "s", trials=2)["out"])
+    s = df.groupby(["point", "trial"])["seed_test"].nunique()
+    assert (s == 1).all()
+    assert df.drop_duplicates(["point", "trial"])["seed_test"].is_unique
+
+
+@pytest.mark.parametrize("text, match", [
+    ("name='a'\nseed=1\n[[sweep]]\nname='s'\nparam='p'\nvalues=[]\n", "non-empty list"),
+    ("name='a'\nseed=1\nbogus=2\n[[sweep]]\nname='s'\nparam='p'\nvalues=[1]\n", "bogus"),
+    ("name='a'\n[[sweep]]\nname='s'\nparam='p'\nvalues=[1]\n", "seed"),
+    ("name='a'\nseed=1\n[[sweep]]\nname='s'\nparam='trial'\nvalues=[1]\n", "reserved"),
+    ("name='a'\nseed=1\n[[sweep]]\nname='s'\nparam='p'\nvalues=[1, 2]\n"
+     "analytic_sigma_px=[1]\n", "entries"),
+    ("name = [", "malformed TOML"),
+])
+def test_bad_config(tmp_path, text, match):
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    with pytest.raises(config.ConfigError, match=match):
+        config.load_config(p)
+
+
+def test_cli_sweep_and_report(small_cfg, tmp_path, capsys):
+    from calib.cli import main
+
+    out = tmp_path / "cli"
+    assert main(["sweep", str(small_cfg), "--out", str(out), "--data", "analytic",
+                 "--workers", "0", "--trials", "2", "--quiet"]) == 0
+    assert main(["report", str(out), "--reports", str(tmp_path / "rep")]) == 0
+    md = (tmp_path / "rep" / "small.md").read_text()
+    assert "| sigma | 0.1 | analytic | wang2022 |" in md
+    assert (tmp_path / "rep" / "small.png").stat().st_size > 10_000
+    assert main(["report", str(tmp_path / "nothing")]) == 2
+    assert "not a sweep folder" in capsys.readouterr().err

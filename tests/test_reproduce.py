@@ -1,0 +1,97 @@
+"""``linescan reproduce`` on analytic observations (issue #2 item 1) and one trial's scoring."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from calib.model import project
+from experiments import metrics, protocol, reproduce, tables, trial
+
+
+@pytest.fixture(scope="module")
+def analytic_reports(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reports")
+    result = reproduce.run(out, data="analytic", trials=3, seed=5, progress=False)
+    return out, result
+
+
+def test_writes_tables_with_the_right_columns(analytic_reports):
+    out, result = analytic_reports
+    for name in ("table1.md", "table1.csv", "table1.tex", "table2.md", "table2.csv",
+                 "table2.tex", "error_map.png", "trials.csv", "reproduce.json"):
+        assert (out / name).is_file(), name
+    t2 = pd.read_csv(out / "table2.csv")
+    assert tuple(t2.columns) == metrics.TABLE2_COLUMNS
+    assert sorted(set(t2["method"])) == ["ma2014", "wang2022"]
+    assert len(t2) == 42 and sorted(set(t2["point"])) == list(range(1, 22))
+    np.testing.assert_allclose(t2["dX"], t2["X_meas"] - t2["X_true"], atol=1e-9)
+    np.testing.assert_allclose(t2[["X_true", "Y_true"]].to_numpy()[:21],
+                               protocol.TEST_POINTS_MM, atol=0)
+    t1 = pd.read_csv(out / "table1.csv")
+    assert {"camera", "parameter", "method", "estimate", "sigma", "true", "paper"} <= set(t1)
+    assert set(t1["parameter"]) == {"alpha_px", "u0_px", "theta_deg", "tx_mm", "tz_mm", "k0",
+                                    "k1", "k2", "rms_px"}
+    md = (out / "table2.md").read_text()
+    assert "|Δ|max" in md and "| RMS |" in md and "paper wang2022 ΔX" in md
+    assert "wins" in md
+    man = json.loads((out / "reproduce.json").read_text())
+    assert man["data"] == "analytic" and man["sigma_px"] == 0.43 and man["trials"] == 3
+
+
+def test_table2_summary_rows_are_recomputed(analytic_reports):
+    out, _ = analytic_reports
+    t2 = pd.read_csv(out / "table2.csv")
+    wide = tables.table2_wide(t2)
+    rms = wide[wide["point"] == "RMS"].iloc[0]
+    w = t2[t2["method"] == "wang2022"]
+    assert float(rms["wang2022 ΔX"]) == pytest.approx(np.sqrt(np.mean(w["dX"] ** 2)), abs=5e-4)
+    amax = wide[wide["point"] == "|Δ|max"].iloc[0]
+    assert float(amax["paper wang2022 ΔX"]) == pytest.approx(0.84)      # the paper's own figure
+
+
+def test_noise_free_trial_recovers_points_exactly():
+    cams = protocol.DEFAULT_CAMERAS
+    d = trial.analytic_data(cams, 0.0, seed=1, point=0, trial=0)
+    rows, points, models = trial.evaluate(d, cams)
+    w = points[points["method"] == "wang2022"]
+    assert np.max(np.abs(w[["dX", "dY"]].to_numpy())) < 1e-8
+    r = {x["method"]: x for x in rows}
+    assert r["wang2022"]["status"] == "ok" and r["wang2022"]["rms_px_cam1"] < 1e-8
+    for k in ("alpha_px", "tx_mm", "k2"):
+        assert abs(r["wang2022"][f"err_cam1_{k}"]) < 1e-6 * max(1, abs(getattr(cams[0], k)))
+
+
+def test_trial_uses_given_noise_and_same_test_pairs():
+    cams = protocol.DEFAULT_CAMERAS
+    d = trial.analytic_data(cams, 0.43, seed=3, point=2, trial=4)
+    assert d.detection_rms_px == pytest.approx(0.43, rel=0.25)     # 112 draws: ±7 % at 1σ
+    u1 = project(cams[0], protocol.TEST_POINTS_MM[:, 0], protocol.TEST_POINTS_MM[:, 1])
+    r = d.u_test_px[0] - u1
+    assert 0 < np.std(r) < 1.0
+    d2 = trial.analytic_data(cams, 0.43, seed=3, point=2, trial=4)
+    np.testing.assert_array_equal(d.u_test_px[0], d2.u_test_px[0])
+    pd.testing.assert_frame_equal(d.obs["ma2014"], d2.obs["ma2014"])
+
+
+def test_cli_reproduce_analytic(tmp_path):
+    from calib.cli import main
+
+    assert main(["reproduce", "--data", "analytic", "--trials", "1", "--reports",
+                 str(tmp_path), "--quiet"]) == 0
+    assert (tmp_path / "table2.csv").is_file()
+    assert main(["reproduce", "--data", "analytic", "--trials", "0", "--reports",
+                 str(tmp_path), "--quiet"]) == 2
+
+
+def test_verdict_names_winner_and_spread():
+    trials = pd.DataFrame({"trial": [0, 0, 1, 1, 2, 2], "method": ["wang2022", "ma2014"] * 3,
+                           "rms_x_mm": [0.4, 0.8, 0.5, 0.7, 0.45, 0.9],
+                           "rms_y_mm": [0.6, 0.3, 0.5, 0.4, 0.7, 0.35]})
+    s = tables.trials_summary(trials)
+    v = tables.verdict(s)
+    assert v[0].startswith("X: wang2022 wins") and "100% of trials" in v[0]
+    assert v[1].startswith("Y: ma2014 wins") and "0% of trials" in v[1]
+    m = s[(s["axis"] == "X") & (s["method"] == "ma2014")].iloc[0]
+    assert m["diff_ma_minus_wang_mm"] == pytest.approx(np.mean([0.4, 0.2, 0.45]))

@@ -1,0 +1,281 @@
+"""Triangulation (Eq. 16): round trips, fused kernel vs plain numpy, invalid pairs, shapes."""
+
+import math
+import threading
+
+import numpy as np
+import pytest
+from hypothesis import assume, given
+from hypothesis import strategies as st
+
+from calib import distortion
+from calib.errors import DistortionNotInvertibleError, InputError, MeasurementError
+from calib.model import TABLE1, camera_coords, project, ray_world, rotation
+from calib.triangulate import (
+    PARALLEL_SIN_TOL,
+    Status,
+    lens_coeffs,
+    lens_eval,
+    lens_monotonic_interval,
+    triangulate,
+    triangulate_reference,
+)
+
+CAM1, CAM2 = TABLE1
+TOL_MM = 1e-9
+
+
+def field_grid(nx=101, ny=81):
+    X, Y = np.meshgrid(np.linspace(-500, 500, nx), np.linspace(-400, 400, ny))
+    return X.ravel(), Y.ravel()
+
+
+def project_lens(cam, coeffs, X_w, Y_w):
+    """u' = alpha p(X_c / Z_c) + u0 for a general lens polynomial p."""
+    X_c, Z_c = camera_coords(cam, X_w, Y_w)
+    return cam.alpha_px * lens_eval(coeffs, X_c / Z_c) + cam.u0_px
+
+
+def ray_params(cams, u1, u2):
+    """Independent check: t1, t2 with c1 + t1 d1 = c2 + t2 d2 (calib.model.ray_world)."""
+    (o1, d1), (o2, d2) = ray_world(cams[0], u1), ray_world(cams[1], u2)
+    t = np.empty((d1.shape[0], 2))
+    for i in range(d1.shape[0]):
+        t[i] = np.linalg.solve(np.stack([d1[i], -d2[i]], axis=1), o2 - o1)
+    return t
+
+
+# -- lens polynomial -----------------------------------------------------------------------------
+
+def test_lens_coeffs_is_eq7():
+    x = np.linspace(-0.8, 0.8, 33)
+    for cam in TABLE1:
+        np.testing.assert_allclose(lens_eval(lens_coeffs(cam), x), distortion.distort(x, cam.k),
+                                   rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("k", [(1.05e-5, -0.0443, -0.16), (3.4e-3, -0.021, -0.14),
+                               (0.0, 0.3, 0.0), (0.02, 0.1, 0.05), (0.0, 0.0, 0.0)])
+def test_monotonic_interval_matches_distortion(k):
+    got = lens_monotonic_interval([0.0, 1.0, k[0], k[1], 0.0, k[2]])
+    want = distortion.monotonic_interval(k)
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+
+
+# -- round trips -----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("impl", [triangulate, triangulate_reference])
+def test_round_trip_table1_field(impl):
+    X, Y = field_grid()
+    u1, u2 = project(CAM1, X, Y), project(CAM2, X, Y)
+    Xm, Ym = impl(CAM1, CAM2, u1, u2)
+    assert np.abs(Xm - X).max() < TOL_MM and np.abs(Ym - Y).max() < TOL_MM
+
+
+@st.composite
+def rigs(draw):
+    f = lambda lo, hi: draw(st.floats(lo, hi, allow_nan=False))  # noqa: E731
+    cams = []
+    for base in TABLE1:
+        k = (f(-0.01, 0.01), f(-0.1, 0.05), f(-0.2, 0.05))
+        cams.append(base.replace(alpha_px=base.alpha_px * f(0.7, 1.3), u0_px=f(850, 1200),
+                                 theta_deg=base.theta_deg + f(-8, 8),
+                                 tx_mm=base.tx_mm + f(-150, 150), tz_mm=base.tz_mm * f(0.8, 1.3),
+                                 k0=k[0], k1=k[1], k2=k[2]))
+    return tuple(cams)
+
+
+def visible_points(cams, u_of):
+    X, Y = field_grid(41, 33)
+    u = [u_of(cam, X, Y) for cam in cams]
+    ok = np.ones(X.size, bool)
+    for cam, uk in zip(cams, u):
+        ok &= np.isfinite(uk) & (uk >= -0.5) & (uk <= cam.width_px - 0.5)
+    assume(ok.sum() >= 20)
+    return X[ok], Y[ok], u[0][ok], u[1][ok]
+
+
+@given(rigs())
+def test_round_trip_random_rigs(cams):
+    for cam in cams:
+        try:
+            distortion.check_invertible(cam.k, *cam.xd_range())
+        except DistortionNotInvertibleError:
+            assume(False)
+    X, Y, u1, u2 = visible_points(cams, project)
+    Xm, Ym = triangulate(*cams, u1, u2)
+    assert np.abs(Xm - X).max() < TOL_MM and np.abs(Ym - Y).max() < TOL_MM
+    Xr, Yr = triangulate_reference(*cams, u1, u2)
+    assert np.abs(Xr - Xm).max() < TOL_MM and np.abs(Yr - Ym).max() < TOL_MM
+
+
+@given(rigs(), st.floats(-0.01, 0.01), st.floats(0.9, 1.1), st.floats(-0.05, 0.05),
+       st.floats(-0.1, 0.05))
+def test_round_trip_general_lens(cams, c0, c1, c2, c3):
+    """A Ma-style cubic with c0 != 0, c1 != 1: fused vs bisection reference vs truth."""
+    coeffs = np.array([c0, c1, c2, c3, 0.0, 0.0])
+    try:
+        triangulate(*cams, 1000.0, 1000.0, coeffs, coeffs, on_invalid="nan")
+    except DistortionNotInvertibleError:
+        assume(False)
+    X, Y, u1, u2 = visible_points(cams, lambda cam, X, Y: project_lens(cam, coeffs, X, Y))
+    Xm, Ym = triangulate(*cams, u1, u2, coeffs, coeffs)
+    assert np.abs(Xm - X).max() < TOL_MM and np.abs(Ym - Y).max() < TOL_MM
+    Xr, Yr = triangulate_reference(*cams, u1, u2, coeffs, coeffs)
+    assert np.abs(Xr - Xm).max() < TOL_MM and np.abs(Yr - Ym).max() < TOL_MM
+
+
+def test_fused_equals_reference_on_arbitrary_pairs(rng):
+    """Any pixel pairs (most do not come from one point): same status, same point (Eq. 16)."""
+    n = 5000
+    u1 = rng.uniform(-0.5, CAM1.width_px - 0.5, n)
+    u2 = rng.uniform(-0.5, CAM2.width_px - 0.5, n)
+    u1[:50] = np.nan
+    u2[50:100] = rng.uniform(2048, 3000, 50)
+    X, Y, s = triangulate(CAM1, CAM2, u1, u2, on_invalid="nan", return_status=True)
+    Xr, Yr, sr = triangulate_reference(CAM1, CAM2, u1, u2, on_invalid="nan", return_status=True)
+    np.testing.assert_array_equal(s, sr)
+    ok = s == Status.OK
+    assert ok.sum() > 1000 and (s == Status.BEHIND).sum() > 100
+    assert np.all(np.isnan(X[~ok])) and np.all(np.isnan(Y[~ok]))
+    scale = 1.0 + np.hypot(X[ok], Y[ok])
+    assert np.max(np.abs(X[ok] - Xr[ok]) / scale) < 1e-12
+    assert np.max(np.abs(Y[ok] - Yr[ok]) / scale) < 1e-12
+
+
+def test_parallel_kernel_matches_serial_and_threads(rng):
+    n = 30_000                                   # above the parallel threshold
+    X_w, Y_w = rng.uniform(-500, 500, n), rng.uniform(-400, 400, n)
+    u1, u2 = project(CAM1, X_w, Y_w), project(CAM2, X_w, Y_w)
+    X, Y = triangulate(CAM1, CAM2, u1, u2)
+    chunks = [triangulate(CAM1, CAM2, u1[i:i + 1000], u2[i:i + 1000]) for i in range(0, n, 1000)]
+    np.testing.assert_array_equal(X, np.concatenate([c[0] for c in chunks]))
+    out = {}
+    th = threading.Thread(target=lambda: out.setdefault("r", triangulate(CAM1, CAM2, u1, u2)))
+    th.start()
+    th.join()
+    np.testing.assert_array_equal(out["r"][1], Y)
+
+
+# -- invalid pairs -----------------------------------------------------------------------------------
+
+def test_nonfinite_pairs():
+    u1 = np.array([1000.0, np.nan, 1000.0, np.inf, 1000.0])
+    u2 = np.array([1000.0, 1000.0, -np.inf, 1000.0, 1000.0])
+    with pytest.raises(MeasurementError, match=r"pair 1: .*not finite .*\(3 of 5 pairs invalid"):
+        triangulate(CAM1, CAM2, u1, u2)
+    X, Y, s = triangulate(CAM1, CAM2, u1, u2, on_invalid="nan", return_status=True)
+    np.testing.assert_array_equal(s, [0, 1, 1, 1, 0])
+    assert np.isnan(X[1:4]).all() and np.isfinite(X[[0, 4]]).all() and np.isnan(Y[1:4]).all()
+
+
+def test_off_sensor_pairs():
+    w = CAM1.width_px
+    u1 = np.array([-0.5, -0.5000001, 1000.0, w - 0.5, 1000.0])
+    u2 = np.array([w - 0.5, 1000.0, w - 0.5 + 1e-9, 1000.0, -0.5])
+    s = triangulate(CAM1, CAM2, u1, u2, on_invalid="nan", return_status=True)[2]
+    assert s[1] == s[2] == Status.OFF_SENSOR
+    assert Status.OFF_SENSOR not in s[[0, 3, 4]]          # the sensor edges themselves are on it
+    with pytest.raises(MeasurementError, match=r"pair 1: u1 = -0.5000001 px is off camera 1"):
+        triangulate(CAM1, CAM2, u1, u2)
+    with pytest.raises(MeasurementError, match=r"pair 0: u2 = 2047.500000001 px is off camera 2"):
+        triangulate(CAM1, CAM2, u1[2:3], u2[2:3])
+
+
+def parallel_pixel(eps_rad):
+    """u1, u2 whose rays make the angle eps_rad (0 = parallel), both on the sensors."""
+    u1 = 1900.0
+    _, d1 = ray_world(CAM1, u1)
+    c, s = math.cos(eps_rad), math.sin(eps_rad)
+    d = np.array([[c, -s], [s, c]]) @ d1[0]
+    xc = rotation(CAM2) @ d                               # direction in camera 2's frame
+    assert xc[1] > 0
+    u2 = float(CAM2.alpha_px * distortion.distort(xc[0] / xc[1], CAM2.k) + CAM2.u0_px)
+    assert 0 <= u2 < CAM2.width_px
+    return u1, u2
+
+
+def test_parallel_rays():
+    for eps, parallel in [(0.0, True), (0.5 * PARALLEL_SIN_TOL, True),
+                          (-0.5 * PARALLEL_SIN_TOL, True), (2 * PARALLEL_SIN_TOL, False),
+                          (-2 * PARALLEL_SIN_TOL, False)]:
+        u1, u2 = parallel_pixel(eps)
+        s = triangulate(CAM1, CAM2, u1, u2, on_invalid="nan", return_status=True)[2]
+        sr = triangulate_reference(CAM1, CAM2, u1, u2, on_invalid="nan", return_status=True)[2]
+        assert (s == Status.PARALLEL) == parallel and s == sr, (eps, s)
+    with pytest.raises(MeasurementError, match="parallel"):
+        triangulate(CAM1, CAM2, *parallel_pixel(0.0))
+
+
+def test_behind_camera_matches_ray_intersection():
+    u = np.linspace(-0.5, 2047.5, 40)
+    u1, u2 = (a.ravel() for a in np.meshgrid(u, u))
+    s = triangulate(CAM1, CAM2, u1, u2, on_invalid="nan", return_status=True)[2]
+    t = ray_params(TABLE1, u1, u2)
+    behind = (t <= 0).any(axis=1)
+    assert behind.sum() > 100 and (~behind).sum() > 100
+    np.testing.assert_array_equal(s == Status.BEHIND, behind)
+    with pytest.raises(MeasurementError, match="behind a camera"):
+        triangulate(CAM1, CAM2, u1[behind][:3], u2[behind][:3])
+
+
+def test_not_invertible_lens_raises_whatever_mode():
+    bad = CAM1.replace(k1=0.0, k2=-1.2)
+    with pytest.raises(DistortionNotInvertibleError):
+        distortion.check_invertible(bad.k, *bad.xd_range())     # the coordinator's check agrees
+    with pytest.raises(DistortionNotInvertibleError, match="camera 1"):
+        triangulate(bad, CAM2, 1000.0, 1000.0)
+    with pytest.raises(DistortionNotInvertibleError, match="not invertible over the sensor"):
+        triangulate(bad, CAM2, 1000.0, 1000.0, on_invalid="nan")
+    with pytest.raises(DistortionNotInvertibleError, match="c1 = -1"):
+        triangulate(CAM1, CAM2, 1000.0, 1000.0, coeffs1=[0, -1, 0, 0, 0, 0])
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(coeffs1=[0, 1, 0]), "6 finite numbers"),
+    (dict(coeffs2=[0, 1, np.nan, 0, 0, 0]), "6 finite numbers"),
+    (dict(on_invalid="ignore"), "on_invalid"),
+])
+def test_bad_arguments(kwargs, match):
+    with pytest.raises(InputError, match=match):
+        triangulate(CAM1, CAM2, 1000.0, 1000.0, **kwargs)
+
+
+def test_bad_pixels_and_cameras():
+    with pytest.raises(InputError, match="numeric"):
+        triangulate(CAM1, CAM2, ["a"], [1.0])
+    with pytest.raises(InputError, match="incompatible shapes"):
+        triangulate(CAM1, CAM2, np.ones(3), np.ones(4))
+    with pytest.raises(InputError, match="CameraParams"):
+        triangulate("cam", CAM2, 1.0, 1.0)
+
+
+# -- shapes ------------------------------------------------------------------------------------------
+
+def test_shapes():
+    X0, Y0 = 120.0, -35.0
+    u1, u2 = float(project(CAM1, X0, Y0)), float(project(CAM2, X0, Y0))
+    X, Y = triangulate(CAM1, CAM2, u1, u2)
+    assert X.shape == () and Y.shape == () and abs(X - X0) < TOL_MM and abs(Y - Y0) < TOL_MM
+    X, Y, s = triangulate(CAM1, CAM2, np.full((2, 3), u1), u2, return_status=True)
+    assert X.shape == Y.shape == s.shape == (2, 3) and s.dtype == np.int8 and not s.any()
+    X, Y = triangulate(CAM1, CAM2, np.empty(0), np.empty(0))
+    assert X.shape == Y.shape == (0,)
+    X, Y = triangulate_reference(CAM1, CAM2, np.empty(0), np.empty(0))
+    assert X.shape == Y.shape == (0,)
+    bad = np.full((2, 2), u1)
+    bad[1, 0] = np.nan
+    with pytest.raises(MeasurementError, match=r"pair \(1, 0\)"):
+        triangulate(CAM1, CAM2, bad, u2)
+
+
+def test_sensor_on_one_side_of_the_principal_point():
+    """width 1024 < u0: the whole sensor maps to x' < 0 (bracket away from the axis)."""
+    cams = (CAM1.replace(width_px=1024), CAM2)
+    s = triangulate(*cams, 1500.0, 1000.0, on_invalid="nan", return_status=True)[2]
+    assert s == Status.OFF_SENSOR
+    X, Y = field_grid()
+    u1, u2 = project(cams[0], X, Y), project(cams[1], X, Y)
+    on = (u1 <= 1023.5) & (u1 >= -0.5)
+    Xm, Ym = triangulate(*cams, u1[on], u2[on])
+    assert np.abs(Xm - X[on]).max() < TOL_MM and np.abs(Ym - Y[on]).max() < TOL_MM

@@ -1,0 +1,158 @@
+"""Uncertainty (issue #2 item 6): Monte Carlo of noisy calibrations against the prediction.
+
+The predicted covariance of a measured point is the linear propagation of the
+parameter covariance σ²(JᵀJ)⁻¹ and of the pair's pixel noise (calib.uncertainty).
+Evaluated at the truth with the true σ it is the Cramér–Rao bound of the measured
+coordinates (a function of the parameters and of the pair), so "observed spread
+= prediction" and "RMS error at the CRLB" are the same check for points.
+"""
+
+import numpy as np
+import pytest
+
+from calib import synthetic
+from calib.errors import DistortionNotInvertibleError
+from calib.model import TABLE1, jacobian_params, jacobian_world, project
+from calib.observations import validate_observations
+from calib.stereo import calibrate_arrays
+from calib.triangulate import triangulate
+from calib.uncertainty import parameter_covariance, point_covariance, sigma_xy
+
+SIGMA = 0.43      # px, gives a reprojection RMS near Table 1's 0.40 px
+TRIALS = 200
+
+
+def _truth_covariances(sigma, pts):
+    return tuple(parameter_covariance(jacobian_params(c, pts.X_w, pts.Y_w), sigma_px=sigma)[0]
+                 for c in TABLE1)
+
+
+@pytest.fixture(scope="module")
+def monte_carlo():
+    rng = np.random.default_rng(20220621)
+    pts = synthetic.target_points()
+    P = synthetic.TABLE2_POINTS
+    u = [project(c, P[:, 0], P[:, 1]) for c in TABLE1]
+    exact, noisy, pred_fit, refused = [], [], [], 0
+    for _ in range(TRIALS):
+        model = calibrate_arrays(validate_observations(
+            synthetic.observe(TABLE1, pts, SIGMA, rng)))
+        try:
+            X, Y = model.measure(u[0], u[1])
+            un = [v + rng.normal(0, SIGMA, v.size) for v in u]
+            Xn, Yn = model.measure(un[0], un[1])
+        except DistortionNotInvertibleError:
+            refused += 1  # lens folds beyond the calibrated range: see docs/method.md
+            continue
+        exact.append(np.stack([X - P[:, 0], Y - P[:, 1]], 1))
+        noisy.append(np.stack([Xn - P[:, 0], Yn - P[:, 1]], 1))
+        pred_fit.append(np.stack(sigma_xy(point_covariance(
+            model.cameras, model.covariance, X, Y, 0.0)), 1))
+    return dict(exact=np.array(exact), noisy=np.array(noisy), pred_fit=np.array(pred_fit),
+                refused=refused, C=_truth_covariances(SIGMA, pts), P=P)
+
+
+def _pred(mc, sigma_pair):
+    P = mc["P"]
+    return np.stack(sigma_xy(point_covariance(TABLE1, mc["C"], P[:, 0], P[:, 1],
+                                              sigma_px=sigma_pair)), 1)
+
+
+def test_measure_is_helper_b_triangulate():
+    from calib import stereo
+    model = calibrate_arrays(validate_observations(
+        synthetic.observe(TABLE1, synthetic.target_points())))
+    u1, u2 = 1000.0 + np.arange(5), 1100.0 - np.arange(5)
+    np.testing.assert_array_equal(model.measure(u1, u2),
+                                  triangulate(*model.cameras, u1, u2))
+    assert "triangulate" in stereo.StereoModel.measure.__code__.co_names
+
+
+@pytest.mark.parametrize("kind", ["exact", "noisy"])
+def test_measured_spread_matches_prediction(monte_carlo, kind):
+    mc = monte_carlo
+    err = mc[kind]
+    assert len(err) >= 0.9 * TRIALS
+    pred = _pred(mc, 0.0 if kind == "exact" else SIGMA)
+    # Per point and axis the sample RMS of ~200 errors has a relative std of
+    # 1/sqrt(2·200) = 5 %: 4σ = 20 %. Pooled over the 42 (correlated) values the
+    # statistic rests on ≥ 16 independent directions per trial: std ≤ 1.3 %; the
+    # issue's 10 % is then ≥ 7σ, and we hold it to 5 % (≈ 4σ).
+    ratio = np.sqrt((err**2).mean(axis=0)) / pred
+    assert np.all(np.abs(ratio - 1) < 0.20), ratio
+    pooled = np.sqrt(np.mean(err**2 / pred**2))
+    assert abs(pooled - 1) < 0.05, pooled
+    # no bias beyond what the spread allows (4 standard errors of a mean of ~200)
+    assert np.all(np.abs(err.mean(axis=0)) < 4 * pred / np.sqrt(len(err)) + 1e-12)
+
+
+def test_predicted_sigma_from_fits_matches_truth(monte_carlo):
+    # each fit predicts with its own parameters and σ̂ = sqrt(SSR/(N−8)); on average
+    # σ̂² is unbiased, so the predicted variances average to the truth's.
+    mc = monte_carlo
+    pred = _pred(mc, 0.0)
+    r = np.mean(mc["pred_fit"] ** 2, axis=0) / pred**2
+    assert abs(r.mean() - 1) < 0.05
+
+
+def test_parameters_at_cramer_rao_bound_in_the_linear_regime():
+    # At σ = 0.043 px the model is linear over the spread of the estimates, and the
+    # normalised error Δpᵀ C⁻¹ Δp of each camera is χ²(8): mean 8, and over
+    # 2 × 200 values its standard error is sqrt(16/400) = 0.2, so ±0.8 is 4σ.
+    # (At 0.43 px the u0–θ–tx–k0 valley is curved and the individual parameters are
+    # not Gaussian, although the measured points above are at their bound.)
+    sigma = 0.043
+    rng = np.random.default_rng(7)
+    pts = synthetic.target_points()
+    C = _truth_covariances(sigma, pts)
+    chi, dp = [], []
+    for _ in range(TRIALS):
+        model = calibrate_arrays(validate_observations(
+            synthetic.observe(TABLE1, pts, sigma, rng)), sigma_px=sigma)
+        for cam, truth, Ck in zip(model.cameras, TABLE1, C):
+            d = cam.to_vector() - truth.to_vector()
+            chi.append(d @ np.linalg.solve(Ck, d))
+            dp.append(d)
+        np.testing.assert_allclose(model.covariance[0], model.covariance[0].T)
+    chi = np.array(chi)
+    assert abs(chi.mean() - 8) < 0.8
+    # and parameter by parameter: RMS error / CRLB within 4 × 1/sqrt(2·200) = 20 %
+    dp = np.array(dp).reshape(TRIALS, 2, 8)
+    for k in range(2):
+        ratio = np.sqrt((dp[:, k] ** 2).mean(axis=0) / np.diag(C[k]))
+        assert np.all(np.abs(ratio - 1) < 0.20), ratio
+
+
+def test_implicit_function_derivatives_match_finite_differences():
+    # dXY/du = J_w⁻¹ and dXY/dp_k = −J_w⁻¹[:, k] ∂u_k/∂p_k, checked by re-triangulating
+    P = synthetic.TABLE2_POINTS[[0, 10, 20]]
+    cams = TABLE1
+    u = [project(c, P[:, 0], P[:, 1]) for c in cams]
+    Jw = np.stack([jacobian_world(c, P[:, 0], P[:, 1]) for c in cams], 1)
+    inv = np.linalg.inv(Jw)
+    h = 1e-4
+    for k in range(2):
+        du = [np.zeros(3), np.zeros(3)]
+        du[k] += h
+        Xp = np.stack(triangulate(*cams, u[0] + du[0], u[1] + du[1]), 1)
+        Xm = np.stack(triangulate(*cams, u[0] - du[0], u[1] - du[1]), 1)
+        np.testing.assert_allclose((Xp - Xm) / (2 * h), inv[:, :, k], rtol=1e-6, atol=1e-9)
+    # a parameter: alpha of camera 2
+    Jp = jacobian_params(cams[1], P[:, 0], P[:, 1])[:, 0]
+    ha = 1e-3
+    Xp = np.stack(triangulate(cams[0], cams[1].replace(alpha_px=cams[1].alpha_px + ha), *u), 1)
+    Xm = np.stack(triangulate(cams[0], cams[1].replace(alpha_px=cams[1].alpha_px - ha), *u), 1)
+    np.testing.assert_allclose((Xp - Xm) / (2 * ha), -inv[:, :, 1] * Jp[:, None], rtol=1e-6,
+                               atol=1e-9)
+
+
+def test_covariance_from_given_sigma_scales():
+    pts = synthetic.target_points()
+    J = jacobian_params(TABLE1[0], pts.X_w, pts.Y_w)
+    C1, s1 = parameter_covariance(J, sigma_px=1.0)
+    C2, s2 = parameter_covariance(J, sigma_px=0.5)
+    np.testing.assert_allclose(C2, 0.25 * C1, rtol=1e-12)
+    np.testing.assert_allclose(C1 @ (J.T @ J), np.eye(8), atol=1e-6)
+    r = np.full(J.shape[0], 0.5)
+    C3, s3 = parameter_covariance(J, residuals_px=r)
+    assert s3 == pytest.approx(0.5 * np.sqrt(56 / 48), rel=1e-12)
