@@ -6,8 +6,8 @@ Times, on Table 1's rig with 2 cameras × 56 points (n = 7, σ = 0.43 px):
   analytic Jacobian (Eq. 14), the joint fit (Eq. 15), lens checks and covariances;
 * ``calibrate`` — the same plus checking the pandas observations table;
 * the baseline: for each camera one plain ``scipy.optimize.least_squares(method="lm")``
-  from the same start with a 2-point finite-difference Jacobian (no joint fit, no
-  covariance), run in the same process.
+  from the same start with a 2-point finite-difference Jacobian and the same
+  tolerances (no joint fit, no covariance), run in the same process.
 
 Prints the median of many repeats, and the ratios. Target: ``calibrate_arrays``
 below 3 ms and no slower than the plain solve.
@@ -26,7 +26,7 @@ from scipy.optimize import least_squares
 from calib import calibrate, synthetic
 from calib.init_linear import init_camera
 from calib.observations import validate_observations
-from calib.refine import residual_jacobian
+from calib.refine import _TOL, residual_jacobian
 from calib.stereo import calibrate_arrays
 
 
@@ -37,8 +37,7 @@ def plain_solve(per_camera):
         p0 = init_camera(cid, X, Y, u).to_vector()
         g = 1 if cid == 1 else -1
         res = least_squares(lambda p: residual_jacobian(p, g, X, Y, u, want_jac=False)[0], p0,
-                            jac="2-point", method="lm", x_scale="jac", ftol=1e-12, xtol=1e-12,
-                            gtol=1e-12)
+                            jac="2-point", method="lm", x_scale="jac", **_TOL)
         out.append(res)
     return out
 

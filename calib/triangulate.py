@@ -76,6 +76,8 @@ _TABLE_INTERVALS = 512
 #: Below this many pairs the single-threaded kernel is used (thread start-up dominates).
 _PARALLEL_MIN = 20_000
 _IDENTITY = (0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
+#: |x̃| beyond which a lens is not considered (84° off axis): the inverse is sought inside.
+_X_MAX = 10.0
 
 
 class Status(IntEnum):
@@ -120,8 +122,11 @@ def lens_monotonic_interval(coeffs) -> tuple[float, float]:
         raise DistortionNotInvertibleError(
             f"lens polynomial has slope c1 = {c[1]:.6g} <= 0 at the optical axis")
     d = c[1:] * np.arange(1, 6)                    # derivative, ascending powers
-    nz = np.flatnonzero(d)
-    roots = np.polynomial.polynomial.polyroots(d[:nz[-1] + 1]) if nz[-1] > 0 else np.array([])
+    # drop top terms that are negligible for |x| <= _X_MAX (a 1e-300 coefficient would
+    # make the companion matrix overflow); their roots lie far beyond any field of view
+    size = np.abs(d) * float(_X_MAX) ** np.arange(5)
+    top = int(np.flatnonzero(size > 1e-30 * size.max())[-1])
+    roots = np.polynomial.polynomial.polyroots(d[:top + 1]) if top > 0 else np.array([])
     # a near-real complex pair means the slope nearly vanishes: treat as a bound
     real = roots[np.abs(roots.imag) <= 1e-9 * np.maximum(1.0, np.abs(roots.real))].real
     pos, neg = real[real > 0], real[real < 0]
@@ -129,17 +134,14 @@ def lens_monotonic_interval(coeffs) -> tuple[float, float]:
             float(pos.min()) if pos.size else math.inf)
 
 
-def _preimage(c, xd, a, b):
-    """x in the increasing stretch [a, b] (a or b may be infinite) with p(x) = xd."""
+def _preimage(c, xd, m_lo, m_hi):
+    """x in the increasing stretch (m_lo, m_hi) (bounds may be ±inf or huge) with p(x) = xd."""
     f = lambda x: float(lens_eval(c, x)) - xd  # noqa: E731
-    step = 1.0
-    while not math.isfinite(a):                     # p → −inf as x → −inf there
-        a = -step if f(-step) < 0 else a
-        step *= 2.0
-    step = 1.0
-    while not math.isfinite(b):
-        b = step if f(step) > 0 else b
-        step *= 2.0
+    a, b = max(-1.0, m_lo), min(1.0, m_hi)
+    while f(a) > 0:             # p(m_lo) < xd (checked) and p → −inf where unbounded
+        a = max(2.0 * a, m_lo)
+    while f(b) < 0:
+        b = min(2.0 * b, m_hi)
     return brentq(f, a, b, xtol=1e-16, maxiter=200)
 
 
@@ -167,6 +169,7 @@ def _lens_setup(coeffs: tuple, xd_lo: float, xd_hi: float, cam_id: int) -> tuple
     if coeffs == _IDENTITY:
         return True, xd_lo, xd_hi, 0.0, np.zeros((2, 2))
     m_lo, m_hi = lens_monotonic_interval(c)
+    m_lo, m_hi = max(m_lo, -_X_MAX), min(m_hi, _X_MAX)
     img_lo = float(lens_eval(c, m_lo)) if math.isfinite(m_lo) else -math.inf
     img_hi = float(lens_eval(c, m_hi)) if math.isfinite(m_hi) else math.inf
     if not (img_lo < xd_lo and xd_hi < img_hi):
@@ -402,8 +405,10 @@ def _undistort_reference(cam, coeffs, xd):
     xd_lo, xd_hi = cam.xd_range()
     if c[0] == 0.0 and c[1] == 1.0 and c[4] == 0.0:
         k = (c[2], c[3], c[5])
-        bounds = distortion.check_invertible(k, xd_lo, xd_hi)
-        return distortion.undistort(xd, k, bounds=bounds)
+        distortion.check_invertible(k, xd_lo, xd_hi)
+        # bracket: the sensor's preimage (undistort's own monotonic bounds can be ~1e15 wide)
+        _, lo, hi, *_ = _lens_setup(tuple(float(v) for v in c), xd_lo, xd_hi, cam.id)
+        return distortion.undistort(xd, k, bounds=(lo, hi))
     _, lo, hi, *_ = _lens_setup(tuple(float(v) for v in c), xd_lo, xd_hi, cam.id)
     return _bisect(c, xd, lo, hi)
 

@@ -124,6 +124,8 @@ def line_profiles(profiles: list, path, title: str = ""):
         ud = ud[np.isfinite(ud)]
         ax.plot(ud, np.interp(ud, np.arange(len(prof)), prof), "rv", ms=6,
                 label="detected centre")
+        if ud.size:      # zoom on the rods: most of the line is background
+            ax.set_xlim(max(ud.min() - 40, 0), min(ud.max() + 40, len(prof)))
         ax.set_title(f"camera {p['camera']}, translation {p['translation']} "
                      f"(dotted: true rod-axis projection)", fontsize=9)
         ax.set_xlabel("u (px)")

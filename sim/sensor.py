@@ -196,7 +196,7 @@ def sensor_dict(cam, R, t, psf_sigma_px: float = 0.8) -> dict:
         "alpha_px": float(cam.alpha_px), "u0_px": float(cam.u0_px),
         "k0": float(cam.k0), "k1": float(cam.k1), "k2": float(cam.k2),
         "psf_sigma_px": float(psf_sigma_px),
-        "pose_matrix": mi.ScalarTransform4f(m.tolist()),
+        "pose_matrix": mi.ScalarTransform4d(m.tolist()),   # double: R stays orthonormal
         "film": {"type": "hdrfilm", "width": int(cam.width_px), "height": 1,
                  "rfilter": {"type": "box"}, "pixel_format": "rgb",
                  "component_format": "float32"},

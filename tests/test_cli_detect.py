@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -67,3 +71,17 @@ def test_parse_orientation():
     for bad in ("1", "3:+1", "1:0", "a:b"):
         with pytest.raises(InputError):
             parse_orientation(bad)
+
+
+@pytest.mark.parametrize("name", ["cam1_t00.png", "cam1_t00.tif"])
+def test_cli_truncated_image_one_line_on_real_stderr(name, tmp_path):
+    # a subprocess, so that anything libpng / libtiff wrote to file descriptor 2 would show
+    d = tmp_path / "d"
+    make_dir(d, n_translations=2, ext=Path(name).suffix[1:])
+    data = (d / name).read_bytes()
+    (d / name).write_bytes(data[: len(data) // 2])
+    exe = Path(sys.executable).with_name("linescan")
+    res = subprocess.run([str(exe), "detect", str(d), "--out", str(tmp_path / "o.csv")],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2
+    assert res.stderr.count("\n") == 1 and name in res.stderr, res.stderr

@@ -8,7 +8,7 @@ from scipy.stats import chi2
 
 from calib import calibrate, synthetic
 from calib.init_linear import init_camera
-from calib.model import TABLE1, project
+from calib.model import TABLE1, jacobian_params, project
 from calib.observations import validate_observations
 from calib.refine import refine_camera, refine_stereo, relative_pose
 from calib.uncertainty import parameter_covariance
@@ -61,15 +61,14 @@ def test_calibrate_exact_on_random_rigs(seed, n):
 
 def test_noisy_recovery_within_predicted_covariance(rng):
     # Normalised squared error e = Δpᵀ C⁻¹ Δp with C = σ²(JᵀJ)⁻¹ at the truth is χ²(8)
-    # to first order. 40 trials × 2 cameras: each e below the 99.99 % quantile, and the
-    # mean within 4 standard errors (std of a χ²(8) mean over 80 is sqrt(16/80) = 0.45).
-    sigma = 0.43
+    # where the model is linear over the spread of the estimates: σ = 0.043 px here
+    # (at 0.43 px the u0–θ–tx–k0 valley is curved: docs/method.md). 40 trials × 2
+    # cameras: each e below the 99.99 % quantile, the mean within 4 standard errors
+    # (the std of a mean of 80 χ²(8) values is sqrt(16/80) = 0.45).
+    sigma = 0.043
     pts = synthetic.target_points()
-    C = {}
-    for cam in TABLE1:
-        from calib.model import jacobian_params
-        C[cam.id] = parameter_covariance(jacobian_params(cam, pts.X_w, pts.Y_w),
-                                         sigma_px=sigma)[0]
+    C = {c.id: parameter_covariance(jacobian_params(c, pts.X_w, pts.Y_w), sigma_px=sigma)[0]
+         for c in TABLE1}
     e = []
     for _ in range(40):
         per = _per_cam(TABLE1, sigma=sigma, rng=rng)
@@ -83,6 +82,20 @@ def test_noisy_recovery_within_predicted_covariance(rng):
     assert abs(e.mean() - 8) < 4 * np.sqrt(16 / e.size)
 
 
+def test_residuals_at_paper_noise(rng):
+    # At σ = 0.43 px: SSR/σ² ~ χ²(N − 8) = χ²(48) at the optimum; mean of 80 values has
+    # standard error sqrt(96/80) = 1.1, so 4σ = 4.4.
+    sigma = 0.43
+    ssr = []
+    for _ in range(40):
+        per = _per_cam(TABLE1, sigma=sigma, rng=rng)
+        for cid in (1, 2):
+            X, Y, u = per[cid]
+            f = refine_camera(init_camera(cid, X, Y, u), X, Y, u)
+            ssr.append(f.residuals_px @ f.residuals_px / sigma**2)
+    assert abs(np.mean(ssr) - 48) < 4 * np.sqrt(96 / len(ssr))
+
+
 def test_joint_fit_equals_per_camera_fits_when_coplanar(rng):
     # Eq. 15 with (R, T) free has the same 16 DOF as two cameras: the cost separates.
     per = _per_cam(TABLE1, sigma=0.43, rng=rng)
@@ -92,13 +105,24 @@ def test_joint_fit_equals_per_camera_fits_when_coplanar(rng):
                               k1=0.0) for f in fits]
     joint = refine_stereo(*start, per[1], per[2])
     assert joint.nfev > 3
+    # Same optimum. The u0–θ–tx–k0 valley is so flat (σ_u0 ≈ 40 px) that double
+    # precision fixes a point on it only to ~1e-7 σ (a cost change of ~eps), so
+    # parameters are compared in units of their standard deviation, costs to 1e-12.
     for j, f in zip(joint.cameras, fits):
-        assert _rel_err(j, f.camera) < 1e-9
+        C, _ = parameter_covariance(f.jacobian, f.residuals_px)
+        z = (j.to_vector() - f.camera.to_vector()) / np.sqrt(np.diag(C))
+        assert np.all(np.abs(z) < 1e-6), z
     for j, f in zip(joint.rms_px, fits):
-        assert abs(j - f.rms_px) < 1e-12
-    phi, T = relative_pose(fits[0].camera, fits[1].camera)
-    assert abs(joint.phi_rad - phi) < 1e-9
-    np.testing.assert_allclose(joint.T_mm, T, rtol=1e-9)
+        assert abs(j - f.rms_px) < 1e-12 * f.rms_px
+    # the (R, T) parametrisation maps back to camera 2's own pose (Eq. 15, R = R2 R1ᵀ)
+    phi, T = relative_pose(*joint.cameras)
+    assert abs(joint.phi_rad - phi) < 1e-12
+    np.testing.assert_allclose(joint.T_mm, T, rtol=1e-12)
+    # noise-free: both are the truth to 1e-9
+    exact = _per_cam(TABLE1)
+    start = [c.replace(alpha_px=c.alpha_px + 3, tx_mm=c.tx_mm - 2, k1=0.0) for c in TABLE1]
+    for got, truth in zip(refine_stereo(*start, exact[1], exact[2]).cameras, TABLE1):
+        assert _rel_err(got, truth) < 1e-9
 
 
 def test_joint_fit_with_baseline_constraint(rng):

@@ -87,14 +87,24 @@ def test_unknown_variant_is_a_render_error():
 
 # -- the sensor ----------------------------------------------------------------------------
 @pytest.mark.parametrize("k", [TABLE1[0].k, TABLE1[1].k, (0.05, -0.3, 0.3), (0.0, 0.0, 0.0),
-                               (0.05, 0.0, 0.0), (0.0, -0.3, 0.0), (0.0, 0.0, 0.3)])
+                               (0.05, 0.0, 0.0), (0.0, 0.0, 0.3)])
 def test_sensor_newton_matches_calib_undistort(mi, k):
     from sim.sensor import undistort_dr
-    xd = np.linspace(-0.75, 0.75, 3001)
+    lo, hi = TABLE1[0].xd_range()                    # the sensor's distorted range
+    xd = np.linspace(lo, hi, 3001)
     got = np.array(undistort_dr(mi.Float(xd), *k), dtype=float)
     ref = distortion.undistort(xd, k)
+    assert np.all(np.isfinite(ref))
     # float32 arithmetic: |x| < 1 so a few ulps of 6e-8; 1e-6 is 0.0014 px at alpha = 1428
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-6)
+
+
+def test_k1_alone_at_minus_0_3_is_not_invertible_over_the_sensor():
+    """Why the distortion tests use k1 = -0.3 only together with k2 = 0.3: alone, Eq. 7
+    folds over at |x| = 1.054, whose image 0.703 is inside the sensor's range 0.72."""
+    from calib.errors import DistortionNotInvertibleError
+    with pytest.raises(DistortionNotInvertibleError):
+        distortion.check_invertible((0.0, -0.3, 0.0), *TABLE1[0].xd_range())
 
 
 def _scene(rig, **kw):
@@ -300,12 +310,17 @@ def test_render_points_single_rod(rig, tmp_path):
     pts = np.asarray(TABLE2_POINTS)[:2]
     out = render_points(rig, pts, spp=16, seed=2, out_dir=tmp_path,
                         cache=RenderCache(enabled=False))
+    from calib.model import camera_coords
     truth = pd.read_csv(tmp_path / "truth.csv")
     for cid in (1, 2):
+        cam = rig.camera(cid)
         assert out[cid].shape == (2, 2048)
         for i in range(2):
             u = truth.query(f"camera == {cid} and point == {i}").u_true.item()
             lit = np.flatnonzero(out[cid][i] > 0)
-            # one rod, ~10 px wide, around its axis's projection
-            assert lit.size > 3 and lit.min() > u - 10 and lit.max() < u + 10
+            # one rod around its axis's projection: half its angular width, PSF tails, a pixel
+            Z_c = camera_coords(cam, *pts[i])[1]
+            half = cam.alpha_px * rig.target.rod_diameter_mm / 2 / Z_c * 1.3 \
+                + 5 * rig.sensor.psf_sigma_px + 1
+            assert lit.size > 3 and lit.min() > u - half and lit.max() < u + half
     assert (tmp_path / "cam2_p01.png").exists()

@@ -72,7 +72,8 @@ def test_measure_is_helper_b_triangulate():
 def test_measured_spread_matches_prediction(monte_carlo, kind):
     mc = monte_carlo
     err = mc[kind]
-    assert len(err) >= 0.9 * TRIALS
+    assert mc["refused"] == 0, (f"{mc['refused']} of {TRIALS} calibrations refused by measure: "
+                                "lens folds beyond the calibrated range (requests.md, A -> B)")
     pred = _pred(mc, 0.0 if kind == "exact" else SIGMA)
     # Per point and axis the sample RMS of ~200 errors has a relative std of
     # 1/sqrt(2·200) = 5 %: 4σ = 20 %. Pooled over the 42 (correlated) values the
