@@ -30,14 +30,18 @@ from calib.refine import _TOL, residual_jacobian
 from calib.stereo import calibrate_arrays
 
 
+def _residual_only(p, g, X, Y, u):
+    return residual_jacobian(p, g, X, Y, u, want_jac=False)[0]
+
+
 def plain_solve(per_camera):
     out = []
     for cid in (1, 2):
         X, Y, u = per_camera[cid]
         p0 = init_camera(cid, X, Y, u).to_vector()
         g = 1 if cid == 1 else -1
-        res = least_squares(lambda p: residual_jacobian(p, g, X, Y, u, want_jac=False)[0], p0,
-                            jac="2-point", method="lm", x_scale="jac", **_TOL)
+        res = least_squares(_residual_only, p0, args=(g, X, Y, u), jac="2-point",
+                            method="lm", x_scale="jac", **_TOL)
         out.append(res)
     return out
 

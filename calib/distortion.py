@@ -64,13 +64,17 @@ def monotonic_interval(k):
     so :func:`undistort` is well defined on its image.
     """
     k0, k1, k2 = (float(v) for v in k)
-    # d/dx = 5 k2 x^4 + 3 k1 x^2 + 2 k0 x + 1 (np.roots wants the highest power first)
+    # d/dx = 5 k2 x^4 + 3 k1 x^2 + 2 k0 x + 1 (np.roots wants the highest power first).
     coeffs = np.array([5.0 * k2, 0.0, 3.0 * k1, 2.0 * k0, 1.0])
-    nz = np.flatnonzero(coeffs != 0.0)
-    roots = np.roots(coeffs[nz[0]:]) if nz[0] < 4 else np.array([])
+    # Drop leading terms that are negligible for |x| <= 10 (far beyond any field of view):
+    # np.roots divides by the leading coefficient and overflows on tiny ones.
+    size = np.abs(coeffs) * 10.0 ** np.arange(4, -1, -1)
+    first = int(np.flatnonzero(size > 1e-30 * size.max())[0])
+    roots = np.roots(coeffs[first:]) if first < 4 else np.array([])
+    roots = roots[np.isfinite(roots)]
     real = roots[np.abs(roots.imag) <= 1e-9 * np.maximum(1.0, np.abs(roots.real))].real
-    # a double root (tangent) does not break monotonicity, but it is a zero of the slope;
-    # treat it as a bound: the inverse's derivative is infinite there.
+    # A double root (tangent) is a zero of the slope too: the inverse's derivative is
+    # infinite there, so it bounds the interval as well.
     pos = real[real > 0]
     neg = real[real < 0]
     x_hi = float(pos.min()) if pos.size else np.inf
@@ -140,10 +144,11 @@ def undistort(xd, k, *, bounds=None):
     if k == (0.0, 0.0, 0.0):
         return xd.copy()
     x_lo, x_hi = monotonic_interval(k) if bounds is None else bounds
-    # Finite bracket: the interval, or a generous multiple of |x'| where unbounded.
+    # Finite bracket: the monotonic interval, cut to a generous multiple of |x'| so that
+    # far-away bounds (a negligible k2 puts them at ~1e14) cannot overflow x^5.
     span = 4.0 * np.abs(xd) + 1.0
-    lo = np.full(xd.shape, x_lo) if np.isfinite(x_lo) else -span
-    hi = np.full(xd.shape, x_hi) if np.isfinite(x_hi) else span
+    lo = np.maximum(x_lo, -span)
+    hi = np.minimum(x_hi, span)
     outside = ~((distort(lo, k) <= xd) & (xd <= distort(hi, k)))
     x = np.clip(xd, lo, hi)
     for _ in range(_MAX_ITER):

@@ -293,7 +293,9 @@ def calibrate_arrays(per_camera: dict, sigma_px=None, width_px: int = 2048) -> S
 def _calibrate_ma2014(observations, per_camera, width_px) -> StereoModel:
     from .baselines import ma2014  # helper B's module
     result = ma2014.fit(observations)
-    if isinstance(result, dict):
+    if hasattr(result, "per_camera"):  # B's Ma2014Fit; its 7x7 covariance is not propagated yet
+        result = result.per_camera()
+    elif isinstance(result, dict):
         result = (result[1], result[2])
     cams, lens = [], []
     for cam, coeffs in result:

@@ -83,18 +83,26 @@ def random_rig(rng, field_mm=FIELD_MM, width_px: int = 2048, distortion: bool = 
     return tuple(cams)
 
 
+#: Inset of the placements' Y range from the field's edges, mm (see target_points).
+ROW_INSET_MM = 50.0
+
+
 def target_points(n_translations: int = 7, rods: int = 8, spacing_mm: float = 100.0,
-                  field_mm=FIELD_MM) -> pd.DataFrame:
+                  field_mm=FIELD_MM, inset_mm: float = ROW_INSET_MM) -> pd.DataFrame:
     """Rod positions of ``n_translations`` placements of the straight target.
 
     Placement rule ("zigzag"): the rods lie along ``+X_w`` with ``spacing_mm``
     between neighbours. Placement ``j`` (0-based) sits at
-    ``Y_w = linspace(Y_min, Y_max, n_translations)[j]``; its rod 0 is at
-    ``X_w = X_min`` for even ``j`` and at ``X_max − (rods − 1)·spacing_mm`` for
-    odd ``j``, so that successive placements alternate between the left and the
-    right end of the field and together cover it. With one placement
-    (``n_translations = 1``) the target lies on ``Y_w = Y_min`` — a degenerate,
-    collinear calibration (the paper needs n ≥ 2).
+    ``Y_w = linspace(Y_min + inset_mm, Y_max − inset_mm, n_translations)[j]``;
+    its rod 0 is at ``X_w = X_min`` for even ``j`` and at
+    ``X_max − (rods − 1)·spacing_mm`` for odd ``j``, so that successive
+    placements alternate between the left and the right end of the field and
+    together cover it. The 50 mm inset keeps the rows off the field's near edge:
+    at ``Y_w = −400`` the cameras (at ``Y_w ≈ −600`` on Table 1's rig) see the
+    far rods of a row only ~10 px apart, nearly occluding each other, so a
+    detector cannot separate them. With one placement (``n_translations = 1``)
+    the target lies on ``Y_w = Y_min + inset_mm`` — a degenerate, collinear
+    calibration (the paper needs n ≥ 2).
 
     Parameters
     ----------
@@ -106,6 +114,8 @@ def target_points(n_translations: int = 7, rods: int = 8, spacing_mm: float = 10
         Distance between neighbouring rods, mm.
     field_mm : ((float, float), (float, float))
         ``((X_min, X_max), (Y_min, Y_max))``, mm.
+    inset_mm : float
+        Distance of the first and last rows from ``Y_min`` and ``Y_max``, mm.
 
     Returns
     -------
@@ -117,6 +127,7 @@ def target_points(n_translations: int = 7, rods: int = 8, spacing_mm: float = 10
         raise InputError(f"need n_translations >= 1 and rods >= 1, got {n_translations}, {rods}")
     n, m = int(n_translations), int(rods)
     (x_lo, x_hi), (y_lo, y_hi) = field_mm
+    y_lo, y_hi = y_lo + inset_mm, y_hi - inset_mm
     ys = np.linspace(y_lo, y_hi, n) if n > 1 else np.array([float(y_lo)])
     rod = np.arange(m)
     rows = []

@@ -193,6 +193,40 @@ def _lens_setup(coeffs: tuple, xd_lo: float, xd_hi: float, cam_id: int) -> tuple
     return False, b_lo, b_hi, float(K), table
 
 
+def undistort_normalised(cam: CameraParams, u_px, coeffs=None) -> np.ndarray:
+    """Undistorted x̃ of observed pixels through a general lens polynomial (plain numpy).
+
+    Parameters
+    ----------
+    cam : CameraParams
+        Gives alpha, u0 and the sensor width.
+    u_px : array-like, shape (...)
+        Observed pixels u', px.
+    coeffs : array-like, shape (6,), optional
+        Lens polynomial (module docstring); default :func:`lens_coeffs` (Eq. 7).
+
+    Returns
+    -------
+    ndarray, shape (...)
+        x̃ with ``p(x̃) = (u' − u0) / alpha``; NaN where ``u'`` is NaN or off the sensor.
+
+    Raises
+    ------
+    DistortionNotInvertibleError
+        If the polynomial is not increasing over the sensor.
+    """
+    c = lens_coeffs(cam) if coeffs is None else np.asarray(coeffs, dtype=float)
+    if c.shape != (6,) or not np.all(np.isfinite(c)):
+        raise InputError(f"camera {cam.id}: lens coeffs must be 6 finite numbers, got {coeffs!r}")
+    u = np.asarray(u_px, dtype=float)
+    xd_lo, xd_hi = cam.xd_range()
+    ident, lo, hi, *_ = _lens_setup(tuple(float(v) for v in c), xd_lo, xd_hi, cam.id)
+    on = (u >= -0.5) & (u <= cam.width_px - 0.5)
+    xd = np.where(on, (u - cam.u0_px) / cam.alpha_px, 0.5 * (xd_lo + xd_hi))
+    x = xd if ident else _bisect(c, xd, lo, hi)
+    return np.where(on, x, np.nan)
+
+
 def _camera_pack(cam: CameraParams, coeffs) -> tuple[tuple, np.ndarray]:
     """Constants of one camera for the kernel: (24 floats, inverse table (M + 1, 2))."""
     if not isinstance(cam, CameraParams):

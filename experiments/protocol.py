@@ -70,7 +70,7 @@ def calibration_points(method: str, n_translations: int = N_TRANSLATIONS, rods: 
     if method == "ma2014":
         from calib.baselines import ma2014
 
-        loc = np.asarray(ma2014.special_locations(), dtype=float).reshape(-1, 2)
+        loc = ma2014.special_locations()[["X_w", "Y_w"]].to_numpy(float)
         return pd.DataFrame({"translation": np.arange(len(loc)), "rod": 0,
                              "X_w": loc[:, 0], "Y_w": loc[:, 1]})
     raise ValueError(f"unknown method {method!r}")

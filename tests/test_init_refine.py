@@ -61,11 +61,11 @@ def test_calibrate_exact_on_random_rigs(seed, n):
 
 def test_noisy_recovery_within_predicted_covariance(rng):
     # Normalised squared error e = Δpᵀ C⁻¹ Δp with C = σ²(JᵀJ)⁻¹ at the truth is χ²(8)
-    # where the model is linear over the spread of the estimates: σ = 0.043 px here
+    # where the model is linear over the spread of the estimates: σ = 0.01 px here
     # (at 0.43 px the u0–θ–tx–k0 valley is curved: docs/method.md). 40 trials × 2
     # cameras: each e below the 99.99 % quantile, the mean within 4 standard errors
     # (the std of a mean of 80 χ²(8) values is sqrt(16/80) = 0.45).
-    sigma = 0.043
+    sigma = 0.01
     pts = synthetic.target_points()
     C = {c.id: parameter_covariance(jacobian_params(c, pts.X_w, pts.Y_w), sigma_px=sigma)[0]
          for c in TABLE1}

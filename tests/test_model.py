@@ -83,8 +83,9 @@ def test_project_undistort_round_trip(cam):
 
 
 def _coef(lim):
-    # realistic magnitudes (or exactly 0); subnormal-tiny ones: see the xfail test below
-    return st.one_of(st.just(0.0), st.floats(1e-8, lim), st.floats(-lim, -1e-8))
+    # realistic magnitudes, exactly 0, or negligibly tiny (found by hypothesis once)
+    return st.one_of(st.just(0.0), st.floats(1e-8, lim), st.floats(-lim, -1e-8),
+                     st.floats(-1e-200, 1e-200))
 
 
 @given(st.floats(-0.75, 0.75), _coef(0.02), _coef(0.1), _coef(0.25))
@@ -97,13 +98,11 @@ def test_distort_undistort_round_trip(x, k0, k1, k2):
     assert abs(distortion.undistort(xd, k) - x) <= 1e-12
 
 
-@pytest.mark.xfail(strict=True, reason="np.roots in monotonic_interval loses the real roots "
-                   "(reported in /work/team/requests.md)")
-def test_undistort_tiny_leading_coefficient():
-    k = (0.0, -0.0625, 3.814468672393072e-213)
-    assert abs(distortion.undistort(0.1, k) - 0.1 / (1 - 0.0625 * 0.01)) < 1e-3
-    x = 0.1
-    assert abs(distortion.undistort(distortion.distort(x, k), k) - x) <= 1e-12
+@pytest.mark.parametrize("k", [(0.0, -0.0625, 3.814468672393072e-213), (0.0, 0.0, 2.2e-311),
+                               (0.0, 0.03125, -1.87e-31)])
+def test_undistort_tiny_leading_coefficient(k):
+    for x in (-0.7, 0.1, 0.7):
+        assert abs(distortion.undistort(distortion.distort(x, k), k) - x) <= 1e-12
 
 
 @pytest.mark.parametrize("cam", TABLE1, ids=["cam1", "cam2"])

@@ -13,7 +13,7 @@ from experiments import metrics, protocol, reproduce, tables, trial
 @pytest.fixture(scope="module")
 def analytic_reports(tmp_path_factory):
     out = tmp_path_factory.mktemp("reports")
-    result = reproduce.run(out, data="analytic", trials=3, seed=5, progress=False)
+    result = reproduce.run(out, data="analytic", trials=5, seed=5, progress=False)
     return out, result
 
 
@@ -37,7 +37,7 @@ def test_writes_tables_with_the_right_columns(analytic_reports):
     assert "|Δ|max" in md and "| RMS |" in md and "paper wang2022 ΔX" in md
     assert "wins" in md
     man = json.loads((out / "reproduce.json").read_text())
-    assert man["data"] == "analytic" and man["sigma_px"] == 0.43 and man["trials"] == 3
+    assert man["data"] == "analytic" and man["sigma_px"] == 0.43 and man["trials"] == 5
 
 
 def test_table2_summary_rows_are_recomputed(analytic_reports):

@@ -1,0 +1,326 @@
+"""The Ma et al. (2014) baseline, ``method="ma2014"`` (as reconstructed: ``docs/ma2014.md``).
+
+SYNOPSIS::
+
+    from calib import synthetic
+    from calib.baselines import ma2014
+    pts = ma2014.special_locations()                  # 15 single-rod locations, 5 × 3
+    obs = synthetic.observe(synthetic.table1_rig(), pts)
+    fit = ma2014.fit(obs)                             # per camera: CameraParams (k = 0) + cubic
+    X_w_mm, Y_w_mm = fit.measure(u1_px, u2_px)
+
+Per camera (only the abstract of Ma et al. is available; what is inferred is
+listed in ``docs/ma2014.md``):
+
+1. the 1-D projective model of Eq. 1–4 (the same 5 parameters alpha, u0, θ,
+   tx, tz) by linear least squares (:func:`calib.init_linear.init_camera`,
+   Eq. 10–13), never refined non-linearly;
+2. an image-space polynomial from the ideal to the observed position, fitted
+   by linear least squares: ``u' = a0 + a1 x̃ + … + a_d x̃^d`` with the ideal
+   normalised x̃ = X_c / Z_c of the current extrinsics. Its affine part is the
+   gauge shared with (alpha, u0): it is pinned by taking ``u0 = a0``,
+   ``alpha = a1``, so the lens polynomial of :mod:`calib.triangulate` is
+   ``(0, 1, a2/a1, …, a_d/a1)``;
+3. steps 1 and 2 alternate ``n_alternations`` times, step 1 refitting H to the
+   observed u corrected through the inverse polynomial;
+4. measurement intersects the two back-projected rays after inverting the
+   polynomial (:func:`calib.triangulate.triangulate` with these coeffs).
+
+Units and frames: ``docs/conventions.md``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from ..errors import ConvergenceError, DegenerateDataError, InputError, LinescanError, RigError
+from ..init_linear import init_camera
+from ..model import TABLE1, CameraParams, camera_coords, jacobian_params
+from ..observations import validate_observations
+from ..triangulate import lens_eval, triangulate, undistort_normalised
+
+#: Margin (degrees) by which the rods' silhouettes must clear each other (≈ 6 px here).
+CLEARANCE_MARGIN_DEG = 0.25
+_CONVERGE_MAX = 300
+
+
+@dataclass(frozen=True)
+class Ma2014Fit:
+    """Result of :func:`fit` (immutable).
+
+    Attributes
+    ----------
+    cameras : (CameraParams, CameraParams)
+        alpha, u0, θ, tx, tz of cameras 1, 2; distortion ``k0 = k1 = k2 = 0``.
+    coeffs : (ndarray, ndarray)
+        Lens polynomials, shape (6,) each, ``(0, 1, c2, …, c_d, 0…)`` (:mod:`calib.triangulate`).
+    rms_px : (float, float)
+        RMS reprojection error of each camera at the fit, px.
+    n_points : (int, int)
+        Observations used per camera.
+    covariance : (ndarray, ndarray)
+        First-order covariance of ``param_names`` per camera, from the residual
+        variance and the model's Jacobian at the fit (see ``docs/ma2014.md``).
+    param_names : tuple of str
+        ``alpha_px, u0_px, theta_rad, tx_mm, tz_mm, c2, …, c_d``.
+    degree, n_alternations : int
+        The settings used.
+    last_change_px : (float, float)
+        Largest change of the modelled u over the observations in the last
+        alternation: how far from its fixed point the alternation stopped.
+    """
+
+    cameras: tuple
+    coeffs: tuple
+    rms_px: tuple
+    n_points: tuple
+    covariance: tuple
+    param_names: tuple
+    degree: int
+    n_alternations: int
+    last_change_px: tuple
+
+    def per_camera(self):
+        """``((cam1, coeffs1), (cam2, coeffs2))``."""
+        return tuple(zip(self.cameras, self.coeffs))
+
+    def project(self, k: int, X_w, Y_w):
+        """Observed u' of world points in camera ``k`` (1 or 2) under this model, px."""
+        cam, c = self.cameras[k - 1], self.coeffs[k - 1]
+        return _project(cam, c, X_w, Y_w)
+
+    def measure(self, u1_px, u2_px, on_invalid="raise", return_status=False):
+        """(X_w, Y_w) of pixel pairs, mm: :func:`calib.triangulate.triangulate` with the cubics."""
+        return triangulate(*self.cameras, u1_px, u2_px, *self.coeffs, on_invalid=on_invalid,
+                           return_status=return_status)
+
+
+def _project(cam, coeffs, X_w, Y_w):
+    X_c, Z_c = camera_coords(cam, X_w, Y_w)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = np.where(Z_c > 0, X_c / Z_c, np.nan)
+    return cam.alpha_px * lens_eval(coeffs, x) + cam.u0_px
+
+
+def _fit_polynomial(cam, X, Y, u, degree):
+    """Step 2: u' = Σ a_j x̃^j by linear least squares; gauge pinned by u0 = a0, alpha = a1."""
+    X_c, Z_c = camera_coords(cam, X, Y)
+    x = X_c / Z_c
+    V = np.vander(x, degree + 1, increasing=True)
+    a, *_ = np.linalg.lstsq(V, u, rcond=None)
+    if not a[1] > 0:
+        raise DegenerateDataError(f"camera {cam.id}: the image-space polynomial has slope "
+                                  f"{a[1]:.6g} <= 0: the observations do not fit the model")
+    coeffs = np.zeros(6)
+    coeffs[1] = 1.0
+    coeffs[2:degree + 1] = a[2:] / a[1]
+    return cam.replace(alpha_px=float(a[1]), u0_px=float(a[0])), coeffs
+
+
+def _covariance(cam, coeffs, X, Y, u, degree):
+    """σ² (JᵀJ)⁻¹ over (alpha, u0, θ, tx, tz, c2..c_d), σ² = RSS / (n − p)."""
+    X_c, Z_c = camera_coords(cam, X, Y)
+    x = X_c / Z_c
+    r = u - (cam.alpha_px * lens_eval(coeffs, x) + cam.u0_px)
+    dp = np.polynomial.polynomial.polyval(x, np.polynomial.polynomial.polyder(coeffs))
+    J0 = jacobian_params(cam.replace(k0=0.0, k1=0.0, k2=0.0), X, Y)   # k = 0: du = alpha dx̃
+    J = np.column_stack([lens_eval(coeffs, x), np.ones_like(x), J0[:, 2:5] * dp[:, None],
+                         cam.alpha_px * x[:, None] ** np.arange(2, degree + 1)])
+    dof = x.size - J.shape[1]
+    s2 = float(r @ r) / dof
+    return s2 * np.linalg.pinv(J.T @ J), math.sqrt(float(r @ r) / x.size)
+
+
+_SCALE = np.array([1e3, 1e3, 1.0, 1e3, 1e3])     # alpha, u0, θ, tx, tz to O(1) for Anderson
+
+
+def _vector(cam):
+    return np.array([cam.alpha_px, cam.u0_px, cam.theta_rad, cam.tx_mm, cam.tz_mm]) / _SCALE
+
+
+def _alternate(cam, X, Y, u, degree, width_px):
+    """One alternation: step 2 (polynomial), then step 1 (H from the corrected u)."""
+    cam, coeffs = _fit_polynomial(cam, X, Y, u, degree)
+    if degree > 1:
+        x = undistort_normalised(cam, u, coeffs)
+        if not np.all(np.isfinite(x)):
+            raise DegenerateDataError(f"camera {cam.id}: an observed u is off the sensor")
+        cam = init_camera(cam.id, X, Y, cam.alpha_px * x + cam.u0_px, width_px=width_px)
+    return cam, coeffs
+
+
+def _converge(cam, X, Y, u, degree, width_px):
+    """Fixed point of :func:`_alternate` by Anderson acceleration (depth 5), guarded.
+
+    An extrapolated point that fails or does not reduce the step is replaced by
+    a plain alternation from the last good point, and the history restarts.
+    """
+    cid = cam.id
+    step = lambda v: _vector(_alternate(  # noqa: E731
+        CameraParams.from_vector(cid, v * _SCALE, width_px), X, Y, u, degree, width_px)[0]) - v
+    v = _vector(cam)
+    g = step(v)
+    hist_v, hist_g = [v], [g]
+    for _ in range(_CONVERGE_MAX):
+        if np.abs(g).max() <= 1e-15:
+            return CameraParams.from_vector(cid, v * _SCALE, width_px)
+        cand = v + g
+        if len(hist_g) > 1:
+            dG = np.diff(np.array(hist_g), axis=0).T
+            dV = np.diff(np.array(hist_v), axis=0).T
+            cand = v + g - (dV + dG) @ np.linalg.lstsq(dG, g, rcond=None)[0]
+        try:
+            g_cand = step(cand)
+            good = np.abs(g_cand).max() < 2.0 * np.abs(g).max()
+        except LinescanError:
+            good = False
+        if not good:                                 # plain alternation, fresh history
+            cand = v + g
+            g_cand = step(cand)
+            hist_v, hist_g = [], []
+        v, g = cand, g_cand
+        hist_v, hist_g = (hist_v + [v])[-6:], (hist_g + [g])[-6:]
+    raise ConvergenceError(f"camera {cid}: the ma2014 alternation did not converge in "
+                           f"{_CONVERGE_MAX} accelerated steps")
+
+
+def _fit_camera(cid, X, Y, u, degree, n_alternations, width_px, converge):
+    cam = init_camera(cid, X, Y, u, width_px=width_px)          # step 1 on the raw u
+    coeffs = np.array([0.0, 1.0, 0.0, 0.0, 0.0, 0.0])
+    model = _project(cam, coeffs, X, Y)
+    if converge:                                                # Anderson-accelerated
+        cam = _converge(cam, X, Y, u, degree, width_px)
+        n_alternations = 1                                      # final plain alternation
+    change = math.inf
+    for _ in range(n_alternations):
+        cam, coeffs = _alternate(cam, X, Y, u, degree, width_px)
+        new = _project(cam, coeffs, X, Y)
+        change, model = float(np.abs(new - model).max()), new
+    return cam, coeffs, change
+
+
+def fit(obs_df: pd.DataFrame, degree: int = 3, n_alternations: int = 5,
+        width_px: int = 2048, converge: bool = False) -> Ma2014Fit:
+    """Calibrate both cameras by the Ma et al. (2014) procedure (module docstring).
+
+    Parameters
+    ----------
+    obs_df : pandas.DataFrame
+        Observations table (``docs/conventions.md``): ``camera, X_w, Y_w, u``.
+    degree : int
+        Degree d of the image-space polynomial, 1 (none) to 5.
+    n_alternations : int
+        Number of (polynomial, projective) alternations, ≥ 1.
+    width_px : int
+        Sensor width of both cameras, px.
+    converge : bool
+        Instead of ``n_alternations`` plain alternations (the protocol), iterate
+        the alternation to its fixed point (Anderson-accelerated; not part of
+        Ma et al.'s method — plain alternation crawls along the near-degenerate
+        direction x̃² ↔ projective part of H, see ``docs/ma2014.md``).
+
+    Returns
+    -------
+    Ma2014Fit
+
+    Raises
+    ------
+    InputError, DegenerateDataError
+        Bad observations (:func:`calib.observations.validate_observations`),
+        bad settings, too few points for ``5 + d − 1`` parameters.
+    DistortionNotInvertibleError
+        A fitted polynomial is not monotonic over the sensor.
+    ConvergenceError
+        ``converge=True`` and the fixed point was not reached.
+    """
+    if isinstance(degree, bool) or not isinstance(degree, int | np.integer) or not 1 <= degree <= 5:
+        raise InputError(f"degree must be an integer from 1 to 5, got {degree!r}")
+    if isinstance(n_alternations, bool) or not isinstance(n_alternations, int | np.integer) \
+            or n_alternations < 1:
+        raise InputError(f"n_alternations must be an integer >= 1, got {n_alternations!r}")
+    per_cam = validate_observations(obs_df, width_px=width_px)
+    n_par = 5 + degree - 1
+    out = {"cameras": [], "coeffs": [], "rms_px": [], "n_points": [], "covariance": [],
+           "last_change_px": []}
+    for cid in (1, 2):
+        X, Y, u = per_cam[cid]
+        if X.size <= n_par:
+            raise DegenerateDataError(f"camera {cid} has {X.size} points; the ma2014 model of "
+                                      f"degree {degree} has {n_par} parameters and needs more")
+        cam, coeffs, change = _fit_camera(cid, X, Y, u, int(degree), int(n_alternations),
+                                          width_px, bool(converge))
+        C, rms = _covariance(cam, coeffs, X, Y, u, degree)
+        for key, v in zip(out, (cam, coeffs, rms, X.size, C, change)):
+            out[key].append(v)
+    names = ("alpha_px", "u0_px", "theta_rad", "tx_mm", "tz_mm") + tuple(
+        f"c{j}" for j in range(2, degree + 1))
+    return Ma2014Fit(**{k: tuple(v) for k, v in out.items()}, param_names=names,
+                     degree=int(degree), n_alternations=int(n_alternations))
+
+
+def special_locations(field_mm=((-500.0, 500.0), (-400.0, 400.0))) -> pd.DataFrame:
+    """The 15 known rod locations of the ma2014 protocol: a staggered 5 × 3 grid.
+
+    Rows at ``Y_w = Y_min, (Y_min + Y_max) / 2, Y_max``. The outer rows have 5
+    points evenly from ``X_min`` to ``X_max``; the middle row has 5 points evenly
+    from ``X_min + 3W/16`` to ``X_max − W/16`` (W the field width). On the plain
+    grid, Table 1's camera 2 sees the rods at (500, 0) and (0, 400) overlap; the
+    stagger gives every pair at least 0.65° of clear angle from both cameras
+    (:func:`min_clearance_deg`, 10 mm rods).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``translation`` (location index 0–14), ``rod`` (0), ``X_w``,
+        ``Y_w`` (mm), rows bottom to top, then by ``X_w``.
+    """
+    (x_lo, x_hi), (y_lo, y_hi) = field_mm
+    w = x_hi - x_lo
+    rows = [(y_lo, np.linspace(x_lo, x_hi, 5)),
+            (0.5 * (y_lo + y_hi), np.linspace(x_lo + 3 * w / 16, x_hi - w / 16, 5)),
+            (y_hi, np.linspace(x_lo, x_hi, 5))]
+    X = np.concatenate([xs for _, xs in rows])
+    Y = np.concatenate([np.full(5, y) for y, _ in rows])
+    return pd.DataFrame({"translation": np.arange(15), "rod": 0, "X_w": X, "Y_w": Y})
+
+
+def min_clearance_deg(points_df: pd.DataFrame, cameras=TABLE1, rod_diameter_mm=10.0):
+    """Smallest clear angle between two rods' silhouettes, per camera, degrees.
+
+    For each camera centre and each pair of rods: the angle between the two rod
+    axes minus both angular half-widths ``asin(r / distance)``. Negative: one
+    rod hides (part of) the other.
+
+    Returns
+    -------
+    list of (float, (int, int))
+        Per camera, the clearance and the pair of row indices attaining it.
+    """
+    P = points_df[["X_w", "Y_w"]].to_numpy(float)
+    out = []
+    for cam in cameras:
+        D = P - cam.center_w_mm
+        dist = np.hypot(D[:, 0], D[:, 1])
+        ang = np.arctan2(D[:, 1], D[:, 0])
+        half = np.arcsin(np.minimum(1.0, 0.5 * rod_diameter_mm / dist))
+        best = (math.inf, (-1, -1))
+        for i, j in itertools.combinations(range(len(P)), 2):
+            sep = abs(math.remainder(ang[i] - ang[j], 2 * math.pi)) - half[i] - half[j]
+            best = min(best, (math.degrees(sep), (i, j)))
+        out.append(best)
+    return out
+
+
+def check_no_occlusion(points_df, cameras=TABLE1, rod_diameter_mm=10.0,
+                       margin_deg=CLEARANCE_MARGIN_DEG):
+    """Raise :class:`RigError` if, from some camera, two rods are closer than ``margin_deg``."""
+    for cam, (clear, (i, j)) in zip(cameras, min_clearance_deg(points_df, cameras,
+                                                                rod_diameter_mm)):
+        if clear < margin_deg:
+            raise RigError(f"camera {cam.id}: rods {i} and {j} are {clear:.3f} deg apart "
+                           f"(need >= {margin_deg} deg): one hides the other")
