@@ -76,7 +76,8 @@ class CameraParams:
             try:
                 fv = float(v)
             except (TypeError, ValueError):
-                raise InputError(f"camera {self.id}: {f.name} must be a number, got {v!r}") from None
+                raise InputError(
+                    f"camera {self.id}: {f.name} must be a number, got {v!r}") from None
             if not math.isfinite(fv):
                 raise InputError(f"camera {self.id}: {f.name} must be finite, got {v!r}")
             object.__setattr__(self, f.name, fv)

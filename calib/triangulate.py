@@ -34,6 +34,13 @@ this list wins:
 ``OFF_SENSOR`` (2)
     A pixel lies outside its camera's sensor ``[-0.5, width_px - 0.5]``
     (pixel convention: ``docs/conventions.md``).
+``NOT_INVERTIBLE`` (6)
+    A pixel is on the sensor but beyond its lens's usable range: past the
+    point where the lens polynomial's slope falls below :data:`LENS_MIN_SLOPE`
+    times its slope on the axis (at a fold, dx̃'/dx̃ = 0, the inverse does not
+    exist; near one it amplifies pixel errors without bound). A lens fitted to
+    points that cover only part of the sensor can fold between them and the
+    sensor's edges; :func:`usable_u_range` gives the range that can be measured.
 ``NO_CONVERGENCE`` (5)
     The lens inversion did not converge (not expected: the iteration is
     bracketed; kept so that a failure can never be silent).
@@ -46,9 +53,8 @@ this list wins:
 
 With ``on_invalid="raise"`` any invalid pair raises :class:`MeasurementError`
 naming the first bad index, its reason and the count; with ``"nan"`` those
-entries are NaN. A lens that is not invertible over the whole sensor (its
-derivative vanishes there) raises :class:`DistortionNotInvertibleError`
-before any pair is looked at.
+entries are NaN. A lens whose slope on the axis ``c1`` is not positive raises
+:class:`DistortionNotInvertibleError` before any pair is looked at.
 """
 
 from __future__ import annotations
@@ -78,6 +84,8 @@ _PARALLEL_MIN = 20_000
 _IDENTITY = (0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
 #: |x̃| beyond which a lens is not considered (84° off axis): the inverse is sought inside.
 _X_MAX = 10.0
+#: Smallest usable lens slope dx̃'/dx̃, relative to its value c1 on the axis (Status.NOT_INVERTIBLE).
+LENS_MIN_SLOPE = 1e-3
 
 
 class Status(IntEnum):
@@ -89,6 +97,7 @@ class Status(IntEnum):
     PARALLEL = 3
     BEHIND = 4
     NO_CONVERGENCE = 5
+    NOT_INVERTIBLE = 6
 
 
 def lens_coeffs(cam: CameraParams) -> np.ndarray:
@@ -167,17 +176,16 @@ def _lens_setup(coeffs: tuple, xd_lo: float, xd_hi: float, cam_id: int) -> tuple
     """
     c = np.array(coeffs)
     if coeffs == _IDENTITY:
-        return True, xd_lo, xd_hi, 0.0, np.zeros((2, 2))
-    m_lo, m_hi = lens_monotonic_interval(c)
-    m_lo, m_hi = max(m_lo, -_X_MAX), min(m_hi, _X_MAX)
-    img_lo = float(lens_eval(c, m_lo)) if math.isfinite(m_lo) else -math.inf
-    img_hi = float(lens_eval(c, m_hi)) if math.isfinite(m_hi) else math.inf
-    if not (img_lo < xd_lo and xd_hi < img_hi):
-        where = m_lo if img_lo >= xd_lo else m_hi
+        return True, xd_lo, xd_hi, 0.0, np.zeros((2, 2)), xd_lo, xd_hi
+    m_lo, m_hi = _usable_interval(c)
+    img_lo = float(lens_eval(c, m_lo))
+    img_hi = float(lens_eval(c, m_hi))
+    # pixels beyond a fold (or where the slope is too small) are NOT_INVERTIBLE, not an error
+    xd_lo, xd_hi = max(xd_lo, img_lo), min(xd_hi, img_hi)
+    if not xd_lo < xd_hi:
         raise DistortionNotInvertibleError(
             f"camera {cam_id}: lens polynomial {tuple(float(v) for v in c)} is not invertible "
-            f"over the sensor: dx'/dx = 0 at x = {where:.4g} (sensor range x' in "
-            f"[{xd_lo:.4g}, {xd_hi:.4g}], invertible range [{img_lo:.4g}, {img_hi:.4g}])")
+            f"anywhere on the sensor (usable range x' in [{img_lo:.4g}, {img_hi:.4g}])")
     b_lo = _preimage(c, xd_lo, m_lo, m_hi)
     b_hi = _preimage(c, xd_hi, m_lo, m_hi)
     # widen slightly (staying inside the increasing stretch) so edge pixels are interior
@@ -190,7 +198,46 @@ def _lens_setup(coeffs: tuple, xd_lo: float, xd_hi: float, cam_id: int) -> tuple
     h = (xd_hi - xd_lo) / M
     xt = _bisect(c, xd_lo + h * np.arange(M + 1), b_lo, b_hi)
     table = np.stack([xt, h / _lens_deriv(c, xt)], axis=1)
-    return False, b_lo, b_hi, float(K), table
+    return False, b_lo, b_hi, float(K), table, xd_lo, xd_hi
+
+
+def _usable_interval(c) -> tuple[float, float]:
+    """Interval around 0 where the lens slope is >= LENS_MIN_SLOPE · c1 (|x̃| <= _X_MAX)."""
+    m_lo, m_hi = lens_monotonic_interval(c)
+    m_lo, m_hi = max(m_lo, -_X_MAX), min(m_hi, _X_MAX)
+    thr = LENS_MIN_SLOPE * c[1]
+    out = []
+    for end in (m_lo, m_hi):
+        xs = np.linspace(0.0, end, 4097)
+        below = np.flatnonzero(_lens_deriv(c, xs) < thr)
+        if below.size == 0:
+            out.append(end)
+            continue
+        j = int(below[0])
+        f = lambda x: float(_lens_deriv(c, x)) - thr  # noqa: E731
+        out.append(brentq(f, xs[j - 1], xs[j], xtol=1e-15))
+    return out[0], out[1]
+
+
+def usable_u_range(cam: CameraParams, coeffs=None) -> tuple[float, float]:
+    """Pixel range ``(u_lo_px, u_hi_px)`` of the sensor that the lens can invert.
+
+    The whole sensor ``(-0.5, width_px - 0.5)`` for a lens that is increasing
+    over it with a slope of at least :data:`LENS_MIN_SLOPE` · c1; narrower where
+    it folds. Pixels outside it triangulate to ``Status.NOT_INVERTIBLE``.
+    """
+    c = lens_coeffs(cam) if coeffs is None else np.asarray(coeffs, dtype=float)
+    setup = _lens_setup(tuple(float(v) for v in c), *cam.xd_range(), cam.id)
+    return _u_limits(cam, setup)
+
+
+def _u_limits(cam, setup) -> tuple[float, float]:
+    """Usable pixel limits from a ``_lens_setup`` result (exact sensor edges where uncut)."""
+    xd_lo, xd_hi = cam.xd_range()
+    e_lo, e_hi = setup[-2], setup[-1]
+    u_lo = -0.5 if e_lo <= xd_lo else cam.u0_px + cam.alpha_px * e_lo
+    u_hi = cam.width_px - 0.5 if e_hi >= xd_hi else cam.u0_px + cam.alpha_px * e_hi
+    return u_lo, u_hi
 
 
 def undistort_normalised(cam: CameraParams, u_px, coeffs=None) -> np.ndarray:
@@ -208,7 +255,8 @@ def undistort_normalised(cam: CameraParams, u_px, coeffs=None) -> np.ndarray:
     Returns
     -------
     ndarray, shape (...)
-        x̃ with ``p(x̃) = (u' − u0) / alpha``; NaN where ``u'`` is NaN or off the sensor.
+        x̃ with ``p(x̃) = (u' − u0) / alpha``; NaN where ``u'`` is NaN, off the sensor
+        or outside :func:`usable_u_range`.
 
     Raises
     ------
@@ -220,8 +268,10 @@ def undistort_normalised(cam: CameraParams, u_px, coeffs=None) -> np.ndarray:
         raise InputError(f"camera {cam.id}: lens coeffs must be 6 finite numbers, got {coeffs!r}")
     u = np.asarray(u_px, dtype=float)
     xd_lo, xd_hi = cam.xd_range()
-    ident, lo, hi, *_ = _lens_setup(tuple(float(v) for v in c), xd_lo, xd_hi, cam.id)
-    on = (u >= -0.5) & (u <= cam.width_px - 0.5)
+    setup = _lens_setup(tuple(float(v) for v in c), xd_lo, xd_hi, cam.id)
+    ident, lo, hi = setup[:3]
+    u_lo, u_hi = _u_limits(cam, setup)
+    on = (u >= u_lo) & (u <= u_hi)
     xd = np.where(on, (u - cam.u0_px) / cam.alpha_px, 0.5 * (xd_lo + xd_hi))
     x = xd if ident else _bisect(c, xd, lo, hi)
     return np.where(on, x, np.nan)
@@ -234,11 +284,12 @@ def _camera_pack(cam: CameraParams, coeffs) -> tuple[tuple, np.ndarray]:
     c = lens_coeffs(cam) if coeffs is None else np.asarray(coeffs, dtype=float)
     if c.shape != (6,) or not np.all(np.isfinite(c)):
         raise InputError(f"camera {cam.id}: lens coeffs must be 6 finite numbers, got {coeffs!r}")
-    xd_lo, xd_hi = cam.xd_range()
-    ident, b_lo, b_hi, K, table = _lens_setup(tuple(float(v) for v in c), xd_lo, xd_hi, cam.id)
+    setup = _lens_setup(tuple(float(v) for v in c), *cam.xd_range(), cam.id)
+    ident, b_lo, b_hi, K, table, xd_lo, xd_hi = setup
+    u_lo, u_hi = _u_limits(cam, setup)
     A = rotation(cam)
     M = table.shape[0] - 1
-    geo = (cam.alpha_px, cam.u0_px, -0.5, cam.width_px - 0.5, *(float(v) for v in c), b_lo, b_hi,
+    geo = (cam.alpha_px, cam.u0_px, u_lo, u_hi, *(float(v) for v in c), b_lo, b_hi,
            A[0, 0], A[0, 1], A[1, 0], A[1, 1], cam.tx_mm, cam.tz_mm, float(ident),
            xd_lo, M / (xd_hi - xd_lo), K, 0.5 * (xd_lo + xd_hi), float(M))
     return tuple(float(v) for v in geo), table
@@ -360,6 +411,9 @@ def _describe(i, code, u1, u2, cams):
         k, u = (1, u1[i]) if not -0.5 <= u1[i] <= cams[0].width_px - 0.5 else (2, u2[i])
         return (f"u{k} = {u} px is off camera {cams[k - 1].id}'s sensor "
                 f"[-0.5, {cams[k - 1].width_px - 0.5}]")
+    if code == Status.NOT_INVERTIBLE:
+        return (f"u1 = {u1[i]} px or u2 = {u2[i]} px lies beyond its lens's usable range "
+                "(the fitted distortion folds or flattens there; see usable_u_range)")
     if code == Status.PARALLEL:
         return f"the two rays are parallel (|sin angle| < {PARALLEL_SIN_TOL:g})"
     if code == Status.BEHIND:
@@ -368,6 +422,12 @@ def _describe(i, code, u1, u2, cams):
 
 
 def _finish(X, Y, st, bad, shape, on_invalid, return_status, u1, u2, cams):
+    off = np.flatnonzero(st == Status.OFF_SENSOR)
+    if off.size:    # the kernel checks the usable range: tell the two reasons apart
+        a, b = u1[off], u2[off]
+        on = ((a >= -0.5) & (a <= cams[0].width_px - 0.5)
+              & (b >= -0.5) & (b <= cams[1].width_px - 0.5))
+        st[off[on]] = Status.NOT_INVERTIBLE
     if bad and on_invalid == "raise":
         i = int(np.flatnonzero(st)[0])
         where = i if len(shape) <= 1 else tuple(int(j) for j in np.unravel_index(i, shape))
@@ -416,7 +476,7 @@ def triangulate(cam1, cam2, u1_px, u2_px, coeffs1=None, coeffs2=None, on_invalid
     MeasurementError
         ``on_invalid="raise"`` and some pair is invalid.
     DistortionNotInvertibleError
-        A lens polynomial is not monotonic over its camera's sensor.
+        A lens polynomial has no usable range on its camera's sensor (``c1 <= 0``).
     InputError
         Non-numeric or non-broadcastable input, bad ``coeffs`` or ``on_invalid``.
     """
@@ -436,14 +496,10 @@ def triangulate(cam1, cam2, u1_px, u2_px, coeffs1=None, coeffs2=None, on_invalid
 def _undistort_reference(cam, coeffs, xd):
     """Plain-numpy lens inverse: calib.distortion for Eq. 7, else bisection + Newton polish."""
     c = lens_coeffs(cam) if coeffs is None else np.asarray(coeffs, dtype=float)
-    xd_lo, xd_hi = cam.xd_range()
+    _, lo, hi, *_ = _lens_setup(tuple(float(v) for v in c), *cam.xd_range(), cam.id)
     if c[0] == 0.0 and c[1] == 1.0 and c[4] == 0.0:
-        k = (c[2], c[3], c[5])
-        distortion.check_invertible(k, xd_lo, xd_hi)
-        # bracket: the sensor's preimage (undistort's own monotonic bounds can be ~1e15 wide)
-        _, lo, hi, *_ = _lens_setup(tuple(float(v) for v in c), xd_lo, xd_hi, cam.id)
-        return distortion.undistort(xd, k, bounds=(lo, hi))
-    _, lo, hi, *_ = _lens_setup(tuple(float(v) for v in c), xd_lo, xd_hi, cam.id)
+        # bracket: the usable range's preimage (undistort's own bounds can be ~1e15 wide)
+        return distortion.undistort(xd, (c[2], c[3], c[5]), bounds=(lo, hi))
     return _bisect(c, xd, lo, hi)
 
 
@@ -464,9 +520,13 @@ def triangulate_reference(cam1, cam2, u1_px, u2_px, coeffs1=None, coeffs2=None,
     fin = np.isfinite(u1) & np.isfinite(u2)
     st[~fin] = Status.NONFINITE
     on = np.ones(u1.size, dtype=bool)
-    for cam, u in zip(cams, (u1, u2)):
+    usable = np.ones(u1.size, dtype=bool)
+    for cam, c, u in zip(cams, (coeffs1, coeffs2), (u1, u2)):
         on &= (u >= -0.5) & (u <= cam.width_px - 0.5)
+        u_lo, u_hi = usable_u_range(cam, c)
+        usable &= (u >= u_lo) & (u <= u_hi)
     st[fin & ~on] = Status.OFF_SENSOR
+    st[fin & on & ~usable] = Status.NOT_INVERTIBLE
     ok = st == Status.OK
     x = []
     for cam, c, u in zip(cams, (coeffs1, coeffs2), (u1, u2)):

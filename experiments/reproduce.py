@@ -173,7 +173,7 @@ def _write(out, data, shown, d0, points, models, rows, cameras, trials, seed, sp
     if "profiles" in d0.aux:
         files.append(figures.line_profiles(d0.aux["profiles"], out / "line_profiles.png",
                                            title=f"rendered line profiles, trial {shown}"))
-    rows.to_csv(out / "trials.csv", index=False, float_format="%.10g")
+    rows.to_csv(out / "trials.csv", index=False, float_format="%.17g")
     files.append(out / "trials.csv")
     return files
 

@@ -182,12 +182,12 @@ def trials_summary(trials: pd.DataFrame) -> pd.DataFrame:
     for axis in ("x", "y"):
         col = f"rms_{axis}_mm"
         piv = trials.pivot_table(index="trial", columns="method", values=col)
-        for m in piv.columns:
+        for m in [m for m in protocol.METHODS if m in piv.columns]:
             rows.append({"axis": axis.upper(), "method": m, "n_trials": int(piv[m].notna().sum()),
                          "mean_mm": piv[m].mean(), "sd_mm": piv[m].std(ddof=1),
                          "median_mm": piv[m].median()})
         if {"wang2022", "ma2014"} <= set(piv.columns):
-            d = (piv["ma2014"] - piv["wang2022"]).dropna()
+            d = (piv["ma2014"] - piv["wang2022"]).dropna()    # paired: same trial, same test pairs
             rows[-1].update({"diff_ma_minus_wang_mm": d.mean(),
                              "diff_sd_mm": d.std(ddof=1) if len(d) > 1 else np.nan,
                              "wang_wins_frac": float((d > 0).mean()) if len(d) else np.nan})
@@ -229,7 +229,7 @@ def write_table1(t1: pd.DataFrame, out_dir, caption: str, tex: bool = True) -> l
     out.mkdir(parents=True, exist_ok=True)
     wide = table1_wide(t1)
     paths = [out / "table1.csv", out / "table1.md"]
-    t1.to_csv(paths[0], index=False, float_format="%.10g")
+    t1.to_csv(paths[0], index=False, float_format="%.17g")
     paths[1].write_text(f"# Table 1: calibration results\n\n{caption}\n\n{to_markdown(wide)}")
     if tex:
         paths.append(out / "table1.tex")
@@ -248,7 +248,7 @@ def write_table2(points: pd.DataFrame, trials: pd.DataFrame, out_dir, caption: s
     summ = trials_summary(trials)
     lines = verdict(summ)
     paths = [out / "table2.csv", out / "table2.md"]
-    points[list(TABLE2_COLUMNS)].to_csv(paths[0], index=False, float_format="%.10g")
+    points[list(TABLE2_COLUMNS)].to_csv(paths[0], index=False, float_format="%.17g")
     md = [f"# Table 2: 2-D coordinate measurement\n\n{caption}\n", to_markdown(wide),
           f"\n## Spread over {summ['n_trials'].max()} trials (Table 2's RMS)\n",
           to_markdown(fmt_summary(summ)), "\n" + "\n".join(f"- {s}" for s in lines) + "\n"]

@@ -110,34 +110,55 @@ def render_lines(rig, positions, camera_id: int, spp: int | None = None, seed: i
     ndarray, shape (n_images, width_px)
         Radiance per pixel (Mitsuba units, see ``docs/rendering.md``).
     """
+    return render_cameras(rig, positions, (camera_id,), spp, seed, cache=cache,
+                          variant=variant, rod_shape=rod_shape, integrator=integrator,
+                          max_rods=max_rods, plate=plate, progress=progress)[camera_id]
+
+
+def render_cameras(rig, positions, camera_ids=(1, 2), spp: int | None = None,
+                   seed: int | None = None, *, cache: RenderCache | None = None,
+                   variant: str | None = None, rod_shape: str = "mesh",
+                   integrator: str = "direct", max_rods=None, plate="auto",
+                   progress=None) -> dict[int, np.ndarray]:
+    """:func:`render_lines` for several cameras: ``{camera_id: (n_images, width_px)}``.
+
+    Placements are the outer loop, so each is set up once for all cameras (moving
+    rods rebuilds Mitsuba's top-level acceleration structure, a few ms).
+    """
     spp = int(rig.sensor.spp if spp is None else spp)
     seed = int(rig.sensor.seed if seed is None else seed)
-    if camera_id not in (1, 2):
-        raise RenderError(f"camera id must be 1 or 2, got {camera_id!r}")
+    for cid in camera_ids:
+        if cid not in (1, 2):
+            raise RenderError(f"camera id must be 1 or 2, got {cid!r}")
     if spp < 1:
         raise RenderError(f"spp must be >= 1, got {spp}")
     sets = _rod_sets(positions)
     n_rods = max([len(xy) for _, xy in sets] + [int(max_rods or rig.target.rods)])
     cache = RenderCache() if cache is None else cache
     mi = mitsuba(variant)
-    base = {"rig": radiance_key_parts(rig), "camera": camera_id, "spp": spp,
-            "variant": mi.variant(), "threads": thread_count(), "rod_shape": rod_shape,
-            "integrator": integrator, "max_rods": n_rods, "plate": str(plate)}
-    lines = []
+    base = {"rig": radiance_key_parts(rig), "spp": spp, "variant": mi.variant(),
+            "threads": thread_count(), "rod_shape": rod_shape, "integrator": integrator,
+            "max_rods": n_rods, "plate": str(plate)}
+    lines: dict[int, list] = {cid: [] for cid in camera_ids}
     for index, xy in sets:
-        s = derive_seed(seed, camera_id, index, "render")
-        key = cache.key(**base, rods=xy, seed=s)
+        placed = []
+        for cid in camera_ids:
+            s = derive_seed(seed, cid, index, "render")
+            key = cache.key(**base, camera=cid, rods=xy, seed=s)
 
-        def compute(xy=xy, s=s):
-            sc = get_scene(rig, max_rods=n_rods, rod_shape=rod_shape, integrator=integrator,
-                           variant=variant, plate=plate)
-            sc.place_rods(xy[:, 0], xy[:, 1])
-            return sc.render_line(camera_id, spp, s)
+            def compute(xy=xy, s=s, cid=cid, placed=placed):
+                sc = get_scene(rig, max_rods=n_rods, rod_shape=rod_shape,
+                               integrator=integrator, variant=variant, plate=plate)
+                if not placed:
+                    sc.place_rods(xy[:, 0], xy[:, 1])
+                    placed.append(True)
+                return sc.render_line(cid, spp, s)
 
-        lines.append(cache.get_or_compute(key, compute, camera=camera_id, image=index))
-        if progress is not None:
-            progress.update(1)
-    return np.stack(lines) if lines else np.zeros((0, rig.camera(camera_id).width_px))
+            lines[cid].append(cache.get_or_compute(key, compute, camera=cid, image=index))
+            if progress is not None:
+                progress.update(1)
+    width = {c.id: c.width_px for c in rig.cameras}
+    return {cid: np.stack(v) if v else np.zeros((0, width[cid])) for cid, v in lines.items()}
 
 
 def noisy_image(rig, radiance_line, seed: int, camera_id: int, index) -> np.ndarray:
@@ -228,14 +249,14 @@ def render_dataset(rig, out_dir, translations: int | None = None, spp: int | Non
     n_img = pos["translation"].nunique()
     bar = _progress(2 * n_img, progress, "render")
     try:
-        for cam in rig.cameras:
-            lines = render_lines(rig, pos, cam.id, spp, seed, cache=cache, variant=variant,
-                                 integrator=integrator, progress=bar)
-            for t, line in zip(sorted(pos["translation"].unique()), lines):
-                write_png(out / f"cam{cam.id}_t{int(t):02d}.png",
-                          noisy_image(rig, line, seed, cam.id, int(t)))
+        lines = render_cameras(rig, pos, (1, 2), spp, seed, cache=cache, variant=variant,
+                               integrator=integrator, progress=bar)
     finally:
         bar.close()
+    for cid, cam_lines in lines.items():
+        for t, line in zip(sorted(pos["translation"].unique()), cam_lines):
+            write_png(out / f"cam{cid}_t{int(t):02d}.png",
+                      noisy_image(rig, line, seed, cid, int(t)))
     pos.to_csv(out / "targets.csv", index=False)
     truth = ground_truth(rig, pos)
     truth[["camera", "translation", "rod", "X_w", "Y_w", "u_true", "visible"]].to_csv(
@@ -279,9 +300,8 @@ def render_points(rig, points_mm, spp: int | None = None, seed: int | None = Non
     cache = RenderCache() if cache is None else cache
     bar = _progress(2 * len(P), progress, "render points")
     try:
-        out = {cam.id: render_lines(rig, [p[None] for p in P], cam.id, spp, seed, cache=cache,
-                                    variant=variant, integrator=integrator, max_rods=1,
-                                    progress=bar) for cam in rig.cameras}
+        out = render_cameras(rig, [p[None] for p in P], (1, 2), spp, seed, cache=cache,
+                             variant=variant, integrator=integrator, max_rods=1, progress=bar)
     finally:
         bar.close()
     if out_dir is not None:

@@ -12,6 +12,7 @@ from calib import distortion
 from calib.errors import DistortionNotInvertibleError, InputError, MeasurementError
 from calib.model import TABLE1, camera_coords, project, ray_world, rotation
 from calib.triangulate import (
+    LENS_MIN_SLOPE,
     PARALLEL_SIN_TOL,
     Status,
     lens_coeffs,
@@ -19,6 +20,7 @@ from calib.triangulate import (
     lens_monotonic_interval,
     triangulate,
     triangulate_reference,
+    usable_u_range,
 )
 
 CAM1, CAM2 = TABLE1
@@ -45,7 +47,7 @@ def ray_params(cams, u1, u2):
     return t
 
 
-# -- lens polynomial -----------------------------------------------------------------------------
+# -- lens polynomial ----------------------------------------------------------------
 
 def test_lens_coeffs_is_eq7():
     x = np.linspace(-0.8, 0.8, 33)
@@ -62,7 +64,7 @@ def test_monotonic_interval_matches_distortion(k):
     np.testing.assert_allclose(got, want, rtol=1e-12)
 
 
-# -- round trips -----------------------------------------------------------------------------------
+# -- round trips ----------------------------------------------------------------
 
 @pytest.mark.parametrize("impl", [triangulate, triangulate_reference])
 def test_round_trip_table1_field(impl):
@@ -92,6 +94,12 @@ def visible_points(cams, u_of):
     ok = np.ones(X.size, bool)
     for cam, uk in zip(cams, u):
         ok &= np.isfinite(uk) & (uk >= -0.5) & (uk <= cam.width_px - 0.5)
+    # keep well-conditioned points: near the baseline (rays at a grazing angle) the error
+    # is rounding / sin(angle), legitimately above 1e-9 mm
+    for k in (0, 1):
+        u[k] = np.where(ok, u[k], cams[k].u0_px)
+    d1, d2 = ray_world(cams[0], u[0])[1], ray_world(cams[1], u[1])[1]
+    ok &= np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) > 0.05
     assume(ok.sum() >= 20)
     return X[ok], Y[ok], u[0][ok], u[1][ok]
 
@@ -115,10 +123,8 @@ def test_round_trip_random_rigs(cams):
 def test_round_trip_general_lens(cams, c0, c1, c2, c3):
     """A Ma-style cubic with c0 != 0, c1 != 1: fused vs bisection reference vs truth."""
     coeffs = np.array([c0, c1, c2, c3, 0.0, 0.0])
-    try:
-        triangulate(*cams, 1000.0, 1000.0, coeffs, coeffs, on_invalid="nan")
-    except DistortionNotInvertibleError:
-        assume(False)
+    for cam in cams:     # lenses usable over the whole sensor (folds: test_folding_lens_*)
+        assume(usable_u_range(cam, coeffs) == (-0.5, cam.width_px - 0.5))
     X, Y, u1, u2 = visible_points(cams, lambda cam, X, Y: project_lens(cam, coeffs, X, Y))
     Xm, Ym = triangulate(*cams, u1, u2, coeffs, coeffs)
     assert np.abs(Xm - X).max() < TOL_MM and np.abs(Ym - Y).max() < TOL_MM
@@ -169,7 +175,7 @@ def test_parallel_kernel_matches_serial_and_threads(rng):
     np.testing.assert_array_equal(out["r"][1], Y)
 
 
-# -- invalid pairs -----------------------------------------------------------------------------------
+# -- invalid pairs ----------------------------------------------------------------
 
 def test_nonfinite_pairs():
     u1 = np.array([1000.0, np.nan, 1000.0, np.inf, 1000.0])
@@ -234,14 +240,36 @@ def test_behind_camera_matches_ray_intersection():
         triangulate(CAM1, CAM2, u1[behind][:3], u2[behind][:3])
 
 
-def test_not_invertible_lens_raises_whatever_mode():
+def test_folding_lens_marks_pixels_beyond_the_fold(rng):
+    """A lens that folds inside the sensor measures up to the fold, and flags pixels past it."""
     bad = CAM1.replace(k1=0.0, k2=-1.2)
     with pytest.raises(DistortionNotInvertibleError):
-        distortion.check_invertible(bad.k, *bad.xd_range())     # the coordinator's check agrees
-    with pytest.raises(DistortionNotInvertibleError, match="camera 1"):
-        triangulate(bad, CAM2, 1000.0, 1000.0)
-    with pytest.raises(DistortionNotInvertibleError, match="not invertible over the sensor"):
-        triangulate(bad, CAM2, 1000.0, 1000.0, on_invalid="nan")
+        distortion.check_invertible(bad.k, *bad.xd_range())     # the whole sensor: not invertible
+    x_lo, x_hi = distortion.monotonic_interval(bad.k)
+    u_lo, u_hi = usable_u_range(bad)
+    # the usable range ends just inside the fold (slope LENS_MIN_SLOPE · c1 there)
+    fold_lo = bad.alpha_px * distortion.distort(x_lo, bad.k) + bad.u0_px
+    fold_hi = bad.alpha_px * distortion.distort(x_hi, bad.k) + bad.u0_px
+    assert -0.5 < u_lo and u_hi < bad.width_px - 0.5
+    assert 0 < u_lo - fold_lo < 5 and 0 < fold_hi - u_hi < 5
+    x_ends = distortion.undistort((np.array([u_lo, u_hi]) - bad.u0_px) / bad.alpha_px, bad.k,
+                                  bounds=(x_lo, x_hi))
+    slope = distortion.d_distort_dx(x_ends, bad.k)
+    np.testing.assert_allclose(slope, LENS_MIN_SLOPE, rtol=1e-6)
+    # points whose image is inside the usable range triangulate exactly, the rest are flagged
+    X, Y = field_grid(41, 33)
+    u1, u2 = project(bad, X, Y), project(CAM2, X, Y)
+    inside = (u1 > u_lo) & (u1 < u_hi)
+    assert inside.any()
+    Xm, Ym, status = triangulate(bad, CAM2, u1[inside], u2[inside], return_status=True)
+    assert np.all(status == Status.OK) and np.abs(Xm - X[inside]).max() < 1e-6
+    u_out = np.array([u_lo - 1.0, u_hi + 1.0])
+    for impl in (triangulate, triangulate_reference):
+        _, _, st_out = impl(bad, CAM2, u_out, [1000.0, 1000.0], on_invalid="nan",
+                            return_status=True)
+        assert list(st_out) == [Status.NOT_INVERTIBLE] * 2
+    with pytest.raises(MeasurementError, match="beyond its lens's usable range"):
+        triangulate(bad, CAM2, u_out, [1000.0, 1000.0])
     with pytest.raises(DistortionNotInvertibleError, match="c1 = -1"):
         triangulate(CAM1, CAM2, 1000.0, 1000.0, coeffs1=[0, -1, 0, 0, 0, 0])
 
@@ -265,7 +293,7 @@ def test_bad_pixels_and_cameras():
         triangulate("cam", CAM2, 1.0, 1.0)
 
 
-# -- shapes ------------------------------------------------------------------------------------------
+# -- shapes ----------------------------------------------------------------
 
 def test_shapes():
     X0, Y0 = 120.0, -35.0

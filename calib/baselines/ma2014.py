@@ -166,8 +166,12 @@ def _converge(cam, X, Y, u, degree, width_px):
     v = _vector(cam)
     g = step(v)
     hist_v, hist_g = [v], [g]
+    best, stall = np.inf, 0
     for _ in range(_CONVERGE_MAX):
-        if np.abs(g).max() <= 1e-15:
+        size = np.abs(g).max()
+        best, stall = (size, 0) if size < best else (best, stall + 1)
+        # done at rounding level, or when a tiny step stops shrinking (flat valley)
+        if size <= 1e-15 or (size <= 1e-13 and stall >= 10):
             return CameraParams.from_vector(cid, v * _SCALE, width_px)
         cand = v + g
         if len(hist_g) > 1:
@@ -176,7 +180,7 @@ def _converge(cam, X, Y, u, degree, width_px):
             cand = v + g - (dV + dG) @ np.linalg.lstsq(dG, g, rcond=None)[0]
         try:
             g_cand = step(cand)
-            good = np.abs(g_cand).max() < 2.0 * np.abs(g).max()
+            good = bool(np.abs(g_cand).max() < 100.0 * np.abs(g).max() + 1e-6)
         except LinescanError:
             good = False
         if not good:                                 # plain alternation, fresh history

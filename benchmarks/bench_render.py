@@ -1,0 +1,137 @@
+"""Rendering speed: our line renders against bare ``mi.render`` calls on the same scene.
+
+Run: ``.venv/bin/python benchmarks/bench_render.py`` (``make bench``). Prints, side by side:
+
+1. one 2048-px line at 64, 256 and 1024 spp: ``RigScene.render_line`` vs ``mi.render``
+   (targets: <= 20 ms per line at 256 spp, overhead <= 1.15x);
+2. a calibration data set (2 cameras x 7 translations) at the rig's spp:
+   ``render_cameras`` (rods moved through ``mi.traverse``, cache off) vs a bare loop of
+   ``params.update`` + ``mi.render`` (target overhead <= 1.15x);
+3. a whole ``linescan render --no-cache`` process for the 14 lines vs a bare Mitsuba
+   script doing the same renders (target <= 2x).
+
+Medians of repeated runs; the machine's other load makes single runs noisy.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+BARE_SCRIPT = """
+import time, numpy as np
+t0 = time.perf_counter()
+from sim.mitsuba_env import mitsuba
+mi = mitsuba()
+from sim.rig import load_rig
+from sim.scene import RigScene, rod_transforms
+rig = load_rig()
+sc = RigScene(rig)
+params = mi.traverse(sc.scene)
+pos = rig.target.positions()
+for t, g in pos.groupby("translation"):
+    for j, m in enumerate(rod_transforms(rig, g.X_w.to_numpy(), g.Y_w.to_numpy())):
+        params[f"rod{j}.to_world"] = mi.ScalarTransform4f(m.tolist())
+    params.update()
+    for cam in (0, 1):
+        np.array(mi.render(sc.scene, sensor=cam, spp=rig.sensor.spp, seed=int(t)))
+"""
+
+
+def _median_times(fa, fb, repeat: int) -> tuple[float, float]:
+    """Medians of ``repeat`` interleaved timings of ``fa`` and ``fb`` (fair under load)."""
+    fa(), fb()                             # warm-up: kernel compilation
+    ta, tb = [], []
+    for _ in range(repeat):
+        for f, ts in ((fa, ta), (fb, tb)):
+            t0 = time.perf_counter()
+            f()
+            ts.append(time.perf_counter() - t0)
+    return float(np.median(ta)), float(np.median(tb))
+
+
+def bench_lines(sc, mi) -> None:
+    print("1. one 2048-px line, camera 1, translation 0")
+    print(f"   {'spp':>5} {'ours ms':>9} {'bare ms':>9} {'ratio':>6}")
+    for spp in (64, 256, 1024):
+        rep = 30 if spp < 1024 else 10
+        ours, bare = _median_times(
+            lambda spp=spp: sc.render_line(1, spp, 1),
+            lambda spp=spp: np.array(mi.render(sc.scene, sensor=0, spp=spp, seed=1)), rep)
+        print(f"   {spp:>5} {ours * 1e3:>9.2f} {bare * 1e3:>9.2f} {ours / bare:>6.3f}")
+
+
+def bench_dataset(rig, mi) -> None:
+    from sim.cache import RenderCache
+    from sim.render import get_scene, render_cameras
+    from sim.scene import rod_transforms
+    pos = rig.target.positions()
+    off = RenderCache(enabled=False)
+    spp = rig.sensor.spp
+    sc = get_scene(rig)
+    params = mi.traverse(sc.scene)
+
+    def ours():
+        render_cameras(rig, pos, (1, 2), spp, 7, cache=off)
+
+    def bare():
+        for t, g in pos.groupby("translation"):
+            for j, m in enumerate(rod_transforms(rig, g.X_w.to_numpy(), g.Y_w.to_numpy())):
+                params[f"rod{j}.to_world"] = mi.ScalarTransform4f(m.tolist())
+            params.update()
+            for cam in (0, 1):
+                np.array(mi.render(sc.scene, sensor=cam, spp=spp, seed=int(t)))
+
+    t_ours, t_bare = _median_times(ours, bare, 5)
+    print(f"2. data set, 2 cameras x {pos.translation.nunique()} translations at {spp} spp: "
+          f"ours {t_ours * 1e3:.1f} ms, bare {t_bare * 1e3:.1f} ms, ratio {t_ours / t_bare:.3f}")
+
+
+def bench_process() -> None:
+    env = dict(os.environ)
+    env.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1")
+    linescan = [sys.executable, "-c", "import sys; from calib.cli import main; "
+                "sys.exit(main(sys.argv[1:]))"]
+    ts_cli, ts_bare = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(3):
+            t0 = time.perf_counter()
+            subprocess.run(linescan + ["render", "--no-cache", "--quiet", "--out",
+                                       f"{tmp}/r{i}"], check=True, env=env, cwd=ROOT)
+            ts_cli.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-c", BARE_SCRIPT], check=True, env=env, cwd=ROOT)
+            ts_bare.append(time.perf_counter() - t0)
+    c, b = float(np.median(ts_cli)), float(np.median(ts_bare))
+    print(f"3. whole process, 14 lines: linescan render {c:.2f} s, bare Mitsuba script "
+          f"{b:.2f} s, ratio {c / b:.2f}")
+
+
+def main() -> None:
+    from sim.mitsuba_env import mitsuba, thread_count, versions
+    from sim.render import get_scene
+    from sim.rig import load_rig
+    mi = mitsuba()
+    rig = load_rig()
+    v = versions()
+    print(f"variant {mi.variant()}, {thread_count()} threads, mitsuba {v['mitsuba']}, "
+          f"drjit {v['drjit']}, LLVM {v['llvm']}")
+    sc = get_scene(rig)
+    p = rig.target.positions().query("translation == 0")
+    sc.place_rods(p.X_w, p.Y_w)
+    bench_lines(sc, mi)
+    bench_dataset(rig, mi)
+    bench_process()
+
+
+if __name__ == "__main__":
+    main()
