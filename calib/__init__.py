@@ -33,8 +33,8 @@ _LAZY = {
     "StereoModel": "calib.stereo",
     "load_model": "calib.modelfile",
     "detect_line": "calib.detect",
-    "detect_image": "calib.detect",
-    "read_line_image": "calib.detect",
+    "detect_image": "calib.rod_matching",
+    "read_line_image": "calib.line_image",
 }
 
 

@@ -68,7 +68,7 @@ def summarize(obs, report, max_lines: int = 20) -> str:
 
 
 def run_detect(args) -> int:
-    from .detect import detect_directory
+    from .detect_dir import detect_directory
 
     out = Path(args.out)
     if not out.parent.is_dir():

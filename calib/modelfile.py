@@ -24,6 +24,14 @@ Layout (version 1)::
 Floats are written with Python's shortest round-trip repr, so reading gives the
 very same float64. The covariance is in the optimiser's order and units
 (θ in radians, named ``theta_rad``). Names and units: ``docs/conventions.md``.
+
+For ``"ma2014"`` the covariance (when present) is over that model's own
+``5 + d − 1`` parameters, ``"order": ["alpha_px", "u0_px", "theta_rad", "tx_mm",
+"tz_mm", "c2", …, "c_d"]`` with ``"units"`` ``px, px, rad, mm, mm, 1, …``
+(:func:`calib.baselines.ma2014.param_names`); its "order" is required and fixes
+the matrix's size. This is an addition within version 1: ma2014 files with
+``"covariance": null`` (written before it) still load, and wang2022 / truth
+files are read exactly as before (order ``PARAM_NAMES``, 8 × 8).
 """
 
 from __future__ import annotations
@@ -42,6 +50,7 @@ from .model import N_PARAMS, PARAM_NAMES, CameraParams
 FORMAT_NAME = "linescan-stereo-model"
 FORMAT_VERSION = 1
 COV_UNITS = ("px", "px", "rad", "mm", "mm", "1", "1", "1")
+_UNITS = dict(zip(PARAM_NAMES, COV_UNITS))
 _CAM_FLOATS = ("alpha_px", "u0_px", "theta_deg", "tx_mm", "tz_mm", "k0", "k1", "k2")
 
 
@@ -49,7 +58,8 @@ def _opt(v):
     return None if v is None or (isinstance(v, float) and math.isnan(v)) else v
 
 
-def _camera_dict(cam: CameraParams, *, rms=None, n=None, sigma=None, cov=None, lens=None):
+def _camera_dict(cam: CameraParams, *, rms=None, n=None, sigma=None, cov=None, lens=None,
+                 names=PARAM_NAMES):
     d = {"id": cam.id}
     d.update({k: float(getattr(cam, k)) for k in _CAM_FLOATS})
     d["width_px"] = int(cam.width_px)
@@ -59,7 +69,7 @@ def _camera_dict(cam: CameraParams, *, rms=None, n=None, sigma=None, cov=None, l
     if lens is not None:
         d["lens_coeffs"] = [float(v) for v in lens]
     d["covariance"] = None if cov is None else {
-        "order": list(PARAM_NAMES), "units": list(COV_UNITS),
+        "order": list(names), "units": [_UNITS.get(k, "1") for k in names],
         "matrix": [[float(v) for v in row] for row in np.asarray(cov)]}
     return d
 
@@ -68,7 +78,8 @@ def model_to_dict(model) -> dict:
     """The JSON-able dict of a StereoModel (see the module docstring for the layout)."""
     from .stereo import _thaw
     eq7 = model.method in ("wang2022", "truth")
-    cams = [_camera_dict(c, rms=r, n=n, sigma=s, cov=C, lens=None if eq7 else lc)
+    names = model.covariance_names
+    cams = [_camera_dict(c, rms=r, n=n, sigma=s, cov=C, lens=None if eq7 else lc, names=names)
             for c, r, n, s, C, lc in zip(model.cameras, model.rms_px, model.n_points,
                                          model.sigma_px, model.covariance, model.lens_coeffs)]
     phi, T = model.stereo_pose()
@@ -195,7 +206,20 @@ def _float_array(v, shape, where):
     return a
 
 
-def _parse_camera(c, i, path):
+def _expected_order(method, cv, where):
+    """The covariance's parameter names: ``PARAM_NAMES``, or ma2014's of some degree."""
+    if method != "ma2014":
+        return list(PARAM_NAMES)
+    from .baselines.ma2014 import param_names
+    order = cv.get("order")
+    for d in range(1, 6):
+        if order == list(param_names(d)):
+            return order
+    raise ModelFileError(f"{where}.covariance order is {order}, expected "
+                         f"{list(param_names(3))} (ma2014, degree 3) or another degree's")
+
+
+def _parse_camera(c, i, path, method):
     where = f"{path}: cameras[{i}]"
     if not isinstance(c, dict):
         raise ModelFileError(f"{where} must be an object")
@@ -216,10 +240,11 @@ def _parse_camera(c, i, path):
         cv = c["covariance"]
         if not isinstance(cv, dict) or "matrix" not in cv:
             raise ModelFileError(f"{where}.covariance must be an object with a 'matrix'")
-        if list(cv.get("order", PARAM_NAMES)) != list(PARAM_NAMES):
+        order = _expected_order(method, cv, where)
+        if list(cv.get("order", order)) != order:
             raise ModelFileError(f"{where}.covariance order is {cv.get('order')}, expected "
-                                 f"{list(PARAM_NAMES)}")
-        cov = _float_array(cv["matrix"], (N_PARAMS, N_PARAMS), f"{where}.covariance.matrix")
+                                 f"{order}")
+        cov = _float_array(cv["matrix"], (len(order),) * 2, f"{where}.covariance.matrix")
     return cam, extra, n, lens, cov
 
 
@@ -243,7 +268,7 @@ def load_model(path):
     d = _read_json(path)
     method = _get(d, "method", str(path), str)
     cams = _get(d, "cameras", str(path), list)
-    parsed = [_parse_camera(c, i, path) for i, c in enumerate(cams)]
+    parsed = [_parse_camera(c, i, path, method) for i, c in enumerate(cams)]
     if [p[0].id for p in parsed] != [1, 2]:
         raise ModelFileError(f"{path}: cameras must be ids [1, 2], got {[p[0].id for p in parsed]}")
     lens = []
@@ -256,12 +281,16 @@ def load_model(path):
     fit_info = d.get("fit_info") or {}
     if not isinstance(fit_info, dict):
         raise ModelFileError(f"{path}: fit_info must be an object")
-    return StereoModel(
-        method=method, cameras=tuple(p[0] for p in parsed), lens_coeffs=tuple(lens),
-        covariance=tuple(p[4] for p in parsed),
-        sigma_px=tuple(nan if p[1]["sigma_px"] is None else p[1]["sigma_px"] for p in parsed),
-        rms_px=tuple(nan if p[1]["rms_px"] is None else p[1]["rms_px"] for p in parsed),
-        n_points=tuple(p[2] or 0 for p in parsed), fit_info=fit_info)
+    try:
+        return StereoModel(
+            method=method, cameras=tuple(p[0] for p in parsed), lens_coeffs=tuple(lens),
+            covariance=tuple(p[4] for p in parsed),
+            sigma_px=tuple(nan if p[1]["sigma_px"] is None else p[1]["sigma_px"]
+                           for p in parsed),
+            rms_px=tuple(nan if p[1]["rms_px"] is None else p[1]["rms_px"] for p in parsed),
+            n_points=tuple(p[2] or 0 for p in parsed), fit_info=fit_info)
+    except InputError as exc:          # e.g. lens coefficients that contradict the covariance
+        raise ModelFileError(f"{path}: {exc}") from None
 
 
 def load_cameras(path) -> tuple[CameraParams, CameraParams]:

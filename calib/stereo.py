@@ -63,8 +63,10 @@ class StereoModel:
         Cameras 1 and 2 (for ma2014: its 5 parameters, k = 0).
     lens_coeffs : (ndarray (6,), ndarray (6,))
         Lens polynomial x̃ → x̃' of each camera (Eq. 7: ``[0, 1, k0, k1, 0, k2]``).
-    covariance : (ndarray (8, 8) or None, ndarray (8, 8) or None)
-        Parameter covariance per camera, ``PARAM_NAMES`` order; None when unknown.
+    covariance : (ndarray (m, m) or None, ndarray (m, m) or None)
+        Parameter covariance per camera in :attr:`covariance_names` order (θ in
+        rad); None when unknown. m = 8 (``PARAM_NAMES``) for wang2022; for
+        ma2014 m = 5 + d − 1 (alpha, u0, θ, tx, tz, c2 … c_d of its degree-d lens).
     sigma_px : (float, float)
         Pixel noise σ per camera used for the covariance (estimated from the
         residuals, or as given to :func:`calibrate`), px.
@@ -93,7 +95,11 @@ class StereoModel:
         if len(lens) != 2 or any(c.shape != (6,) for c in lens):
             raise InputError("lens_coeffs must be two arrays of 6 coefficients")
         cov = tuple(None if C is None else _ro(C) for C in self.covariance)
-        if len(cov) != 2 or any(C is not None and C.shape != (N_PARAMS, N_PARAMS) for C in cov):
+        if len(cov) != 2:
+            raise InputError("covariance must be two matrices (or None)")
+        if self.method == "ma2014":
+            _check_ma2014_covariance(cov, lens)
+        elif any(C is not None and C.shape != (N_PARAMS, N_PARAMS) for C in cov):
             raise InputError("covariance must be two 8x8 matrices (or None)")
         object.__setattr__(self, "cameras", cams)
         object.__setattr__(self, "lens_coeffs", lens)
@@ -120,6 +126,15 @@ class StereoModel:
                 and _thaw(self.fit_info) == _thaw(other.fit_info))
 
     __hash__ = None
+
+    @property
+    def covariance_names(self) -> tuple:
+        """Parameter names of the rows of :attr:`covariance` (``docs/conventions.md``)."""
+        if self.method != "ma2014":
+            return PARAM_NAMES
+        from .baselines.ma2014 import param_names
+        m = next((C.shape[0] for C in self.covariance if C is not None), None)
+        return () if m is None else param_names(m - 4)
 
     # -- using the model -------------------------------------------------------------
     def measure(self, u1_px, u2_px, on_invalid: str = "raise"):
@@ -163,18 +178,31 @@ class StereoModel:
         Raises
         ------
         InputError
-            If the model has no covariance (ma2014, ground-truth rigs).
+            If the model has no covariance (ground-truth rigs, old ma2014 files).
         """
         return unc.sigma_xy(self.point_covariance(u1_px, u2_px, sigma_px, on_invalid))
 
     def point_covariance(self, u1_px, u2_px, sigma_px=None, on_invalid: str = "raise"):
-        """Full 2×2 covariance of each measured point, shape (N, 2, 2), mm²."""
-        if self.method != "wang2022" or any(C is None for C in self.covariance):
+        """Full 2×2 covariance of each measured point, shape (N, 2, 2), mm².
+
+        wang2022: the Jacobians of Eq. 7; ma2014: those of its polynomial lens
+        (:func:`calib.baselines.ma2014.jacobians`), both by the implicit function
+        theorem (:func:`calib.uncertainty.point_covariance`).
+        """
+        if self.method not in METHODS or any(C is None for C in self.covariance):
             raise InputError(f"uncertainty is not available for this model (method "
                              f"{self.method!r} has no parameter covariance)")
         X, Y = self.measure(u1_px, u2_px, on_invalid=on_invalid)
         s = self.sigma_px if sigma_px is None else sigma_px
-        return unc.point_covariance(self.cameras, self.covariance, X, Y, sigma_px=s)
+        lens_jac = None
+        if self.method == "ma2014":
+            from .baselines.ma2014 import jacobians
+            degree = len(self.covariance_names) - 4
+
+            def lens_jac(k, X_w, Y_w):
+                return jacobians(self.cameras[k - 1], self.lens_coeffs[k - 1], X_w, Y_w, degree)
+        return unc.point_covariance(self.cameras, self.covariance, X, Y, sigma_px=s,
+                                    lens_jacobians=lens_jac)
 
     def project(self, camera_id: int, X_w, Y_w):
         """Observed pixel u′ of world points in camera ``camera_id`` (Eq. 2, 7, 8), px."""
@@ -200,14 +228,19 @@ class StereoModel:
         """Text table like Table 1 of the paper, each value ± 1σ where known."""
         rows = [("alpha_px", "px", 0, 1.0), ("u0_px", "px", 1, 1.0),
                 ("theta_deg", "deg", 2, 180.0 / math.pi), ("tx_mm", "mm", 3, 1.0),
-                ("tz_mm", "mm", 4, 1.0), ("k0", "", 5, 1.0), ("k1", "", 6, 1.0),
-                ("k2", "", 7, 1.0)]
+                ("tz_mm", "mm", 4, 1.0)]
+        if self.method == "ma2014":  # its lens terms c2 … c_d instead of Eq. 7's k
+            nz = [j for c in self.lens_coeffs for j in range(2, 6) if c[j] != 0]
+            d = len(self.covariance_names) - 4 if self.covariance_names else max(nz, default=1)
+            rows += [(f"c{j}", "", 3 + j, 1.0) for j in range(2, d + 1)]
+        else:
+            rows += [("k0", "", 5, 1.0), ("k1", "", 6, 1.0), ("k2", "", 7, 1.0)]
         lines = [f"method: {self.method}",
                  f"{'parameter':<11}{'camera 1':>28}{'camera 2':>28}"]
         for name, unit, i, f in rows:
             cells = []
-            for cam, C in zip(self.cameras, self.covariance):
-                v = getattr(cam, name)
+            for cam, lc, C in zip(self.cameras, self.lens_coeffs, self.covariance):
+                v = float(lc[int(name[1])]) if name[0] == "c" else getattr(cam, name)
                 txt = f"{v:.6g}" if abs(v) < 1e-2 and v != 0 else f"{v:.4f}"
                 if C is not None:
                     sd = math.sqrt(C[i, i]) * f
@@ -226,6 +259,21 @@ class StereoModel:
         else:
             lines.append(f"1σ from sigma_px = ({self.sigma_px[0]:.4g}, {self.sigma_px[1]:.4g}) px")
         return "\n".join(lines)
+
+
+def _check_ma2014_covariance(cov, lens) -> None:
+    """Raise unless ``cov`` fits ma2014 lenses ``(0, 1, c2 … c_d, 0 …)`` of one degree d."""
+    shapes = {C.shape for C in cov if C is not None}
+    if not shapes:
+        return
+    m = shapes.pop()[0] if len(shapes) == 1 else -1
+    if shapes or not 5 <= m <= 9 or any(C is not None and C.shape != (m, m) for C in cov):
+        raise InputError("ma2014 covariance must be two m x m matrices, m = 5 + degree - 1 "
+                         "(5 to 9), the same for both cameras")
+    for k, c in enumerate(lens, 1):
+        if c[0] != 0 or c[1] != 1 or np.any(c[m - 3:] != 0):
+            raise InputError(f"camera {k}: lens coefficients {list(c)} do not match a "
+                             f"{m}x{m} ma2014 covariance (c0 = 0, c1 = 1, c{m - 3}.. = 0)")
 
 
 def _thaw(m):
@@ -290,31 +338,19 @@ def calibrate_arrays(per_camera: dict, sigma_px=None, width_px: int = 2048) -> S
                        n_points=(per_camera[1][0].size, per_camera[2][0].size), fit_info=info)
 
 
-def _calibrate_ma2014(observations, per_camera, width_px) -> StereoModel:
+def _calibrate_ma2014(observations, per_camera, width_px, sigma_px) -> StereoModel:
     from .baselines import ma2014  # helper B's module
-    result = ma2014.fit(observations)
-    if hasattr(result, "per_camera"):  # B's Ma2014Fit; its 7x7 covariance is not propagated yet
-        result = result.per_camera()
-    elif isinstance(result, dict):
-        result = (result[1], result[2])
-    cams, lens = [], []
-    for cam, coeffs in result:
-        cams.append(cam if cam.width_px == width_px else cam.replace(width_px=width_px))
-        lens.append(np.asarray(coeffs, dtype=float))
-    model = StereoModel(method="ma2014", cameras=tuple(cams), lens_coeffs=tuple(lens),
-                        n_points=(per_camera[1][0].size, per_camera[2][0].size),
-                        fit_info={"solver": "linear least squares (ma2014)"})
-    rms, sig = [], []
-    for cid in (1, 2):
-        X, Y, u = per_camera[cid]
-        r = model.project(cid, X, Y) - u
-        # unknowns: 5 camera parameters + the polynomial's terms beyond c0, c1 (which α, u0 absorb)
-        n_par = 5 + int(np.count_nonzero(lens[cid - 1][2:]))
-        rms.append(float(np.sqrt(np.mean(r * r))))
-        sig.append(float(np.sqrt(r @ r / max(r.size - n_par, 1))))
-    return StereoModel(method="ma2014", cameras=model.cameras, lens_coeffs=model.lens_coeffs,
-                       sigma_px=tuple(sig), rms_px=tuple(rms), n_points=model.n_points,
-                       fit_info=model.fit_info)
+    fit = ma2014.fit(observations, width_px=width_px, sigma_px=sigma_px)
+    cams = tuple(c if c.width_px == width_px else c.replace(width_px=width_px)
+                 for c in fit.cameras)
+    info = {"solver": "linear least squares (ma2014)", "degree": fit.degree,
+            "n_alternations": fit.n_alternations}
+    info.update({f"camera{k}": {"last_change_px": float(v)}
+                 for k, v in enumerate(fit.last_change_px, 1)})
+    return StereoModel(method="ma2014", cameras=cams,
+                       lens_coeffs=tuple(np.asarray(c, dtype=float) for c in fit.coeffs),
+                       covariance=fit.covariance, sigma_px=fit.sigma_px, rms_px=fit.rms_px,
+                       n_points=(per_camera[1][0].size, per_camera[2][0].size), fit_info=info)
 
 
 def calibrate(observations, method: str = "wang2022", sigma_px=None,
@@ -329,8 +365,8 @@ def calibrate(observations, method: str = "wang2022", sigma_px=None,
     method : {"wang2022", "ma2014"}
         The paper's method (Eq. 10–15) or the Ma et al. (2014) baseline.
     sigma_px : float or (float, float), optional
-        Known pixel noise for the covariance (wang2022); default estimated from
-        the residuals, ``σ̂² = SSR / (N − 8)``.
+        Known pixel noise for the covariance; default estimated from the
+        residuals, ``σ̂² = SSR / (N − p)`` (p = 8 for wang2022, 5 + d − 1 for ma2014).
     width_px : int
         Sensor width of both cameras, px.
 
@@ -351,7 +387,7 @@ def calibrate(observations, method: str = "wang2022", sigma_px=None,
         raise InputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     per_camera = validate_observations(observations, width_px=width_px)
     if method == "ma2014":
-        return _calibrate_ma2014(observations, per_camera, width_px)
+        return _calibrate_ma2014(observations, per_camera, width_px, sigma_px)
     return calibrate_arrays(per_camera, sigma_px=sigma_px, width_px=width_px)
 
 

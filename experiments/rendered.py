@@ -28,8 +28,11 @@ depend on how many workers run.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pandas as pd
+from scipy.signal import PeakPropertyWarning
 
 from . import protocol, seeds
 from .trial import TrialData, detection_rms
@@ -64,8 +67,10 @@ def _detect(rig, cam, image, X, Y):
     _, Z_c = camera_coords(cam, X, Y)
     pred[~(Z_c > 0)] = np.nan
     occ = occluded_rods(cam, X, Y, rig.target.rod_diameter_mm) if len(X) > 1 else None
-    res = detect_image(image, len(X), predicted_u=pred, occluded=occ,
-                       saturation_level=float(rig.sensor.max_dn))
+    with warnings.catch_warnings():      # scipy's notes on flat noise peaks, per image
+        warnings.simplefilter("ignore", PeakPropertyWarning)
+        res = detect_image(image, len(X), predicted_u=pred, occluded=occ,
+                           saturation_level=float(rig.sensor.max_dn))
     u = res["u_px"].to_numpy(float).copy()
     bad = ~res["found"].to_numpy(bool) | res["saturated"].to_numpy(bool) \
         | res["ambiguous"].to_numpy(bool)

@@ -152,7 +152,7 @@ def write_report(sweep_dir, reports_dir="reports") -> list[Path]:
              "RMS of observed − true rod centres over the calibration images.\n",
              to_markdown(_fmt_table(agg, params))]
     if len(fails):
-        kinds = fails["status"].str.split(":").str[0].value_counts()
+        kinds = fails["status"].value_counts()
         lines.append(f"\n{len(fails)} of {len(df)} calibrations failed: "
                      + ", ".join(f"{k} × {v}" for k, v in kinds.items())
                      + " (excluded from the means; `ok/trials` counts them).\n")

@@ -128,7 +128,7 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
     rows = pd.DataFrame(all_rows)
     if first is None:
         raise InputError("calibration failed in every trial: "
-                         + "; ".join(sorted(set(rows.loc[rows["status"] != "ok", "status"]))))
+                         + "; ".join(sorted(set(rows.loc[rows["status"] != "ok", "detail"]))))
     shown, d0, points, models = first
     files = _write(out, data, shown, d0, points, models, rows, cameras, trials, seed, spp)
     seconds = time.perf_counter() - t0
@@ -148,7 +148,7 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
 
 
 def _write(out, data, shown, d0, points, models, rows, cameras, trials, seed, spp):
-    bad = rows.loc[rows["status"] != "ok", "status"].str.split(":").str[0]
+    bad = rows.loc[rows["status"] != "ok", "status"]
     n_fail = len(bad)
     fails = (f" {n_fail} of {len(rows)} calibrations failed over the {trials} trials "
              f"({', '.join(sorted(set(bad)))}); "

@@ -91,8 +91,8 @@ def run_chunk(spec: dict, point: cfgmod.SweepPoint, trials) -> pd.DataFrame:
                 d = rendered.rendered_data(rig, spp=spec["spp"], seed=seed, point=point.index,
                                            trial=t)
             except LinescanError as exc:         # recorded per row, like a failed calibration
-                rr = [{"method": m, "data": "rendered", "status": f"{type(exc).__name__}: {exc}"}
-                      for m in protocol.METHODS]
+                rr = [{"method": m, "data": "rendered", "status": type(exc).__name__,
+                       "detail": str(exc)} for m in protocol.METHODS]
             else:
                 if np.isfinite(d.detection_rms_px):  # else nothing detected: keep the config's
                     sigma = d.detection_rms_px
@@ -112,7 +112,7 @@ def _columns(cfg: cfgmod.SweepConfig) -> list[str]:
     from calib.model import PARAM_NAMES
 
     params = list(dict.fromkeys(sw["param"] for sw in cfg.sweeps))
-    metric = ["status", "sigma_px", "detection_rms_px", "rms_px_cam1", "rms_px_cam2",
+    metric = ["status", "detail", "sigma_px", "detection_rms_px", "rms_px_cam1", "rms_px_cam2",
               "rms_x_mm", "rms_y_mm", "max_abs_dx_mm", "max_abs_dy_mm", "n_failed",
               "pred_sigma_x_mm", "pred_sigma_y_mm", "n_missing_calib", "n_missing_test"]
     errs = [f"err_cam{k}_{'theta_deg' if n == 'theta_rad' else n}" for k in (1, 2)
@@ -124,8 +124,8 @@ def _conform(df: pd.DataFrame, columns: list[str]) -> pd.DataFrame:
     """Fixed columns and dtypes, so that every part has one schema."""
     df = df.reindex(columns=columns)
     for c in columns:
-        if c in ("config", "sweep", "data", "method", "status"):
-            df[c] = df[c].astype(str)
+        if c in ("config", "sweep", "data", "method", "status", "detail"):
+            df[c] = df[c].fillna("").astype(str)
         elif c in ("point", "trial") or c in SEED_COLUMNS:
             df[c] = df[c].fillna(-1).astype("int64")
         else:
@@ -289,7 +289,7 @@ def _execute(spec, todo, workers, scheduler):
     if scheduler is None:
         n = workers or os.cpu_count() or 1
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=40)
+                               dashboard_address=":0", silence_logs=40)
         client = Client(cluster)
     else:
         client = Client(scheduler)

@@ -103,8 +103,8 @@ def evaluate(data: TrialData, true_cameras):
     -------
     rows : list of dict
         One per method: ``method``, ``data``, ``status`` ("ok", or the error
-        class and message when calibration or measuring failed — its metrics
-        are then NaN),
+        class when calibration or measuring failed — its metrics are then NaN
+        and ``detail`` holds the message),
         the fields of :func:`experiments.metrics.summarise`,
         ``detection_rms_px``, ``sigma_px`` and ``data.extra``.
     points : pandas.DataFrame
@@ -124,7 +124,7 @@ def evaluate(data: TrialData, true_cameras):
             sigma = data.sigma_px if data.sigma_px is not None else tuple(model.sigma_px)
             p = metrics.measure_points(model, *data.u_test_px, data.points_mm, sigma)
         except LinescanError as exc:
-            rows.append({**base, "status": f"{type(exc).__name__}: {exc}"})
+            rows.append({**base, "status": type(exc).__name__, "detail": str(exc)})
             continue
         models[method] = model
         pts.append(p)

@@ -75,12 +75,28 @@ def test_calibrate_ma2014_cli(tmp_path, capsys):
     synthetic.observe(TABLE1, synthetic.target_points()).to_csv(obs, index=False)
     model_path = tmp_path / "ma.json"
     assert main(["calibrate", str(obs), "--out", str(model_path), "--method", "ma2014"]) == 0
-    assert "method: ma2014" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "method: ma2014" in out and "c3" in out and "±" in out
     m = load_model(model_path)
-    assert m.method == "ma2014" and m.covariance == (None, None)
+    assert m.method == "ma2014" and all(C.shape == (7, 7) for C in m.covariance)
+    pairs = tmp_path / "pairs.csv"
+    pairs.write_text("u1,u2\n1000,1000\n900,1100\n")
+    points = tmp_path / "points.csv"
+    assert main(["measure", str(model_path), str(pairs), "--out", str(points)]) == 0
+    got = pd.read_csv(points)
+    assert list(got.columns) == ["u1", "u2", "X_w", "Y_w", "sigma_X", "sigma_Y"]
+    want = m.uncertainty(got.u1.to_numpy(), got.u2.to_numpy())
+    np.testing.assert_array_equal(got[["sigma_X", "sigma_Y"]].to_numpy().T, want)
+    assert np.all(got[["sigma_X", "sigma_Y"]].to_numpy() > 0)
+
+
+def test_measure_without_covariance_writes_no_sigma(tmp_path, capsys):
+    from calib.modelfile import cameras_to_json
+    rig = tmp_path / "rig.json"
+    cameras_to_json(TABLE1, rig)
     pairs = tmp_path / "pairs.csv"
     pairs.write_text("u1,u2\n1000,1000\n")
     points = tmp_path / "points.csv"
-    assert main(["measure", str(model_path), str(pairs), "--out", str(points)]) == 0
+    assert main(["measure", str(rig), str(pairs), "--out", str(points)]) == 0
     assert "no parameter covariance" in capsys.readouterr().err
     assert list(pd.read_csv(points).columns) == ["u1", "u2", "X_w", "Y_w"]

@@ -19,19 +19,12 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy import ndimage, special
 
-from calib.detect import (
-    detect_directory,
-    detect_image,
-    detect_line,
-    estimate_centre,
-    load_line_image,
-    match_rods,
-    occluded_rods,
-    read_line_image,
-    read_targets,
-)
+from calib.detect import detect_line, estimate_centre
+from calib.detect_dir import detect_directory, read_targets
 from calib.errors import ImageError, InputError, LinescanError
+from calib.line_image import load_line_image, read_line_image
 from calib.model import TABLE1, project
+from calib.rod_matching import detect_image, match_rods, occluded_rods
 
 # -- synthetic spots ------------------------------------------------------------------------
 

@@ -12,9 +12,36 @@ import pandas as pd
 import pytest
 
 from calib.errors import InputError
-from experiments import config, sweep
+from calib.refine import X_SCALE
+from experiments import config, protocol, sweep
 
 ROOT = Path(__file__).resolve().parents[1]
+
+#: Across processes the non-linear fits agree to ~1e-8 relative, not bit for bit:
+#: OpenBLAS's small kernels use stack buffers whose alignment depends on the process
+#: (its environment size alone flips the last bits), and Levenberg–Marquardt's stopping
+#: point in the flat u0–θ–tx valley amplifies that (docs/experiments.md, "Determinism").
+#: The same holds between two runs in one process (heap and stack addresses differ).
+CROSS_PROCESS_RTOL = 1e-6
+
+
+def assert_same_results(a, b):
+    """Keys, seeds and statuses exactly; fitted numbers to CROSS_PROCESS_RTOL."""
+    exact = [c for c in a.columns if a[c].dtype.kind not in "f" and c != "detail"]
+    pd.testing.assert_frame_equal(a[exact], b[exact])
+    num = [c for c in a.columns if a[c].dtype.kind == "f" and not c.startswith("err_")]
+    pd.testing.assert_frame_equal(a[num], b[num], check_exact=False, rtol=CROSS_PROCESS_RTOL,
+                                  atol=1e-12)
+    # parameter estimates (= truth + error) to the same rtol, relative to the parameter's size
+    # or, where it is near 0 (k0), to the solver's typical scale of it (calib.refine.X_SCALE)
+    scale = dict(zip(("alpha_px", "u0_px", "theta_deg", "tx_mm", "tz_mm", "k0", "k1", "k2"),
+                     X_SCALE * np.array([1, 1, 180 / np.pi, 1, 1, 1, 1, 1])))
+    for cam in protocol.DEFAULT_CAMERAS:
+        for name, true in cam.to_dict().items():
+            col = f"err_cam{cam.id}_{name}"
+            if col in a:
+                np.testing.assert_allclose(a[col], b[col], rtol=0,
+                                           atol=CROSS_PROCESS_RTOL * max(abs(true), scale[name]))
 
 SMALL = """
 name = "small"
@@ -23,14 +50,14 @@ trials = 3
 [[sweep]]
 name = "sigma"
 param = "pixel_sigma_px"
-values = [0.1, 0.3]
+values = [0.05, 0.1]
 analytic_sigma_px = "$x"
 analytic_only = true
 [[sweep]]
 name = "n"
 param = "n_translations"
-values = [3, 5]
-analytic_sigma_px = 0.2
+values = [7, 9]
+analytic_sigma_px = 0.05
 [sweep.set]
 "target.translations" = "$x"
 """
@@ -75,8 +102,8 @@ def test_resume_after_interrupt_equals_uninterrupted(small_cfg, tmp_path):
     assert again["chunks_run"] == 7 and again["chunks_skipped"] == 5     # repeats none
     after = {f.name: f.stat().st_mtime_ns for f in parts.glob("part-*")}
     assert all(after[k] == v for k, v in before.items())                 # finished kept as is
-    pd.testing.assert_frame_equal(sweep.load_results(tmp_path / "full"),
-                                  sweep.load_results(tmp_path / "resumed"))
+    assert_same_results(sweep.load_results(tmp_path / "full"),
+                        sweep.load_results(tmp_path / "resumed"))
     assert _run(small_cfg, tmp_path / "resumed")["chunks_run"] == 0
 
 
@@ -84,8 +111,7 @@ def test_more_trials_later_extends(small_cfg, tmp_path):
     _run(small_cfg, tmp_path / "a", trials=2)
     _run(small_cfg, tmp_path / "a", trials=3)
     _run(small_cfg, tmp_path / "b", trials=3)
-    pd.testing.assert_frame_equal(sweep.load_results(tmp_path / "a"),
-                                  sweep.load_results(tmp_path / "b"))
+    assert_same_results(sweep.load_results(tmp_path / "a"), sweep.load_results(tmp_path / "b"))
 
 
 def test_resume_after_sigkill(small_cfg, tmp_path):
@@ -100,22 +126,38 @@ def test_resume_after_sigkill(small_cfg, tmp_path):
     t0 = time.time()
     while time.time() - t0 < 60 and not len(list(parts.glob("part-*"))) and proc.poll() is None:
         time.sleep(0.01)
-    os.killpg(proc.pid, signal.SIGKILL)
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:       # it finished first: the restart then has nothing to do
+        pass
     proc.wait()
     n_done = len(list(parts.glob("part-*")))
     r = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     _run(small_cfg, tmp_path / "ref")
-    pd.testing.assert_frame_equal(sweep.load_results(tmp_path / "ref"), sweep.load_results(out))
+    assert_same_results(sweep.load_results(tmp_path / "ref"), sweep.load_results(out))
     assert n_done <= 6
 
 
 def test_deterministic_across_worker_counts_dask(small_cfg, tmp_path):
-    """Same seed and arguments: identical rows with 0 (in-process), 1 and 2 dask workers."""
+    """Same seed and arguments: the same rows in-process and on 2 dask workers."""
     a = sweep.load_results(_run(small_cfg, tmp_path / "w0", trials=2)["out"])
     b = sweep.load_results(_run(small_cfg, tmp_path / "w2", trials=2, workers=2,
                                 chunk_trials=1)["out"])
-    pd.testing.assert_frame_equal(a, b)
+    assert_same_results(a, b)
+    assert (a["status"] == "ok").all()
+
+
+def test_observations_bitwise_identical_across_processes(tmp_path):
+    """The random draws of a trial depend on (seed, point, trial, stream) only."""
+    code = ("from experiments import trial, protocol; import hashlib; "
+            "d = trial.analytic_data(protocol.DEFAULT_CAMERAS, 0.43, 7, 3, 5); "
+            "print(hashlib.sha256(d.obs['wang2022']['u'].to_numpy().tobytes() + "
+            "d.obs['ma2014']['u'].to_numpy().tobytes() + d.u_test_px[1].tobytes()).hexdigest())")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    outs = {subprocess.run([sys.executable, "-c", code], cwd=ROOT, env={**env, "PAD": "x" * n},
+                           capture_output=True, text=True).stdout for n in (1, 7)}
+    assert len(outs) == 1 and len(outs.pop().strip()) == 64
 
 
 def test_rerun_with_other_settings_refused(small_cfg, tmp_path):
@@ -155,7 +197,7 @@ def test_cli_sweep_and_report(small_cfg, tmp_path, capsys):
                  "--workers", "0", "--trials", "2", "--quiet"]) == 0
     assert main(["report", str(out), "--reports", str(tmp_path / "rep")]) == 0
     md = (tmp_path / "rep" / "small.md").read_text()
-    assert "| sigma | 0.1 | analytic | wang2022 |" in md
+    assert "| sigma | 0.05 | analytic | wang2022 |" in md
     assert (tmp_path / "rep" / "small.png").stat().st_size > 10_000
     assert main(["report", str(tmp_path / "nothing")]) == 2
     assert "not a sweep folder" in capsys.readouterr().err

@@ -40,9 +40,10 @@ import pandas as pd
 
 from ..errors import ConvergenceError, DegenerateDataError, InputError, LinescanError, RigError
 from ..init_linear import init_camera
-from ..model import TABLE1, CameraParams, camera_coords, jacobian_params
+from ..model import TABLE1, CameraParams, camera_coords
 from ..observations import validate_observations
 from ..triangulate import lens_eval, triangulate, undistort_normalised
+from ..uncertainty import _pair, parameter_covariance
 
 #: Margin (degrees) by which the rods' silhouettes must clear each other (≈ 6 px here).
 CLEARANCE_MARGIN_DEG = 0.25
@@ -65,7 +66,10 @@ class Ma2014Fit:
         Observations used per camera.
     covariance : (ndarray, ndarray)
         First-order covariance of ``param_names`` per camera, from the residual
-        variance and the model's Jacobian at the fit (see ``docs/ma2014.md``).
+        variance (or the given ``sigma_px``) and the model's Jacobian at the
+        fit (:func:`jacobians`; see ``docs/ma2014.md``).
+    sigma_px : (float, float)
+        The pixel σ of each camera used for ``covariance``, px.
     param_names : tuple of str
         ``alpha_px, u0_px, theta_rad, tx_mm, tz_mm, c2, …, c_d``.
     degree, n_alternations : int
@@ -80,6 +84,7 @@ class Ma2014Fit:
     rms_px: tuple
     n_points: tuple
     covariance: tuple
+    sigma_px: tuple
     param_names: tuple
     degree: int
     n_alternations: int
@@ -122,18 +127,62 @@ def _fit_polynomial(cam, X, Y, u, degree):
     return cam.replace(alpha_px=float(a[1]), u0_px=float(a[0])), coeffs
 
 
-def _covariance(cam, coeffs, X, Y, u, degree):
-    """σ² (JᵀJ)⁻¹ over (alpha, u0, θ, tx, tz, c2..c_d), σ² = RSS / (n − p)."""
-    X_c, Z_c = camera_coords(cam, X, Y)
+def param_names(degree: int) -> tuple:
+    """Names of the ``5 + degree − 1`` parameters of one camera, in covariance order."""
+    return ("alpha_px", "u0_px", "theta_rad", "tx_mm", "tz_mm") + tuple(
+        f"c{j}" for j in range(2, degree + 1))
+
+
+def jacobians(cam, coeffs, X_w, Y_w, degree: int = 3):
+    """Analytic ∂u′/∂p and ∂u′/∂(X_w, Y_w) of the ma2014 projection.
+
+    ``u′ = alpha · p(x̃) + u0`` with ``x̃ = X_c / Z_c`` (Eq. 2) and the lens
+    polynomial ``p(x̃) = x̃ + Σ_{j=2..d} c_j x̃^j`` (gauge c0 = 0, c1 = 1 pinned).
+
+    Parameters
+    ----------
+    cam : CameraParams
+        alpha, u0, θ, tx, tz (its k is ignored).
+    coeffs : array-like, shape (6,)
+        ``(0, 1, c2, …, c_d, 0…)``.
+    X_w, Y_w : array-like, shape (N,)
+        World points, mm.
+    degree : int
+        d: the free coefficients are c2 … c_d.
+
+    Returns
+    -------
+    J_params : ndarray, shape (N, 5 + d − 1)
+        Columns in :func:`param_names` order (θ in rad): px per unit.
+    J_world : ndarray, shape (N, 2)
+        px/mm.
+    """
+    X_w = np.asarray(X_w, dtype=float).ravel()
+    Y_w = np.asarray(Y_w, dtype=float).ravel()
+    s, c, g = math.sin(cam.theta_rad), math.cos(cam.theta_rad), cam.sign
+    X_c, Z_c = camera_coords(cam, X_w, Y_w)
     x = X_c / Z_c
-    r = u - (cam.alpha_px * lens_eval(coeffs, x) + cam.u0_px)
-    dp = np.polynomial.polynomial.polyval(x, np.polynomial.polynomial.polyder(coeffs))
-    J0 = jacobian_params(cam.replace(k0=0.0, k1=0.0, k2=0.0), X, Y)   # k = 0: du = alpha dx̃
-    J = np.column_stack([lens_eval(coeffs, x), np.ones_like(x), J0[:, 2:5] * dp[:, None],
+    poly = np.polynomial.polynomial
+    coeffs = np.asarray(coeffs, dtype=float)
+    du_dx = cam.alpha_px * poly.polyval(x, poly.polyder(coeffs))      # alpha p′(x̃)
+    # ∂x̃/∂q = (∂X_c/∂q Z_c − X_c ∂Z_c/∂q) / Z_c², from Eq. 2
+    dx_dth = ((-c * X_w - s * Y_w) * Z_c - X_c * g * (-s * X_w + c * Y_w)) / Z_c**2
+    J = np.column_stack([poly.polyval(x, coeffs), np.ones_like(x), du_dx * dx_dth,
+                         du_dx / Z_c, -du_dx * X_c / Z_c**2,
                          cam.alpha_px * x[:, None] ** np.arange(2, degree + 1)])
-    dof = x.size - J.shape[1]
-    s2 = float(r @ r) / dof
-    return s2 * np.linalg.pinv(J.T @ J), math.sqrt(float(r @ r) / x.size)
+    Jw = np.column_stack([du_dx * (-s * Z_c - X_c * g * c) / Z_c**2,
+                          du_dx * (c * Z_c - X_c * g * s) / Z_c**2])
+    return J, Jw
+
+
+def _covariance(cam, coeffs, X, Y, u, degree, sigma_px=None):
+    """σ² (JᵀJ)⁻¹ over :func:`param_names`; σ given, or σ̂² = RSS / (n − p).
+
+    Returns the covariance, the σ used and the RMS residual (px).
+    """
+    r = u - _project(cam, coeffs, X, Y)
+    C, s = parameter_covariance(jacobians(cam, coeffs, X, Y, degree)[0], r, sigma_px=sigma_px)
+    return C, s, math.sqrt(float(r @ r) / r.size)
 
 
 _SCALE = np.array([1e3, 1e3, 1.0, 1e3, 1e3])     # alpha, u0, θ, tx, tz to O(1) for Anderson
@@ -209,7 +258,7 @@ def _fit_camera(cid, X, Y, u, degree, n_alternations, width_px, converge):
 
 
 def fit(obs_df: pd.DataFrame, degree: int = 3, n_alternations: int = 5,
-        width_px: int = 2048, converge: bool = False) -> Ma2014Fit:
+        width_px: int = 2048, converge: bool = False, sigma_px=None) -> Ma2014Fit:
     """Calibrate both cameras by the Ma et al. (2014) procedure (module docstring).
 
     Parameters
@@ -227,6 +276,8 @@ def fit(obs_df: pd.DataFrame, degree: int = 3, n_alternations: int = 5,
         the alternation to its fixed point (Anderson-accelerated; not part of
         Ma et al.'s method — plain alternation crawls along the near-degenerate
         direction x̃² ↔ projective part of H, see ``docs/ma2014.md``).
+    sigma_px : float or (float, float), optional
+        Known pixel noise for the covariance; default σ̂² = RSS / (n − p) per camera.
 
     Returns
     -------
@@ -247,23 +298,22 @@ def fit(obs_df: pd.DataFrame, degree: int = 3, n_alternations: int = 5,
     if isinstance(n_alternations, bool) or not isinstance(n_alternations, int | np.integer) \
             or n_alternations < 1:
         raise InputError(f"n_alternations must be an integer >= 1, got {n_alternations!r}")
+    sig = (None, None) if sigma_px is None else _pair(sigma_px, "sigma_px")
     per_cam = validate_observations(obs_df, width_px=width_px)
     n_par = 5 + degree - 1
     out = {"cameras": [], "coeffs": [], "rms_px": [], "n_points": [], "covariance": [],
-           "last_change_px": []}
-    for cid in (1, 2):
+           "sigma_px": [], "last_change_px": []}
+    for cid, s in zip((1, 2), sig):
         X, Y, u = per_cam[cid]
         if X.size <= n_par:
             raise DegenerateDataError(f"camera {cid} has {X.size} points; the ma2014 model of "
                                       f"degree {degree} has {n_par} parameters and needs more")
         cam, coeffs, change = _fit_camera(cid, X, Y, u, int(degree), int(n_alternations),
                                           width_px, bool(converge))
-        C, rms = _covariance(cam, coeffs, X, Y, u, degree)
-        for key, v in zip(out, (cam, coeffs, rms, X.size, C, change)):
+        C, s, rms = _covariance(cam, coeffs, X, Y, u, degree, sigma_px=s)
+        for key, v in zip(out, (cam, coeffs, rms, X.size, C, s, change)):
             out[key].append(v)
-    names = ("alpha_px", "u0_px", "theta_rad", "tx_mm", "tz_mm") + tuple(
-        f"c{j}" for j in range(2, degree + 1))
-    return Ma2014Fit(**{k: tuple(v) for k, v in out.items()}, param_names=names,
+    return Ma2014Fit(**{k: tuple(v) for k, v in out.items()}, param_names=param_names(degree),
                      degree=int(degree), n_alternations=int(n_alternations))
 
 

@@ -1,0 +1,243 @@
+"""Observations from a directory of rendered or grabbed line images.
+
+SYNOPSIS::
+
+    from calib.detect_dir import detect_directory, read_targets, read_rig_cameras
+    obs, report = detect_directory("out/render")             # observations for calibrate
+    targets = read_targets("out/render/targets.csv")         # translation, rod, X_w, Y_w
+    cams = read_rig_cameras("out/render/rig.json")           # {camera id: CameraParams}
+
+The directory layout, the predicted positions from ``rig.json`` and what is reported
+are described in ``docs/detection.md``; units and frames in ``docs/conventions.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .errors import ImageError, InputError
+from .line_image import load_line_image
+from .model import CameraParams, camera_coords, project
+from .rod_matching import detect_image, occluded_rods
+
+_IMAGE_RE = re.compile(r"^cam(\d+)_t(\d+)\.(png|tif|tiff)$", re.IGNORECASE)
+_CAMERA_KEYS = ("id", "alpha_px", "u0_px", "theta_deg", "tx_mm", "tz_mm", "k0", "k1", "k2")
+
+
+def read_targets(path) -> pd.DataFrame:
+    """``targets.csv``: the coordinate-map positions ``translation, rod, X_w, Y_w`` (mm).
+
+    Raises
+    ------
+    InputError
+        Missing file, missing columns, non-numeric / non-finite / negative indices or
+        duplicated (translation, rod) pairs.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such file (the coordinate map positions)")
+    try:
+        df = pd.read_csv(path, skipinitialspace=True)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not a readable CSV file ({str(exc).splitlines()[0]})") from None
+    df.columns = [str(c).strip() for c in df.columns]
+    need = ("translation", "rod", "X_w", "Y_w")
+    missing = [c for c in need if c not in df.columns]
+    if missing:
+        raise InputError(f"{path}: missing column(s) {', '.join(missing)}; "
+                         f"need {', '.join(need)}, found {', '.join(df.columns)}")
+    if df.empty:
+        raise InputError(f"{path}: no target positions")
+    for c in need:
+        v = pd.to_numeric(df[c], errors="coerce")
+        bad = ~np.isfinite(v.to_numpy(dtype=float))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise InputError(f"{path} line {i + 2}: column {c!r} must be a finite number, "
+                             f"got {df[c].iloc[i]!r}")
+        if c in ("translation", "rod"):
+            if ((v % 1) != 0).any() or (v < 0).any():
+                i = int(np.flatnonzero(((v % 1) != 0) | (v < 0))[0])
+                raise InputError(f"{path} line {i + 2}: {c!r} must be an integer >= 0, "
+                                 f"got {df[c].iloc[i]!r}")
+            df[c] = v.astype(int)
+        else:
+            df[c] = v.astype(float)
+    dup = df.duplicated(["translation", "rod"])
+    if dup.any():
+        i = int(np.flatnonzero(dup)[0])
+        raise InputError(f"{path} line {i + 2}: duplicated translation {df['translation'][i]}, "
+                         f"rod {df['rod'][i]}")
+    return df[list(need)].sort_values(["translation", "rod"], ignore_index=True)
+
+
+def read_rig_cameras(path) -> dict[int, CameraParams]:
+    """Nominal cameras of ``rig.json`` (the model-file format), keyed by camera id."""
+    try:
+        from .modelfile import load_cameras  # helper A's reader, when present
+    except ImportError:
+        load_cameras = None
+    if load_cameras is not None:
+        cams = load_cameras(path)
+        return {int(c.id): c for c in cams}
+    try:
+        doc = json.loads(Path(path).read_text())
+        entries = doc["cameras"]
+        cams = {}
+        for e in entries:
+            kw = {k: e[k] for k in _CAMERA_KEYS}
+            if "width_px" in e:
+                kw["width_px"] = int(e["width_px"])
+            cams[int(e["id"])] = CameraParams(**kw)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputError(f"{path}: cannot read the cameras ({type(exc).__name__}: {exc})") from None
+    return cams
+
+
+def _manifest_saturation(directory: Path) -> float | None:
+    # the renderer records the ADC bit depth of its sensor; a 12-bit image sits in a 16-bit PNG
+    try:
+        doc = json.loads((directory / "manifest.json").read_text())
+    except (OSError, ValueError):
+        return None
+    stack = [doc]
+    while stack:
+        d = stack.pop()
+        if isinstance(d, dict):
+            sensor = d.get("sensor")
+            if isinstance(sensor, dict) and isinstance(sensor.get("bit_depth"), int):
+                return float(2 ** sensor["bit_depth"] - 1)
+            stack.extend(d.values())
+        elif isinstance(d, list):
+            stack.extend(d)
+    return None
+
+
+def detect_directory(directory, *, estimator: str = "centroid",
+                     orientation: dict[int, int] | None = None,
+                     saturation_level: float | None = None, rod_diameter_mm: float = 10.0,
+                     keep_flagged: bool = False, **detect_kw):
+    """Observations from a directory of line images ``camK_tNN.png`` and ``targets.csv``.
+
+    Parameters
+    ----------
+    directory : str or Path
+        Layout of ``linescan render`` (see the team brief / ``docs/detection.md``).
+    estimator : {"centroid", "gaussian", "parabola"}
+    orientation : dict {camera id: +1 or -1}, optional
+        Rod order along each camera's line (see :func:`calib.rod_matching.match_rods`);
+        required for every camera when there is no ``rig.json``, and then overrides nothing
+        else.
+    saturation_level : float, optional
+        Clipping level in DN; default from ``manifest.json``'s sensor bit depth, else the
+        file's sample type.
+    rod_diameter_mm : float
+        With ``rig.json``: predicts occlusions, and maxima closer than the largest
+        apparent rod diameter (and than 0.8 × the smallest predicted spacing) are
+        grouped into one spot (``group_px`` of :func:`calib.detect.detect_line`, unless
+        given).
+    keep_flagged : bool
+        Also output saturated and ambiguous rods (default: report them, leave them out).
+
+    Returns
+    -------
+    obs : DataFrame
+        ``camera, translation, rod, X_w, Y_w, u`` (mm, px; ``docs/conventions.md``).
+    report : DataFrame
+        ``camera, translation, rod, image, problem, detail``, one row per problem
+        (rod −1 for a problem of the whole image).
+    """
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise InputError(f"{directory}: no such directory")
+    targets = read_targets(directory / "targets.csv")
+    images: dict[tuple[int, int], Path] = {}
+    for f in sorted(directory.iterdir()):
+        m = _IMAGE_RE.match(f.name)
+        if not m:
+            continue
+        key = (int(m.group(1)), int(m.group(2)))
+        if key in images:
+            raise InputError(f"{directory}: two images for camera {key[0]}, translation "
+                             f"{key[1]}: {images[key].name} and {f.name}")
+        images[key] = f
+    if not images:
+        raise InputError(f"{directory}: no line images named camK_tNN.png (or .tif)")
+    rig = directory / "rig.json"
+    cams = read_rig_cameras(rig) if rig.is_file() else {}
+    cam_ids = sorted({k for k, _ in images} | set(cams))
+    for k in cam_ids:
+        if k not in (1, 2):
+            raise InputError(f"{directory}: camera {k} in the image names; cameras are 1 and 2")
+        if k not in cams and (orientation is None or k not in orientation):
+            raise InputError(f"{directory}: no rig.json to orient camera {k}'s rod order; "
+                             f"give an orientation for it (e.g. --orientation 1:+1,2:-1)")
+    translations = sorted(targets["translation"].unique())
+    for k, t in images:
+        if t not in translations:
+            raise InputError(f"{images[(k, t)].name}: translation {t} is not in targets.csv")
+    for k in cam_ids:
+        for t in translations:
+            if (k, t) not in images:
+                raise InputError(f"{directory}: missing image cam{k}_t{t:02d}.png "
+                                 f"(translation {t} is in targets.csv)")
+    level = saturation_level if saturation_level is not None else _manifest_saturation(directory)
+    obs, report = [], []
+    for k in cam_ids:
+        cam = cams.get(k)
+        for t in translations:
+            tg = targets[targets["translation"] == t].reset_index(drop=True)
+            n_rods = int(tg["rod"].max()) + 1
+            X = np.full(n_rods, np.nan)
+            Y = np.full(n_rods, np.nan)
+            X[tg["rod"]], Y[tg["rod"]] = tg["X_w"], tg["Y_w"]
+            img = load_line_image(images[(k, t)], level)
+            pred = occ = None
+            if cam is not None:
+                if img.pixels.shape[1] != cam.width_px:
+                    raise ImageError(f"{images[(k, t)]}: {img.pixels.shape[1]} px wide, but "
+                                     f"rig.json gives camera {k} {cam.width_px} px")
+                pred = project(cam, X, Y)
+                _, Z_c = camera_coords(cam, X, Y)
+                pred[~(Z_c > 0)] = np.nan
+                occ = occluded_rods(cam, X, Y, rod_diameter_mm)
+            kw = dict(detect_kw)
+            if cam is not None and "group_px" not in kw:
+                # humps closer than a rod's apparent diameter belong to one rod
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    diam = cam.alpha_px * rod_diameter_mm / Z_c
+                diam = diam[np.isfinite(diam) & (diam > 0)]
+                gaps = np.diff(np.sort(pred[np.isfinite(pred)]))
+                kw["group_px"] = min(float(diam.max()) if diam.size else 0.0,
+                                     0.8 * float(gaps.min()) if gaps.size else np.inf)
+            res = detect_image(img, n_rods, predicted_u=pred, estimator=estimator,
+                               orientation=(orientation or {}).get(k, 1), occluded=occ, **kw)
+            name = images[(k, t)].name
+            for extra in ("extra_peaks", "unidentified_peaks"):
+                if res.attrs.get(extra):
+                    detail = (f"{res.attrs[extra]} peak(s) not matched to a rod" if
+                              extra == "extra_peaks" else f"only {res.attrs[extra]} of {n_rods}"
+                              " peaks and no predicted positions: rods not identified")
+                    report.append((k, t, -1, name, extra.replace("_peaks", ""), detail))
+            listed = set(tg["rod"])
+            for r in res.itertuples():
+                if r.rod not in listed:
+                    continue
+                if not r.found:
+                    if r.reason != "unidentified":
+                        report.append((k, t, r.rod, name, "missing", r.reason))
+                    continue
+                for flag in ("saturated", "ambiguous"):
+                    if getattr(r, flag):
+                        report.append((k, t, r.rod, name, flag, f"u = {r.u_px:.2f} px"))
+                if keep_flagged or not (r.saturated or r.ambiguous):
+                    obs.append((k, t, r.rod, X[r.rod], Y[r.rod], r.u_px))
+    obs_df = pd.DataFrame(obs, columns=["camera", "translation", "rod", "X_w", "Y_w", "u"])
+    rep_df = pd.DataFrame(report, columns=["camera", "translation", "rod", "image", "problem",
+                                           "detail"])
+    return obs_df, rep_df

@@ -1,0 +1,200 @@
+"""Matching the detected spots of a line to the rods of the target.
+
+SYNOPSIS::
+
+    from calib.rod_matching import detect_image, match_rods, occluded_rods
+    occ = occluded_rods(cam, X_w_mm, Y_w_mm, rod_diameter_mm=10.0)   # (n_rods,) bool
+    rods = detect_image("out/render/cam1_t00.png", n_rods=8, predicted_u=u_pred_px,
+                        occluded=occ)                               # one row per rod
+    rods = match_rods(peaks, n_rods=8, orientation=-1)               # order only
+
+How spots are aligned to rods (with and without predicted positions) is described in
+``docs/detection.md`` ("Matching spots to rods"); pixel convention, frames and the
+camera parameters in ``docs/conventions.md``.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .detect import detect_line
+from .errors import InputError
+from .line_image import LineImage, load_line_image
+from .model import CameraParams
+
+ROD_COLUMNS = ("rod", "found", "u_px", "u_pred_px", "amplitude", "width_px", "saturated",
+               "ambiguous", "reason")
+
+
+def _align(pu, qu, gate, shift):
+    # order-preserving alignment of sorted peaks pu (m) to sorted predictions qu (n):
+    # match cost (p - q - shift)^2 within the gate, skipping either side costs gate^2
+    m, n = pu.size, qu.size
+    skip = gate * gate
+    D = np.zeros((m + 1, n + 1))
+    D[:, 0] = np.arange(m + 1) * skip
+    D[0, :] = np.arange(n + 1) * skip
+    for i in range(1, m + 1):
+        for j in range(1, n + 1):
+            d = pu[i - 1] - qu[j - 1] - shift
+            best = min(D[i - 1, j], D[i, j - 1]) + skip
+            D[i, j] = min(best, D[i - 1, j - 1] + d * d) if abs(d) <= gate else best
+    pairs, i, j = [], m, n
+    while i > 0 and j > 0:
+        d = pu[i - 1] - qu[j - 1] - shift
+        if abs(d) <= gate and math.isclose(D[i, j], D[i - 1, j - 1] + d * d, abs_tol=1e-9):
+            pairs.append((i - 1, j - 1))
+            i, j = i - 1, j - 1
+        elif math.isclose(D[i, j], D[i - 1, j] + skip, abs_tol=1e-9):
+            i -= 1
+        else:
+            j -= 1
+    return pairs[::-1]
+
+
+def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u=None, orientation: int = +1, *,
+               width_px: int | None = None, occluded=None, max_offset_px: float | None = None,
+               min_separation_px: float = 6.0) -> pd.DataFrame:
+    """Assign detected peaks to rods by their order along the line.
+
+    Parameters
+    ----------
+    peaks : DataFrame
+        Output of :func:`calib.detect.detect_line`.
+    n_rods : int
+        Rods on the target, indexed 0 … n_rods−1.
+    predicted_u : array-like, shape (n_rods,), optional
+        Predicted ``u`` of each rod from a nominal model, px (NaN: behind the camera).
+        They set the orientation and say which rods are missing when fewer peaks than
+        rods are found (order-preserving alignment with gaps, refined for a common shift).
+    orientation : {+1, -1}
+        Without predictions: +1 puts rod 0 at the smallest ``u``, −1 at the largest.
+    width_px : int, optional
+        Sensor width; predictions outside ``[-0.5, width_px - 0.5]`` are "outside_field".
+    occluded : array-like of bool, shape (n_rods,), optional
+        Rods whose silhouette another, nearer rod overlaps (from the nominal geometry):
+        missing ones get the reason "occluded", found ones are flagged ambiguous.
+    max_offset_px : float, optional
+        Largest accepted |u − u_pred| after the common shift; default half the smallest
+        predicted spacing, at least 3 px.
+
+    Returns
+    -------
+    DataFrame
+        One row per rod: ``rod, found, u_px, u_pred_px, amplitude, width_px, saturated,
+        ambiguous, reason`` (reason "" when found, else "not_found", "occluded",
+        "outside_field" or "unidentified"); ``attrs["extra_peaks"]`` counts unmatched
+        peaks, ``attrs["shift_px"]`` the common shift.
+    """
+    n_rods = int(n_rods)
+    if n_rods < 1:
+        raise InputError(f"n_rods must be >= 1, got {n_rods}")
+    if orientation not in (1, -1):
+        raise InputError(f"orientation must be +1 or -1, got {orientation!r}")
+    pk = peaks.sort_values("u_px", ignore_index=True)
+    out = pd.DataFrame({"rod": np.arange(n_rods), "found": False, "u_px": np.nan,
+                        "u_pred_px": np.nan, "amplitude": np.nan, "width_px": np.nan,
+                        "saturated": False, "ambiguous": False, "reason": "not_found"})
+    occ = np.zeros(n_rods, bool) if occluded is None else np.asarray(occluded, bool)
+    shift = 0.0
+    if predicted_u is None:
+        if len(pk) > n_rods:
+            pk = pk.loc[np.sort(np.argsort(pk["prominence"].to_numpy())[::-1][:n_rods])]
+            pk = pk.reset_index(drop=True)
+        if len(pk) < n_rods:               # which rods are missing cannot be told from order
+            out["reason"] = "unidentified"
+            out.attrs.update(extra_peaks=0, shift_px=0.0, unidentified_peaks=len(pk))
+            return out
+        pairs = [(i, i if orientation == 1 else n_rods - 1 - i) for i in range(n_rods)]
+        extra = len(peaks) - n_rods
+    else:
+        pred = np.asarray(predicted_u, dtype=float)
+        if pred.shape != (n_rods,):
+            raise InputError(f"predicted_u must have {n_rods} entries, got shape {pred.shape}")
+        out["u_pred_px"] = pred
+        inside = np.isfinite(pred)
+        if width_px is not None:
+            inside &= (pred >= -0.5) & (pred <= width_px - 0.5)
+        out.loc[~inside, "reason"] = "outside_field"
+        out.loc[inside & occ, "reason"] = "occluded"
+        rods = np.flatnonzero(inside)
+        rods = rods[np.argsort(pred[rods])]
+        qu, pu = pred[rods], pk["u_px"].to_numpy()
+        if max_offset_px is None:
+            gaps = np.diff(qu)
+            gaps = gaps[gaps > 0]
+            max_offset_px = max(0.5 * float(gaps.min()), 3.0) if gaps.size else 50.0
+        pairs = []
+        for _ in range(5):
+            new = _align(pu, qu, max_offset_px, shift)
+            if new == pairs:
+                break
+            pairs = new
+            if pairs:
+                shift = float(np.median([pu[i] - qu[j] for i, j in pairs]))
+        pairs = [(i, int(rods[j])) for i, j in pairs]
+        extra = len(pk) - len(pairs)
+    for i, rod in pairs:
+        row = pk.loc[i]
+        out.loc[rod, ["found", "u_px", "amplitude", "width_px", "saturated", "ambiguous",
+                      "reason"]] = [True, row["u_px"], row["amplitude"], row["width_px"],
+                                    bool(row["saturated"]), bool(row["ambiguous"]), ""]
+    if predicted_u is not None:
+        # a found rod whose predicted neighbour is close, missing or not, may be merged with it
+        pred = out["u_pred_px"].to_numpy()
+        for rod in range(n_rods):
+            if not out.at[rod, "found"]:
+                continue
+            close = np.abs(pred - pred[rod]) < max(min_separation_px, 1.0)
+            close[rod] = False
+            if close.any() or occ[rod]:
+                out.at[rod, "ambiguous"] = True
+    out = out.astype({"found": bool, "saturated": bool, "ambiguous": bool})
+    out.attrs.update(extra_peaks=int(max(extra, 0)), shift_px=shift)
+    return out
+
+
+def detect_image(path_or_array, n_rods: int, *, predicted_u=None, orientation: int = +1,
+                 estimator: str = "centroid", saturation_level: float | None = None,
+                 occluded=None, **detect_kw) -> pd.DataFrame:
+    """Per-rod centres of one line image: :func:`~calib.detect.detect_line` then :func:`match_rods`.
+
+    Parameters
+    ----------
+    path_or_array : str, Path, ndarray (rows, W) or (W,), or LineImage
+    n_rods : int
+    predicted_u, orientation, occluded :
+        See :func:`match_rods`.
+    estimator, saturation_level, **detect_kw :
+        See :func:`calib.detect.detect_line`.
+
+    Returns
+    -------
+    DataFrame
+        As :func:`match_rods`.
+    """
+    img = path_or_array
+    if isinstance(img, str | Path):
+        img = load_line_image(img, saturation_level)
+    width = (img.pixels if isinstance(img, LineImage) else np.asarray(img)).shape[-1]
+    peaks = detect_line(img, None, estimator, saturation_level=saturation_level, **detect_kw)
+    return match_rods(peaks, n_rods, predicted_u, orientation, width_px=width, occluded=occluded,
+                      min_separation_px=detect_kw.get("min_separation_px", 6.0))
+
+
+def occluded_rods(cam: CameraParams, X_w, Y_w, rod_diameter_mm: float) -> np.ndarray:
+    """Rods whose silhouette, seen from ``cam``, overlaps that of a nearer rod, shape (N,)."""
+    X_w, Y_w = np.asarray(X_w, float), np.asarray(Y_w, float)
+    C = cam.center_w_mm
+    d = np.stack([X_w - C[0], Y_w - C[1]], axis=1)
+    L = np.linalg.norm(d, axis=1)
+    ang = np.arctan2(d[:, 1], d[:, 0])
+    rad = np.arcsin(np.clip(0.5 * rod_diameter_mm / L, 0, 1))
+    sep = np.abs((ang[:, None] - ang[None, :] + np.pi) % (2 * np.pi) - np.pi)
+    hit = (sep < rad[:, None] + rad[None, :]) & (L[None, :] < L[:, None])
+    return hit.any(axis=1)
+
