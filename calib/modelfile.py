@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError, ModelFileError
-from .model import N_PARAMS, PARAM_NAMES, CameraParams
+from .model import PARAM_NAMES, CameraParams
 
 FORMAT_NAME = "linescan-stereo-model"
 FORMAT_VERSION = 1

@@ -32,7 +32,6 @@ import warnings
 
 import numpy as np
 import pandas as pd
-from scipy.signal import PeakPropertyWarning
 
 from . import protocol, seeds
 from .trial import TrialData, detection_rms
@@ -68,7 +67,7 @@ def _detect(rig, cam, image, X, Y):
     pred[~(Z_c > 0)] = np.nan
     occ = occluded_rods(cam, X, Y, rig.target.rod_diameter_mm) if len(X) > 1 else None
     with warnings.catch_warnings():      # scipy's notes on flat noise peaks, per image
-        warnings.simplefilter("ignore", PeakPropertyWarning)
+        warnings.filterwarnings("ignore", message="some peaks have a")
         res = detect_image(image, len(X), predicted_u=pred, occluded=occ,
                            saturation_level=float(rig.sensor.max_dn))
     u = res["u_px"].to_numpy(float).copy()

@@ -201,3 +201,21 @@ def test_cli_sweep_and_report(small_cfg, tmp_path, capsys):
     assert (tmp_path / "rep" / "small.png").stat().st_size > 10_000
     assert main(["report", str(tmp_path / "nothing")]) == 2
     assert "not a sweep folder" in capsys.readouterr().err
+
+
+@pytest.mark.render
+@pytest.mark.slow
+@pytest.mark.parametrize("path", config.config_paths(), ids=lambda p: p.stem)
+def test_config_dry_run_rendered(path, tmp_path):
+    """The whole chain (render, detect, calibrate, measure + analytic) in tiny mode."""
+    pytest.importorskip("sim.render")
+    r = sweep.run_sweep(path, tmp_path / "out", tiny=True, workers=0, data="rendered",
+                        progress=False)
+    df = sweep.load_results(tmp_path / "out")
+    cfg = config.load_config(path)
+    rendered_pts = [p for p in cfg.points(tiny=True) if not p.analytic_only]
+    assert r["n_trials"] == 1
+    assert (df["data"] == "rendered").sum() == 2 * len(rendered_pts)
+    rend = df[df["data"] == "rendered"]
+    assert (rend["seed_render"] >= 0).all() and (rend["seed_sensor"] >= 0).all()
+    assert rend["n_missing_calib"].notna().all()

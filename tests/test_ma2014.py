@@ -103,3 +103,43 @@ def test_bad_observations():
     few = synthetic.observe(TABLE1, ma2014.special_locations().iloc[:9])
     with pytest.raises(DegenerateDataError, match="9 parameters"):
         ma2014.fit(few, degree=5)
+
+
+@pytest.mark.parametrize("degree", [3, 5])
+def test_jacobians_match_finite_differences(degree):
+    P = synthetic.TABLE2_POINTS
+    for cam, c in zip(CAMS, TRUE_COEFFS):
+        c = c.copy()
+        c[4:degree + 1] = 0.01                  # exercise every free term up to c_d
+        J, Jw = ma2014.jacobians(cam, c, P[:, 0], P[:, 1], degree)
+        assert J.shape == (21, 5 + degree - 1) and Jw.shape == (21, 2)
+        v = np.r_[cam.to_vector()[:5], c[2:degree + 1]]
+        steps = np.r_[1e-3, 1e-3, 1e-7, 1e-3, 1e-3, np.full(degree - 1, 1e-6)]
+
+        def u_of(w, X=P[:, 0], Y=P[:, 1], cam=cam):
+            cw = cam.replace(alpha_px=w[0], u0_px=w[1], theta_deg=np.degrees(w[2]),
+                             tx_mm=w[3], tz_mm=w[4])
+            return ma2014._project(cw, np.r_[0.0, 1.0, w[5:], np.zeros(5 - degree)], X, Y)
+        for i, h in enumerate(steps):
+            e = np.zeros_like(v)
+            e[i] = h
+            fd = (u_of(v + e) - u_of(v - e)) / (2 * h)
+            np.testing.assert_allclose(J[:, i], fd, rtol=1e-6, atol=1e-6 * np.abs(fd).max())
+        for j, (dX, dY) in enumerate(((1e-3, 0.0), (0.0, 1e-3))):
+            fd = (u_of(v, P[:, 0] + dX, P[:, 1] + dY)
+                  - u_of(v, P[:, 0] - dX, P[:, 1] - dY)) / 2e-3
+            np.testing.assert_allclose(Jw[:, j], fd, rtol=1e-6, atol=1e-9)
+
+
+def test_covariance_with_given_sigma():
+    obs = own_model_obs(ma2014.special_locations())
+    fit = ma2014.fit(obs, sigma_px=(0.5, 0.25))
+    assert fit.sigma_px == (0.5, 0.25)
+    for cam, c, C, s in zip(fit.cameras, fit.coeffs, fit.covariance, fit.sigma_px):
+        J = ma2014.jacobians(cam, c, obs.X_w[:15], obs.Y_w[:15])[0]
+        d = np.sqrt(np.einsum("ij,ij->j", J, J))
+        ref = s**2 * np.linalg.inv((J / d).T @ (J / d)) / np.outer(d, d)   # σ² (JᵀJ)⁻¹
+        scale = np.sqrt(np.outer(np.diag(ref), np.diag(ref)))
+        assert np.all(np.abs(C - ref) <= 1e-7 * scale)       # cond(JᵀJ) ~ 2e8 (the valley)
+    with pytest.raises(InputError, match="sigma_px"):
+        ma2014.fit(obs, sigma_px=-1.0)

@@ -132,3 +132,60 @@ def test_truncated_corrupt_nonfinite(model, tmp_path):
     p.write_bytes(b"\xff\xfe\x00binary")
     with pytest.raises(ModelFileError, match="not a text"):
         load_model(p)
+
+
+@pytest.fixture(scope="module")
+def ma_model():
+    from calib.baselines import ma2014
+    rng = np.random.default_rng(4)
+    return calibrate(synthetic.observe(TABLE1, ma2014.special_locations(), 0.43, rng),
+                     method="ma2014")
+
+
+def test_ma2014_round_trip_with_covariance(ma_model, tmp_path):
+    assert all(C.shape == (7, 7) for C in ma_model.covariance)
+    p = tmp_path / "ma.json"
+    ma_model.to_json(p)
+    d = json.loads(p.read_text())
+    assert d["format"]["version"] == 1
+    cov = d["cameras"][0]["covariance"]
+    assert cov["order"] == ["alpha_px", "u0_px", "theta_rad", "tx_mm", "tz_mm", "c2", "c3"]
+    assert cov["units"] == ["px", "px", "rad", "mm", "mm", "1", "1"]
+    back = load_model(p)
+    assert back == ma_model and _floats(back).tobytes() == _floats(ma_model).tobytes()
+    u1, u2 = np.array([1000.0, 900.0]), np.array([1000.0, 1100.0])
+    assert np.array_equal(back.uncertainty(u1, u2), ma_model.uncertainty(u1, u2))
+    q = tmp_path / "ma2.json"
+    save_model(back, q)
+    assert q.read_bytes() == p.read_bytes()
+
+
+def test_ma2014_file_without_covariance_still_loads(ma_model, tmp_path):
+    p = _write_variant(ma_model, tmp_path,
+                       lambda d: [c.update(covariance=None) for c in d["cameras"]])
+    m = load_model(p)
+    assert m.covariance == (None, None) and m.lens_coeffs[0][3] == ma_model.lens_coeffs[0][3]
+
+
+def _set_order(d, order):
+    d["cameras"][1]["covariance"]["order"] = order
+
+
+@pytest.mark.parametrize("edit, fragment", [
+    (lambda d: _set_order(d, ["alpha_px", "u0_px", "theta_rad", "tx_mm", "tz_mm", "k0", "k1",
+                              "k2"]), "covariance order is"),
+    (lambda d: d["cameras"][1]["covariance"].pop("order"), "covariance order is None"),
+    (lambda d: d["cameras"][0]["covariance"]["matrix"].pop(), "shape (7, 7)"),
+    (lambda d: d["cameras"][0]["lens_coeffs"].__setitem__(4, 0.1), "do not match"),
+    (lambda d: d["cameras"][0].pop("lens_coeffs"), "missing key 'lens_coeffs'"),
+])
+def test_bad_ma2014_files(ma_model, tmp_path, edit, fragment):
+    with pytest.raises(ModelFileError, match=fragment.replace("(", r"\(").replace(")", r"\)")):
+        load_model(_write_variant(ma_model, tmp_path, edit))
+
+
+def test_wang2022_file_must_not_carry_ma2014_order(model, tmp_path):
+    p = _write_variant(model, tmp_path, lambda d: d["cameras"][0]["covariance"].update(
+        order=["alpha_px", "u0_px", "theta_rad", "tx_mm", "tz_mm", "c2", "c3"]))
+    with pytest.raises(ModelFileError, match="covariance order is"):
+        load_model(p)

@@ -156,3 +156,78 @@ def test_covariance_from_given_sigma_scales():
     r = np.full(J.shape[0], 0.5)
     C3, s3 = parameter_covariance(J, residuals_px=r)
     assert s3 == pytest.approx(0.5 * np.sqrt(56 / 48), rel=1e-12)
+
+
+# -- ma2014: the same propagation with its polynomial lens (calib.baselines.ma2014.jacobians) --
+
+def _ma2014_mc(sigma, refine, trials=TRIALS, seed=2014):
+    """Repeated noisy calibrations on ma2014's own model (test_ma2014's cameras and cubics).
+
+    ``refine``: polish each ``calibrate(method="ma2014")`` to the least-squares
+    optimum of the 7-parameter model (LM), the estimator σ²(JᵀJ)⁻¹ describes.
+    Returns the errors at the exact pixels of Table 2's points (calibration noise
+    only, shape (trials, 21, 2)) and the prediction at the truth.
+    """
+    import pandas as pd
+    from scipy.optimize import least_squares
+
+    from calib.baselines import ma2014
+    from calib.stereo import StereoModel, calibrate
+    from tests.test_ma2014 import CAMS, TRUE_COEFFS
+    pts = ma2014.special_locations()
+    X, Y = pts.X_w.to_numpy(), pts.Y_w.to_numpy()
+    P = synthetic.TABLE2_POINTS
+    u_cal = [ma2014._project(c, k, X, Y) for c, k in zip(CAMS, TRUE_COEFFS)]
+    u_test = [ma2014._project(c, k, P[:, 0], P[:, 1]) for c, k in zip(CAMS, TRUE_COEFFS)]
+    C = tuple(parameter_covariance(ma2014.jacobians(c, k, X, Y)[0], sigma_px=sigma)[0]
+              for c, k in zip(CAMS, TRUE_COEFFS))
+    truth = StereoModel("ma2014", CAMS, TRUE_COEFFS, covariance=C, sigma_px=(sigma, sigma))
+    pred = np.stack(truth.uncertainty(*u_test, sigma_px=0.0), 1)
+
+    def unpack(cam, w):
+        return (cam.replace(alpha_px=w[0], u0_px=w[1], theta_deg=np.degrees(w[2]), tx_mm=w[3],
+                            tz_mm=w[4]), np.r_[0.0, 1.0, w[5:], 0.0, 0.0])
+
+    def polish(cam, c, u):
+        res = least_squares(lambda w: ma2014._project(*unpack(cam, w), X, Y) - u,
+                            np.r_[cam.to_vector()[:5], c[2:4]], method="lm", x_scale="jac",
+                            jac=lambda w: ma2014.jacobians(*unpack(cam, w), X, Y)[0])
+        return unpack(cam, res.x)
+
+    rng = np.random.default_rng(seed)
+    err = []
+    for _ in range(trials):
+        un = [u + rng.normal(0, sigma, u.size) for u in u_cal]
+        m = calibrate(pd.concat([pd.DataFrame({"camera": c.id, "X_w": X, "Y_w": Y, "u": u})
+                                 for c, u in zip(CAMS, un)]), method="ma2014")
+        (c1, k1), (c2, k2) = zip(m.cameras, m.lens_coeffs)
+        if refine:
+            (c1, k1), (c2, k2) = polish(c1, k1, un[0]), polish(c2, k2, un[1])
+        Xm, Ym = triangulate(c1, c2, *u_test, k1, k2)
+        err.append(np.stack([Xm - P[:, 0], Ym - P[:, 1]], 1))
+    return np.array(err), pred
+
+
+def test_ma2014_prediction_matches_least_squares_spread_in_linear_regime():
+    # At σ = 0.01 px the 7-parameter model is linear over the spread, so the LS
+    # optimum's errors must have the predicted covariance: per point and axis the
+    # sample RMS of 200 errors has relative std 1/sqrt(400) = 5 % (4σ: 20 %); pooled
+    # over the 42 values, ≥ 14 independent directions per trial (std ≤ 1.4 %, 10 %
+    # leaves room for their correlation). Checks jacobians + propagation end to end.
+    err, pred = _ma2014_mc(0.01, refine=True)
+    ratio = np.sqrt((err**2).mean(axis=0)) / pred
+    assert np.all(np.abs(ratio - 1) < 0.20), ratio
+    assert abs(np.sqrt(np.mean(err**2 / pred**2)) - 1) < 0.10
+
+
+def test_ma2014_prediction_is_not_optimistic_for_the_protocol():
+    # calibrate(method="ma2014") at σ = 0.43 px: 5 plain alternations, which barely
+    # move along the x̃² ↔ projective valley (docs/ma2014.md), on a model that is
+    # non-linear at that σ. Its spread is SMALLER than σ²(JᵀJ)⁻¹ predicts (measured:
+    # pooled 0.86, per point 0.58–1.09; the LS optimum itself gives 0.86, 0.61–1.08,
+    # and 0.99 at σ = 0.01 px): the prediction is an upper bound here, not a match.
+    # Asserted one-sided with the sampling margins above (20 % per point, 10 % pooled).
+    err, pred = _ma2014_mc(SIGMA, refine=False)
+    ratio = np.sqrt((err**2).mean(axis=0)) / pred
+    assert np.all(ratio < 1.20), ratio
+    assert np.sqrt(np.mean(err**2 / pred**2)) < 1.10

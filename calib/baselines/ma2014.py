@@ -8,6 +8,7 @@ SYNOPSIS::
     obs = synthetic.observe(synthetic.table1_rig(), pts)
     fit = ma2014.fit(obs)                             # per camera: CameraParams (k = 0) + cubic
     X_w_mm, Y_w_mm = fit.measure(u1_px, u2_px)
+    J_p, J_w = ma2014.jacobians(fit.cameras[0], fit.coeffs[0], X_w_mm, Y_w_mm)   # for 1σ
 
 Per camera (only the abstract of Ma et al. is available; what is inferred is
 listed in ``docs/ma2014.md``):
