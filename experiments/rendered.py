@@ -18,12 +18,14 @@ then ``linescan detect``):
    cameras for the predicted order and occlusions, as ``detect_directory`` does;
    saturated or ambiguous rods are left out, as there.
 
-The renderer's Monte Carlo seed is one per sweep/run (``render`` stream of
-trial 0, point 0), not per trial: Monte Carlo sampling noise is a numerical
-artefact of the renderer, not a property of the rig, and a fixed seed lets the
-cache serve every trial of the same geometry. The renderer then also uses a
-fixed thread count (:data:`RENDER_THREADS`), so that cache keys and bits do not
-depend on how many workers run.
+In sweeps the renderer's Monte Carlo seed is one per config (``render`` stream
+of trial 0, point 0), not per trial, so that the cache serves every trial of
+the same geometry; their spread over trials is then the sensor noise's alone.
+``linescan reproduce`` draws it per trial (``vary_render_seed``), so its spread
+also holds what changes between renderings (Monte Carlo noise, and through it
+which rods the detector flags and drops) — the larger part (docs/findings.md).
+Renders use a fixed Dr.Jit thread count (:data:`RENDER_THREADS`), so that cache
+keys and bits do not depend on how many workers run.
 """
 
 from __future__ import annotations
@@ -108,7 +110,8 @@ def _sets(positions: pd.DataFrame):
 
 
 def rendered_data(rig, spp: int | None, seed: int, point: int, trial: int,
-                  points_mm=protocol.TEST_POINTS_MM, keep_profiles: bool = False) -> TrialData:
+                  points_mm=protocol.TEST_POINTS_MM, keep_profiles: bool = False,
+                  vary_render_seed: bool = False) -> TrialData:
     """One rendered trial: both calibration protocols and the test points, detected.
 
     Parameters
@@ -123,6 +126,11 @@ def rendered_data(rig, spp: int | None, seed: int, point: int, trial: int,
         Test points, mm.
     keep_profiles : bool
         Keep translation 0's row-mean profile per camera (for the figure).
+    vary_render_seed : bool
+        Draw the renderer's Monte Carlo seed per trial too (``render`` stream of
+        this point and trial) instead of once per run: slower (no cache reuse
+        between trials), but the spread over trials then includes everything
+        that changes from one rendering of the rig to the next.
 
     Returns
     -------
@@ -135,7 +143,8 @@ def rendered_data(rig, spp: int | None, seed: int, point: int, trial: int,
     from sim.truth import ground_truth
 
     _set_threads()
-    render_seed = seeds.int_seed(seed, 0, 0, "render")
+    render_seed = (seeds.int_seed(seed, point, trial, "render") if vary_render_seed
+                   else seeds.int_seed(seed, 0, 0, "render"))
     rng = seeds.rng(seed, point, trial, "sensor")
     obs, profiles, miss = {}, [], 0
     for method in protocol.METHODS:

@@ -108,7 +108,7 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
 
         def make(t):
             return rendered.rendered_data(rig, spp=spp, seed=seed, point=0, trial=t,
-                                          keep_profiles=True)
+                                          keep_profiles=True, vary_render_seed=True)
     else:
         if rig_path is not None:
             raise InputError("--rig applies to rendered data only")
