@@ -84,7 +84,10 @@ def random_rig(rng, field_mm=FIELD_MM, width_px: int = 2048, distortion: bool = 
 
 
 #: Inset of the placements' Y range from the field's edges, mm (see target_points).
-ROW_INSET_MM = 50.0
+#: 0: rows span the whole field. A 50 mm inset doubles the Cramér–Rao RMS at the
+#: Table 2 points (X: 1.02 vs 0.53 mm at σ = 0.43 px), because the field's corners
+#: are then outside the calibrated range of angles and Eq. 7's x̃⁵ term extrapolates.
+ROW_INSET_MM = 0.0
 
 
 def target_points(n_translations: int = 7, rods: int = 8, spacing_mm: float = 100.0,
@@ -97,12 +100,14 @@ def target_points(n_translations: int = 7, rods: int = 8, spacing_mm: float = 10
     its rod 0 is at ``X_w = X_min`` for even ``j`` and at
     ``X_max − (rods − 1)·spacing_mm`` for odd ``j``, so that successive
     placements alternate between the left and the right end of the field and
-    together cover it. The 50 mm inset keeps the rows off the field's near edge:
+    together cover it. By default the rows span the whole field (``inset_mm =
+    0``), corners included, so no test point needs extrapolation. The price:
     at ``Y_w = −400`` the cameras (at ``Y_w ≈ −600`` on Table 1's rig) see the
-    far rods of a row only ~10 px apart, nearly occluding each other, so a
-    detector cannot separate them. With one placement (``n_translations = 1``)
-    the target lies on ``Y_w = Y_min + inset_mm`` — a degenerate, collinear
-    calibration (the paper needs n ≥ 2).
+    far rods of a row only ~10 px apart for ~8 px wide images (sight lines still
+    clear the neighbouring rod by ≥ 11.6 mm), so a detector may flag some as
+    merged. With one placement (``n_translations = 1``) the target lies on
+    ``Y_w = Y_min + inset_mm`` — a degenerate, collinear calibration (the paper
+    needs n ≥ 2).
 
     Parameters
     ----------

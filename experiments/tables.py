@@ -195,7 +195,11 @@ def trials_summary(trials: pd.DataFrame) -> pd.DataFrame:
 
 
 def verdict(summary: pd.DataFrame) -> list[str]:
-    """One sentence per axis: which method wins Table 2's RMS, by how much, with spread."""
+    """One sentence per axis: which method wins Table 2's RMS, by how much, with spread.
+
+    A method "wins" when the mean paired difference exceeds twice its standard
+    error over trials; otherwise the sentence says there is no significant difference.
+    """
     out = []
     for axis, g in summary.groupby("axis", sort=True):
         g = g.set_index("method")
@@ -203,9 +207,14 @@ def verdict(summary: pd.DataFrame) -> list[str]:
             continue
         w, m = g.loc["wang2022"], g.loc["ma2014"]
         d, sd, frac = m["diff_ma_minus_wang_mm"], m["diff_sd_mm"], m["wang_wins_frac"]
-        win = "wang2022" if d > 0 else "ma2014"
-        sd_s = f" (sd {sd:.3f} mm)" if np.isfinite(sd) else ""
-        out.append(f"{axis}: {win} wins; RMS wang2022 {w['mean_mm']:.3f} ± {w['sd_mm']:.3f} mm, "
+        n = int(w["n_trials"])
+        se = sd / np.sqrt(n) if np.isfinite(sd) else np.nan
+        if np.isfinite(se) and abs(d) <= 2 * se:      # paired difference within 2 standard errors
+            win = "no significant difference"
+        else:
+            win = ("wang2022" if d > 0 else "ma2014") + " wins"
+        sd_s = f" (sd {sd:.3f} mm, standard error {se:.3f} mm)" if np.isfinite(sd) else ""
+        out.append(f"{axis}: {win}; RMS wang2022 {w['mean_mm']:.3f} ± {w['sd_mm']:.3f} mm, "
                    f"ma2014 {m['mean_mm']:.3f} ± {m['sd_mm']:.3f} mm (mean ± sd over "
                    f"{int(w['n_trials'])} trials); ma2014 − wang2022 = {d:+.3f} mm{sd_s}; "
                    f"wang2022 smaller in {100 * frac:.0f}% of trials.")
