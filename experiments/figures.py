@@ -65,8 +65,7 @@ def error_map(models: dict, true_cameras, points, path, title: str = "",
     The colour map is ``|Δ|`` of noise-free pairs through the calibrated model
     (the calibration error alone). Arrows are the measured errors of the test
     points (calibration error plus the noise of the test pair); ellipses are
-    their predicted 1σ (from ``StereoModel.point_covariance``; none for ma2014,
-    which has no parameter covariance).
+    their predicted 1σ (from ``StereoModel.point_covariance``).
     """
     methods = [m for m in protocol.METHODS if m in models]
     fig, axes = plt.subplots(1, len(methods), figsize=(6.2 * len(methods), 5.0), squeeze=False)

@@ -39,7 +39,7 @@ def measure_points(model, u1_px, u2_px, points_mm, sigma_px) -> pd.DataFrame:
     pandas.DataFrame
         :data:`TABLE2_COLUMNS`, ``point`` numbered from 1 as in Table 2. A pair
         that cannot be measured gives NaN in ``X_meas`` and the columns after it;
-        ``sigma_X, sigma_Y`` are NaN where the model has no covariance (ma2014).
+        ``sigma_X, sigma_Y`` are NaN where the model has no covariance.
         An extra column ``cov_XY`` (mm²) completes the 2×2 covariance.
     """
     P = np.asarray(points_mm, dtype=float)

@@ -39,7 +39,8 @@ def _sigmas(model, k: int) -> dict:
     if C is None:
         return out
     d = np.sqrt(np.clip(np.diag(np.asarray(C, float)), 0, None))
-    for i, (name, _) in enumerate(TABLE1_ROWS[:len(d)]):
+    n = len(d) if model.method == "wang2022" else 5     # ma2014: 5 camera params, then its lens
+    for i, (name, _) in enumerate(TABLE1_ROWS[:n]):
         out[name] = float(np.degrees(d[i]) if name == "theta_deg" else d[i])
     return out
 
@@ -117,10 +118,12 @@ def table1_wide(t1: pd.DataFrame) -> pd.DataFrame:
 
 def to_markdown(df: pd.DataFrame) -> str:
     """A pipe table (no third-party dependency)."""
+    def cell(v):
+        return str(v).replace("|", "\\|")     # a literal pipe (|Δ|max) must not split the cell
     cols = list(df.columns)
-    lines = ["| " + " | ".join(map(str, cols)) + " |", "|" + "---|" * len(cols)]
+    lines = ["| " + " | ".join(map(cell, cols)) + " |", "|" + "---|" * len(cols)]
     for _, r in df.iterrows():
-        lines.append("| " + " | ".join(str(r[c]) for c in cols) + " |")
+        lines.append("| " + " | ".join(cell(r[c]) for c in cols) + " |")
     return "\n".join(lines) + "\n"
 
 

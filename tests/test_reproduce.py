@@ -34,7 +34,7 @@ def test_writes_tables_with_the_right_columns(analytic_reports):
     assert set(t1["parameter"]) == {"alpha_px", "u0_px", "theta_deg", "tx_mm", "tz_mm", "k0",
                                     "k1", "k2", "rms_px"}
     md = (out / "table2.md").read_text()
-    assert "|Δ|max" in md and "| RMS |" in md and "paper wang2022 ΔX" in md
+    assert "\\|Δ\\|max" in md and "| RMS |" in md and "paper wang2022 ΔX" in md
     assert "wins" in md
     man = json.loads((out / "reproduce.json").read_text())
     assert man["data"] == "analytic" and man["sigma_px"] == 0.43 and man["trials"] == 5
