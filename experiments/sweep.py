@@ -125,7 +125,7 @@ def _conform(df: pd.DataFrame, columns: list[str]) -> pd.DataFrame:
     df = df.reindex(columns=columns)
     for c in columns:
         if c in ("config", "sweep", "data", "method", "status", "detail"):
-            df[c] = df[c].fillna("").astype(str)
+            df[c] = df[c].astype(object).fillna("").astype(str)
         elif c in ("point", "trial") or c in SEED_COLUMNS:
             df[c] = df[c].fillna(-1).astype("int64")
         else:
