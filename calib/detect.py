@@ -27,10 +27,11 @@ from importlib import import_module
 
 import numpy as np
 import pandas as pd
-from scipy import ndimage, optimize, signal, special
+from scipy import ndimage, signal, special
 
 from .errors import InputError
 from .line_image import LineImage
+from .lm import least_squares_lm
 
 ESTIMATORS = ("centroid", "gaussian", "parabola")
 PEAK_COLUMNS = ("u_px", "amplitude", "width_px", "prominence", "saturated", "ambiguous", "note",
@@ -177,9 +178,9 @@ def estimate_centre(y, x, estimator: str = "centroid", i_peak: int | None = None
         if y.size < 5:
             return c0
         try:
-            res = optimize.least_squares(lambda q: _pixel_gauss(x, *q) - y, p0,
-                                         jac=lambda q: _pixel_gauss_jac(x, *q), method="lm",
-                                         xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=200)
+            res = least_squares_lm(lambda q: _pixel_gauss(x, *q) - y, p0,
+                                   lambda q: _pixel_gauss_jac(x, *q),
+                                   xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=200)
         except (ValueError, np.linalg.LinAlgError):
             return c0
         c = float(res.x[1])

@@ -25,15 +25,22 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from scipy.optimize import least_squares
 
 from .errors import ConvergenceError
+from .lm import least_squares_lm
 from .model import N_PARAMS, CameraParams, camera_coords
 
 #: Typical size of each parameter (PARAM_NAMES order), the solver's ``x_scale``.
 X_SCALE = np.array([100.0, 10.0, 0.01, 10.0, 10.0, 0.01, 0.01, 0.01])
 MAX_NFEV = 1000
 _TOL = dict(ftol=1e-15, xtol=1e-15, gtol=1e-15)
+
+
+def _lm(fun, jac, q0, x_scale, max_nfev, n_res):
+    """LM with MINPACK's stray read guarded (:mod:`calib.lm`); ``jac`` returns the zero
+    guard column itself, shape ``(n_res, q0.size + 1)``."""
+    return least_squares_lm(fun, q0, jac, x_scale=x_scale, guard_in_jac=True,
+                            max_nfev=max_nfev, **_TOL)
 
 
 @njit(cache=True)
@@ -161,14 +168,13 @@ def refine_camera(cam0: CameraParams, X_w, Y_w, u_px, *, max_nfev: int | None = 
         _residual(p, fg, X, Y, u, r)
         return r
 
-    def jac(p):
-        J = np.empty((n, N_PARAMS))
+    def jac(p):  # + the zero guard column of _lm (the kernel fills columns 0..7)
+        J = np.zeros((n, N_PARAMS + 1))
         _jacobian(p, fg, X, Y, J)
         return J
 
     with np.errstate(all="ignore"):
-        res = least_squares(fun, p0, jac=jac, method="lm", x_scale=X_SCALE,
-                            max_nfev=max_nfev or MAX_NFEV, **_TOL)
+        res = _lm(fun, jac, p0, X_SCALE, max_nfev or MAX_NFEV, n)
     _check_result(res, f"refinement of camera {cam0.id} (Eq. 14)")
     r, J = residual_jacobian(res.x, g, X, Y, u)
     cam = _camera_from_vector(cam0, res.x, "Eq. 14", X, Y)
@@ -308,14 +314,13 @@ def refine_stereo(cam1: CameraParams, cam2: CameraParams, obs1, obs2, *,
         J2 = np.empty((X2.size, N_PARAMS))
         _jacobian(q[:8], 1.0, X1, Y1, J1)
         _jacobian(pp2, -1.0, X2, Y2, J2)
-        J = np.zeros((n, q.size))
+        J = np.zeros((n, q.size + 1))        # + the zero guard column of _lm
         J[:n1, :8] = J1
-        J[n1:] = J2 @ D
+        J[n1:, :q.size] = J2 @ D
         return J
 
     with np.errstate(all="ignore"):
-        res = least_squares(fun, q0, jac=jac, method="lm", x_scale=scale,
-                            max_nfev=max_nfev or MAX_NFEV, **_TOL)
+        res = _lm(fun, jac, q0, scale, max_nfev or MAX_NFEV, n)
     _check_result(res, "joint stereo refinement (Eq. 15)")
     pp2, _ = _cam2_vector(res.x, baseline_mm)
     c1 = _camera_from_vector(cam1, res.x[:8], "Eq. 15", X1, Y1)

@@ -12,36 +12,19 @@ import pandas as pd
 import pytest
 
 from calib.errors import InputError
-from calib.refine import X_SCALE
-from experiments import config, protocol, sweep
+from experiments import config, sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: Across processes the non-linear fits agree to ~1e-8 relative, not bit for bit:
-#: OpenBLAS's small kernels use stack buffers whose alignment depends on the process
-#: (its environment size alone flips the last bits), and Levenberg–Marquardt's stopping
-#: point in the flat u0–θ–tx valley amplifies that (docs/experiments.md, "Determinism").
-#: The same holds between two runs in one process (heap and stack addresses differ).
-CROSS_PROCESS_RTOL = 1e-6
-
 
 def assert_same_results(a, b):
-    """Keys, seeds and statuses exactly; fitted numbers to CROSS_PROCESS_RTOL."""
-    exact = [c for c in a.columns if a[c].dtype.kind not in "f" and c != "detail"]
-    pd.testing.assert_frame_equal(a[exact], b[exact])
-    num = [c for c in a.columns if a[c].dtype.kind == "f" and not c.startswith("err_")]
-    pd.testing.assert_frame_equal(a[num], b[num], check_exact=False, rtol=CROSS_PROCESS_RTOL,
-                                  atol=1e-12)
-    # parameter estimates (= truth + error) to the same rtol, relative to the parameter's size
-    # or, where it is near 0 (k0), to the solver's typical scale of it (calib.refine.X_SCALE)
-    scale = dict(zip(("alpha_px", "u0_px", "theta_deg", "tx_mm", "tz_mm", "k0", "k1", "k2"),
-                     X_SCALE * np.array([1, 1, 180 / np.pi, 1, 1, 1, 1, 1])))
-    for cam in protocol.DEFAULT_CAMERAS:
-        for name, true in cam.to_dict().items():
-            col = f"err_cam{cam.id}_{name}"
-            if col in a:
-                np.testing.assert_allclose(a[col], b[col], rtol=0,
-                                           atol=CROSS_PROCESS_RTOL * max(abs(true), scale[name]))
+    """Every column bit for bit: fitted numbers too, whatever the process or worker count.
+
+    ``calib.refine._lm`` makes the Levenberg–Marquardt fits a function of their data alone
+    (docs/experiments.md, "Determinism").
+    """
+    pd.testing.assert_frame_equal(a, b, check_exact=True)
+
 
 SMALL = """
 name = "small"
