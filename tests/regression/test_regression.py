@@ -12,12 +12,12 @@ import pytest
 from tests.regression.dataset import DATA, METRICS, score
 
 META = DATA / "metadata.json"
-pytestmark = pytest.mark.skipif(not META.is_file(), reason="no regression data set; run "
-                                "python -m tests.regression.regenerate")
 
 
 @pytest.fixture(scope="module")
 def meta():
+    # the data set is committed: its absence is a failure, not a skip
+    assert META.is_file(), f"{META} missing: run python -m tests.regression.regenerate"
     return json.loads(META.read_text())
 
 
