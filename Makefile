@@ -9,7 +9,7 @@ export DRJIT_LIBLLVM_PATH ?= $(LLVM)
 
 setup: $(STAMP)
 
-# Dr.Jit's LLVM backend needs libLLVM >= 17; LLVM 15/16 abort at the first render.
+# Dr.Jit's LLVM backend: LLVM 15 and 16 abort the process at the first render; 19 works.
 $(STAMP): pyproject.toml
 	@if [ ! -e $(LLVM) ] && command -v apt-get >/dev/null; then \
 	  echo "installing libllvm19 (Dr.Jit LLVM backend)"; \
