@@ -7,8 +7,6 @@ of ``linescan render`` (``camK_tNN.png``, ``targets.csv``, optional ``rig.json``
 from __future__ import annotations
 
 import argparse
-import os
-import tempfile
 from pathlib import Path
 
 from .errors import InputError
@@ -36,15 +34,8 @@ def parse_orientation(text: str) -> dict[int, int]:
 
 def write_csv_atomic(df, path) -> None:
     """Write ``df`` to ``path`` through a temporary file in the same directory."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
-    try:
-        with os.fdopen(fd, "w", newline="") as f:
-            df.to_csv(f, index=False)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    from .modelfile import _write_atomic
+    _write_atomic(df.to_csv(index=False), path)
 
 
 def summarize(obs, report, max_lines: int = 20) -> str:

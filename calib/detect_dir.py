@@ -26,7 +26,6 @@ from .model import CameraParams, camera_coords, project
 from .rod_matching import detect_image, occluded_rods
 
 _IMAGE_RE = re.compile(r"^cam(\d+)_t(\d+)\.(png|tif|tiff)$", re.IGNORECASE)
-_CAMERA_KEYS = ("id", "alpha_px", "u0_px", "theta_deg", "tx_mm", "tz_mm", "k0", "k1", "k2")
 
 
 def read_targets(path) -> pd.DataFrame:
@@ -78,25 +77,8 @@ def read_targets(path) -> pd.DataFrame:
 
 def read_rig_cameras(path) -> dict[int, CameraParams]:
     """Nominal cameras of ``rig.json`` (the model-file format), keyed by camera id."""
-    try:
-        from .modelfile import load_cameras  # helper A's reader, when present
-    except ImportError:
-        load_cameras = None
-    if load_cameras is not None:
-        cams = load_cameras(path)
-        return {int(c.id): c for c in cams}
-    try:
-        doc = json.loads(Path(path).read_text())
-        entries = doc["cameras"]
-        cams = {}
-        for e in entries:
-            kw = {k: e[k] for k in _CAMERA_KEYS}
-            if "width_px" in e:
-                kw["width_px"] = int(e["width_px"])
-            cams[int(e["id"])] = CameraParams(**kw)
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise InputError(f"{path}: cannot read the cameras ({type(exc).__name__}: {exc})") from None
-    return cams
+    from .modelfile import load_cameras
+    return {int(c.id): c for c in load_cameras(path)}
 
 
 def _manifest_saturation(directory: Path) -> float | None:
@@ -202,9 +184,8 @@ def detect_directory(directory, *, estimator: str = "centroid",
                 if img.pixels.shape[1] != cam.width_px:
                     raise ImageError(f"{images[(k, t)]}: {img.pixels.shape[1]} px wide, but "
                                      f"rig.json gives camera {k} {cam.width_px} px")
-                pred = project(cam, X, Y)
+                pred = project(cam, X, Y)                # NaN behind the camera
                 _, Z_c = camera_coords(cam, X, Y)
-                pred[~(Z_c > 0)] = np.nan
                 occ = occluded_rods(cam, X, Y, rod_diameter_mm)
             kw = dict(detect_kw)
             if cam is not None and "group_px" not in kw:

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .errors import ConvergenceError
+from .errors import ConvergenceError, InputError
 from .lm import least_squares_lm
 from .model import N_PARAMS, CameraParams, camera_coords
 
@@ -36,9 +36,9 @@ MAX_NFEV = 1000
 _TOL = dict(ftol=1e-15, xtol=1e-15, gtol=1e-15)
 
 
-def _lm(fun, jac, q0, x_scale, max_nfev, n_res):
+def _lm(fun, jac, q0, x_scale, max_nfev):
     """LM with MINPACK's stray read guarded (:mod:`calib.lm`); ``jac`` returns the zero
-    guard column itself, shape ``(n_res, q0.size + 1)``."""
+    guard column itself, shape ``(n_residuals, q0.size + 1)``."""
     return least_squares_lm(fun, q0, jac, x_scale=x_scale, guard_in_jac=True,
                             max_nfev=max_nfev, **_TOL)
 
@@ -174,7 +174,7 @@ def refine_camera(cam0: CameraParams, X_w, Y_w, u_px, *, max_nfev: int | None = 
         return J
 
     with np.errstate(all="ignore"):
-        res = _lm(fun, jac, p0, X_SCALE, max_nfev or MAX_NFEV, n)
+        res = _lm(fun, jac, p0, X_SCALE, max_nfev or MAX_NFEV)
     _check_result(res, f"refinement of camera {cam0.id} (Eq. 14)")
     r, J = residual_jacobian(res.x, g, X, Y, u)
     cam = _camera_from_vector(cam0, res.x, "Eq. 14", X, Y)
@@ -296,7 +296,7 @@ def refine_stereo(cam1: CameraParams, cam2: CameraParams, obs1, obs2, *,
         scale = np.concatenate([X_SCALE, X_SCALE[:2], [0.01, 10.0, 10.0], X_SCALE[5:]])
     else:
         if not (baseline_mm > 0 and math.isfinite(baseline_mm)):
-            raise ValueError(f"baseline_mm must be finite and > 0, got {baseline_mm}")
+            raise InputError(f"baseline_mm must be finite and > 0, got {baseline_mm}")
         q0 = np.concatenate([p1, p2[:2], [phi, math.atan2(T[1], T[0])], p2[5:]])
         scale = np.concatenate([X_SCALE, X_SCALE[:2], [0.01, 0.01], X_SCALE[5:]])
     n = n1 + X2.size
@@ -320,7 +320,7 @@ def refine_stereo(cam1: CameraParams, cam2: CameraParams, obs1, obs2, *,
         return J
 
     with np.errstate(all="ignore"):
-        res = _lm(fun, jac, q0, scale, max_nfev or MAX_NFEV, n)
+        res = _lm(fun, jac, q0, scale, max_nfev or MAX_NFEV)
     _check_result(res, "joint stereo refinement (Eq. 15)")
     pp2, _ = _cam2_vector(res.x, baseline_mm)
     c1 = _camera_from_vector(cam1, res.x[:8], "Eq. 15", X1, Y1)

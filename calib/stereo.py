@@ -36,8 +36,12 @@ METHODS = ("wang2022", "ma2014")
 
 
 def wang_lens_coeffs(cam: CameraParams) -> np.ndarray:
-    """Eq. 7 as the 6 polynomial coefficients ``[0, 1, k0, k1, 0, k2]`` of x̃ → x̃'."""
-    return np.array([0.0, 1.0, cam.k0, cam.k1, 0.0, cam.k2])
+    """Eq. 7 as the 6 polynomial coefficients ``[0, 1, k0, k1, 0, k2]`` of x̃ → x̃'.
+
+    Same as :func:`calib.triangulate.lens_coeffs` (kept as a public name).
+    """
+    from .triangulate import lens_coeffs
+    return lens_coeffs(cam)
 
 
 def _ro(a):
@@ -208,11 +212,9 @@ class StereoModel:
         """Observed pixel u′ of world points in camera ``camera_id`` (Eq. 2, 7, 8), px."""
         if camera_id not in (1, 2):
             raise InputError(f"camera id must be 1 or 2, got {camera_id!r}")
-        cam, c = self.cameras[camera_id - 1], self.lens_coeffs[camera_id - 1]
-        X_c, Z_c = camera_coords(cam, X_w, Y_w)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x = np.where(Z_c > 0, X_c / Z_c, np.nan)
-        return cam.alpha_px * np.polynomial.polynomial.polyval(x, c) + cam.u0_px
+        from .triangulate import project_lens
+        return project_lens(self.cameras[camera_id - 1], self.lens_coeffs[camera_id - 1],
+                            X_w, Y_w)
 
     def stereo_pose(self):
         """Relative pose of Eq. 15: ``(phi_deg, T_mm (2,))`` (``docs/conventions.md``)."""

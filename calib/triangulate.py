@@ -70,7 +70,7 @@ from scipy.optimize import brentq
 
 from . import distortion
 from .errors import DistortionNotInvertibleError, InputError, MeasurementError
-from .model import CameraParams, H_from_params, rotation
+from .model import CameraParams, H_from_params, camera_coords, rotation
 
 #: Rays whose ``|sin(angle)|`` is below this are treated as parallel (Status.PARALLEL).
 PARALLEL_SIN_TOL = 1e-6
@@ -108,6 +108,17 @@ def lens_coeffs(cam: CameraParams) -> np.ndarray:
 def lens_eval(coeffs, x):
     """x̃' = Σ c_j x̃^j for an array ``x`` (any shape); ``coeffs`` shape (6,)."""
     return np.polynomial.polynomial.polyval(np.asarray(x, dtype=float), coeffs)
+
+
+def project_lens(cam: CameraParams, coeffs, X_w, Y_w):
+    """Observed u' of world points through the lens polynomial ``coeffs`` (Eq. 2, 8), px.
+
+    ``alpha · p(X_c / Z_c) + u0``; NaN behind the camera (``Z_c <= 0``).
+    """
+    X_c, Z_c = camera_coords(cam, X_w, Y_w)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = np.where(Z_c > 0, X_c / Z_c, np.nan)
+    return cam.alpha_px * lens_eval(coeffs, x) + cam.u0_px
 
 
 def _lens_deriv(coeffs, x, order=1):
@@ -169,10 +180,12 @@ def _bisect(c, xd, lo, hi):
 def _lens_setup(coeffs: tuple, xd_lo: float, xd_hi: float, cam_id: int) -> tuple:
     """Per-call lens constants; checks invertibility over the sensor ``[xd_lo, xd_hi]``.
 
-    Returns ``(identity, b_lo, b_hi, K, table)``: the Newton bracket (preimage
-    of the sensor, slightly widened), ``K = max|p''| / (2 min p')`` over it
-    (Newton's error after a step δ is about K δ²), and the table
-    ``[x̃_j, h / p'(x̃_j)]`` of the inverse at x̃'_j = xd_lo + j h, shape (M + 1, 2).
+    Returns ``(identity, b_lo, b_hi, K, table, xd_lo, xd_hi)``: the Newton
+    bracket (preimage of the usable part of the sensor, slightly widened),
+    ``K = max|p''| / (2 min p')`` over it (Newton's error after a step δ is
+    about K δ²), the table ``[x̃_j, h / p'(x̃_j)]`` of the inverse at
+    x̃'_j = xd_lo + j h, shape (M + 1, 2), and the usable range ``[xd_lo, xd_hi]``
+    of x̃' (the sensor's, cut at a fold: :func:`usable_u_range`).
     """
     c = np.array(coeffs)
     if coeffs == _IDENTITY:

@@ -24,8 +24,11 @@ SWEEP_EPILOG = """examples:
 def _reproduce(args) -> int:
     from . import reproduce
 
-    result = reproduce.run(args.reports, data=args.data, trials=args.trials, spp=args.spp,
-                           seed=args.seed, rig_path=args.rig, progress=not args.quiet)
+    # defaults resolved here, not at parse time: the parser must not import reproduce
+    trials = reproduce.DEFAULT_TRIALS if args.trials is None else args.trials
+    seed = reproduce.DEFAULT_SEED if args.seed is None else args.seed
+    result = reproduce.run(args.reports, data=args.data, trials=trials, spp=args.spp,
+                           seed=seed, rig_path=args.rig, progress=not args.quiet)
     print("\n".join(reproduce.summary_lines(result)))
     return 0
 
@@ -64,7 +67,7 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--seed", type=int, default=None, help="seed (default: 20220621)")
     p.add_argument("--rig", default=None, help="rig TOML overriding the default (rendered)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=_reproduce_defaults)
+    p.set_defaults(func=_reproduce)
 
     s = subparsers.add_parser("sweep", help="run a sensitivity sweep from a config TOML",
                               description="Run a sweep (render, detect, calibrate, measure; "
@@ -90,11 +93,3 @@ def add_parsers(subparsers) -> None:
     r.add_argument("dir", help="sweep output folder (holds results.parquet, sweep.json)")
     r.add_argument("--reports", default="reports", help="output folder (default: reports)")
     r.set_defaults(func=_report)
-
-
-def _reproduce_defaults(args) -> int:
-    from . import reproduce
-
-    args.trials = reproduce.DEFAULT_TRIALS if args.trials is None else args.trials
-    args.seed = reproduce.DEFAULT_SEED if args.seed is None else args.seed
-    return _reproduce(args)

@@ -142,6 +142,16 @@ def _flatten(d: dict, prefix: str = "") -> dict:
     return out
 
 
+def _check_keys(table: dict, allowed: set, required: tuple, where: str) -> None:
+    """Raise ConfigError for a key of ``table`` not in ``allowed``, then for a missing one."""
+    unknown = set(table) - allowed
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}")
+    for key in required:
+        if key not in table:
+            raise ConfigError(f"{where}: missing key {key!r}")
+
+
 def load_config(path) -> SweepConfig:
     """Read and check a sweep config.
 
@@ -158,12 +168,7 @@ def load_config(path) -> SweepConfig:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"config {str(p)!r}: malformed TOML: {exc}") from None
     where = f"config {p.name}"
-    unknown = set(raw) - _TOP_KEYS
-    if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}")
-    for key in ("name", "seed", "sweep"):
-        if key not in raw:
-            raise ConfigError(f"{where}: missing key {key!r}")
+    _check_keys(raw, _TOP_KEYS, ("name", "seed", "sweep"), where)
     if not isinstance(raw["seed"], int) or isinstance(raw["seed"], bool) or raw["seed"] < 0:
         raise ConfigError(f"{where}: seed must be a non-negative integer")
     sweeps = raw["sweep"] if isinstance(raw["sweep"], list) else [raw["sweep"]]
@@ -172,12 +177,7 @@ def load_config(path) -> SweepConfig:
         w = f"{where}: sweep[{i}]"
         if not isinstance(sw, dict):
             raise ConfigError(f"{w}: must be a table")
-        bad = set(sw) - _SWEEP_KEYS
-        if bad:
-            raise ConfigError(f"{w}: unknown key(s) {', '.join(sorted(bad))}")
-        for key in ("name", "param", "values"):
-            if key not in sw:
-                raise ConfigError(f"{w}: missing key {key!r}")
+        _check_keys(sw, _SWEEP_KEYS, ("name", "param", "values"), w)
         if sw["param"] in RESERVED:
             raise ConfigError(f"{w}: param {sw['param']!r} is a reserved results column")
         if sw["name"] in names:

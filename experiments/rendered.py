@@ -49,6 +49,14 @@ def load_rig(path=None, overrides=None):
     return _load(path, overrides)
 
 
+def render_seed_for(seed: int, point: int, trial: int, vary_render_seed: bool = False) -> int:
+    """The renderer's Monte Carlo seed of a trial: the ``render`` stream of this point and
+    trial when ``vary_render_seed``, else of point 0, trial 0 (one per config; see above)."""
+    if vary_render_seed:
+        return seeds.int_seed(seed, point, trial, "render")
+    return seeds.int_seed(seed, 0, 0, "render")
+
+
 def _set_threads() -> None:
     from sim.mitsuba_env import configure_llvm_path
 
@@ -143,8 +151,7 @@ def rendered_data(rig, spp: int | None, seed: int, point: int, trial: int,
     from sim.truth import ground_truth
 
     _set_threads()
-    render_seed = (seeds.int_seed(seed, point, trial, "render") if vary_render_seed
-                   else seeds.int_seed(seed, 0, 0, "render"))
+    render_seed = render_seed_for(seed, point, trial, vary_render_seed)
     rng = seeds.rng(seed, point, trial, "sensor")
     obs, profiles, miss = {}, [], 0
     for method in protocol.METHODS:

@@ -97,7 +97,7 @@ def run_chunk(spec: dict, point: cfgmod.SweepPoint, trials) -> pd.DataFrame:
                 if np.isfinite(d.detection_rms_px):  # else nothing detected: keep the config's
                     sigma = d.detection_rms_px
                 rr, _, _ = trial.evaluate(d, cameras)
-            rows += [{**ident, **r, "seed_render": seeds.int_seed(seed, 0, 0, "render"),
+            rows += [{**ident, **r, "seed_render": rendered.render_seed_for(seed, point.index, t),
                       "seed_sensor": seeds.int_seed(seed, point.index, t, "sensor")} for r in rr]
         d = trial.analytic_data(cameras, sigma, seed, point.index, t,
                                 n_translations=point.n_translations)

@@ -65,6 +65,15 @@ def camera_pose_3d(cam: CameraParams, tilt_pixel_axis_deg: float = 0.0,
     return Q.T @ R, Q.T @ t
 
 
+def camera_poses(rig) -> list[tuple[np.ndarray, np.ndarray]]:
+    """:func:`camera_pose_3d` of each of ``rig.cameras`` with the rig's camera tilts
+    (``misalignment.camera_tilt_*_deg[i]`` for camera ``i``), in camera order."""
+    mis = rig.misalignment
+    return [camera_pose_3d(cam, mis.camera_tilt_pixel_axis_deg[i],
+                           mis.camera_tilt_optical_axis_deg[i])
+            for i, cam in enumerate(rig.cameras)]
+
+
 def camera_center(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Projection centre in the world frame, shape (3,), mm."""
     return -R.T @ t

@@ -69,29 +69,14 @@ def rod_trimesh(diameter_mm: float, height_mm: float, segments: int):
 
 
 def rod_transforms(rig, X_w_mm, Y_w_mm) -> np.ndarray:
-    """``to_world`` matrices (N, 4, 4) of rods standing at map positions (N,), mm.
-
-    Foot and axis come from :func:`sim.geometry.rod_axes` (plate and rod tilts); the
-    matrix rotates +Z onto the axis and puts the centred mesh's middle at
-    ``foot + axis · rod_height_mm / 2``, as :func:`sim.truth.rod_meshes` does.
-    """
-    import pandas as pd
-    import trimesh
-    feet, axes = geometry.rod_axes(rig, pd.DataFrame({"X_w": X_w_mm, "Y_w": Y_w_mm}))
-    out = np.empty((len(feet), 4, 4))
-    for i, (f, a) in enumerate(zip(feet, axes)):
-        out[i] = trimesh.geometry.align_vectors([0.0, 0.0, 1.0], a)
-        out[i, :3, 3] = f + a * (0.5 * rig.target.rod_height_mm)
-    return out
+    """``to_world`` matrices (N, 4, 4) of rods standing at map positions (N,), mm:
+    :func:`sim.geometry.rod_transforms`, the very transforms :func:`sim.truth.rod_meshes`
+    uses."""
+    return geometry.rod_transforms(rig, X_w_mm, Y_w_mm)
 
 
-def plate_to_world(rig) -> np.ndarray:
-    """Plate tilt (4, 4): :func:`sim.geometry.plate_rotation` about the plate's top centre."""
-    cx, cy = rig.plate.center_mm
-    c = np.array([cx, cy, rig.plate.z_mm])
-    mis = rig.misalignment
-    Rp = geometry.plate_rotation(mis.plate_tilt_deg, mis.plate_tilt_azimuth_deg)
-    return _matrix(Rp, c - Rp @ c)
+#: Plate tilt (4, 4) about the plate's top centre (re-exported from :mod:`sim.geometry`).
+plate_to_world = geometry.plate_to_world
 
 
 def _mitsuba_mesh(mi, name, tm, bsdf: dict):
@@ -208,14 +193,11 @@ def plate_matters(rig, integrator: str, margin_mm: float = 1.0) -> bool:
     if integrator != "direct":
         return True
     P = _plate_corners(rig)
-    mis = rig.misalignment
 
     def outside(dist, half):
         return bool(np.all(dist > half + margin_mm) or np.all(dist < -half - margin_mm))
 
-    for i, cam in enumerate(rig.cameras):
-        R, t = geometry.camera_pose_3d(cam, mis.camera_tilt_pixel_axis_deg[i],
-                                       mis.camera_tilt_optical_axis_deg[i])
+    for cam, (R, t) in zip(rig.cameras, geometry.camera_poses(rig)):
         Pc = P @ R.T + t
         if not outside(Pc[:, 1], np.abs(Pc[:, 2]) / (2.0 * cam.alpha_px)):
             return True
@@ -276,10 +258,7 @@ class RigScene:
         d = {"type": "scene",
              "integrator": ({"type": "direct", "emitter_samples": 1, "bsdf_samples": 0}
                             if integrator == "direct" else {"type": "path", "max_depth": 3})}
-        mis = rig.misalignment
-        for i, cam in enumerate(rig.cameras):
-            R, t = geometry.camera_pose_3d(cam, mis.camera_tilt_pixel_axis_deg[i],
-                                           mis.camera_tilt_optical_axis_deg[i])
+        for cam, (R, t) in zip(rig.cameras, geometry.camera_poses(rig)):
             d[f"cam{cam.id}"] = sensor_dict(cam, R, t, rig.sensor.psf_sigma_px)
             d[f"cam{cam.id}"]["camera_id"] = cam.id
         for las in rig.lasers:

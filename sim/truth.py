@@ -165,11 +165,8 @@ def ground_truth(rig, positions_df: pd.DataFrame | None = None) -> pd.DataFrame:
     rod = pos["rod"].to_numpy() if "rod" in pos else np.arange(n)
     foot, axis = geo.rod_axes(rig, pos)
     sheets = [geo.laser_sheet(las) for las in rig.lasers]
-    mis = rig.misalignment
     per_cam = []
-    for k, cam in enumerate(rig.cameras):
-        R, t = geo.camera_pose_3d(cam, mis.camera_tilt_pixel_axis_deg[k],
-                                  mis.camera_tilt_optical_axis_deg[k])
+    for cam, (R, t) in zip(rig.cameras, geo.camera_poses(rig)):
         P = geo.viewing_plane_cut(R, t, foot, axis)
         per_cam.append((geo.camera_center(R, t), P, lit_by(rig, cam, R, t, foot, axis, P),
                         np.zeros(n, dtype=bool), geo.project_3d(cam, R, t, P),

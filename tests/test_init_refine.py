@@ -7,6 +7,7 @@ from hypothesis import strategies as st
 from scipy.stats import chi2
 
 from calib import calibrate, synthetic
+from calib.errors import InputError
 from calib.init_linear import init_camera
 from calib.model import TABLE1, jacobian_params, project
 from calib.observations import validate_observations
@@ -140,6 +141,9 @@ def test_joint_fit_with_baseline_constraint(rng):
     tied = refine_stereo(*free.cameras, per[1], per[2], baseline_mm=b_true + 5.0)
     assert abs(np.linalg.norm(tied.T_mm) - (b_true + 5.0)) < 1e-9
     assert tied.cost > free.cost
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(InputError, match="baseline_mm"):
+            refine_stereo(*TABLE1, per[1], per[2], baseline_mm=bad)
 
 
 def test_fit_reports(rng):

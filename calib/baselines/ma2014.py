@@ -41,9 +41,9 @@ import pandas as pd
 
 from ..errors import ConvergenceError, DegenerateDataError, InputError, LinescanError, RigError
 from ..init_linear import init_camera
-from ..model import TABLE1, CameraParams, camera_coords
+from ..model import PARAM_NAMES, TABLE1, CameraParams, camera_coords
 from ..observations import validate_observations
-from ..triangulate import lens_eval, triangulate, undistort_normalised
+from ..triangulate import project_lens, triangulate, undistort_normalised
 from ..uncertainty import _pair, parameter_covariance
 
 #: Margin (degrees) by which the rods' silhouettes must clear each other (≈ 6 px here).
@@ -106,11 +106,7 @@ class Ma2014Fit:
                            return_status=return_status)
 
 
-def _project(cam, coeffs, X_w, Y_w):
-    X_c, Z_c = camera_coords(cam, X_w, Y_w)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x = np.where(Z_c > 0, X_c / Z_c, np.nan)
-    return cam.alpha_px * lens_eval(coeffs, x) + cam.u0_px
+_project = project_lens
 
 
 def _fit_polynomial(cam, X, Y, u, degree):
@@ -130,8 +126,7 @@ def _fit_polynomial(cam, X, Y, u, degree):
 
 def param_names(degree: int) -> tuple:
     """Names of the ``5 + degree − 1`` parameters of one camera, in covariance order."""
-    return ("alpha_px", "u0_px", "theta_rad", "tx_mm", "tz_mm") + tuple(
-        f"c{j}" for j in range(2, degree + 1))
+    return PARAM_NAMES[:5] + tuple(f"c{j}" for j in range(2, degree + 1))
 
 
 def jacobians(cam, coeffs, X_w, Y_w, degree: int = 3):
@@ -190,7 +185,7 @@ _SCALE = np.array([1e3, 1e3, 1.0, 1e3, 1e3])     # alpha, u0, θ, tx, tz to O(1)
 
 
 def _vector(cam):
-    return np.array([cam.alpha_px, cam.u0_px, cam.theta_rad, cam.tx_mm, cam.tz_mm]) / _SCALE
+    return cam.to_vector()[:5] / _SCALE
 
 
 def _alternate(cam, X, Y, u, degree, width_px):
