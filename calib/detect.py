@@ -12,18 +12,13 @@ The algorithm, its parameters and its known biases are described in
 
 Related modules: :mod:`calib.line_image` (reading files), :mod:`calib.rod_matching`
 (peaks to rods, :func:`~calib.rod_matching.detect_image`), :mod:`calib.detect_dir`
-(a directory of images, :func:`~calib.detect_dir.detect_directory`). For backward
-compatibility these names are still importable from here (lazily): ``LineImage``,
-``load_line_image``, ``read_line_image``, ``ROD_COLUMNS``, ``match_rods``,
-``detect_image``, ``occluded_rods``, ``read_targets``, ``read_rig_cameras``,
-``detect_directory``.
+(a directory of images, :func:`~calib.detect_dir.detect_directory`).
 """
 
 from __future__ import annotations
 
 import math
 import warnings
-from importlib import import_module
 
 import numpy as np
 import pandas as pd
@@ -36,26 +31,6 @@ from .lm import least_squares_lm
 ESTIMATORS = ("centroid", "gaussian", "parabola")
 PEAK_COLUMNS = ("u_px", "amplitude", "width_px", "prominence", "saturated", "ambiguous", "note",
                 "window_lo", "window_hi")
-
-# Names that moved to other modules, imported lazily on first access (no import cycle:
-# those modules import this one).
-_MOVED = {
-    "load_line_image": "calib.line_image",
-    "read_line_image": "calib.line_image",
-    "ROD_COLUMNS": "calib.rod_matching",
-    "match_rods": "calib.rod_matching",
-    "detect_image": "calib.rod_matching",
-    "occluded_rods": "calib.rod_matching",
-    "read_targets": "calib.detect_dir",
-    "read_rig_cameras": "calib.detect_dir",
-    "detect_directory": "calib.detect_dir",
-}
-
-
-def __getattr__(name):
-    if name in _MOVED:
-        return getattr(import_module(_MOVED[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # -- background and noise -----------------------------------------------------------------

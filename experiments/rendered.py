@@ -14,7 +14,7 @@ then ``linescan detect``):
    special locations (ma2014) and one rod at each of Table 2's 21 points;
 2. sensor noise (:func:`sim.noise.apply_sensor`) drawn from the trial's own
    ``sensor`` stream, so trials differ in their sensor noise;
-3. rod centres by :func:`calib.detect.detect_image` with the rig's nominal
+3. rod centres by :func:`calib.rod_matching.detect_image` with the rig's nominal
    cameras for the predicted order and occlusions, as ``detect_directory`` does;
    saturated or ambiguous rods are left out, as there.
 
@@ -69,8 +69,8 @@ def _set_threads() -> None:
 
 def _detect(rig, cam, image, X, Y):
     """Detected u per rod of one image (NaN where missing, saturated or ambiguous)."""
-    from calib.detect import detect_image, occluded_rods
     from calib.model import camera_coords, project
+    from calib.rod_matching import detect_image, occluded_rods
 
     pred = project(cam, X, Y)
     _, Z_c = camera_coords(cam, X, Y)

@@ -12,8 +12,9 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from calib.detect import detect_image, detect_line
+from calib.detect import detect_line
 from calib.model import project, ray_world
+from calib.rod_matching import detect_image
 from sim.cache import RenderCache
 from sim.render import noisy_image, render_lines, render_points
 from sim.rig import load_rig

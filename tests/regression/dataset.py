@@ -27,8 +27,8 @@ METRICS = ("rms_px_cam1", "rms_px_cam2", "rms_x_mm", "rms_y_mm", "max_abs_dx_mm"
 
 
 def _test_pixels(d: Path, cameras: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    from calib.detect import detect_image
     from calib.model import project
+    from calib.rod_matching import detect_image
 
     pts = pd.read_csv(d / "points.csv").sort_values("point")
     P = pts[["X_w", "Y_w"]].to_numpy(float)
@@ -54,7 +54,7 @@ def score(data_dir=DATA) -> dict:
         ``{"detection": {"rms_px": ..., "n_obs": ...}, "wang2022": {metric: value}, "ma2014":
         {...}}`` with :data:`METRICS` per method (mm, px).
     """
-    from calib.detect import detect_directory, read_rig_cameras
+    from calib.detect_dir import detect_directory, read_rig_cameras
     from calib.stereo import calibrate
     from experiments import metrics
 
