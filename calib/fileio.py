@@ -1,0 +1,68 @@
+"""The one way this project writes a file: atomically, honouring the umask.
+
+SYNOPSIS::
+
+    from calib.fileio import write_atomic
+    write_atomic("model.json", text)            # str -> UTF-8
+    write_atomic("line.npy", raw_bytes)         # bytes as they are
+
+The data go to a hidden temporary file beside the target, are flushed and
+fsync'ed, then ``os.replace`` d over the target, so a reader sees the old file or
+the new one, never half of one, and an interrupted write leaves the target as it
+was. Errors name the user's path, not the temporary file.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+__all__ = ["write_atomic", "umask_mode"]
+
+
+def umask_mode(base: int = 0o666) -> int:
+    """``base`` less the process umask: the mode ``open()`` would give a new file."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return base & ~mask
+
+
+def write_atomic(path, data: str | bytes) -> Path:
+    """Write ``data`` to ``path`` atomically; return the path.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Target file. Its folder must exist.
+    data : str or bytes
+        Text (written as UTF-8) or raw bytes.
+
+    Raises
+    ------
+    OSError
+        With ``filename`` set to ``path`` (not to the temporary file).
+    """
+    path = Path(path)
+    raw = data.encode("utf-8") if isinstance(data, str) else bytes(data)
+    parent = path.parent if str(path.parent) else Path(".")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, str(path)) from None
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(raw)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, umask_mode())          # mkstemp makes 0600; a plain open() would not
+        os.replace(tmp, path)
+    except BaseException as exc:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        if isinstance(exc, OSError):
+            raise OSError(exc.errno, exc.strerror, str(path)) from None
+        raise
+    return path
