@@ -6,7 +6,7 @@ SYNOPSIS::
     model = calib.calibrate(observations_df, method="wang2022")   # or "ma2014"
     X_w, Y_w = model.measure(u1_px, u2_px)
     sX, sY = model.uncertainty(u1_px, u2_px, sigma_px=0.4)
-    model.to_json("model.json"); model = calib.load_model("model.json")
+    calib.save_model(model, "model.json"); model = calib.load_model("model.json")
 
 Conventions (units, pixel centres, frames, signs): ``docs/conventions.md``.
 """
@@ -32,6 +32,7 @@ _LAZY = {
     "calibrate": "calib.stereo",
     "StereoModel": "calib.stereo",
     "load_model": "calib.modelfile",
+    "save_model": "calib.modelfile",
     "detect_line": "calib.detect",
     "detect_image": "calib.rod_matching",
     "read_line_image": "calib.line_image",

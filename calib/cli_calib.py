@@ -38,16 +38,17 @@ covariance plus pixel noise sigma_px on the pairs (default: the calibration's).
 
 
 def _write_text_atomic(text: str, path) -> None:
-    from .modelfile import _write_atomic
-    _write_atomic(text, path)
+    from .fileio import write_atomic
+    write_atomic(path, text)
 
 
 def cmd_calibrate(args) -> int:
+    from .modelfile import save_model
     from .stereo import calibrate
     df = read_observations_csv(args.obs)
     validate_observations(df, source=str(args.obs))  # CSV line numbers in messages
     model = calibrate(df, method=args.method, sigma_px=args.sigma_px)
-    model.to_json(args.out)
+    save_model(model, args.out)
     print(model.summary())
     print(f"wrote {args.out}")
     return 0

@@ -34,8 +34,8 @@ def parse_orientation(text: str) -> dict[int, int]:
 
 def write_csv_atomic(df, path) -> None:
     """Write ``df`` to ``path`` through a temporary file in the same directory."""
-    from .modelfile import _write_atomic
-    _write_atomic(df.to_csv(index=False), path)
+    from .fileio import write_atomic
+    write_atomic(path, df.to_csv(index=False))
 
 
 def summarize(obs, report, max_lines: int = 20) -> str:

@@ -5,19 +5,29 @@ The model acts on the undistorted normalised coordinate x̃ = X_c / Z_c::
     x̃' = x̃ + k0 x̃² + k1 x̃³ + k2 x̃⁵                                  (Eq. 7)
 
 Following Kornia, the model is a triplet: :func:`distort`, :func:`undistort`
-and the derivatives :func:`d_distort_dx` / :func:`d_distort_dk`. Units and
-signs: see ``docs/conventions.md``.
+and the derivatives :func:`d_distort_dx` / :func:`d_distort_dk`. These are Eq. 7
+written out (Horner form, exact rounding that the numba kernels of
+:mod:`calib.refine` repeat); Eq. 7 as a general lens polynomial, its monotonic
+interval and its inverse over a sensor are :mod:`calib.lens` (coefficients
+:func:`calib.lens.eq7_coeffs`). Units and signs: see ``docs/conventions.md``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from . import lens
 from .errors import DistortionNotInvertibleError
 
 #: Newton tolerance on x̃ (normalised units).
 UNDISTORT_TOL = 1e-12
-_MAX_ITER = 60
+#: Iterations of the bracketed Newton of :func:`undistort` (it halves the bracket at worst).
+MAX_ITER = 60
+
+
+def monotonic_interval(k) -> tuple[float, float]:
+    """Eq. 7's monotonic interval: :func:`calib.lens.monotonic_interval` of ``(k0, k1, k2)``."""
+    return lens.monotonic_interval(lens.eq7_coeffs(k))
 
 
 def distort(x, k):
@@ -54,32 +64,6 @@ def d_distort_dk(x):
     x2 = x * x
     x3 = x2 * x
     return np.stack([x2, x3, x3 * x2], axis=-1)
-
-
-def monotonic_interval(k):
-    """Largest interval ``(x_lo, x_hi)`` around 0 on which Eq. 7 is increasing.
-
-    The bounds are the real roots of dx̃'/dx̃ nearest to 0 on each side
-    (``±inf`` where there is none). Inside the interval Eq. 7 is a bijection,
-    so :func:`undistort` is well defined on its image.
-    """
-    k0, k1, k2 = (float(v) for v in k)
-    # d/dx = 5 k2 x^4 + 3 k1 x^2 + 2 k0 x + 1 (np.roots wants the highest power first).
-    coeffs = np.array([5.0 * k2, 0.0, 3.0 * k1, 2.0 * k0, 1.0])
-    # Drop leading terms that are negligible for |x| <= 10 (far beyond any field of view):
-    # np.roots divides by the leading coefficient and overflows on tiny ones.
-    size = np.abs(coeffs) * 10.0 ** np.arange(4, -1, -1)
-    first = int(np.flatnonzero(size > 1e-30 * size.max())[0])
-    roots = np.roots(coeffs[first:]) if first < 4 else np.array([])
-    roots = roots[np.isfinite(roots)]
-    real = roots[np.abs(roots.imag) <= 1e-9 * np.maximum(1.0, np.abs(roots.real))].real
-    # A double root (tangent) is a zero of the slope too: the inverse's derivative is
-    # infinite there, so it bounds the interval as well.
-    pos = real[real > 0]
-    neg = real[real < 0]
-    x_hi = float(pos.min()) if pos.size else np.inf
-    x_lo = float(neg.max()) if neg.size else -np.inf
-    return x_lo, x_hi
 
 
 def check_invertible(k, xd_lo, xd_hi):
@@ -151,7 +135,7 @@ def undistort(xd, k, *, bounds=None):
     hi = np.minimum(x_hi, span)
     outside = ~((distort(lo, k) <= xd) & (xd <= distort(hi, k)))
     x = np.clip(xd, lo, hi)
-    for _ in range(_MAX_ITER):
+    for _ in range(MAX_ITER):
         f = distort(x, k) - xd
         # keep the bracket: f is increasing on [lo, hi]
         hi = np.where(f > 0, x, hi)

@@ -15,15 +15,48 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, fields, replace
+from typing import NamedTuple
 
 import numpy as np
 
-from . import distortion
+from . import distortion, lens
 from .errors import InputError
 
+#: Sensor width of the paper's cameras (and the default everywhere), px.
+DEFAULT_WIDTH_PX = 2048
+
+
+class Param(NamedTuple):
+    """One row of :data:`PARAMS`: how one camera parameter is named, stored and shown."""
+
+    name: str            #: in optimiser vectors, Jacobians, covariances (θ in rad)
+    field: str           #: CameraParams attribute and model-file key (θ in degrees)
+    unit: str            #: unit of ``name`` (covariance units in the model file)
+    field_unit: str      #: unit of ``field`` as tables show it ("" for none)
+    to_field: float      #: factor from ``name``'s unit to ``field``'s (θ: 180/π)
+    fmt: str             #: format of a value in the report tables
+
+
+#: The one table of a camera's parameters, in optimiser order (``docs/conventions.md``).
+PARAMS = (
+    Param("alpha_px", "alpha_px", "px", "px", 1.0, "{:.4f}"),
+    Param("u0_px", "u0_px", "px", "px", 1.0, "{:.4f}"),
+    Param("theta_rad", "theta_deg", "rad", "deg", 180.0 / math.pi, "{:.4f}"),
+    Param("tx_mm", "tx_mm", "mm", "mm", 1.0, "{:.4f}"),
+    Param("tz_mm", "tz_mm", "mm", "mm", 1.0, "{:.4f}"),
+    Param("k0", "k0", "1", "", 1.0, "{:.4e}"),
+    Param("k1", "k1", "1", "", 1.0, "{:.4e}"),
+    Param("k2", "k2", "1", "", 1.0, "{:.4e}"),
+)
 #: Order of one camera's parameters in optimiser vectors, Jacobians, covariances.
-PARAM_NAMES = ("alpha_px", "u0_px", "theta_rad", "tx_mm", "tz_mm", "k0", "k1", "k2")
-N_PARAMS = len(PARAM_NAMES)
+PARAM_NAMES = tuple(p.name for p in PARAMS)
+#: The same parameters as CameraParams fields / model-file keys (θ in degrees).
+FIELD_NAMES = tuple(p.field for p in PARAMS)
+#: Units of :data:`PARAM_NAMES`.
+PARAM_UNITS = tuple(p.unit for p in PARAMS)
+N_PARAMS = len(PARAMS)
+#: The parameters of the 1-D projective model (Eq. 1–4) alone, without distortion.
+N_PROJECTIVE = 5
 
 
 def sign(camera_id: int) -> int:
@@ -62,7 +95,7 @@ class CameraParams:
     k0: float = 0.0
     k1: float = 0.0
     k2: float = 0.0
-    width_px: int = 2048
+    width_px: int = DEFAULT_WIDTH_PX
 
     def __post_init__(self):
         sign(self.id)
@@ -120,12 +153,12 @@ class CameraParams:
                          self.k0, self.k1, self.k2])
 
     @classmethod
-    def from_vector(cls, camera_id: int, p, width_px: int = 2048) -> CameraParams:
+    def from_vector(cls, camera_id: int, p, width_px: int = DEFAULT_WIDTH_PX) -> CameraParams:
         """Inverse of :meth:`to_vector`; ``p`` has shape (8,) (or (5,), no distortion)."""
         p = np.asarray(p, dtype=float)
-        if p.shape not in ((5,), (8,)):
+        if p.shape not in ((N_PROJECTIVE,), (N_PARAMS,)):
             raise InputError(f"parameter vector must have 5 or 8 entries, got shape {p.shape}")
-        k = p[5:8] if p.size == 8 else (0.0, 0.0, 0.0)
+        k = p[N_PROJECTIVE:] if p.size == N_PARAMS else (0.0, 0.0, 0.0)
         return cls(id=camera_id, alpha_px=p[0], u0_px=p[1], theta_deg=math.degrees(p[2]),
                    tx_mm=p[3], tz_mm=p[4], k0=k[0], k1=k[1], k2=k[2], width_px=width_px)
 
@@ -151,7 +184,7 @@ def H_from_params(cam: CameraParams) -> np.ndarray:
                      g * c, g * s, tz])
 
 
-def params_from_H(camera_id: int, H, width_px: int = 2048) -> CameraParams:
+def params_from_H(camera_id: int, H, width_px: int = DEFAULT_WIDTH_PX) -> CameraParams:
     """Intrinsic and extrinsic parameters from an H of Eq. 3 known up to scale (Eq. 13).
 
     θ is recovered with ``atan2`` and the sign of Eq. 2 (the paper's tan⁻¹
@@ -193,7 +226,7 @@ def camera_coords(cam: CameraParams, X_w, Y_w):
     return X_c, Z_c
 
 
-def project(cam: CameraParams, X_w, Y_w):
+def project(cam: CameraParams, X_w, Y_w, coeffs=None):
     """Distorted pixel coordinate u′ of world points (Eq. 2, 7, 8).
 
     Parameters
@@ -201,6 +234,8 @@ def project(cam: CameraParams, X_w, Y_w):
     cam : CameraParams
     X_w, Y_w : array-like, shape (N,) or broadcastable
         World coordinates in the viewing plane, mm.
+    coeffs : array-like, shape (6,), optional
+        A lens polynomial (:mod:`calib.lens`) used instead of the camera's Eq. 7.
 
     Returns
     -------
@@ -208,10 +243,9 @@ def project(cam: CameraParams, X_w, Y_w):
         Observed (distorted) pixel coordinate, px. Points behind the camera
         (``Z_c <= 0``) give NaN.
     """
-    X_c, Z_c = camera_coords(cam, X_w, Y_w)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x = np.where(Z_c > 0, X_c / Z_c, np.nan)
-    return cam.alpha_px * distortion.distort(x, cam.k) + cam.u0_px
+    x = lens.normalised(*camera_coords(cam, X_w, Y_w))
+    xd = distortion.distort(x, cam.k) if coeffs is None else lens.evaluate(coeffs, x)
+    return cam.alpha_px * xd + cam.u0_px
 
 
 def jacobian_params(cam: CameraParams, X_w, Y_w) -> np.ndarray:
@@ -251,7 +285,7 @@ def jacobian_world(cam: CameraParams, X_w, Y_w) -> np.ndarray:
     return J
 
 
-def undistort_px(cam: CameraParams, u_px):
+def undistorted_x(cam: CameraParams, u_px):
     """Undistorted normalised coordinate x̃ of observed pixels ``u_px`` (inverse of Eq. 7, 8).
 
     NaN where ``u_px`` is NaN or cannot be inverted.
@@ -270,7 +304,7 @@ def ray_world(cam: CameraParams, u_px):
     direction : ndarray, shape (N, 2)
         Unit direction of each ray (towards ``Z_c > 0``).
     """
-    x = np.atleast_1d(undistort_px(cam, u_px))
+    x = np.atleast_1d(undistorted_x(cam, u_px))
     A = rotation(cam)
     d_c = np.stack([x, np.ones_like(x)], axis=-1)
     d_w = d_c @ A                       # A is orthogonal: A^T d_c, row-wise

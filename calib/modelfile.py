@@ -3,7 +3,7 @@
 SYNOPSIS::
 
     from calib.modelfile import save_model, load_model, cameras_to_json, load_cameras
-    save_model(model, "model.json")            # atomic: tmp file + os.replace
+    save_model(model, "model.json")            # atomic (calib.fileio.write_atomic)
     model = load_model("model.json")           # == the saved model, every float identical
     cameras_to_json(TABLE1, "rig.json")        # ground-truth cameras only (method "truth")
     cam1, cam2 = load_cameras("rig.json")
@@ -31,27 +31,30 @@ For ``"ma2014"`` the covariance (when present) is over that model's own
 (:func:`calib.baselines.ma2014.param_names`); its "order" is required and fixes
 the matrix's size. This is an addition within version 1: ma2014 files with
 ``"covariance": null`` (written before it) still load, and wang2022 / truth
-files are read exactly as before (order ``PARAM_NAMES``, 8 × 8).
+files are read exactly as before (order ``PARAM_NAMES``, 8 × 8). Which
+methods store ``lens_coeffs`` and which covariance orders they accept is
+their lens model's answer (:mod:`calib.lens_models`); the parameters' names
+and units are :data:`calib.model.PARAMS`.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from .errors import InputError, ModelFileError
-from .model import PARAM_NAMES, CameraParams
+from .fileio import write_atomic
+from .lens_models import LENS_MODELS, lens_model
+from .model import DEFAULT_WIDTH_PX, FIELD_NAMES, PARAM_NAMES, PARAM_UNITS, CameraParams
+from .stereo import StereoModel, thaw
 
 FORMAT_NAME = "linescan-stereo-model"
 FORMAT_VERSION = 1
-COV_UNITS = ("px", "px", "rad", "mm", "mm", "1", "1", "1")
-_UNITS = dict(zip(PARAM_NAMES, COV_UNITS))
-_CAM_FLOATS = ("alpha_px", "u0_px", "theta_deg", "tx_mm", "tz_mm", "k0", "k1", "k2")
+#: Unit of each covariance row; ma2014's lens terms c_j are "1".
+_UNITS = dict(zip(PARAM_NAMES, PARAM_UNITS))
 
 
 def _opt(v):
@@ -61,7 +64,7 @@ def _opt(v):
 def _camera_dict(cam: CameraParams, *, rms=None, n=None, sigma=None, cov=None, lens=None,
                  names=PARAM_NAMES):
     d = {"id": cam.id}
-    d.update({k: float(getattr(cam, k)) for k in _CAM_FLOATS})
+    d.update({k: float(getattr(cam, k)) for k in FIELD_NAMES})
     d["width_px"] = int(cam.width_px)
     d["rms_px"] = _opt(None if rms is None else float(rms))
     d["n_points"] = None if not n else int(n)
@@ -76,33 +79,15 @@ def _camera_dict(cam: CameraParams, *, rms=None, n=None, sigma=None, cov=None, l
 
 def model_to_dict(model) -> dict:
     """The JSON-able dict of a StereoModel (see the module docstring for the layout)."""
-    from .stereo import _thaw
-    eq7 = model.method in ("wang2022", "truth")
+    stored = lens_model(model.method).stores_coeffs
     names = model.covariance_names
-    cams = [_camera_dict(c, rms=r, n=n, sigma=s, cov=C, lens=None if eq7 else lc, names=names)
+    cams = [_camera_dict(c, rms=r, n=n, sigma=s, cov=C, lens=lc if stored else None, names=names)
             for c, r, n, s, C, lc in zip(model.cameras, model.rms_px, model.n_points,
                                          model.sigma_px, model.covariance, model.lens_coeffs)]
     phi, T = model.stereo_pose()
     return {"format": {"name": FORMAT_NAME, "version": FORMAT_VERSION},
-            "method": model.method, "cameras": cams, "fit_info": _thaw(model.fit_info),
+            "method": model.method, "cameras": cams, "fit_info": thaw(model.fit_info),
             "stereo_pose": {"phi_deg": phi, "T_mm": [float(v) for v in T]}}
-
-
-def _write_atomic(text: str, path) -> None:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
 
 
 def _format(v, level=0) -> str:
@@ -129,14 +114,14 @@ def _dumps(d: dict) -> str:
 
 def save_model(model, path) -> None:
     """Write ``model`` to ``path`` atomically (a failure never leaves a partial file)."""
-    _write_atomic(_dumps(model_to_dict(model)), path)
+    write_atomic(path, _dumps(model_to_dict(model)))
 
 
 def cameras_to_json(cameras, path, method: str = "truth") -> None:
     """Write cameras only (no fit results, no covariance), e.g. a ground-truth ``rig.json``."""
-    from .stereo import StereoModel, wang_lens_coeffs
+    lm = lens_model(method)
     model = StereoModel(method=method, cameras=tuple(cameras),
-                        lens_coeffs=tuple(wang_lens_coeffs(c) for c in cameras))
+                        lens_coeffs=tuple(lm.coeffs(c) for c in cameras))
     save_model(model, path)
 
 
@@ -207,16 +192,17 @@ def _float_array(v, shape, where):
 
 
 def _expected_order(method, cv, where):
-    """The covariance's parameter names: ``PARAM_NAMES``, or ma2014's of some degree."""
-    if method != "ma2014":
-        return list(PARAM_NAMES)
-    from .baselines.ma2014 import param_names
-    order = cv.get("order")
-    for d in range(1, 6):
-        if order == list(param_names(d)):
-            return order
-    raise ModelFileError(f"{where}.covariance order is {order}, expected "
-                         f"{list(param_names(3))} (ma2014, degree 3) or another degree's")
+    """The covariance's parameter names: one of the orders the method's lens model accepts.
+
+    A file may omit "order" where only one is possible (``PARAM_NAMES`` of Eq. 7).
+    """
+    orders = [list(o) for o in lens_model(method).covariance_orders()]
+    order = cv.get("order", orders[0] if len(orders) == 1 else None)
+    if order in orders:
+        return order
+    raise ModelFileError(f"{where}.covariance order is {cv.get('order')}, expected "
+                         + (f"{orders[0]}" if len(orders) == 1 else
+                            f"{orders[2]} ({method}, degree 3) or another degree's"))
 
 
 def _parse_camera(c, i, path, method):
@@ -224,8 +210,8 @@ def _parse_camera(c, i, path, method):
     if not isinstance(c, dict):
         raise ModelFileError(f"{where} must be an object")
     cid = _get(c, "id", where, int)
-    kw = {k: _get(c, k, where, float) for k in _CAM_FLOATS}
-    width = _get(c, "width_px", where, int) if "width_px" in c else 2048
+    kw = {k: _get(c, k, where, float) for k in FIELD_NAMES}
+    width = _get(c, "width_px", where, int) if "width_px" in c else DEFAULT_WIDTH_PX
     try:
         cam = CameraParams(id=cid, width_px=width, **kw)
     except InputError as exc:
@@ -241,9 +227,6 @@ def _parse_camera(c, i, path, method):
         if not isinstance(cv, dict) or "matrix" not in cv:
             raise ModelFileError(f"{where}.covariance must be an object with a 'matrix'")
         order = _expected_order(method, cv, where)
-        if list(cv.get("order", order)) != order:
-            raise ModelFileError(f"{where}.covariance order is {cv.get('order')}, expected "
-                                 f"{order}")
         cov = _float_array(cv["matrix"], (len(order),) * 2, f"{where}.covariance.matrix")
     return cam, extra, n, lens, cov
 
@@ -264,19 +247,22 @@ def load_model(path):
     OSError
         If the file cannot be read.
     """
-    from .stereo import StereoModel, wang_lens_coeffs
     d = _read_json(path)
     method = _get(d, "method", str(path), str)
+    if method not in LENS_MODELS:
+        raise ModelFileError(f"{path}: unknown method {method!r}; expected one of "
+                             f"{', '.join(LENS_MODELS)}")
+    lm = lens_model(method)
     cams = _get(d, "cameras", str(path), list)
     parsed = [_parse_camera(c, i, path, method) for i, c in enumerate(cams)]
     if [p[0].id for p in parsed] != [1, 2]:
         raise ModelFileError(f"{path}: cameras must be ids [1, 2], got {[p[0].id for p in parsed]}")
     lens = []
     for cam, _, _, lc, _ in parsed:
-        if lc is None and method not in ("wang2022", "truth"):
+        if lc is None and lm.stores_coeffs:
             raise ModelFileError(f"{path}: camera {cam.id}: missing key 'lens_coeffs' "
                                  f"(needed for method {method!r})")
-        lens.append(wang_lens_coeffs(cam) if lc is None else lc)
+        lens.append(lm.coeffs(cam) if lc is None else lc)
     nan = math.nan
     fit_info = d.get("fit_info") or {}
     if not isinstance(fit_info, dict):

@@ -7,13 +7,15 @@ SYNOPSIS::
     X_w, Y_w = model.measure(u1_px, u2_px)            # Eq. 16
     sX, sY = model.uncertainty(u1_px, u2_px, sigma_px=0.43)
     print(model.summary())                            # like Table 1, with 1σ
-    model.to_json("model.json")
+    calib.save_model(model, "model.json")             # calib.modelfile
 
 ``method="wang2022"`` is the paper's method: linear initialisation (Eq. 10–13),
 per-camera Levenberg–Marquardt (Eq. 14), the joint fit (Eq. 15) and the
 parameter covariance (``calib.uncertainty``). ``method="ma2014"`` is the
-baseline of ``calib.baselines.ma2014``. Units, frames and names:
-``docs/conventions.md``; method details: ``docs/method.md``.
+baseline of ``calib.baselines.ma2014``. What differs between their lenses is
+behind one interface, :mod:`calib.lens_models`. The model file is
+:mod:`calib.modelfile`. Units, frames and names: ``docs/conventions.md``;
+method details: ``docs/method.md``.
 """
 
 from __future__ import annotations
@@ -24,24 +26,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import lens
 from . import uncertainty as unc
-from .distortion import monotonic_interval
+from .baselines import ma2014
 from .errors import DistortionNotInvertibleError, InputError
 from .init_linear import init_camera
-from .model import N_PARAMS, PARAM_NAMES, CameraParams, camera_coords
+from .lens_models import lens_model
+from .model import DEFAULT_WIDTH_PX, PARAM_NAMES, CameraParams, camera_coords, project
 from .observations import validate_observations
 from .refine import refine_camera, refine_stereo, relative_pose, residual_jacobian
+from .triangulate import triangulate
 
+#: The calibration methods :func:`calibrate` runs.
 METHODS = ("wang2022", "ma2014")
-
-
-def wang_lens_coeffs(cam: CameraParams) -> np.ndarray:
-    """Eq. 7 as the 6 polynomial coefficients ``[0, 1, k0, k1, 0, k2]`` of x̃ → x̃'.
-
-    Same as :func:`calib.triangulate.lens_coeffs` (kept as a public name).
-    """
-    from .triangulate import lens_coeffs
-    return lens_coeffs(cam)
 
 
 def _ro(a):
@@ -53,6 +50,12 @@ def _ro(a):
 def _freeze(d):
     return types.MappingProxyType({k: _freeze(v) if isinstance(v, dict) else v
                                    for k, v in dict(d).items()})
+
+
+def thaw(m) -> dict:
+    """A plain (nested) dict of a read-only mapping such as :attr:`StereoModel.fit_info`."""
+    return {k: thaw(v) if isinstance(v, types.MappingProxyType | dict) else v
+            for k, v in m.items()}
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,10 +104,7 @@ class StereoModel:
         cov = tuple(None if C is None else _ro(C) for C in self.covariance)
         if len(cov) != 2:
             raise InputError("covariance must be two matrices (or None)")
-        if self.method == "ma2014":
-            _check_ma2014_covariance(cov, lens)
-        elif any(C is not None and C.shape != (N_PARAMS, N_PARAMS) for C in cov):
-            raise InputError("covariance must be two 8x8 matrices (or None)")
+        lens_model(self.method).check(cov, lens)
         object.__setattr__(self, "cameras", cams)
         object.__setattr__(self, "lens_coeffs", lens)
         object.__setattr__(self, "covariance", cov)
@@ -127,18 +127,14 @@ class StereoModel:
                 and np.array_equal(self.sigma_px, other.sigma_px, equal_nan=True)
                 and np.array_equal(self.rms_px, other.rms_px, equal_nan=True)
                 and self.n_points == other.n_points
-                and _thaw(self.fit_info) == _thaw(other.fit_info))
+                and thaw(self.fit_info) == thaw(other.fit_info))
 
     __hash__ = None
 
     @property
     def covariance_names(self) -> tuple:
         """Parameter names of the rows of :attr:`covariance` (``docs/conventions.md``)."""
-        if self.method != "ma2014":
-            return PARAM_NAMES
-        from .baselines.ma2014 import param_names
-        m = next((C.shape[0] for C in self.covariance if C is not None), None)
-        return () if m is None else param_names(m - 4)
+        return lens_model(self.method).covariance_names(self.covariance)
 
     # -- using the model -------------------------------------------------------------
     def measure(self, u1_px, u2_px, on_invalid: str = "raise"):
@@ -158,7 +154,6 @@ class StereoModel:
         X_w, Y_w : ndarray, shape (N,)
             mm.
         """
-        from .triangulate import triangulate  # helper B's module; imported when used
         c1, c2 = self.cameras
         return triangulate(c1, c2, u1_px, u2_px, coeffs1=self.lens_coeffs[0],
                            coeffs2=self.lens_coeffs[1], on_invalid=on_invalid)
@@ -189,22 +184,20 @@ class StereoModel:
     def point_covariance(self, u1_px, u2_px, sigma_px=None, on_invalid: str = "raise"):
         """Full 2×2 covariance of each measured point, shape (N, 2, 2), mm².
 
-        wang2022: the Jacobians of Eq. 7; ma2014: those of its polynomial lens
-        (:func:`calib.baselines.ma2014.jacobians`), both by the implicit function
-        theorem (:func:`calib.uncertainty.point_covariance`).
+        The Jacobians of the method's lens model (:mod:`calib.lens_models`: Eq. 7,
+        or Ma's polynomial), by the implicit function theorem
+        (:func:`calib.uncertainty.point_covariance`).
         """
         if self.method not in METHODS or any(C is None for C in self.covariance):
             raise InputError(f"uncertainty is not available for this model (method "
                              f"{self.method!r} has no parameter covariance)")
         X, Y = self.measure(u1_px, u2_px, on_invalid=on_invalid)
         s = self.sigma_px if sigma_px is None else sigma_px
-        lens_jac = None
-        if self.method == "ma2014":
-            from .baselines.ma2014 import jacobians
-            degree = len(self.covariance_names) - 4
+        lm, names = lens_model(self.method), self.covariance_names
 
-            def lens_jac(k, X_w, Y_w):
-                return jacobians(self.cameras[k - 1], self.lens_coeffs[k - 1], X_w, Y_w, degree)
+        def lens_jac(camera_id, X_w, Y_w):
+            return lm.jacobians(self.cameras[camera_id - 1], self.lens_coeffs[camera_id - 1],
+                                X_w, Y_w, names)
         return unc.point_covariance(self.cameras, self.covariance, X, Y, sigma_px=s,
                                     lens_jacobians=lens_jac)
 
@@ -212,46 +205,31 @@ class StereoModel:
         """Observed pixel u′ of world points in camera ``camera_id`` (Eq. 2, 7, 8), px."""
         if camera_id not in (1, 2):
             raise InputError(f"camera id must be 1 or 2, got {camera_id!r}")
-        from .triangulate import project_lens
-        return project_lens(self.cameras[camera_id - 1], self.lens_coeffs[camera_id - 1],
-                            X_w, Y_w)
+        return project(self.cameras[camera_id - 1], X_w, Y_w,
+                       coeffs=self.lens_coeffs[camera_id - 1])
 
     def stereo_pose(self):
         """Relative pose of Eq. 15: ``(phi_deg, T_mm (2,))`` (``docs/conventions.md``)."""
         phi, T = relative_pose(*self.cameras)
         return math.degrees(phi), T
 
-    def to_json(self, path) -> None:
-        """Write the model file (``calib.modelfile``), atomically."""
-        from .modelfile import save_model
-        save_model(self, path)
-
     def summary(self) -> str:
         """Text table like Table 1 of the paper, each value ± 1σ where known."""
-        rows = [("alpha_px", "px", 0, 1.0), ("u0_px", "px", 1, 1.0),
-                ("theta_deg", "deg", 2, 180.0 / math.pi), ("tx_mm", "mm", 3, 1.0),
-                ("tz_mm", "mm", 4, 1.0)]
-        if self.method == "ma2014":  # its lens terms c2 … c_d instead of Eq. 7's k
-            nz = [j for c in self.lens_coeffs for j in range(2, 6) if c[j] != 0]
-            d = len(self.covariance_names) - 4 if self.covariance_names else max(nz, default=1)
-            rows += [(f"c{j}", "", 3 + j, 1.0) for j in range(2, d + 1)]
-        else:
-            rows += [("k0", "", 5, 1.0), ("k1", "", 6, 1.0), ("k2", "", 7, 1.0)]
+        lm = lens_model(self.method)
+        rows = lm.summary_rows(self.covariance_names, self.lens_coeffs)
         lines = [f"method: {self.method}",
                  f"{'parameter':<11}{'camera 1':>28}{'camera 2':>28}"]
-        for name, unit, i, f in rows:
+        for name, unit, i, f, value in rows:
             cells = []
             for cam, lc, C in zip(self.cameras, self.lens_coeffs, self.covariance):
-                v = float(lc[int(name[1])]) if name[0] == "c" else getattr(cam, name)
+                v = value(cam, lc)
                 txt = f"{v:.6g}" if abs(v) < 1e-2 and v != 0 else f"{v:.4f}"
                 if C is not None:
                     sd = math.sqrt(C[i, i]) * f
                     txt += f" ± {sd:.2g}"
                 cells.append(f"{txt} {unit}".rstrip())
             lines.append(f"{name:<11}{cells[0]:>28}{cells[1]:>28}")
-        if self.method == "ma2014":
-            for k, c in enumerate(self.lens_coeffs, 1):
-                lines.append(f"lens {k}: " + ", ".join(f"c{j}={v:.6g}" for j, v in enumerate(c)))
+        lines += lm.lens_lines(self.lens_coeffs)
         lines.append(f"{'RMS':<11}{self.rms_px[0]:>25.4g} px{self.rms_px[1]:>25.4g} px")
         lines.append(f"{'points':<11}{self.n_points[0]:>28d}{self.n_points[1]:>28d}")
         phi, T = self.stereo_pose()
@@ -263,26 +241,6 @@ class StereoModel:
         return "\n".join(lines)
 
 
-def _check_ma2014_covariance(cov, lens) -> None:
-    """Raise unless ``cov`` fits ma2014 lenses ``(0, 1, c2 … c_d, 0 …)`` of one degree d."""
-    shapes = {C.shape for C in cov if C is not None}
-    if not shapes:
-        return
-    m = shapes.pop()[0] if len(shapes) == 1 else -1
-    if shapes or not 5 <= m <= 9 or any(C is not None and C.shape != (m, m) for C in cov):
-        raise InputError("ma2014 covariance must be two m x m matrices, m = 5 + degree - 1 "
-                         "(5 to 9), the same for both cameras")
-    for k, c in enumerate(lens, 1):
-        if c[0] != 0 or c[1] != 1 or np.any(c[m - 3:] != 0):
-            raise InputError(f"camera {k}: lens coefficients {list(c)} do not match a "
-                             f"{m}x{m} ma2014 covariance (c0 = 0, c1 = 1, c{m - 3}.. = 0)")
-
-
-def _thaw(m):
-    return {k: _thaw(v) if isinstance(v, types.MappingProxyType | dict) else v
-            for k, v in m.items()}
-
-
 def _check_lens_on_calibrated_range(cam: CameraParams, X, Y) -> None:
     """Raise unless Eq. 7 increases over the calibration points' x̃ (where it was fitted).
 
@@ -291,7 +249,7 @@ def _check_lens_on_calibrated_range(cam: CameraParams, X, Y) -> None:
     """
     X_c, Z_c = camera_coords(cam, X, Y)
     x = X_c / Z_c
-    lo, hi = monotonic_interval(cam.k)
+    lo, hi = lens.monotonic_interval(lens.eq7_coeffs(cam.k))
     if not (lo < x.min() and x.max() < hi):
         bad = lo if lo >= x.min() else hi
         raise DistortionNotInvertibleError(
@@ -300,7 +258,8 @@ def _check_lens_on_calibrated_range(cam: CameraParams, X, Y) -> None:
             f"inside the calibration points' range [{x.min():.4g}, {x.max():.4g}]")
 
 
-def calibrate_arrays(per_camera: dict, sigma_px=None, width_px: int = 2048) -> StereoModel:
+def calibrate_arrays(per_camera: dict, sigma_px=None,
+                     width_px: int = DEFAULT_WIDTH_PX) -> StereoModel:
     """The paper's calibration (Eq. 10–15) on already validated arrays.
 
     Parameters
@@ -321,7 +280,7 @@ def calibrate_arrays(per_camera: dict, sigma_px=None, width_px: int = 2048) -> S
         cam0 = init_camera(cid, X, Y, u, width_px=width_px)
         fits[cid] = refine_camera(cam0, X, Y, u)
     joint = refine_stereo(fits[1].camera, fits[2].camera, per_camera[1], per_camera[2])
-    given = (None, None) if sigma_px is None else unc._pair(sigma_px, "sigma_px")
+    given = (None, None) if sigma_px is None else unc.per_camera(sigma_px, "sigma_px")
     covs, sigmas, rms = [], [], []
     for cam, s in zip(joint.cameras, given):
         X, Y, u = per_camera[cam.id]
@@ -335,13 +294,14 @@ def calibrate_arrays(per_camera: dict, sigma_px=None, width_px: int = 2048) -> S
             for cid, f in fits.items()}
     info["joint"] = {"nfev": joint.nfev, "njev": joint.njev, "status": joint.status}
     return StereoModel(method="wang2022", cameras=joint.cameras,
-                       lens_coeffs=tuple(wang_lens_coeffs(c) for c in joint.cameras),
+                       lens_coeffs=tuple(lens.eq7_coeffs(c.k) for c in joint.cameras),
                        covariance=tuple(covs), sigma_px=tuple(sigmas), rms_px=tuple(rms),
                        n_points=(per_camera[1][0].size, per_camera[2][0].size), fit_info=info)
 
 
-def _calibrate_ma2014(observations, per_camera, width_px, sigma_px) -> StereoModel:
-    from .baselines import ma2014  # helper B's module
+def calibrate_ma2014(observations, per_camera, sigma_px=None,
+                     width_px: int = DEFAULT_WIDTH_PX) -> StereoModel:
+    """The Ma et al. (2014) baseline (:func:`calib.baselines.ma2014.fit`) as a StereoModel."""
     fit = ma2014.fit(observations, width_px=width_px, sigma_px=sigma_px)
     cams = tuple(c if c.width_px == width_px else c.replace(width_px=width_px)
                  for c in fit.cameras)
@@ -356,7 +316,7 @@ def _calibrate_ma2014(observations, per_camera, width_px, sigma_px) -> StereoMod
 
 
 def calibrate(observations, method: str = "wang2022", sigma_px=None,
-              width_px: int = 2048) -> StereoModel:
+              width_px: int = DEFAULT_WIDTH_PX) -> StereoModel:
     """Calibrate a stereo line-scan rig from target observations.
 
     Parameters
@@ -389,9 +349,9 @@ def calibrate(observations, method: str = "wang2022", sigma_px=None,
         raise InputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     per_camera = validate_observations(observations, width_px=width_px)
     if method == "ma2014":
-        return _calibrate_ma2014(observations, per_camera, width_px, sigma_px)
+        return calibrate_ma2014(observations, per_camera, sigma_px=sigma_px, width_px=width_px)
     return calibrate_arrays(per_camera, sigma_px=sigma_px, width_px=width_px)
 
 
 __all__ = ["METHODS", "PARAM_NAMES", "StereoModel", "calibrate", "calibrate_arrays",
-           "wang_lens_coeffs"]
+           "calibrate_ma2014", "thaw"]

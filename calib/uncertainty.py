@@ -81,7 +81,8 @@ def parameter_covariance(jacobian, residuals_px=None, sigma_px=None):
     return 0.5 * (C + C.T), float(sigma_px)
 
 
-def _pair(v, name):
+def per_camera(v, name: str) -> tuple[float, float]:
+    """One value per camera from ``v`` (a number, or two): finite and >= 0, else InputError."""
     if np.ndim(v) == 0:
         v = (v, v)
     v = tuple(float(x) for x in v)
@@ -104,8 +105,9 @@ def point_covariance(cameras, covariances, X_w, Y_w, sigma_px=0.0, lens_jacobian
     sigma_px : float or (float, float)
         Pixel noise σ of the measured pair ``(u1, u2)``, px (0: calibration only).
     lens_jacobians : optional
-        For models other than Eq. 7: a callable ``(k, X_w, Y_w) -> (J_params
-        (N, m), J_world (N, 2))`` replacing the Eq. 7 Jacobians of camera k.
+        For models other than Eq. 7: a callable ``(camera_id, X_w, Y_w) -> (J_params
+        (N, m), J_world (N, 2))`` replacing the Eq. 7 Jacobians of that camera
+        (:meth:`calib.lens_models.Eq7Lens.jacobians` and its sibling).
 
     Returns
     -------
@@ -119,7 +121,7 @@ def point_covariance(cameras, covariances, X_w, Y_w, sigma_px=0.0, lens_jacobian
     """
     X = np.atleast_1d(np.asarray(X_w, dtype=float)).ravel()
     Y = np.atleast_1d(np.asarray(Y_w, dtype=float)).ravel()
-    s1, s2 = _pair(sigma_px, "sigma_px")
+    s1, s2 = per_camera(sigma_px, "sigma_px")
     Jw = np.empty((X.size, 2, 2))
     var_u = []
     for k, (cam, C, s) in enumerate(zip(cameras, covariances, (s1, s2))):
@@ -156,4 +158,4 @@ def sigma_xy(S):
     return np.sqrt(S[:, 0, 0]), np.sqrt(S[:, 1, 1])
 
 
-__all__ = ["N_PARAMS", "parameter_covariance", "point_covariance", "sigma_xy"]
+__all__ = ["N_PARAMS", "parameter_covariance", "per_camera", "point_covariance", "sigma_xy"]

@@ -21,7 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from calib import distortion
+from calib import distortion, lens
 from calib.errors import RigError
 from calib.model import CameraParams
 
@@ -108,9 +108,7 @@ def project_3d(cam: CameraParams, R: np.ndarray, t: np.ndarray, P_w) -> np.ndarr
     P = np.atleast_2d(np.asarray(P_w, dtype=float))
     X_c = P[:, 0] * R[0, 0] + P[:, 1] * R[0, 1] + P[:, 2] * R[0, 2] + t[0]
     Z_c = P[:, 0] * R[2, 0] + P[:, 1] * R[2, 1] + P[:, 2] * R[2, 2] + t[2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x = np.where(Z_c > 0, X_c / Z_c, np.nan)
-    return cam.alpha_px * distortion.distort(x, cam.k) + cam.u0_px
+    return cam.alpha_px * distortion.distort(lens.normalised(X_c, Z_c), cam.k) + cam.u0_px
 
 
 def in_pixel_height(cam: CameraParams, R, t, P_w) -> np.ndarray:

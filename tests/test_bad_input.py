@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 import calib.refine
-from calib import calibrate, synthetic
+from calib import calibrate, save_model, synthetic
 from calib.cli import main
 from calib.errors import (
     ConvergenceError,
@@ -135,7 +135,7 @@ def test_distortion_that_cannot_be_inverted(tmp_path, capsys):
 @pytest.fixture
 def model_file(tmp_path):
     p = tmp_path / "model.json"
-    calibrate(good_obs()).to_json(p)
+    save_model(calibrate(good_obs()), p)
     return p
 
 

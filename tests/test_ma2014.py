@@ -8,16 +8,14 @@ from calib import synthetic
 from calib.baselines import ma2014
 from calib.errors import DegenerateDataError, InputError, RigError
 from calib.model import TABLE1, project
-
-CAMS = tuple(c.replace(k0=0.0, k1=0.0, k2=0.0) for c in TABLE1)
-TRUE_COEFFS = (np.array([0.0, 1.0, 0.004, -0.05, 0.0, 0.0]),
-               np.array([0.0, 1.0, -0.003, -0.03, 0.0, 0.0]))
+from tests.helpers import MA_CAMS as CAMS
+from tests.helpers import MA_TRUE_COEFFS as TRUE_COEFFS
 
 
 def own_model_obs(points):
     X, Y = points["X_w"].to_numpy(), points["Y_w"].to_numpy()
     return pd.concat([pd.DataFrame({"camera": cam.id, "X_w": X, "Y_w": Y,
-                                    "u": ma2014._project(cam, c, X, Y)})
+                                    "u": project(cam, X, Y, coeffs=c)})
                       for cam, c in zip(CAMS, TRUE_COEFFS)], ignore_index=True)
 
 
@@ -48,8 +46,8 @@ def test_recovers_its_own_noise_free_model():
         np.testing.assert_allclose(got_c, c, rtol=0, atol=1e-9)
     assert max(fit.rms_px) < 1e-8 and fit.n_points == (15, 15)
     P = synthetic.TABLE2_POINTS
-    u1 = ma2014._project(CAMS[0], TRUE_COEFFS[0], P[:, 0], P[:, 1])
-    u2 = ma2014._project(CAMS[1], TRUE_COEFFS[1], P[:, 0], P[:, 1])
+    u1 = project(CAMS[0], P[:, 0], P[:, 1], coeffs=TRUE_COEFFS[0])
+    u2 = project(CAMS[1], P[:, 0], P[:, 1], coeffs=TRUE_COEFFS[1])
     X, Y = fit.measure(u1, u2)
     assert np.abs(X - P[:, 0]).max() < 1e-9 and np.abs(Y - P[:, 1]).max() < 1e-9
     np.testing.assert_allclose(fit.project(2, P[:, 0], P[:, 1]), u2, rtol=0, atol=1e-8)
@@ -119,7 +117,7 @@ def test_jacobians_match_finite_differences(degree):
         def u_of(w, X=P[:, 0], Y=P[:, 1], cam=cam):
             cw = cam.replace(alpha_px=w[0], u0_px=w[1], theta_deg=np.degrees(w[2]),
                              tx_mm=w[3], tz_mm=w[4])
-            return ma2014._project(cw, np.r_[0.0, 1.0, w[5:], np.zeros(5 - degree)], X, Y)
+            return project(cw, X, Y, coeffs=np.r_[0.0, 1.0, w[5:], np.zeros(5 - degree)])
         for i, h in enumerate(steps):
             e = np.zeros_like(v)
             e[i] = h

@@ -15,7 +15,7 @@ from calib.model import (
     jacobian_world,
     params_from_H,
     project,
-    undistort_px,
+    undistorted_x,
 )
 from calib.refine import residual_jacobian
 from calib.synthetic import TABLE2_POINTS, target_points
@@ -76,7 +76,7 @@ def test_refine_residual_jacobian_equals_model(cam):
 def test_project_undistort_round_trip(cam):
     X, Y = _grid()
     u = project(cam, X, Y)
-    x_back = undistort_px(cam, u)
+    x_back = undistorted_x(cam, u)
     from calib.model import camera_coords
     X_c, Z_c = camera_coords(cam, X, Y)
     np.testing.assert_allclose(x_back, X_c / Z_c, rtol=0, atol=1e-12)

@@ -29,7 +29,7 @@ def _floats(m):
 
 def test_round_trip_is_bit_exact(model, tmp_path):
     p = tmp_path / "m.json"
-    model.to_json(p)
+    save_model(model, p)
     back = load_model(p)
     assert back == model
     assert _floats(back).tobytes() == _floats(model).tobytes()
@@ -42,7 +42,7 @@ def test_round_trip_is_bit_exact(model, tmp_path):
 
 def test_file_layout(model, tmp_path):
     p = tmp_path / "m.json"
-    model.to_json(p)
+    save_model(model, p)
     d = json.loads(p.read_text())
     assert d["format"] == {"name": "linescan-stereo-model", "version": 1}
     assert d["method"] == "wang2022"
@@ -74,22 +74,22 @@ def test_cameras_only_file(tmp_path):
 
 def test_failed_write_leaves_old_file(model, tmp_path, monkeypatch):
     p = tmp_path / "m.json"
-    model.to_json(p)
+    save_model(model, p)
     before = p.read_bytes()
-    import calib.modelfile as mf
+    import calib.fileio
 
     def boom(*a, **k):
         raise OSError("disk full")
-    monkeypatch.setattr(mf.os, "replace", boom)
+    monkeypatch.setattr(calib.fileio.os, "replace", boom)
     with pytest.raises(OSError):
-        model.to_json(p)
+        save_model(model, p)
     assert p.read_bytes() == before
     assert sorted(x.name for x in tmp_path.iterdir()) == ["m.json"]
 
 
 def _write_variant(model, tmp_path, edit):
     p = tmp_path / "m.json"
-    model.to_json(p)
+    save_model(model, p)
     d = json.loads(p.read_text())
     edit(d)
     p.write_text(json.dumps(d))
@@ -115,7 +115,7 @@ def test_bad_model_files(model, tmp_path, edit, fragment):
 
 def test_truncated_corrupt_nonfinite(model, tmp_path):
     p = tmp_path / "m.json"
-    model.to_json(p)
+    save_model(model, p)
     text = p.read_text()
     p.write_text(text[: len(text) // 2])
     with pytest.raises(ModelFileError, match="truncated"):
@@ -145,7 +145,7 @@ def ma_model():
 def test_ma2014_round_trip_with_covariance(ma_model, tmp_path):
     assert all(C.shape == (7, 7) for C in ma_model.covariance)
     p = tmp_path / "ma.json"
-    ma_model.to_json(p)
+    save_model(ma_model, p)
     d = json.loads(p.read_text())
     assert d["format"]["version"] == 1
     cov = d["cameras"][0]["covariance"]

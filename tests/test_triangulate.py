@@ -8,20 +8,12 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from calib import distortion
+from calib import distortion, lens
 from calib.errors import DistortionNotInvertibleError, InputError, MeasurementError
-from calib.model import TABLE1, camera_coords, project, ray_world, rotation
-from calib.triangulate import (
-    LENS_MIN_SLOPE,
-    PARALLEL_SIN_TOL,
-    Status,
-    lens_coeffs,
-    lens_eval,
-    lens_monotonic_interval,
-    triangulate,
-    triangulate_reference,
-    usable_u_range,
-)
+from calib.lens import MIN_SLOPE as LENS_MIN_SLOPE
+from calib.model import TABLE1, project, ray_world, rotation
+from calib.triangulate import PARALLEL_SIN_TOL, Status, triangulate
+from tests.helpers import triangulate_reference
 
 CAM1, CAM2 = TABLE1
 TOL_MM = 1e-9
@@ -30,12 +22,6 @@ TOL_MM = 1e-9
 def field_grid(nx=101, ny=81):
     X, Y = np.meshgrid(np.linspace(-500, 500, nx), np.linspace(-400, 400, ny))
     return X.ravel(), Y.ravel()
-
-
-def project_lens(cam, coeffs, X_w, Y_w):
-    """u' = alpha p(X_c / Z_c) + u0 for a general lens polynomial p."""
-    X_c, Z_c = camera_coords(cam, X_w, Y_w)
-    return cam.alpha_px * lens_eval(coeffs, X_c / Z_c) + cam.u0_px
 
 
 def ray_params(cams, u1, u2):
@@ -49,19 +35,26 @@ def ray_params(cams, u1, u2):
 
 # -- lens polynomial ----------------------------------------------------------------
 
-def test_lens_coeffs_is_eq7():
+def test_eq7_coeffs_is_eq7():
     x = np.linspace(-0.8, 0.8, 33)
     for cam in TABLE1:
-        np.testing.assert_allclose(lens_eval(lens_coeffs(cam), x), distortion.distort(x, cam.k),
-                                   rtol=0, atol=1e-15)
+        np.testing.assert_allclose(lens.evaluate(lens.eq7_coeffs(cam.k), x),
+                                   distortion.distort(x, cam.k), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(lens.derivative(lens.eq7_coeffs(cam.k), x),
+                                   distortion.d_distort_dx(x, cam.k), rtol=0, atol=1e-14)
 
 
 @pytest.mark.parametrize("k", [(1.05e-5, -0.0443, -0.16), (3.4e-3, -0.021, -0.14),
                                (0.0, 0.3, 0.0), (0.02, 0.1, 0.05), (0.0, 0.0, 0.0)])
-def test_monotonic_interval_matches_distortion(k):
-    got = lens_monotonic_interval([0.0, 1.0, k[0], k[1], 0.0, k[2]])
-    want = distortion.monotonic_interval(k)
-    np.testing.assert_allclose(got, want, rtol=1e-12)
+def test_monotonic_interval_bounds_where_the_slope_vanishes(k):
+    """Eq. 7's slope is 0 at each finite bound and positive everywhere inside."""
+    lo, hi = lens.monotonic_interval(lens.eq7_coeffs(k))
+    assert lo < 0 < hi
+    for end in (lo, hi):
+        if np.isfinite(end):
+            assert abs(distortion.d_distort_dx(end, k)) < 1e-9
+    inside = np.linspace(max(lo, -10.0), min(hi, 10.0), 2001)[1:-1]
+    assert np.all(distortion.d_distort_dx(inside, k) > 0)
 
 
 # -- round trips ----------------------------------------------------------------
@@ -124,8 +117,8 @@ def test_round_trip_general_lens(cams, c0, c1, c2, c3):
     """A Ma-style cubic with c0 != 0, c1 != 1: fused vs bisection reference vs truth."""
     coeffs = np.array([c0, c1, c2, c3, 0.0, 0.0])
     for cam in cams:     # lenses usable over the whole sensor (folds: test_folding_lens_*)
-        assume(usable_u_range(cam, coeffs) == (-0.5, cam.width_px - 0.5))
-    X, Y, u1, u2 = visible_points(cams, lambda cam, X, Y: project_lens(cam, coeffs, X, Y))
+        assume(lens.usable_u_range(cam, coeffs) == (-0.5, cam.width_px - 0.5))
+    X, Y, u1, u2 = visible_points(cams, lambda cam, X, Y: project(cam, X, Y, coeffs=coeffs))
     Xm, Ym = triangulate(*cams, u1, u2, coeffs, coeffs)
     assert np.abs(Xm - X).max() < TOL_MM and np.abs(Ym - Y).max() < TOL_MM
     Xr, Yr = triangulate_reference(*cams, u1, u2, coeffs, coeffs)
@@ -137,7 +130,7 @@ def test_negligible_coefficients(tiny):
     """Coefficients far too small to matter change nothing (no overflow in the root finder)."""
     X, Y = field_grid(21, 17)
     u1, u2 = project(CAM1, X, Y), project(CAM2, X, Y)
-    c1 = lens_coeffs(CAM1)
+    c1 = lens.eq7_coeffs(CAM1.k)
     c1[4] = tiny
     Xm, Ym = triangulate(CAM1, CAM2, u1, u2, coeffs1=c1)
     assert np.abs(Xm - X).max() < TOL_MM and np.abs(Ym - Y).max() < TOL_MM
@@ -246,7 +239,7 @@ def test_folding_lens_marks_pixels_beyond_the_fold(rng):
     with pytest.raises(DistortionNotInvertibleError):
         distortion.check_invertible(bad.k, *bad.xd_range())     # the whole sensor: not invertible
     x_lo, x_hi = distortion.monotonic_interval(bad.k)
-    u_lo, u_hi = usable_u_range(bad)
+    u_lo, u_hi = lens.usable_u_range(bad, lens.eq7_coeffs(bad.k))
     # the usable range ends just inside the fold (slope LENS_MIN_SLOPE · c1 there)
     fold_lo = bad.alpha_px * distortion.distort(x_lo, bad.k) + bad.u0_px
     fold_hi = bad.alpha_px * distortion.distort(x_hi, bad.k) + bad.u0_px

@@ -58,14 +58,20 @@ def _pred(mc, sigma_pair):
                                               sigma_px=sigma_pair)), 1)
 
 
-def test_measure_is_helper_b_triangulate():
-    from calib import stereo
+def test_measure_triangulates_through_the_models_lens():
+    from calib.stereo import StereoModel
     model = calibrate_arrays(validate_observations(
         synthetic.observe(TABLE1, synthetic.target_points())))
     u1, u2 = 1000.0 + np.arange(5), 1100.0 - np.arange(5)
     np.testing.assert_array_equal(model.measure(u1, u2),
                                   triangulate(*model.cameras, u1, u2))
-    assert "triangulate" in stereo.StereoModel.measure.__code__.co_names
+    # a lens other than the cameras' own Eq. 7 is the one measure inverts
+    cubic = tuple(np.array([0.0, 1.0, 0.0, c, 0.0, 0.0]) for c in (-0.05, -0.03))
+    other = StereoModel("ma2014", model.cameras, cubic)
+    X, Y = other.measure(u1, u2)
+    np.testing.assert_array_equal((X, Y), triangulate(*model.cameras, u1, u2, *cubic))
+    assert np.abs(X - model.measure(u1, u2)[0]).min() > 1e-3
+    np.testing.assert_allclose(other.project(1, X, Y), u1, rtol=0, atol=1e-9)
 
 
 @pytest.mark.parametrize("kind", ["exact", "noisy"])
@@ -161,7 +167,7 @@ def test_covariance_from_given_sigma_scales():
 # -- ma2014: the same propagation with its polynomial lens (calib.baselines.ma2014.jacobians) --
 
 def _ma2014_mc(sigma, refine, trials=TRIALS, seed=2014):
-    """Repeated noisy calibrations on ma2014's own model (test_ma2014's cameras and cubics).
+    """Repeated noisy calibrations on ma2014's own model (tests.helpers.MA_CAMS, MA_TRUE_COEFFS).
 
     ``refine``: polish each ``calibrate(method="ma2014")`` to the least-squares
     optimum of the 7-parameter model (LM), the estimator σ²(JᵀJ)⁻¹ describes.
@@ -173,12 +179,13 @@ def _ma2014_mc(sigma, refine, trials=TRIALS, seed=2014):
 
     from calib.baselines import ma2014
     from calib.stereo import StereoModel, calibrate
-    from tests.test_ma2014 import CAMS, TRUE_COEFFS
+    from tests.helpers import MA_CAMS as CAMS
+    from tests.helpers import MA_TRUE_COEFFS as TRUE_COEFFS
     pts = ma2014.special_locations()
     X, Y = pts.X_w.to_numpy(), pts.Y_w.to_numpy()
     P = synthetic.TABLE2_POINTS
-    u_cal = [ma2014._project(c, k, X, Y) for c, k in zip(CAMS, TRUE_COEFFS)]
-    u_test = [ma2014._project(c, k, P[:, 0], P[:, 1]) for c, k in zip(CAMS, TRUE_COEFFS)]
+    u_cal = [project(c, X, Y, coeffs=k) for c, k in zip(CAMS, TRUE_COEFFS)]
+    u_test = [project(c, P[:, 0], P[:, 1], coeffs=k) for c, k in zip(CAMS, TRUE_COEFFS)]
     C = tuple(parameter_covariance(ma2014.jacobians(c, k, X, Y)[0], sigma_px=sigma)[0]
               for c, k in zip(CAMS, TRUE_COEFFS))
     truth = StereoModel("ma2014", CAMS, TRUE_COEFFS, covariance=C, sigma_px=(sigma, sigma))
@@ -189,7 +196,10 @@ def _ma2014_mc(sigma, refine, trials=TRIALS, seed=2014):
                             tz_mm=w[4]), np.r_[0.0, 1.0, w[5:], 0.0, 0.0])
 
     def polish(cam, c, u):
-        res = least_squares(lambda w: ma2014._project(*unpack(cam, w), X, Y) - u,
+        def resid(w):
+            cw, cc = unpack(cam, w)
+            return project(cw, X, Y, coeffs=cc) - u
+        res = least_squares(resid,
                             np.r_[cam.to_vector()[:5], c[2:4]], method="lm", x_scale="jac",
                             jac=lambda w: ma2014.jacobians(*unpack(cam, w), X, Y)[0])
         return unpack(cam, res.x)

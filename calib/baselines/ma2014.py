@@ -20,7 +20,7 @@ listed in ``docs/ma2014.md``):
    by linear least squares: ``u' = a0 + a1 x̃ + … + a_d x̃^d`` with the ideal
    normalised x̃ = X_c / Z_c of the current extrinsics. Its affine part is the
    gauge shared with (alpha, u0): it is pinned by taking ``u0 = a0``,
-   ``alpha = a1``, so the lens polynomial of :mod:`calib.triangulate` is
+   ``alpha = a1``, so the lens polynomial (:mod:`calib.lens`) is
    ``(0, 1, a2/a1, …, a_d/a1)``;
 3. steps 1 and 2 alternate ``n_alternations`` times, step 1 refitting H to the
    observed u corrected through the inverse polynomial;
@@ -39,16 +39,43 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from .. import lens
 from ..errors import ConvergenceError, DegenerateDataError, InputError, LinescanError, RigError
 from ..init_linear import init_camera
-from ..model import PARAM_NAMES, TABLE1, CameraParams, camera_coords
+from ..model import (
+    DEFAULT_WIDTH_PX,
+    N_PROJECTIVE,
+    PARAM_NAMES,
+    TABLE1,
+    CameraParams,
+    camera_coords,
+    project,
+)
 from ..observations import validate_observations
-from ..triangulate import project_lens, triangulate, undistort_normalised
-from ..uncertainty import _pair, parameter_covariance
+from ..triangulate import triangulate
+from ..uncertainty import parameter_covariance, per_camera
 
 #: Margin (degrees) by which the rods' silhouettes must clear each other (≈ 6 px here).
 CLEARANCE_MARGIN_DEG = 0.25
-_CONVERGE_MAX = 300
+#: Highest degree d of the image-space polynomial: the lens polynomial has terms up to x̃⁵.
+MAX_DEGREE = lens.N_COEFFS - 1
+
+# Stopping rule of the Anderson-accelerated alternation (:func:`_converge`). The values
+# are ours, not Ma et al.'s (who alternate a fixed number of times); docs/ma2014.md.
+#: Most accelerated steps before ConvergenceError.
+CONVERGE_MAX_STEPS = 300
+#: Done when the largest scaled step is at rounding level (parameters are O(1) after SCALE).
+CONVERGE_TOL = 1e-15
+#: ... or when a step this small has stopped shrinking for CONVERGE_STALL_STEPS steps
+#: (a flat valley, where rounding noise keeps the step from reaching CONVERGE_TOL).
+CONVERGE_STALL_TOL = 1e-13
+CONVERGE_STALL_STEPS = 10
+#: Steps of history kept for the Anderson extrapolation (depth = this − 1 differences).
+ANDERSON_HISTORY = 6
+#: An extrapolated point whose step grows by more than this factor (+1e-6) is rejected.
+ANDERSON_MAX_GROWTH = 100.0
+#: alpha, u0, θ, tx, tz to O(1) for Anderson (px, px, rad, mm, mm).
+SCALE = np.array([1e3, 1e3, 1.0, 1e3, 1e3])
 
 
 @dataclass(frozen=True)
@@ -60,7 +87,7 @@ class Ma2014Fit:
     cameras : (CameraParams, CameraParams)
         alpha, u0, θ, tx, tz of cameras 1, 2; distortion ``k0 = k1 = k2 = 0``.
     coeffs : (ndarray, ndarray)
-        Lens polynomials, shape (6,) each, ``(0, 1, c2, …, c_d, 0…)`` (:mod:`calib.triangulate`).
+        Lens polynomials, shape (6,) each, ``(0, 1, c2, …, c_d, 0…)`` (:mod:`calib.lens`).
     rms_px : (float, float)
         RMS reprojection error of each camera at the fit, px.
     n_points : (int, int)
@@ -95,18 +122,16 @@ class Ma2014Fit:
         """``((cam1, coeffs1), (cam2, coeffs2))``."""
         return tuple(zip(self.cameras, self.coeffs))
 
-    def project(self, k: int, X_w, Y_w):
-        """Observed u' of world points in camera ``k`` (1 or 2) under this model, px."""
-        cam, c = self.cameras[k - 1], self.coeffs[k - 1]
-        return _project(cam, c, X_w, Y_w)
+    def project(self, camera_id: int, X_w, Y_w):
+        """Observed u' of world points in camera ``camera_id`` (1 or 2) under this model, px."""
+        return project(self.cameras[camera_id - 1], X_w, Y_w,
+                       coeffs=self.coeffs[camera_id - 1])
 
     def measure(self, u1_px, u2_px, on_invalid="raise", return_status=False):
         """(X_w, Y_w) of pixel pairs, mm: :func:`calib.triangulate.triangulate` with the cubics."""
         return triangulate(*self.cameras, u1_px, u2_px, *self.coeffs, on_invalid=on_invalid,
                            return_status=return_status)
 
-
-_project = project_lens
 
 
 def _fit_polynomial(cam, X, Y, u, degree):
@@ -126,7 +151,7 @@ def _fit_polynomial(cam, X, Y, u, degree):
 
 def param_names(degree: int) -> tuple:
     """Names of the ``5 + degree − 1`` parameters of one camera, in covariance order."""
-    return PARAM_NAMES[:5] + tuple(f"c{j}" for j in range(2, degree + 1))
+    return PARAM_NAMES[:N_PROJECTIVE] + tuple(f"c{j}" for j in range(2, degree + 1))
 
 
 def jacobians(cam, coeffs, X_w, Y_w, degree: int = 3):
@@ -176,23 +201,20 @@ def _covariance(cam, coeffs, X, Y, u, degree, sigma_px=None):
 
     Returns the covariance, the σ used and the RMS residual (px).
     """
-    r = u - _project(cam, coeffs, X, Y)
+    r = u - project(cam, X, Y, coeffs=coeffs)
     C, s = parameter_covariance(jacobians(cam, coeffs, X, Y, degree)[0], r, sigma_px=sigma_px)
     return C, s, math.sqrt(float(r @ r) / r.size)
 
 
-_SCALE = np.array([1e3, 1e3, 1.0, 1e3, 1e3])     # alpha, u0, θ, tx, tz to O(1) for Anderson
-
-
 def _vector(cam):
-    return cam.to_vector()[:5] / _SCALE
+    return cam.to_vector()[:N_PROJECTIVE] / SCALE
 
 
 def _alternate(cam, X, Y, u, degree, width_px):
     """One alternation: step 2 (polynomial), then step 1 (H from the corrected u)."""
     cam, coeffs = _fit_polynomial(cam, X, Y, u, degree)
     if degree > 1:
-        x = undistort_normalised(cam, u, coeffs)
+        x = lens.undistort(cam, u, coeffs)
         if not np.all(np.isfinite(x)):
             raise DegenerateDataError(f"camera {cam.id}: an observed u is off the sensor")
         cam = init_camera(cam.id, X, Y, cam.alpha_px * x + cam.u0_px, width_px=width_px)
@@ -207,17 +229,16 @@ def _converge(cam, X, Y, u, degree, width_px):
     """
     cid = cam.id
     step = lambda v: _vector(_alternate(  # noqa: E731
-        CameraParams.from_vector(cid, v * _SCALE, width_px), X, Y, u, degree, width_px)[0]) - v
+        CameraParams.from_vector(cid, v * SCALE, width_px), X, Y, u, degree, width_px)[0]) - v
     v = _vector(cam)
     g = step(v)
     hist_v, hist_g = [v], [g]
     best, stall = np.inf, 0
-    for _ in range(_CONVERGE_MAX):
+    for _ in range(CONVERGE_MAX_STEPS):
         size = np.abs(g).max()
         best, stall = (size, 0) if size < best else (best, stall + 1)
-        # done at rounding level, or when a tiny step stops shrinking (flat valley)
-        if size <= 1e-15 or (size <= 1e-13 and stall >= 10):
-            return CameraParams.from_vector(cid, v * _SCALE, width_px)
+        if size <= CONVERGE_TOL or (size <= CONVERGE_STALL_TOL and stall >= CONVERGE_STALL_STEPS):
+            return CameraParams.from_vector(cid, v * SCALE, width_px)
         cand = v + g
         if len(hist_g) > 1:
             dG = np.diff(np.array(hist_g), axis=0).T
@@ -225,7 +246,7 @@ def _converge(cam, X, Y, u, degree, width_px):
             cand = v + g - (dV + dG) @ np.linalg.lstsq(dG, g, rcond=None)[0]
         try:
             g_cand = step(cand)
-            good = bool(np.abs(g_cand).max() < 100.0 * np.abs(g).max() + 1e-6)
+            good = bool(np.abs(g_cand).max() < ANDERSON_MAX_GROWTH * np.abs(g).max() + 1e-6)
         except LinescanError:
             good = False
         if not good:                                 # plain alternation, fresh history
@@ -233,28 +254,29 @@ def _converge(cam, X, Y, u, degree, width_px):
             g_cand = step(cand)
             hist_v, hist_g = [], []
         v, g = cand, g_cand
-        hist_v, hist_g = (hist_v + [v])[-6:], (hist_g + [g])[-6:]
+        hist_v = (hist_v + [v])[-ANDERSON_HISTORY:]
+        hist_g = (hist_g + [g])[-ANDERSON_HISTORY:]
     raise ConvergenceError(f"camera {cid}: the ma2014 alternation did not converge in "
-                           f"{_CONVERGE_MAX} accelerated steps")
+                           f"{CONVERGE_MAX_STEPS} accelerated steps")
 
 
-def _fit_camera(cid, X, Y, u, degree, n_alternations, width_px, converge):
+def _fit_camera(cid, X, Y, u, degree, n_alternations, width_px, accelerate):
     cam = init_camera(cid, X, Y, u, width_px=width_px)          # step 1 on the raw u
-    coeffs = np.array([0.0, 1.0, 0.0, 0.0, 0.0, 0.0])
-    model = _project(cam, coeffs, X, Y)
-    if converge:                                                # Anderson-accelerated
+    coeffs = np.array(lens.IDENTITY)
+    model = project(cam, X, Y, coeffs=coeffs)
+    if accelerate:                                              # Anderson-accelerated
         cam = _converge(cam, X, Y, u, degree, width_px)
         n_alternations = 1                                      # final plain alternation
     change = math.inf
     for _ in range(n_alternations):
         cam, coeffs = _alternate(cam, X, Y, u, degree, width_px)
-        new = _project(cam, coeffs, X, Y)
+        new = project(cam, X, Y, coeffs=coeffs)
         change, model = float(np.abs(new - model).max()), new
     return cam, coeffs, change
 
 
 def fit(obs_df: pd.DataFrame, degree: int = 3, n_alternations: int = 5,
-        width_px: int = 2048, converge: bool = False, sigma_px=None) -> Ma2014Fit:
+        width_px: int = DEFAULT_WIDTH_PX, converge: bool = False, sigma_px=None) -> Ma2014Fit:
     """Calibrate both cameras by the Ma et al. (2014) procedure (module docstring).
 
     Parameters
@@ -289,14 +311,15 @@ def fit(obs_df: pd.DataFrame, degree: int = 3, n_alternations: int = 5,
     ConvergenceError
         ``converge=True`` and the fixed point was not reached.
     """
-    if isinstance(degree, bool) or not isinstance(degree, int | np.integer) or not 1 <= degree <= 5:
-        raise InputError(f"degree must be an integer from 1 to 5, got {degree!r}")
+    if isinstance(degree, bool) or not isinstance(degree, int | np.integer) \
+            or not 1 <= degree <= MAX_DEGREE:
+        raise InputError(f"degree must be an integer from 1 to {MAX_DEGREE}, got {degree!r}")
     if isinstance(n_alternations, bool) or not isinstance(n_alternations, int | np.integer) \
             or n_alternations < 1:
         raise InputError(f"n_alternations must be an integer >= 1, got {n_alternations!r}")
-    sig = (None, None) if sigma_px is None else _pair(sigma_px, "sigma_px")
+    sig = (None, None) if sigma_px is None else per_camera(sigma_px, "sigma_px")
     per_cam = validate_observations(obs_df, width_px=width_px)
-    n_par = 5 + degree - 1
+    n_par = N_PROJECTIVE + degree - 1
     out = {"cameras": [], "coeffs": [], "rms_px": [], "n_points": [], "covariance": [],
            "sigma_px": [], "last_change_px": []}
     for cid, s in zip((1, 2), sig):

@@ -1,0 +1,83 @@
+"""Helpers shared by several test modules (no test imports another test module)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from calib import distortion, lens
+from calib.model import TABLE1, H_from_params
+from calib.triangulate import (
+    PARALLEL_SIN_TOL,
+    Status,
+    camera_pack,
+    check_on_invalid,
+    finish_pairs,
+    pair_arrays,
+)
+
+#: Table 1's cameras without Eq. 7 distortion, and Ma-style cubic lenses: an ma2014 truth.
+MA_CAMS = tuple(c.replace(k0=0.0, k1=0.0, k2=0.0) for c in TABLE1)
+MA_TRUE_COEFFS = (np.array([0.0, 1.0, 0.004, -0.05, 0.0, 0.0]),
+                  np.array([0.0, 1.0, -0.003, -0.03, 0.0, 0.0]))
+
+
+def undistort_reference(cam, coeffs, xd):
+    """Plain-numpy lens inverse: calib.distortion for Eq. 7, else bisection + Newton polish."""
+    c = lens.eq7_coeffs(cam.k) if coeffs is None else np.asarray(coeffs, dtype=float)
+    s = lens.camera_setup(cam, c)
+    if c[0] == 0.0 and c[1] == 1.0 and c[4] == 0.0:
+        # bracket: the usable range's preimage (undistort's own bounds can be ~1e15 wide)
+        return distortion.undistort(xd, (c[2], c[3], c[5]), bounds=(s.b_lo, s.b_hi))
+    return lens.invert_bisect(c, xd, s.b_lo, s.b_hi)
+
+
+def triangulate_reference(cam1, cam2, u1_px, u2_px, coeffs1=None, coeffs2=None,
+                          on_invalid="raise", return_status=False):
+    """Plain-numpy :func:`calib.triangulate.triangulate`, evaluating Eq. 16 literally.
+
+    Same arguments, results and invalid-pair rules. The undistorted pixels
+    ``u_k = alpha_k x̃_k + u0_k`` (Eq. 8) go into Eq. 16 with H of Eq. 3 from
+    :func:`calib.model.H_from_params` (scaled so ``h23 = tz``).
+    """
+    check_on_invalid(on_invalid)
+    cams = (cam1, cam2)
+    lenses = []
+    for cam, c in zip(cams, (coeffs1, coeffs2)):
+        camera_pack(cam, c)                          # same input checks
+        lenses.append(lens.eq7_coeffs(cam.k) if c is None else c)
+    u1, u2, shape = pair_arrays(u1_px, u2_px)
+    st = np.zeros(u1.size, dtype=np.int8)
+    fin = np.isfinite(u1) & np.isfinite(u2)
+    st[~fin] = Status.NONFINITE
+    on = np.ones(u1.size, dtype=bool)
+    usable = np.ones(u1.size, dtype=bool)
+    for cam, c, u in zip(cams, lenses, (u1, u2)):
+        on &= (u >= -0.5) & (u <= cam.width_px - 0.5)
+        u_lo, u_hi = lens.usable_u_range(cam, c)
+        usable &= (u >= u_lo) & (u <= u_hi)
+    st[fin & ~on] = Status.OFF_SENSOR
+    st[fin & on & ~usable] = Status.NOT_INVERTIBLE
+    ok = st == Status.OK
+    x = []
+    for cam, c, u in zip(cams, (coeffs1, coeffs2), (u1, u2)):
+        xk = np.full(u.size, np.nan)
+        xk[ok] = undistort_reference(cam, c, (u[ok] - cam.u0_px) / cam.alpha_px)
+        x.append(xk)
+    ua, ub = (cam.alpha_px * xk + cam.u0_px for cam, xk in zip(cams, x))   # Eq. 8
+    h, hh = H_from_params(cam1), H_from_params(cam2)
+    den = ((ua * h[3] - h[0]) * (ub * hh[4] - hh[1])
+           - (ua * h[4] - h[1]) * (ub * hh[3] - hh[0]))
+    b1, b2 = h[2] - ua * h[5], hh[2] - ub * hh[5]
+    with np.errstate(divide="ignore", invalid="ignore"):                   # Eq. 16
+        X = ((ub * hh[4] - hh[1]) * b1 + (-ua * h[4] + h[1]) * b2) / den
+        Y = ((-ub * hh[3] + hh[0]) * b1 + (ua * h[3] - h[0]) * b2) / den
+    # |h_k row 1 − u h_k row 2| = alpha_k √(1 + x_k²) because h21² + h22² = 1
+    sin = np.abs(den) / (cam1.alpha_px * cam2.alpha_px
+                         * np.sqrt((1 + x[0] ** 2) * (1 + x[1] ** 2)))
+    st[ok & (sin < PARALLEL_SIN_TOL)] = Status.PARALLEL
+    ok = st == Status.OK
+    Zc1, Zc2 = h[3] * X + h[4] * Y + h[5], hh[3] * X + hh[4] * Y + hh[5]
+    st[ok & ((Zc1 <= 0) | (Zc2 <= 0))] = Status.BEHIND
+    X[st != 0] = np.nan
+    Y[st != 0] = np.nan
+    return finish_pairs(X, Y, st, shape, on_invalid, return_status, u1, u2, cams)
