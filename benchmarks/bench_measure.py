@@ -11,7 +11,7 @@ hits them alike, and the median of the repeats is printed:
 * ``triangulate`` — :func:`calib.triangulate.triangulate` (the fused numba
   kernel, what ``StereoModel.measure`` runs), Table 1 rig with its Eq. 7
   distortion, outputs freshly allocated as a user gets them;
-* ``reference`` — :func:`calib.triangulate.triangulate_reference`, the same in
+* ``reference`` — :func:`tests.helpers.triangulate_reference`, the same in
   plain numpy.
 
 Target (issue #2 item 11): ``triangulate`` ≤ 10× the copy pass. Numba is
@@ -31,7 +31,8 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from calib.model import TABLE1, project  # noqa: E402
-from calib.triangulate import triangulate, triangulate_reference  # noqa: E402
+from calib.triangulate import triangulate  # noqa: E402
+from tests.helpers import triangulate_reference  # noqa: E402
 
 
 def copy_pass(u1, u2):

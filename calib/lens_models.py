@@ -35,7 +35,7 @@ class Eq7Lens:
 
     stores_coeffs = False           # the model file rebuilds the polynomial from k
 
-    def coeffs(self, cam) -> np.ndarray:
+    def lens_coeffs(self, cam) -> np.ndarray:
         """The lens polynomial of ``cam`` (shape (6,))."""
         return lens.eq7_coeffs(cam.k)
 
@@ -70,7 +70,7 @@ class PolynomialLens:
 
     stores_coeffs = True
 
-    def coeffs(self, cam) -> np.ndarray:
+    def lens_coeffs(self, cam) -> np.ndarray:
         raise InputError("an ma2014 model needs its lens coefficients (they are not in k)")
 
     def covariance_orders(self) -> tuple:

@@ -226,7 +226,7 @@ def camera_coords(cam: CameraParams, X_w, Y_w):
     return X_c, Z_c
 
 
-def project(cam: CameraParams, X_w, Y_w, coeffs=None):
+def project(cam: CameraParams, X_w, Y_w, lens_coeffs=None):
     """Distorted pixel coordinate u′ of world points (Eq. 2, 7, 8).
 
     Parameters
@@ -234,7 +234,7 @@ def project(cam: CameraParams, X_w, Y_w, coeffs=None):
     cam : CameraParams
     X_w, Y_w : array-like, shape (N,) or broadcastable
         World coordinates in the viewing plane, mm.
-    coeffs : array-like, shape (6,), optional
+    lens_coeffs : array-like, shape (6,), optional
         A lens polynomial (:mod:`calib.lens`) used instead of the camera's Eq. 7.
 
     Returns
@@ -244,7 +244,7 @@ def project(cam: CameraParams, X_w, Y_w, coeffs=None):
         (``Z_c <= 0``) give NaN.
     """
     x = lens.normalised(*camera_coords(cam, X_w, Y_w))
-    xd = distortion.distort(x, cam.k) if coeffs is None else lens.evaluate(coeffs, x)
+    xd = distortion.distort(x, cam.k) if lens_coeffs is None else lens.evaluate(lens_coeffs, x)
     return cam.alpha_px * xd + cam.u0_px
 
 

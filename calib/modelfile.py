@@ -121,7 +121,7 @@ def cameras_to_json(cameras, path, method: str = "truth") -> None:
     """Write cameras only (no fit results, no covariance), e.g. a ground-truth ``rig.json``."""
     lm = lens_model(method)
     model = StereoModel(method=method, cameras=tuple(cameras),
-                        lens_coeffs=tuple(lm.coeffs(c) for c in cameras))
+                        lens_coeffs=tuple(lm.lens_coeffs(c) for c in cameras))
     save_model(model, path)
 
 
@@ -262,7 +262,7 @@ def load_model(path):
         if lc is None and lm.stores_coeffs:
             raise ModelFileError(f"{path}: camera {cam.id}: missing key 'lens_coeffs' "
                                  f"(needed for method {method!r})")
-        lens.append(lm.coeffs(cam) if lc is None else lc)
+        lens.append(lm.lens_coeffs(cam) if lc is None else lc)
     nan = math.nan
     fit_info = d.get("fit_info") or {}
     if not isinstance(fit_info, dict):

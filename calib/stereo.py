@@ -155,8 +155,8 @@ class StereoModel:
             mm.
         """
         c1, c2 = self.cameras
-        return triangulate(c1, c2, u1_px, u2_px, coeffs1=self.lens_coeffs[0],
-                           coeffs2=self.lens_coeffs[1], on_invalid=on_invalid)
+        return triangulate(c1, c2, u1_px, u2_px, lens_coeffs1=self.lens_coeffs[0],
+                           lens_coeffs2=self.lens_coeffs[1], on_invalid=on_invalid)
 
     def uncertainty(self, u1_px, u2_px, sigma_px=None, on_invalid: str = "raise"):
         """1σ of measured points from calibration noise plus the pairs' pixel noise.
@@ -206,7 +206,7 @@ class StereoModel:
         if camera_id not in (1, 2):
             raise InputError(f"camera id must be 1 or 2, got {camera_id!r}")
         return project(self.cameras[camera_id - 1], X_w, Y_w,
-                       coeffs=self.lens_coeffs[camera_id - 1])
+                       lens_coeffs=self.lens_coeffs[camera_id - 1])
 
     def stereo_pose(self):
         """Relative pose of Eq. 15: ``(phi_deg, T_mm (2,))`` (``docs/conventions.md``)."""
@@ -310,7 +310,7 @@ def calibrate_ma2014(observations, per_camera, sigma_px=None,
     info.update({f"camera{k}": {"last_change_px": float(v)}
                  for k, v in enumerate(fit.last_change_px, 1)})
     return StereoModel(method="ma2014", cameras=cams,
-                       lens_coeffs=tuple(np.asarray(c, dtype=float) for c in fit.coeffs),
+                       lens_coeffs=tuple(np.asarray(c, dtype=float) for c in fit.lens_coeffs),
                        covariance=fit.covariance, sigma_px=fit.sigma_px, rms_px=fit.rms_px,
                        n_points=(per_camera[1][0].size, per_camera[2][0].size), fit_info=info)
 

@@ -98,14 +98,14 @@ class Status(IntEnum):
     NOT_INVERTIBLE = 6
 
 
-def camera_pack(cam: CameraParams, coeffs) -> tuple[tuple, np.ndarray]:
+def camera_pack(cam: CameraParams, lens_coeffs) -> tuple[tuple, np.ndarray]:
     """Constants of one camera for the kernel: (``G_SIZE`` floats, inverse table (M + 1, 2)).
 
-    ``coeffs``: lens polynomial, shape (6,), or None for Eq. 7 of ``cam``.
+    ``lens_coeffs``: lens polynomial, shape (6,), or None for Eq. 7 of ``cam``.
     """
     if not isinstance(cam, CameraParams):
         raise InputError(f"cameras must be CameraParams, got {type(cam).__name__}")
-    c = lens.eq7_coeffs(cam.k) if coeffs is None else lens.check_coeffs(coeffs, cam.id)
+    c = lens.eq7_coeffs(cam.k) if lens_coeffs is None else lens.check_coeffs(lens_coeffs, cam.id)
     s = lens.camera_setup(cam, c)
     u_lo, u_hi = lens.u_limits(cam, s)
     A = rotation(cam)
@@ -269,7 +269,7 @@ def check_on_invalid(on_invalid):
         raise InputError(f"on_invalid must be 'raise' or 'nan', got {on_invalid!r}")
 
 
-def triangulate(cam1, cam2, u1_px, u2_px, coeffs1=None, coeffs2=None, on_invalid="raise",
+def triangulate(cam1, cam2, u1_px, u2_px, lens_coeffs1=None, lens_coeffs2=None, on_invalid="raise",
                 return_status=False):
     """World coordinates of observed pixel pairs (Eq. 7, 8, 16); fused numba kernel.
 
@@ -277,11 +277,11 @@ def triangulate(cam1, cam2, u1_px, u2_px, coeffs1=None, coeffs2=None, on_invalid
     ----------
     cam1, cam2 : CameraParams
         The two cameras (only alpha, u0, theta, tx, tz and width are used when
-        ``coeffs`` are given).
+        ``lens_coeffs`` are given).
     u1_px, u2_px : array-like, broadcastable shapes (...)
         Observed (distorted) pixel coordinates u' of the same point in cameras 1
         and 2, px.
-    coeffs1, coeffs2 : array-like, shape (6,), optional
+    lens_coeffs1, lens_coeffs2 : array-like, shape (6,), optional
         Lens polynomials ``(c0, …, c5)`` (module docstring); default
         Eq. 7 of each camera (:func:`calib.lens.eq7_coeffs`).
     on_invalid : {"raise", "nan"}
@@ -304,11 +304,11 @@ def triangulate(cam1, cam2, u1_px, u2_px, coeffs1=None, coeffs2=None, on_invalid
     DistortionNotInvertibleError
         A lens polynomial has no usable range on its camera's sensor (``c1 <= 0``).
     InputError
-        Non-numeric or non-broadcastable input, bad ``coeffs`` or ``on_invalid``.
+        Non-numeric or non-broadcastable input, bad ``lens_coeffs`` or ``on_invalid``.
     """
     check_on_invalid(on_invalid)
-    g1, q1 = camera_pack(cam1, coeffs1)
-    g2, q2 = camera_pack(cam2, coeffs2)
+    g1, q1 = camera_pack(cam1, lens_coeffs1)
+    g2, q2 = camera_pack(cam2, lens_coeffs2)
     u1, u2, shape = pair_arrays(u1_px, u2_px)
     n = u1.size
     X, Y, st = np.empty(n), np.empty(n), np.empty(n, dtype=np.int8)

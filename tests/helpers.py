@@ -31,7 +31,7 @@ def undistort_reference(cam, coeffs, xd):
     return lens.invert_bisect(c, xd, s.b_lo, s.b_hi)
 
 
-def triangulate_reference(cam1, cam2, u1_px, u2_px, coeffs1=None, coeffs2=None,
+def triangulate_reference(cam1, cam2, u1_px, u2_px, lens_coeffs1=None, lens_coeffs2=None,
                           on_invalid="raise", return_status=False):
     """Plain-numpy :func:`calib.triangulate.triangulate`, evaluating Eq. 16 literally.
 
@@ -42,7 +42,7 @@ def triangulate_reference(cam1, cam2, u1_px, u2_px, coeffs1=None, coeffs2=None,
     check_on_invalid(on_invalid)
     cams = (cam1, cam2)
     lenses = []
-    for cam, c in zip(cams, (coeffs1, coeffs2)):
+    for cam, c in zip(cams, (lens_coeffs1, lens_coeffs2)):
         camera_pack(cam, c)                          # same input checks
         lenses.append(lens.eq7_coeffs(cam.k) if c is None else c)
     u1, u2, shape = pair_arrays(u1_px, u2_px)
@@ -59,7 +59,7 @@ def triangulate_reference(cam1, cam2, u1_px, u2_px, coeffs1=None, coeffs2=None,
     st[fin & on & ~usable] = Status.NOT_INVERTIBLE
     ok = st == Status.OK
     x = []
-    for cam, c, u in zip(cams, (coeffs1, coeffs2), (u1, u2)):
+    for cam, c, u in zip(cams, (lens_coeffs1, lens_coeffs2), (u1, u2)):
         xk = np.full(u.size, np.nan)
         xk[ok] = undistort_reference(cam, c, (u[ok] - cam.u0_px) / cam.alpha_px)
         x.append(xk)

@@ -15,7 +15,7 @@ from tests.helpers import MA_TRUE_COEFFS as TRUE_COEFFS
 def own_model_obs(points):
     X, Y = points["X_w"].to_numpy(), points["Y_w"].to_numpy()
     return pd.concat([pd.DataFrame({"camera": cam.id, "X_w": X, "Y_w": Y,
-                                    "u": project(cam, X, Y, coeffs=c)})
+                                    "u": project(cam, X, Y, lens_coeffs=c)})
                       for cam, c in zip(CAMS, TRUE_COEFFS)], ignore_index=True)
 
 
@@ -39,15 +39,15 @@ def test_special_locations_protocol():
 def test_recovers_its_own_noise_free_model():
     pts = ma2014.special_locations()
     fit = ma2014.fit(own_model_obs(pts), converge=True)
-    for cam, c, got, got_c in zip(CAMS, TRUE_COEFFS, fit.cameras, fit.coeffs):
+    for cam, c, got, got_c in zip(CAMS, TRUE_COEFFS, fit.cameras, fit.lens_coeffs):
         want = cam.to_vector()[:5]
         np.testing.assert_allclose(got.to_vector()[:5], want, rtol=1e-8, atol=1e-9)
         assert got.k == (0.0, 0.0, 0.0)
         np.testing.assert_allclose(got_c, c, rtol=0, atol=1e-9)
     assert max(fit.rms_px) < 1e-8 and fit.n_points == (15, 15)
     P = synthetic.TABLE2_POINTS
-    u1 = project(CAMS[0], P[:, 0], P[:, 1], coeffs=TRUE_COEFFS[0])
-    u2 = project(CAMS[1], P[:, 0], P[:, 1], coeffs=TRUE_COEFFS[1])
+    u1 = project(CAMS[0], P[:, 0], P[:, 1], lens_coeffs=TRUE_COEFFS[0])
+    u2 = project(CAMS[1], P[:, 0], P[:, 1], lens_coeffs=TRUE_COEFFS[1])
     X, Y = fit.measure(u1, u2)
     assert np.abs(X - P[:, 0]).max() < 1e-9 and np.abs(Y - P[:, 1]).max() < 1e-9
     np.testing.assert_allclose(fit.project(2, P[:, 0], P[:, 1]), u2, rtol=0, atol=1e-8)
@@ -117,7 +117,7 @@ def test_jacobians_match_finite_differences(degree):
         def u_of(w, X=P[:, 0], Y=P[:, 1], cam=cam):
             cw = cam.replace(alpha_px=w[0], u0_px=w[1], theta_deg=np.degrees(w[2]),
                              tx_mm=w[3], tz_mm=w[4])
-            return project(cw, X, Y, coeffs=np.r_[0.0, 1.0, w[5:], np.zeros(5 - degree)])
+            return project(cw, X, Y, lens_coeffs=np.r_[0.0, 1.0, w[5:], np.zeros(5 - degree)])
         for i, h in enumerate(steps):
             e = np.zeros_like(v)
             e[i] = h
@@ -133,7 +133,7 @@ def test_covariance_with_given_sigma():
     obs = own_model_obs(ma2014.special_locations())
     fit = ma2014.fit(obs, sigma_px=(0.5, 0.25))
     assert fit.sigma_px == (0.5, 0.25)
-    for cam, c, C, s in zip(fit.cameras, fit.coeffs, fit.covariance, fit.sigma_px):
+    for cam, c, C, s in zip(fit.cameras, fit.lens_coeffs, fit.covariance, fit.sigma_px):
         J = ma2014.jacobians(cam, c, obs.X_w[:15], obs.Y_w[:15])[0]
         d = np.sqrt(np.einsum("ij,ij->j", J, J))
         ref = s**2 * np.linalg.inv((J / d).T @ (J / d)) / np.outer(d, d)   # σ² (JᵀJ)⁻¹

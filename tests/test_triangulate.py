@@ -118,7 +118,7 @@ def test_round_trip_general_lens(cams, c0, c1, c2, c3):
     coeffs = np.array([c0, c1, c2, c3, 0.0, 0.0])
     for cam in cams:     # lenses usable over the whole sensor (folds: test_folding_lens_*)
         assume(lens.usable_u_range(cam, coeffs) == (-0.5, cam.width_px - 0.5))
-    X, Y, u1, u2 = visible_points(cams, lambda cam, X, Y: project(cam, X, Y, coeffs=coeffs))
+    X, Y, u1, u2 = visible_points(cams, lambda cam, X, Y: project(cam, X, Y, lens_coeffs=coeffs))
     Xm, Ym = triangulate(*cams, u1, u2, coeffs, coeffs)
     assert np.abs(Xm - X).max() < TOL_MM and np.abs(Ym - Y).max() < TOL_MM
     Xr, Yr = triangulate_reference(*cams, u1, u2, coeffs, coeffs)
@@ -132,7 +132,7 @@ def test_negligible_coefficients(tiny):
     u1, u2 = project(CAM1, X, Y), project(CAM2, X, Y)
     c1 = lens.eq7_coeffs(CAM1.k)
     c1[4] = tiny
-    Xm, Ym = triangulate(CAM1, CAM2, u1, u2, coeffs1=c1)
+    Xm, Ym = triangulate(CAM1, CAM2, u1, u2, lens_coeffs1=c1)
     assert np.abs(Xm - X).max() < TOL_MM and np.abs(Ym - Y).max() < TOL_MM
 
 
@@ -264,12 +264,12 @@ def test_folding_lens_marks_pixels_beyond_the_fold(rng):
     with pytest.raises(MeasurementError, match="beyond its lens's usable range"):
         triangulate(bad, CAM2, u_out, [1000.0, 1000.0])
     with pytest.raises(DistortionNotInvertibleError, match="c1 = -1"):
-        triangulate(CAM1, CAM2, 1000.0, 1000.0, coeffs1=[0, -1, 0, 0, 0, 0])
+        triangulate(CAM1, CAM2, 1000.0, 1000.0, lens_coeffs1=[0, -1, 0, 0, 0, 0])
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    (dict(coeffs1=[0, 1, 0]), "6 finite numbers"),
-    (dict(coeffs2=[0, 1, np.nan, 0, 0, 0]), "6 finite numbers"),
+    (dict(lens_coeffs1=[0, 1, 0]), "6 finite numbers"),
+    (dict(lens_coeffs2=[0, 1, np.nan, 0, 0, 0]), "6 finite numbers"),
     (dict(on_invalid="ignore"), "on_invalid"),
 ])
 def test_bad_arguments(kwargs, match):

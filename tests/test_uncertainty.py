@@ -184,8 +184,8 @@ def _ma2014_mc(sigma, refine, trials=TRIALS, seed=2014):
     pts = ma2014.special_locations()
     X, Y = pts.X_w.to_numpy(), pts.Y_w.to_numpy()
     P = synthetic.TABLE2_POINTS
-    u_cal = [project(c, X, Y, coeffs=k) for c, k in zip(CAMS, TRUE_COEFFS)]
-    u_test = [project(c, P[:, 0], P[:, 1], coeffs=k) for c, k in zip(CAMS, TRUE_COEFFS)]
+    u_cal = [project(c, X, Y, lens_coeffs=k) for c, k in zip(CAMS, TRUE_COEFFS)]
+    u_test = [project(c, P[:, 0], P[:, 1], lens_coeffs=k) for c, k in zip(CAMS, TRUE_COEFFS)]
     C = tuple(parameter_covariance(ma2014.jacobians(c, k, X, Y)[0], sigma_px=sigma)[0]
               for c, k in zip(CAMS, TRUE_COEFFS))
     truth = StereoModel("ma2014", CAMS, TRUE_COEFFS, covariance=C, sigma_px=(sigma, sigma))
@@ -198,7 +198,7 @@ def _ma2014_mc(sigma, refine, trials=TRIALS, seed=2014):
     def polish(cam, c, u):
         def resid(w):
             cw, cc = unpack(cam, w)
-            return project(cw, X, Y, coeffs=cc) - u
+            return project(cw, X, Y, lens_coeffs=cc) - u
         res = least_squares(resid,
                             np.r_[cam.to_vector()[:5], c[2:4]], method="lm", x_scale="jac",
                             jac=lambda w: ma2014.jacobians(*unpack(cam, w), X, Y)[0])

@@ -8,7 +8,7 @@ SYNOPSIS::
     obs = synthetic.observe(synthetic.table1_rig(), pts)
     fit = ma2014.fit(obs)                             # per camera: CameraParams (k = 0) + cubic
     X_w_mm, Y_w_mm = fit.measure(u1_px, u2_px)
-    J_p, J_w = ma2014.jacobians(fit.cameras[0], fit.coeffs[0], X_w_mm, Y_w_mm)   # for 1σ
+    J_p, J_w = ma2014.jacobians(fit.cameras[0], fit.lens_coeffs[0], X_w_mm, Y_w_mm)   # for 1σ
 
 Per camera (only the abstract of Ma et al. is available; what is inferred is
 listed in ``docs/ma2014.md``):
@@ -86,7 +86,7 @@ class Ma2014Fit:
     ----------
     cameras : (CameraParams, CameraParams)
         alpha, u0, θ, tx, tz of cameras 1, 2; distortion ``k0 = k1 = k2 = 0``.
-    coeffs : (ndarray, ndarray)
+    lens_coeffs : (ndarray, ndarray)
         Lens polynomials, shape (6,) each, ``(0, 1, c2, …, c_d, 0…)`` (:mod:`calib.lens`).
     rms_px : (float, float)
         RMS reprojection error of each camera at the fit, px.
@@ -108,7 +108,7 @@ class Ma2014Fit:
     """
 
     cameras: tuple
-    coeffs: tuple
+    lens_coeffs: tuple
     rms_px: tuple
     n_points: tuple
     covariance: tuple
@@ -119,17 +119,17 @@ class Ma2014Fit:
     last_change_px: tuple
 
     def per_camera(self):
-        """``((cam1, coeffs1), (cam2, coeffs2))``."""
-        return tuple(zip(self.cameras, self.coeffs))
+        """``((cam1, lens_coeffs1), (cam2, lens_coeffs2))``."""
+        return tuple(zip(self.cameras, self.lens_coeffs))
 
     def project(self, camera_id: int, X_w, Y_w):
         """Observed u' of world points in camera ``camera_id`` (1 or 2) under this model, px."""
         return project(self.cameras[camera_id - 1], X_w, Y_w,
-                       coeffs=self.coeffs[camera_id - 1])
+                       lens_coeffs=self.lens_coeffs[camera_id - 1])
 
     def measure(self, u1_px, u2_px, on_invalid="raise", return_status=False):
         """(X_w, Y_w) of pixel pairs, mm: :func:`calib.triangulate.triangulate` with the cubics."""
-        return triangulate(*self.cameras, u1_px, u2_px, *self.coeffs, on_invalid=on_invalid,
+        return triangulate(*self.cameras, u1_px, u2_px, *self.lens_coeffs, on_invalid=on_invalid,
                            return_status=return_status)
 
 
@@ -201,7 +201,7 @@ def _covariance(cam, coeffs, X, Y, u, degree, sigma_px=None):
 
     Returns the covariance, the σ used and the RMS residual (px).
     """
-    r = u - project(cam, X, Y, coeffs=coeffs)
+    r = u - project(cam, X, Y, lens_coeffs=coeffs)
     C, s = parameter_covariance(jacobians(cam, coeffs, X, Y, degree)[0], r, sigma_px=sigma_px)
     return C, s, math.sqrt(float(r @ r) / r.size)
 
@@ -263,14 +263,14 @@ def _converge(cam, X, Y, u, degree, width_px):
 def _fit_camera(cid, X, Y, u, degree, n_alternations, width_px, accelerate):
     cam = init_camera(cid, X, Y, u, width_px=width_px)          # step 1 on the raw u
     coeffs = np.array(lens.IDENTITY)
-    model = project(cam, X, Y, coeffs=coeffs)
+    model = project(cam, X, Y, lens_coeffs=coeffs)
     if accelerate:                                              # Anderson-accelerated
         cam = _converge(cam, X, Y, u, degree, width_px)
         n_alternations = 1                                      # final plain alternation
     change = math.inf
     for _ in range(n_alternations):
         cam, coeffs = _alternate(cam, X, Y, u, degree, width_px)
-        new = project(cam, X, Y, coeffs=coeffs)
+        new = project(cam, X, Y, lens_coeffs=coeffs)
         change, model = float(np.abs(new - model).max()), new
     return cam, coeffs, change
 
@@ -320,7 +320,7 @@ def fit(obs_df: pd.DataFrame, degree: int = 3, n_alternations: int = 5,
     sig = (None, None) if sigma_px is None else per_camera(sigma_px, "sigma_px")
     per_cam = validate_observations(obs_df, width_px=width_px)
     n_par = N_PROJECTIVE + degree - 1
-    out = {"cameras": [], "coeffs": [], "rms_px": [], "n_points": [], "covariance": [],
+    out = {"cameras": [], "lens_coeffs": [], "rms_px": [], "n_points": [], "covariance": [],
            "sigma_px": [], "last_change_px": []}
     for cid, s in zip((1, 2), sig):
         X, Y, u = per_cam[cid]
