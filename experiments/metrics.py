@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 
 from calib.errors import LinescanError
-from calib.model import PARAM_NAMES
+from calib.model import FIELD_NAMES, N_PROJECTIVE
 
 #: Long-format columns of ``table2.csv`` (issue #2, item 1).
 TABLE2_COLUMNS = ("point", "method", "X_true", "Y_true", "X_meas", "Y_meas", "dX", "dY",
@@ -109,9 +109,8 @@ def param_errors(model, true_cameras) -> dict:
     for est, true in zip(model.cameras, true_cameras):
         e = est.to_vector() - true.to_vector()
         e[2] = np.degrees(e[2])
-        for name, v in zip(PARAM_NAMES, e):
-            name = "theta_deg" if name == "theta_rad" else name
-            if model.method != "wang2022" and name in ("k0", "k1", "k2"):
+        for i, (name, v) in enumerate(zip(FIELD_NAMES, e)):
+            if model.method != "wang2022" and i >= N_PROJECTIVE:   # no Eq. 7 k in the model
                 v = np.nan
             out[f"err_cam{true.id}_{name}"] = float(v)
     return out

@@ -108,15 +108,15 @@ def run_chunk(spec: dict, point: cfgmod.SweepPoint, trials) -> pd.DataFrame:
     return _conform(pd.DataFrame(rows), spec["columns"])
 
 
-def _columns(cfg: cfgmod.SweepConfig) -> list[str]:
-    from calib.model import PARAM_NAMES
+def result_columns(cfg: cfgmod.SweepConfig) -> list[str]:
+    """The columns of a sweep's results table, in order."""
+    from calib.model import FIELD_NAMES
 
     params = list(dict.fromkeys(sw["param"] for sw in cfg.sweeps))
     metric = ["status", "detail", "sigma_px", "detection_rms_px", "rms_px_cam1", "rms_px_cam2",
               "rms_x_mm", "rms_y_mm", "max_abs_dx_mm", "max_abs_dy_mm", "n_failed",
               "pred_sigma_x_mm", "pred_sigma_y_mm", "n_missing_calib", "n_missing_test"]
-    errs = [f"err_cam{k}_{'theta_deg' if n == 'theta_rad' else n}" for k in (1, 2)
-            for n in PARAM_NAMES]
+    errs = [f"err_cam{k}_{n}" for k in (1, 2) for n in FIELD_NAMES]
     return [*KEY_COLUMNS, *params, *SEED_COLUMNS, *metric, *errs]
 
 
@@ -255,7 +255,7 @@ def run_sweep(config_path, out_dir, trials: int | None = None, workers: int | No
     done = _done(parts)
     todo = _chunks(points, n_trials, done, max(1, int(chunk_trials)))
     spec = {"config": cfg.name, "seed": cfg.seed, "data": data, "spp": spp,
-            "columns": _columns(cfg)}
+            "columns": result_columns(cfg)}
     total = len(points) * n_trials
     bar = tqdm(total=total, initial=total - sum(len(t) for _, t in todo), unit="trial",
                desc=f"sweep {cfg.name} ({data})", disable=not progress)

@@ -17,19 +17,17 @@ import numpy as np
 import pandas as pd
 
 from calib import synthetic
+from calib.model import FIELD_NAMES, N_PROJECTIVE, PARAMS
 
 from . import protocol
 
-#: Rows of Table 1: (name, unit) in the paper's order.
-TABLE1_ROWS = (("alpha_px", "px"), ("u0_px", "px"), ("theta_deg", "deg"), ("tx_mm", "mm"),
-               ("tz_mm", "mm"), ("k0", ""), ("k1", ""), ("k2", ""))
-_FMT = {"alpha_px": "{:.4f}", "u0_px": "{:.4f}", "theta_deg": "{:.4f}", "tx_mm": "{:.4f}",
-        "tz_mm": "{:.4f}", "k0": "{:.4e}", "k1": "{:.4e}", "k2": "{:.4e}", "rms_px": "{:.4f}"}
+#: Rows of Table 1: (name, unit) in the paper's order (calib.model.PARAMS).
+TABLE1_ROWS = tuple((p.field, p.field_unit) for p in PARAMS)
+_FMT = {**{p.field: p.fmt for p in PARAMS}, "rms_px": "{:.4f}"}
 
 
 def _camera_values(cam) -> dict:
-    return {"alpha_px": cam.alpha_px, "u0_px": cam.u0_px, "theta_deg": cam.theta_deg,
-            "tx_mm": cam.tx_mm, "tz_mm": cam.tz_mm, "k0": cam.k0, "k1": cam.k1, "k2": cam.k2}
+    return {name: getattr(cam, name) for name in FIELD_NAMES}
 
 
 def _sigmas(model, k: int) -> dict:
@@ -39,7 +37,7 @@ def _sigmas(model, k: int) -> dict:
     if C is None:
         return out
     d = np.sqrt(np.clip(np.diag(np.asarray(C, float)), 0, None))
-    n = len(d) if model.method == "wang2022" else 5     # ma2014: 5 camera params, then its lens
+    n = len(d) if model.method == "wang2022" else N_PROJECTIVE   # ma2014: then its lens
     for i, (name, _) in enumerate(TABLE1_ROWS[:n]):
         out[name] = float(np.degrees(d[i]) if name == "theta_deg" else d[i])
     return out
@@ -72,7 +70,8 @@ def table1_long(true_cameras, models: dict, spread: pd.DataFrame | None = None) 
             e, t, p, s = (_camera_values(est), _camera_values(true), _camera_values(paper[k]),
                           _sigmas(model, k))
             for name, unit in TABLE1_ROWS:
-                v = e[name] if (method == "wang2022" or name not in ("k0", "k1", "k2")) else np.nan
+                v = e[name] if (method == "wang2022" or name not in FIELD_NAMES[N_PROJECTIVE:]) \
+                    else np.nan
                 rows.append({"camera": true.id, "parameter": name, "unit": unit,
                              "method": method, "estimate": v, "sigma": s[name], "true": t[name],
                              "error": v - t[name], "paper": p[name]})

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import math
+
+import cv2
 import numpy as np
+import pandas as pd
+from scipy import special
 
 from calib import distortion, lens
-from calib.model import TABLE1, H_from_params
+from calib.model import TABLE1, H_from_params, project
 from calib.triangulate import (
     PARALLEL_SIN_TOL,
     Status,
@@ -81,3 +86,48 @@ def triangulate_reference(cam1, cam2, u1_px, u2_px, lens_coeffs1=None, lens_coef
     X[st != 0] = np.nan
     Y[st != 0] = np.nan
     return finish_pairs(X, Y, st, shape, on_invalid, return_status, u1, u2, cams)
+
+
+# -- synthetic line images (test_detect, test_cli_detect) ------------------------------------
+
+def gauss_px(W, c, s, area):
+    """Gaussian of the given area, centre c, sigma s (px), integrated over each pixel."""
+    x = np.arange(W)
+    r = math.sqrt(2.0) * s
+    return 0.5 * area * (special.erf((x + 0.5 - c) / r) - special.erf((x - 0.5 - c) / r))
+
+
+def noisy_image(mean_e, rows, read_e, rng):
+    return rng.poisson(np.broadcast_to(mean_e, (rows, mean_e.size))) + rng.normal(
+        0.0, read_e, (rows, mean_e.size))
+
+
+def rod_image(u_list, W=2048, rows=20, rng=None, area=3000.0):
+    mean_e = 25 + sum((gauss_px(W, u, 1.6, area) for u in u_list), np.zeros(W))
+    if rng is None:
+        return mean_e
+    return noisy_image(mean_e, rows, 3.0, rng)
+
+
+def make_dir(root, *, rig=True, n_translations=3, drop=(), rng=None, ext="png"):
+    """A rendered-like directory: 16-bit PNGs, targets.csv and (optionally) rig.json."""
+    from calib.modelfile import cameras_to_json
+    from calib.synthetic import target_points
+
+    rng = rng or np.random.default_rng(5)
+    root.mkdir(parents=True, exist_ok=True)
+    targets = target_points(n_translations=n_translations)
+    targets.to_csv(root / "targets.csv", index=False)
+    if rig:
+        cameras_to_json(TABLE1, root / "rig.json")
+    truth = []
+    for cam in TABLE1:
+        for t in range(n_translations):
+            tg = targets[targets["translation"] == t]
+            u = project(cam, tg["X_w"].to_numpy(), tg["Y_w"].to_numpy())
+            keep = [r for r in range(len(u)) if (cam.id, t, r) not in drop]
+            img = np.clip(np.rint(noisy_image(rod_image(u[keep], area=8000.0), 30, 3.0, rng)),
+                          0, 4095).astype(np.uint16)
+            cv2.imwrite(str(root / f"cam{cam.id}_t{t:02d}.{ext}"), img)
+            truth += [(cam.id, t, r, u[r]) for r in keep]
+    return pd.DataFrame(truth, columns=["camera", "translation", "rod", "u_true"])

@@ -13,7 +13,7 @@ import pytest
 from calib.cli import main
 from calib.cli_detect import parse_orientation
 from calib.errors import InputError
-from tests.test_detect import make_dir
+from tests.helpers import make_dir
 
 
 def test_cli_detect_writes_observations(tmp_path, capsys):

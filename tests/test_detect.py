@@ -25,15 +25,9 @@ from calib.errors import ImageError, InputError, LinescanError
 from calib.line_image import load_line_image, read_line_image
 from calib.model import TABLE1, project
 from calib.rod_matching import detect_image, match_rods, occluded_rods
+from tests.helpers import gauss_px, make_dir, noisy_image, rod_image
 
 # -- synthetic spots ------------------------------------------------------------------------
-
-
-def gauss_px(W, c, s, area):
-    """Gaussian of the given area, centre c, sigma s (px), integrated over each pixel."""
-    x = np.arange(W)
-    r = math.sqrt(2.0) * s
-    return 0.5 * area * (special.erf((x + 0.5 - c) / r) - special.erf((x - 0.5 - c) / r))
 
 
 def tophat_px(W, c, half_width, s_psf, height):
@@ -77,11 +71,6 @@ def noisy_profile(mean_e, rows, read_e, rng):
     """Row average of ``rows`` independent Poisson + Gaussian rows, drawn exactly."""
     return (rng.poisson(mean_e * rows) / rows
             + rng.normal(0.0, read_e / math.sqrt(rows), mean_e.shape))
-
-
-def noisy_image(mean_e, rows, read_e, rng):
-    return rng.poisson(np.broadcast_to(mean_e, (rows, mean_e.size))) + rng.normal(
-        0.0, read_e, (rows, mean_e.size))
 
 
 def predicted_std(y_clean, x, estimator, var):
@@ -242,13 +231,6 @@ def test_flat_line_has_no_peaks(rng):
 # -- matching --------------------------------------------------------------------------------
 
 
-def rod_image(u_list, W=2048, rows=20, rng=None, area=3000.0):
-    mean_e = 25 + sum((gauss_px(W, u, 1.6, area) for u in u_list), np.zeros(W))
-    if rng is None:
-        return mean_e
-    return noisy_image(mean_e, rows, 3.0, rng)
-
-
 def table1_prediction(cam_index=0, y=0.0):
     X = np.arange(8) * 100.0 - 350.0
     return project(TABLE1[cam_index], X, np.full(8, y))
@@ -387,30 +369,6 @@ def test_bad_image_files(kind, tmp_path):
 
 
 # -- directories ------------------------------------------------------------------------------
-
-
-def make_dir(root, *, rig=True, n_translations=3, drop=(), rng=None, ext="png"):
-    """A rendered-like directory: 16-bit PNGs, targets.csv and (optionally) rig.json."""
-    from calib.modelfile import cameras_to_json
-    from calib.synthetic import target_points
-
-    rng = rng or np.random.default_rng(5)
-    root.mkdir(parents=True, exist_ok=True)
-    targets = target_points(n_translations=n_translations)
-    targets.to_csv(root / "targets.csv", index=False)
-    if rig:
-        cameras_to_json(TABLE1, root / "rig.json")
-    truth = []
-    for cam in TABLE1:
-        for t in range(n_translations):
-            tg = targets[targets["translation"] == t]
-            u = project(cam, tg["X_w"].to_numpy(), tg["Y_w"].to_numpy())
-            keep = [r for r in range(len(u)) if (cam.id, t, r) not in drop]
-            img = np.clip(np.rint(noisy_image(rod_image(u[keep], area=8000.0), 30, 3.0, rng)),
-                          0, 4095).astype(np.uint16)
-            cv2.imwrite(str(root / f"cam{cam.id}_t{t:02d}.{ext}"), img)
-            truth += [(cam.id, t, r, u[r]) for r in keep]
-    return pd.DataFrame(truth, columns=["camera", "translation", "rod", "u_true"])
 
 
 def test_detect_directory_recovers_rods(tmp_path):

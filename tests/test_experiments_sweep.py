@@ -69,7 +69,7 @@ def test_config_dry_run_analytic(path, tmp_path):
     assert r["n_trials"] == 1 and len(pts) == len(df["point"].unique())
     assert set(df["method"]) == {"wang2022", "ma2014"} and set(df["data"]) == {"analytic"}
     assert len(df) == 2 * len(pts)
-    assert list(df.columns) == sweep._columns(cfg)
+    assert list(df.columns) == sweep.result_columns(cfg)
     ok = df[df["status"] == "ok"]
     assert len(ok) > 0 and np.all(np.isfinite(ok["rms_x_mm"]))
 

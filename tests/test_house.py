@@ -1,0 +1,152 @@
+"""House rules, checked on the source with ``ast``: no import cycles, modules of a few
+hundred lines, no private names used across modules, no test importing another test.
+
+Every import counts, also one inside a function: a deferred import hides a
+cycle from Python's start-up but not from a reader.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("calib", "sim", "experiments")
+#: Most lines a module of the packages may have (GUIDE.md: "<= ~400").
+MAX_LINES = 400
+
+
+def module_name(path: Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def package_modules() -> dict[str, Path]:
+    return {module_name(p): p for pkg in PACKAGES for p in sorted((ROOT / pkg).rglob("*.py"))}
+
+
+def suite_modules() -> dict[str, Path]:
+    return {module_name(p): p for p in sorted((ROOT / "tests").rglob("*.py"))}
+
+
+def _absolute(node: ast.ImportFrom, name: str, path: Path) -> str:
+    """The absolute module of ``from <node.module> import ...`` inside module ``name``."""
+    if not node.level:
+        return node.module or ""
+    base = name.split(".")
+    if path.name != "__init__.py":
+        base = base[:-1]
+    base = base[:len(base) - node.level + 1]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
+def imports(name: str, path: Path, known) -> list[tuple[str, list[str], int]]:
+    """``(target module, imported names, line)`` of every import of a known module."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            out += [(a.name, [], node.lineno) for a in node.names if a.name in known]
+        elif isinstance(node, ast.ImportFrom):
+            mod = _absolute(node, name, path)
+            for a in node.names:
+                sub = f"{mod}.{a.name}"
+                if sub in known:                   # ``from pkg import submodule``
+                    out.append((sub, [], node.lineno))
+                elif mod in known:
+                    out.append((mod, [a.name], node.lineno))
+    return out
+
+
+def import_graph() -> dict[str, set[str]]:
+    mods = package_modules()
+    return {m: {t for t, _, _ in imports(m, p, mods) if t != m} for m, p in mods.items()}
+
+
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import cycle as a list of modules (first == last), or None."""
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(m):
+        state[m] = 1
+        stack.append(m)
+        for t in sorted(graph.get(m, ())):
+            if state.get(t) == 1:
+                return stack[stack.index(t):] + [t]
+            if t not in state and (c := visit(t)):
+                return c
+        stack.pop()
+        state[m] = 2
+        return None
+
+    for m in sorted(graph):
+        if m not in state and (c := visit(m)):
+            return c
+    return None
+
+
+def test_finds_a_planted_cycle():
+    """The checker itself: a three-module cycle is found, a chain is not."""
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": set()}) is None
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+
+
+def test_no_import_cycle():
+    cycle = find_cycle(import_graph())
+    assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+def test_modules_are_a_few_hundred_lines():
+    long = {m: n for m, p in package_modules().items()
+            if (n := len(p.read_text(encoding="utf-8").splitlines())) > MAX_LINES}
+    assert not long, f"modules over {MAX_LINES} lines: {long}"
+
+
+def _private(n: str) -> bool:
+    return n.startswith("_") and not n.startswith("__")
+
+
+@pytest.mark.parametrize("where", ["packages", "tests"])
+def test_no_private_names_across_modules(where):
+    """No ``from x import _name`` and no ``x._name`` of another of our modules."""
+    known = package_modules()
+    files = known if where == "packages" else suite_modules()
+    bad = []
+    for name, path in files.items():
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        bound = {}                                  # local name -> our module
+        for target, names, line in imports(name, path, known):
+            bad += [f"{path.relative_to(ROOT)}:{line} imports {target}.{n}"
+                    for n in names if _private(n) and target != name]
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                for a in node.names:
+                    if a.name in known:
+                        bound[a.asname or a.name.split(".")[0]] = a.asname and a.name
+            elif isinstance(node, ast.ImportFrom):
+                mod = _absolute(node, name, path)
+                for a in node.names:
+                    if f"{mod}.{a.name}" in known:
+                        bound[a.asname or a.name] = f"{mod}.{a.name}"
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Attribute) and _private(node.attr):
+                chain, v = [node.attr], node.value
+                while isinstance(v, ast.Attribute):
+                    chain.append(v.attr)
+                    v = v.value
+                if isinstance(v, ast.Name) and v.id in bound:
+                    target = bound[v.id] or ".".join([v.id] + chain[:0:-1])
+                    if target in known and target != name:
+                        bad.append(f"{path.relative_to(ROOT)}:{node.lineno} uses "
+                                   f"{target}.{node.attr}")
+    assert not bad, "private names used across modules:\n" + "\n".join(bad)
+
+
+def test_no_test_imports_another_test_module():
+    tests = suite_modules()
+    bad = [f"{p.relative_to(ROOT)}:{line} imports {t}"
+           for m, p in tests.items() for t, _, line in imports(m, p, tests)
+           if t.split(".")[-1].startswith("test_") and t != m]
+    assert not bad, "tests importing test modules (use tests/helpers.py):\n" + "\n".join(bad)
