@@ -38,7 +38,7 @@ def write_csv_atomic(df, path) -> None:
     write_atomic(path, df.to_csv(index=False))
 
 
-def summarize(obs, report, max_lines: int = 20) -> str:
+def summarise(obs, report, max_lines: int = 20) -> str:
     """Short text summary: per camera images, rods kept, problems; then the problems."""
     lines = []
     cams = sorted(set(obs["camera"]) | set(report["camera"]))
@@ -74,7 +74,7 @@ def run_detect(args) -> int:
     write_csv_atomic(obs, out)
     if args.report:
         write_csv_atomic(report, args.report)
-    print(summarize(obs, report))
+    print(summarise(obs, report))
     print(f"wrote {len(obs)} observation(s) to {out}")
     return 0
 

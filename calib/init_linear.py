@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import DegenerateDataError
-from .model import CameraParams, params_from_H
+from .model import DEFAULT_WIDTH_PX, CameraParams, params_from_H
 
 #: Relative size of the second-smallest singular value below which the
 #: homogeneous system has no unique solution.
@@ -94,7 +94,7 @@ def fit_H(X_w, Y_w, u_px) -> np.ndarray:
     return H / np.linalg.norm(H)
 
 
-def init_camera(camera_id: int, X_w, Y_w, u_px, width_px: int = 2048) -> CameraParams:
+def init_camera(camera_id: int, X_w, Y_w, u_px, width_px: int = DEFAULT_WIDTH_PX) -> CameraParams:
     """Initial parameters of one camera from its observations (Eq. 10–13).
 
     Distortion is neglected (``k0 = k1 = k2 = 0``), as in the paper. Exact on

@@ -138,7 +138,7 @@ class CameraParams:
     @property
     def center_w_mm(self) -> np.ndarray:
         """Projection centre in the world plane, shape (2,), mm."""
-        A = rotation(self)
+        A = R_cam_world(self)
         return -A.T @ np.array([self.tx_mm, self.tz_mm])
 
     def xd_range(self) -> tuple[float, float]:
@@ -169,8 +169,11 @@ class CameraParams:
         return replace(self, **changes)
 
 
-def rotation(cam: CameraParams) -> np.ndarray:
-    """2×2 matrix A with ``(X_c, Z_c) = A (X_w, Y_w) + (tx, tz)`` (Eq. 2)."""
+def R_cam_world(cam: CameraParams) -> np.ndarray:
+    """Rotation part A of the world → camera pose: ``(X_c, Z_c) = A (X_w, Y_w) + (tx, tz)`` (Eq. 2).
+
+    Shape (2, 2); det A = −1 for camera 1, +1 for camera 2 (``docs/conventions.md``).
+    """
     s, c = math.sin(cam.theta_rad), math.cos(cam.theta_rad)
     g = cam.sign
     return np.array([[-s, c], [g * c, g * s]])
@@ -276,7 +279,7 @@ def jacobian_world(cam: CameraParams, X_w, Y_w) -> np.ndarray:
     X_w = np.asarray(X_w, dtype=float).ravel()
     Y_w = np.asarray(Y_w, dtype=float).ravel()
     X_c, Z_c = camera_coords(cam, X_w, Y_w)
-    A = rotation(cam)
+    A = R_cam_world(cam)
     du_dx = cam.alpha_px * distortion.d_distort_dx(X_c / Z_c, cam.k)
     # dx/dXw = (A00 Z_c - X_c A10) / Z_c², dx/dYw likewise
     J = np.empty((X_w.size, 2))
@@ -305,7 +308,7 @@ def ray_world(cam: CameraParams, u_px):
         Unit direction of each ray (towards ``Z_c > 0``).
     """
     x = np.atleast_1d(undistorted_x(cam, u_px))
-    A = rotation(cam)
+    A = R_cam_world(cam)
     d_c = np.stack([x, np.ones_like(x)], axis=-1)
     d_w = d_c @ A                       # A is orthogonal: A^T d_c, row-wise
     d_w /= np.linalg.norm(d_w, axis=-1, keepdims=True)

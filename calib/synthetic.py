@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import InputError
-from .model import TABLE1, CameraParams, project
+from .model import DEFAULT_WIDTH_PX, TABLE1, CameraParams, project
 
 #: Default measurement field ``((X_min, X_max), (Y_min, Y_max))``, mm (Table 2's field).
 FIELD_MM = ((-500.0, 500.0), (-400.0, 400.0))
@@ -29,7 +29,7 @@ def table1_rig() -> tuple[CameraParams, CameraParams]:
     return TABLE1
 
 
-def random_rig(rng, field_mm=FIELD_MM, width_px: int = 2048, distortion: bool = True):
+def random_rig(rng, field_mm=FIELD_MM, width_px: int = DEFAULT_WIDTH_PX, distortion: bool = True):
     """A random plausible rig: camera 1 left of the field, camera 2 right, both aimed at it.
 
     Each camera's projection centre is 1000–1600 mm to its side of the field

@@ -60,7 +60,7 @@ from numba import njit, prange
 
 from . import distortion, lens
 from .errors import InputError, MeasurementError
-from .model import CameraParams, rotation
+from .model import CameraParams, R_cam_world
 
 #: Rays whose ``|sin(angle)|`` is below this are treated as parallel (Status.PARALLEL).
 PARALLEL_SIN_TOL = 1e-6
@@ -108,7 +108,7 @@ def camera_pack(cam: CameraParams, lens_coeffs) -> tuple[tuple, np.ndarray]:
     c = lens.eq7_coeffs(cam.k) if lens_coeffs is None else lens.check_coeffs(lens_coeffs, cam.id)
     s = lens.camera_setup(cam, c)
     u_lo, u_hi = lens.u_limits(cam, s)
-    A = rotation(cam)
+    A = R_cam_world(cam)
     M = s.table.shape[0] - 1
     geo = (cam.alpha_px, cam.u0_px, u_lo, u_hi, *(float(v) for v in c), s.b_lo, s.b_hi,
            A[0, 0], A[0, 1], A[1, 0], A[1, 1], cam.tx_mm, cam.tz_mm, float(s.identity),

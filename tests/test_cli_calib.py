@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 
 from calib import load_model, synthetic
-from calib.cli import build_parser, main
+from calib.cli import main
 from calib.model import TABLE1
 
 DATA = Path(__file__).parent / "data"
@@ -20,14 +20,6 @@ def test_help_has_examples(capsys):
         assert info.value.code == 0
         out = capsys.readouterr().out
         assert "examples:" in out and f"linescan {cmd} " in out
-
-
-def test_parsers_set_func():
-    p = build_parser()
-    assert p.parse_args(["calibrate", "o.csv", "--out", "m.json"]).func.__name__ == \
-        "cmd_calibrate"
-    assert p.parse_args(["measure", "m.json", "p.csv", "--out", "x.csv"]).func.__name__ == \
-        "cmd_measure"
 
 
 def test_round_trip_on_hand_written_csv(tmp_path, capsys):

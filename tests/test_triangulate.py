@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from calib import distortion, lens
 from calib.errors import DistortionNotInvertibleError, InputError, MeasurementError
 from calib.lens import MIN_SLOPE as LENS_MIN_SLOPE
-from calib.model import TABLE1, project, ray_world, rotation
+from calib.model import TABLE1, R_cam_world, project, ray_world
 from calib.triangulate import PARALLEL_SIN_TOL, Status, triangulate
 from tests.helpers import triangulate_reference
 
@@ -202,7 +202,7 @@ def parallel_pixel(eps_rad):
     _, d1 = ray_world(CAM1, u1)
     c, s = math.cos(eps_rad), math.sin(eps_rad)
     d = -np.array([[c, -s], [s, c]]) @ d1[0]
-    xc = rotation(CAM2) @ d                               # direction in camera 2's frame
+    xc = R_cam_world(CAM2) @ d                               # direction in camera 2's frame
     assert xc[1] > 0
     u2 = float(CAM2.alpha_px * distortion.distort(xc[0] / xc[1], CAM2.k) + CAM2.u0_px)
     assert 0 <= u2 < CAM2.width_px
