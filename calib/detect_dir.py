@@ -109,7 +109,7 @@ def detect_directory(directory, *, estimator: str = "centroid",
     Parameters
     ----------
     directory : str or Path
-        Layout of ``linescan render`` (see the team brief / ``docs/detection.md``).
+        Layout of ``linescan render`` (see ``docs/detection.md``).
     estimator : {"centroid", "gaussian", "parabola"}
     orientation : dict {camera id: +1 or -1}, optional
         Rod order along each camera's line (see :func:`calib.rod_matching.match_rods`);
