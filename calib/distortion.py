@@ -25,11 +25,6 @@ UNDISTORT_TOL = 1e-12
 MAX_ITER = 60
 
 
-def monotonic_interval(k) -> tuple[float, float]:
-    """Eq. 7's monotonic interval: :func:`calib.lens.monotonic_interval` of ``(k0, k1, k2)``."""
-    return lens.monotonic_interval(lens.eq7_coeffs(k))
-
-
 def distort(x, k):
     """Distorted normalised coordinate x̃' from undistorted x̃ (Eq. 7).
 
@@ -81,14 +76,14 @@ def check_invertible(k, xd_lo, xd_hi):
     Returns
     -------
     (x_lo, x_hi) : tuple of float
-        The monotonic interval of :func:`monotonic_interval`.
+        The monotonic interval of Eq. 7 (:func:`calib.lens.monotonic_interval`).
 
     Raises
     ------
     DistortionNotInvertibleError
         If dx̃'/dx̃ ≤ 0 somewhere that maps inside ``[xd_lo, xd_hi]``.
     """
-    x_lo, x_hi = monotonic_interval(k)
+    x_lo, x_hi = lens.monotonic_interval(lens.eq7_coeffs(k))
     img_lo = float(distort(x_lo, k)) if np.isfinite(x_lo) else -np.inf
     img_hi = float(distort(x_hi, k)) if np.isfinite(x_hi) else np.inf
     if not (img_lo < xd_lo and xd_hi < img_hi):
@@ -115,8 +110,8 @@ def undistort(xd, k, *, bounds=None):
     k : sequence of 3 floats
         ``(k0, k1, k2)``.
     bounds : (float, float), optional
-        Monotonic interval, as returned by :func:`monotonic_interval` (computed
-        if not given).
+        Monotonic interval, as returned by :func:`calib.lens.monotonic_interval`
+        (computed if not given).
 
     Returns
     -------
@@ -127,7 +122,7 @@ def undistort(xd, k, *, bounds=None):
     k = tuple(float(v) for v in k)
     if k == (0.0, 0.0, 0.0):
         return xd.copy()
-    x_lo, x_hi = monotonic_interval(k) if bounds is None else bounds
+    x_lo, x_hi = lens.monotonic_interval(lens.eq7_coeffs(k)) if bounds is None else bounds
     # Finite bracket: the monotonic interval, cut to a generous multiple of |x'| so that
     # far-away bounds (a negligible k2 puts them at ~1e14) cannot overflow x^5.
     span = 4.0 * np.abs(xd) + 1.0

@@ -348,7 +348,7 @@ def calibrate(observations, method: str = "wang2022", sigma_px=None,
     if method not in METHODS:
         raise InputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     per_camera = validate_observations(observations, width_px=width_px)
-    if method == "ma2014":
+    if method == "ma2014":   # it validates the table itself, with its own point count check
         return calibrate_ma2014(observations, per_camera, sigma_px=sigma_px, width_px=width_px)
     return calibrate_arrays(per_camera, sigma_px=sigma_px, width_px=width_px)
 

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from calib import distortion
+from calib import distortion, lens
 from calib.model import (
     PARAM_NAMES,
     TABLE1,
@@ -91,9 +91,8 @@ def _coef(lim):
 @given(st.floats(-0.75, 0.75), _coef(0.02), _coef(0.1), _coef(0.25))
 def test_distort_undistort_round_trip(x, k0, k1, k2):
     k = (k0, k1, k2)
-    lo, hi = distortion.monotonic_interval(k)
-    if not lo < x < hi:
-        return
+    lo, hi = lens.monotonic_interval(lens.eq7_coeffs(k))
+    assume(lo < x < hi)
     xd = distortion.distort(x, k)
     assert abs(distortion.undistort(xd, k) - x) <= 1e-12
 

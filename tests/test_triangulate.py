@@ -238,7 +238,7 @@ def test_folding_lens_marks_pixels_beyond_the_fold(rng):
     bad = CAM1.replace(k1=0.0, k2=-1.2)
     with pytest.raises(DistortionNotInvertibleError):
         distortion.check_invertible(bad.k, *bad.xd_range())     # the whole sensor: not invertible
-    x_lo, x_hi = distortion.monotonic_interval(bad.k)
+    x_lo, x_hi = lens.monotonic_interval(lens.eq7_coeffs(bad.k))
     u_lo, u_hi = lens.usable_u_range(bad, lens.eq7_coeffs(bad.k))
     # the usable range ends just inside the fold (slope LENS_MIN_SLOPE · c1 there)
     fold_lo = bad.alpha_px * distortion.distort(x_lo, bad.k) + bad.u0_px

@@ -79,7 +79,7 @@ def test_measured_spread_matches_prediction(monte_carlo, kind):
     mc = monte_carlo
     err = mc[kind]
     assert mc["refused"] == 0, (f"{mc['refused']} of {TRIALS} calibrations refused by measure: "
-                                "lens folds beyond the calibrated range (docs/method.md, Invertibility)")
+                                "lens folds beyond the calibrated range (docs/method.md)")
     pred = _pred(mc, 0.0 if kind == "exact" else SIGMA)
     # Per point and axis the sample RMS of ~200 errors has a relative std of
     # 1/sqrt(2·200) = 5 %: 4σ = 20 %. Pooled over the 42 (correlated) values the

@@ -118,10 +118,6 @@ class Ma2014Fit:
     n_alternations: int
     last_change_px: tuple
 
-    def per_camera(self):
-        """``((cam1, lens_coeffs1), (cam2, lens_coeffs2))``."""
-        return tuple(zip(self.cameras, self.lens_coeffs))
-
     def project(self, camera_id: int, X_w, Y_w):
         """Observed u' of world points in camera ``camera_id`` (1 or 2) under this model, px."""
         return project(self.cameras[camera_id - 1], X_w, Y_w,
