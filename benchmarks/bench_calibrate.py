@@ -26,7 +26,7 @@ from scipy.optimize import least_squares
 from calib import calibrate, synthetic
 from calib.init_linear import init_camera
 from calib.observations import validate_observations
-from calib.refine import _TOL, residual_jacobian
+from calib.refine import LM_TOL, residual_jacobian
 from calib.stereo import calibrate_arrays
 
 
@@ -41,7 +41,7 @@ def plain_solve(per_camera):
         p0 = init_camera(cid, X, Y, u).to_vector()
         g = 1 if cid == 1 else -1
         res = least_squares(_residual_only, p0, args=(g, X, Y, u), jac="2-point",
-                            method="lm", x_scale="jac", **_TOL)
+                            method="lm", x_scale="jac", **LM_TOL)
         out.append(res)
     return out
 

@@ -33,14 +33,16 @@ from .model import N_PARAMS, CameraParams, camera_coords
 #: Typical size of each parameter (PARAM_NAMES order), the solver's ``x_scale``.
 X_SCALE = np.array([100.0, 10.0, 0.01, 10.0, 10.0, 0.01, 0.01, 0.01])
 MAX_NFEV = 1000
-_TOL = dict(ftol=1e-15, xtol=1e-15, gtol=1e-15)
+#: Stopping tolerances of both fits: 1e-15, so that LM does not stop short along the flat
+#: u0–θ–tx–k0 direction (docs/method.md, "Pipeline" and "Conditioning").
+LM_TOL = dict(ftol=1e-15, xtol=1e-15, gtol=1e-15)
 
 
 def _lm(fun, jac, q0, x_scale, max_nfev):
     """LM with MINPACK's stray read guarded (:mod:`calib.lm`); ``jac`` returns the zero
     guard column itself, shape ``(n_residuals, q0.size + 1)``."""
     return least_squares_lm(fun, q0, jac, x_scale=x_scale, guard_in_jac=True,
-                            max_nfev=max_nfev, **_TOL)
+                            max_nfev=max_nfev, **LM_TOL)
 
 
 @njit(cache=True)

@@ -27,8 +27,8 @@ def package_modules() -> dict[str, Path]:
     return {module_name(p): p for pkg in PACKAGES for p in sorted((ROOT / pkg).rglob("*.py"))}
 
 
-def suite_modules() -> dict[str, Path]:
-    return {module_name(p): p for p in sorted((ROOT / "tests").rglob("*.py"))}
+def suite_modules(folder: str = "tests") -> dict[str, Path]:
+    return {module_name(p): p for p in sorted((ROOT / folder).rglob("*.py"))}
 
 
 def _absolute(node: ast.ImportFrom, name: str, path: Path) -> str:
@@ -108,11 +108,11 @@ def _private(n: str) -> bool:
     return n.startswith("_") and not n.startswith("__")
 
 
-@pytest.mark.parametrize("where", ["packages", "tests"])
+@pytest.mark.parametrize("where", ["packages", "tests", "benchmarks"])
 def test_no_private_names_across_modules(where):
     """No ``from x import _name`` and no ``x._name`` of another of our modules."""
     known = package_modules()
-    files = known if where == "packages" else suite_modules()
+    files = known if where == "packages" else suite_modules(where)
     bad = []
     for name, path in files.items():
         tree = ast.parse(path.read_text(encoding="utf-8"))
