@@ -315,3 +315,18 @@ def test_sensor_on_one_side_of_the_principal_point():
     on = (u1 <= 1023.5) & (u1 >= -0.5)
     Xm, Ym = triangulate(*cams, u1[on], u2[on])
     assert np.abs(Xm - X[on]).max() < TOL_MM and np.abs(Ym - Y[on]).max() < TOL_MM
+
+
+def test_kernel_layout_names_the_packed_fields():
+    """camera_pack fills the 24 floats where the G_* names of calib.triangulate say."""
+    from calib import triangulate as tri
+    g, table = tri.camera_pack(CAM1, None)
+    A = R_cam_world(CAM1)
+    assert len(g) == tri.G_SIZE
+    assert (g[tri.G_ALPHA], g[tri.G_U0], g[tri.G_TX], g[tri.G_TZ]) == \
+        (CAM1.alpha_px, CAM1.u0_px, CAM1.tx_mm, CAM1.tz_mm)
+    assert g[tri.G_C:tri.G_C + 6] == tuple(lens.eq7_coeffs(CAM1.k))
+    assert g[tri.G_A:tri.G_A + 4] == tuple(A.ravel())
+    assert (g[tri.G_U_LO], g[tri.G_U_HI]) == (-0.5, CAM1.width_px - 0.5)
+    assert g[tri.G_M] == table.shape[0] - 1 == lens.TABLE_INTERVALS and g[tri.G_IDENTITY] == 0
+    assert g[tri.G_B_LO] < table[0, 0] and table[-1, 0] < g[tri.G_B_HI]
