@@ -19,6 +19,9 @@ k0, k1, k2; also the ground-truth rigs, ``"truth"``) or :class:`PolynomialLens`
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import NamedTuple
+
 import numpy as np
 
 from . import lens
@@ -26,8 +29,15 @@ from .baselines.ma2014 import MAX_DEGREE, jacobians, param_names
 from .errors import InputError
 from .model import N_PARAMS, N_PROJECTIVE, PARAM_NAMES, PARAMS, jacobian_params, jacobian_world
 
-#: A summary row: (label, unit, covariance index, scale of its σ, value(cam, coeffs)).
-SummaryRow = tuple
+
+class SummaryRow(NamedTuple):
+    """One parameter row of :meth:`calib.stereo.StereoModel.summary`."""
+
+    label: str                   #: parameter name as shown
+    unit: str                    #: its unit ("" for none)
+    index: int                   #: its row in the covariance
+    scale: float                 #: factor from the covariance's unit to the shown one
+    value: Callable              #: ``value(cam, lens_coeffs) -> float``
 
 
 class Eq7Lens:
@@ -58,8 +68,9 @@ class Eq7Lens:
 
     def summary_rows(self, names, lens_coeffs) -> list[SummaryRow]:
         """Rows of :meth:`StereoModel.summary`, one per parameter of :data:`PARAMS`."""
-        return [(p.field, p.field_unit, i, p.to_field,
-                 lambda cam, c, f=p.field: getattr(cam, f)) for i, p in enumerate(PARAMS)]
+        return [SummaryRow(p.field, p.field_unit, i, p.to_field,
+                           lambda cam, c, f=p.field: getattr(cam, f))
+                for i, p in enumerate(PARAMS)]
 
     def lens_lines(self, lens_coeffs) -> list[str]:
         return []
@@ -106,8 +117,8 @@ class PolynomialLens:
         rows = Eq7Lens().summary_rows(names, lens_coeffs)[:N_PROJECTIVE]
         nz = [j for c in lens_coeffs for j in range(2, lens.N_COEFFS) if c[j] != 0]
         d = len(names) - N_PROJECTIVE + 1 if names else max(nz, default=1)
-        rows += [(f"c{j}", "", N_PROJECTIVE + j - 2, 1.0, lambda cam, c, j=j: float(c[j]))
-                 for j in range(2, d + 1)]
+        rows += [SummaryRow(f"c{j}", "", N_PROJECTIVE + j - 2, 1.0,
+                            lambda cam, c, j=j: float(c[j])) for j in range(2, d + 1)]
         return rows
 
     def lens_lines(self, lens_coeffs) -> list[str]:
