@@ -34,11 +34,11 @@ def parse_orientation(text: str) -> dict[int, int]:
 
 def write_csv_atomic(df, path) -> None:
     """Write ``df`` to ``path`` through a temporary file in the same directory."""
-    from .modelfile import _write_atomic
-    _write_atomic(df.to_csv(index=False), path)
+    from .fileio import write_atomic
+    write_atomic(path, df.to_csv(index=False))
 
 
-def summarize(obs, report, max_lines: int = 20) -> str:
+def summarise(obs, report, max_lines: int = 20) -> str:
     """Short text summary: per camera images, rods kept, problems; then the problems."""
     lines = []
     cams = sorted(set(obs["camera"]) | set(report["camera"]))
@@ -74,7 +74,7 @@ def run_detect(args) -> int:
     write_csv_atomic(obs, out)
     if args.report:
         write_csv_atomic(report, args.report)
-    print(summarize(obs, report))
+    print(summarise(obs, report))
     print(f"wrote {len(obs)} observation(s) to {out}")
     return 0
 

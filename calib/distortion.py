@@ -5,19 +5,24 @@ The model acts on the undistorted normalised coordinate x̃ = X_c / Z_c::
     x̃' = x̃ + k0 x̃² + k1 x̃³ + k2 x̃⁵                                  (Eq. 7)
 
 Following Kornia, the model is a triplet: :func:`distort`, :func:`undistort`
-and the derivatives :func:`d_distort_dx` / :func:`d_distort_dk`. Units and
-signs: see ``docs/conventions.md``.
+and the derivatives :func:`d_distort_dx` / :func:`d_distort_dk`. These are Eq. 7
+written out (Horner form, exact rounding that the numba kernels of
+:mod:`calib.refine` repeat); Eq. 7 as a general lens polynomial, its monotonic
+interval and its inverse over a sensor are :mod:`calib.lens` (coefficients
+:func:`calib.lens.eq7_coeffs`). Units and signs: see ``docs/conventions.md``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from . import lens
 from .errors import DistortionNotInvertibleError
 
 #: Newton tolerance on x̃ (normalised units).
 UNDISTORT_TOL = 1e-12
-_MAX_ITER = 60
+#: Iterations of the bracketed Newton of :func:`undistort` (it halves the bracket at worst).
+MAX_ITER = 60
 
 
 def distort(x, k):
@@ -56,32 +61,6 @@ def d_distort_dk(x):
     return np.stack([x2, x3, x3 * x2], axis=-1)
 
 
-def monotonic_interval(k):
-    """Largest interval ``(x_lo, x_hi)`` around 0 on which Eq. 7 is increasing.
-
-    The bounds are the real roots of dx̃'/dx̃ nearest to 0 on each side
-    (``±inf`` where there is none). Inside the interval Eq. 7 is a bijection,
-    so :func:`undistort` is well defined on its image.
-    """
-    k0, k1, k2 = (float(v) for v in k)
-    # d/dx = 5 k2 x^4 + 3 k1 x^2 + 2 k0 x + 1 (np.roots wants the highest power first).
-    coeffs = np.array([5.0 * k2, 0.0, 3.0 * k1, 2.0 * k0, 1.0])
-    # Drop leading terms that are negligible for |x| <= 10 (far beyond any field of view):
-    # np.roots divides by the leading coefficient and overflows on tiny ones.
-    size = np.abs(coeffs) * 10.0 ** np.arange(4, -1, -1)
-    first = int(np.flatnonzero(size > 1e-30 * size.max())[0])
-    roots = np.roots(coeffs[first:]) if first < 4 else np.array([])
-    roots = roots[np.isfinite(roots)]
-    real = roots[np.abs(roots.imag) <= 1e-9 * np.maximum(1.0, np.abs(roots.real))].real
-    # A double root (tangent) is a zero of the slope too: the inverse's derivative is
-    # infinite there, so it bounds the interval as well.
-    pos = real[real > 0]
-    neg = real[real < 0]
-    x_hi = float(pos.min()) if pos.size else np.inf
-    x_lo = float(neg.max()) if neg.size else -np.inf
-    return x_lo, x_hi
-
-
 def check_invertible(k, xd_lo, xd_hi):
     """Raise unless Eq. 7 is invertible for distorted coordinates in ``[xd_lo, xd_hi]``.
 
@@ -97,14 +76,14 @@ def check_invertible(k, xd_lo, xd_hi):
     Returns
     -------
     (x_lo, x_hi) : tuple of float
-        The monotonic interval of :func:`monotonic_interval`.
+        The monotonic interval of Eq. 7 (:func:`calib.lens.monotonic_interval`).
 
     Raises
     ------
     DistortionNotInvertibleError
         If dx̃'/dx̃ ≤ 0 somewhere that maps inside ``[xd_lo, xd_hi]``.
     """
-    x_lo, x_hi = monotonic_interval(k)
+    x_lo, x_hi = lens.monotonic_interval(lens.eq7_coeffs(k))
     img_lo = float(distort(x_lo, k)) if np.isfinite(x_lo) else -np.inf
     img_hi = float(distort(x_hi, k)) if np.isfinite(x_hi) else np.inf
     if not (img_lo < xd_lo and xd_hi < img_hi):
@@ -131,8 +110,8 @@ def undistort(xd, k, *, bounds=None):
     k : sequence of 3 floats
         ``(k0, k1, k2)``.
     bounds : (float, float), optional
-        Monotonic interval, as returned by :func:`monotonic_interval` (computed
-        if not given).
+        Monotonic interval, as returned by :func:`calib.lens.monotonic_interval`
+        (computed if not given).
 
     Returns
     -------
@@ -143,7 +122,7 @@ def undistort(xd, k, *, bounds=None):
     k = tuple(float(v) for v in k)
     if k == (0.0, 0.0, 0.0):
         return xd.copy()
-    x_lo, x_hi = monotonic_interval(k) if bounds is None else bounds
+    x_lo, x_hi = lens.monotonic_interval(lens.eq7_coeffs(k)) if bounds is None else bounds
     # Finite bracket: the monotonic interval, cut to a generous multiple of |x'| so that
     # far-away bounds (a negligible k2 puts them at ~1e14) cannot overflow x^5.
     span = 4.0 * np.abs(xd) + 1.0
@@ -151,7 +130,7 @@ def undistort(xd, k, *, bounds=None):
     hi = np.minimum(x_hi, span)
     outside = ~((distort(lo, k) <= xd) & (xd <= distort(hi, k)))
     x = np.clip(xd, lo, hi)
-    for _ in range(_MAX_ITER):
+    for _ in range(MAX_ITER):
         f = distort(x, k) - xd
         # keep the bracket: f is increasing on [lo, hi]
         hi = np.where(f > 0, x, hi)

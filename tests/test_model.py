@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from calib import distortion
+from calib import distortion, lens
 from calib.model import (
     PARAM_NAMES,
     TABLE1,
@@ -15,7 +15,7 @@ from calib.model import (
     jacobian_world,
     params_from_H,
     project,
-    undistort_px,
+    undistorted_x,
 )
 from calib.refine import residual_jacobian
 from calib.synthetic import TABLE2_POINTS, target_points
@@ -76,7 +76,7 @@ def test_refine_residual_jacobian_equals_model(cam):
 def test_project_undistort_round_trip(cam):
     X, Y = _grid()
     u = project(cam, X, Y)
-    x_back = undistort_px(cam, u)
+    x_back = undistorted_x(cam, u)
     from calib.model import camera_coords
     X_c, Z_c = camera_coords(cam, X, Y)
     np.testing.assert_allclose(x_back, X_c / Z_c, rtol=0, atol=1e-12)
@@ -91,9 +91,8 @@ def _coef(lim):
 @given(st.floats(-0.75, 0.75), _coef(0.02), _coef(0.1), _coef(0.25))
 def test_distort_undistort_round_trip(x, k0, k1, k2):
     k = (k0, k1, k2)
-    lo, hi = distortion.monotonic_interval(k)
-    if not lo < x < hi:
-        return
+    lo, hi = lens.monotonic_interval(lens.eq7_coeffs(k))
+    assume(lo < x < hi)
     xd = distortion.distort(x, k)
     assert abs(distortion.undistort(xd, k) - x) <= 1e-12
 
