@@ -1,0 +1,244 @@
+"""The light and target that shape a detected rod centre: line lasers, rod diameter, PSF.
+
+SYNOPSIS::
+
+    from calib.lasers import Laser, Illumination, read_illumination
+    ill = read_illumination("scenes/default.toml")      # or a render folder's rig.json
+    ill.lasers[0].position_mm, ill.rod_diameter_mm       # (X_w, Y_w, Z_w) mm, mm
+    ill.to_dict(); Illumination.from_dict(d)             # the model file's "bias_correction"
+
+A plain description a user fills in from a tape measure (units:
+``docs/conventions.md``, section "Lasers"). It is what :mod:`calib.rod_bias` needs; it
+uses the rig file's own keys (``[[lasers]]``: ``id, position_mm, aim_mm, fan_deg,
+thickness_mm, power``; ``[target] rod_diameter_mm``; ``[sensor] psf_sigma_px``;
+``[misalignment] laser_offset_mm``; ``[plate] z_mm`` for the check that no laser sits
+behind the plate), so ``scenes/default.toml`` and a render folder's ``manifest.json``
+(next to its ``rig.json``) are read as they are. ``calib`` cannot import ``sim``: this
+module reads the files itself and does not merge them over the default rig.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+ESTIMATORS = ("centroid", "gaussian", "parabola")
+#: PSF of the default rig (scenes/default.toml, [sensor] psf_sigma_px), px.
+DEFAULT_PSF_SIGMA_PX = 0.8
+
+
+def _num(d: dict, key: str, where: str, default=None) -> float:
+    if key not in d:
+        if default is None:
+            raise InputError(f"{where}: missing {key!r}")
+        return float(default)
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise InputError(f"{where}.{key} must be a finite number, got {v!r}")
+    return float(v)
+
+
+def _vec3(d: dict, key: str, where: str) -> tuple[float, float, float]:
+    v = d.get(key)
+    if (not isinstance(v, list | tuple) or len(v) != 3
+            or not all(isinstance(x, int | float) and not isinstance(x, bool)
+                       and math.isfinite(x) for x in v)):
+        raise InputError(f"{where}.{key} must be 3 finite numbers (mm), got {v!r}")
+    return tuple(float(x) for x in v)
+
+
+@dataclass(frozen=True)
+class Laser:
+    """One line laser whose sheet lies (nearly) in the viewing plane ``Z_w = 0``.
+
+    Attributes
+    ----------
+    id : int
+    position_mm, aim_mm : tuple of 3 floats
+        World position of the emitter and a point on its aim line, mm.
+    fan_deg : float
+        Full fan angle of the sheet, degrees, in (0, 180).
+    thickness_mm : float
+        Sheet thickness at the aim point, mm (a constant angular thickness elsewhere).
+    power : float
+        Irradiance on a surface facing the laser at the aim point (relative units; only
+        ratios between lasers matter for a centre).
+    offset_mm : float
+        Height of the sheet above ``Z_w = 0``, mm (``misalignment.laser_offset_mm``).
+    """
+
+    id: int
+    position_mm: tuple[float, float, float]
+    aim_mm: tuple[float, float, float]
+    fan_deg: float
+    thickness_mm: float
+    power: float = 1.0
+    offset_mm: float = 0.0
+
+    def __post_init__(self):
+        w = f"lasers[{self.id}]"
+        if np.allclose(self.position_mm, self.aim_mm):
+            raise InputError(f"{w}: aim_mm must differ from position_mm")
+        if math.hypot(self.aim_mm[0] - self.position_mm[0],
+                      self.aim_mm[1] - self.position_mm[1]) == 0.0:
+            raise InputError(f"{w}: the laser aims vertically; its sheet must lie in the "
+                             "viewing plane")
+        if not 0.0 < self.fan_deg < 180.0:
+            raise InputError(f"{w}.fan_deg must be in (0, 180), got {self.fan_deg}")
+        if not self.thickness_mm > 0.0:
+            raise InputError(f"{w}.thickness_mm must be > 0, got {self.thickness_mm}")
+        if not self.power >= 0.0:
+            raise InputError(f"{w}.power must be >= 0, got {self.power}")
+
+    @property
+    def ref_distance_mm(self) -> float:
+        """Distance in the viewing plane from the emitter to its aim point, mm."""
+        return math.hypot(self.aim_mm[0] - self.position_mm[0],
+                          self.aim_mm[1] - self.position_mm[1])
+
+    def to_dict(self) -> dict:
+        return {"id": self.id, "position_mm": list(self.position_mm),
+                "aim_mm": list(self.aim_mm), "fan_deg": self.fan_deg,
+                "thickness_mm": self.thickness_mm, "power": self.power,
+                "offset_mm": self.offset_mm}
+
+    @classmethod
+    def from_dict(cls, d: dict, offset_mm: float | None = None) -> Laser:
+        if not isinstance(d, dict):
+            raise InputError(f"a laser must be a table of keys, got {d!r}")
+        w = f"lasers[{d.get('id')}]"
+        lid = d.get("id")
+        if isinstance(lid, bool) or not isinstance(lid, int):
+            raise InputError(f"{w}.id must be an integer, got {lid!r}")
+        off = _num(d, "offset_mm", w, 0.0) if offset_mm is None else float(offset_mm)
+        return cls(id=lid, position_mm=_vec3(d, "position_mm", w), aim_mm=_vec3(d, "aim_mm", w),
+                   fan_deg=_num(d, "fan_deg", w), thickness_mm=_num(d, "thickness_mm", w),
+                   power=_num(d, "power", w, 1.0), offset_mm=off)
+
+
+@dataclass(frozen=True)
+class Illumination:
+    """Everything :mod:`calib.rod_bias` needs besides the cameras and the rod positions.
+
+    Attributes
+    ----------
+    lasers : tuple of Laser
+    rod_diameter_mm : float, > 0
+    psf_sigma_px : float, >= 0
+        Gaussian blur along the line, applied before the pixel integrates, px.
+    estimator : {"centroid", "gaussian", "parabola"}
+        The detector's estimator (``calib.detect.estimate_centre``) run on the model profile.
+    """
+
+    lasers: tuple[Laser, ...]
+    rod_diameter_mm: float
+    psf_sigma_px: float = DEFAULT_PSF_SIGMA_PX
+    estimator: str = "centroid"
+
+    def __post_init__(self):
+        object.__setattr__(self, "lasers", tuple(self.lasers))
+        if not self.lasers:
+            raise InputError("no lasers given: the bias correction needs the [[lasers]] of "
+                             "the rig (position_mm, aim_mm, fan_deg, thickness_mm)")
+        if not (math.isfinite(self.rod_diameter_mm) and self.rod_diameter_mm > 0):
+            raise InputError(f"rod_diameter_mm must be > 0, got {self.rod_diameter_mm}")
+        if not (math.isfinite(self.psf_sigma_px) and self.psf_sigma_px >= 0):
+            raise InputError(f"psf_sigma_px must be >= 0, got {self.psf_sigma_px}")
+        if self.estimator not in ESTIMATORS:
+            raise InputError(f"unknown estimator {self.estimator!r}; choose one of "
+                             f"{', '.join(ESTIMATORS)}")
+
+    def to_dict(self) -> dict:
+        return {"lasers": [las.to_dict() for las in self.lasers],
+                "rod_diameter_mm": self.rod_diameter_mm, "psf_sigma_px": self.psf_sigma_px,
+                "estimator": self.estimator}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Illumination:
+        if not isinstance(d, dict):
+            raise InputError("the bias-correction block must be a table")
+        lasers = d.get("lasers")
+        if not isinstance(lasers, list):
+            raise InputError("no lasers given: the bias correction needs the [[lasers]] of "
+                             "the rig (position_mm, aim_mm, fan_deg, thickness_mm)")
+        return cls(lasers=tuple(Laser.from_dict(x) for x in lasers),
+                   rod_diameter_mm=_num(d, "rod_diameter_mm", "bias_correction"),
+                   psf_sigma_px=_num(d, "psf_sigma_px", "bias_correction",
+                                     DEFAULT_PSF_SIGMA_PX),
+                   estimator=str(d.get("estimator", "centroid")))
+
+
+def illumination_from_rig_dict(d: dict, where: str = "rig",
+                               estimator: str = "centroid") -> Illumination:
+    """:class:`Illumination` from a rig table (the TOML's or manifest.json's ``rig``).
+
+    Raises :class:`~calib.errors.InputError` when the lasers or the rod diameter are
+    missing, a value is out of range, or a laser stands at or below the plate's top face.
+    """
+    lasers = d.get("lasers")
+    if not isinstance(lasers, list) or not lasers:
+        raise InputError(f"{where}: no [[lasers]]: the bias correction needs each laser's "
+                         "position_mm, aim_mm, fan_deg and thickness_mm")
+    target = d.get("target")
+    if not isinstance(target, dict) or "rod_diameter_mm" not in target:
+        raise InputError(f"{where}: missing [target] rod_diameter_mm")
+    offsets = (d.get("misalignment") or {}).get("laser_offset_mm")
+    las = []
+    for i, x in enumerate(lasers):
+        off = None
+        if isinstance(offsets, list) and i < len(offsets):
+            off = _num({"o": offsets[i]}, "o", f"{where}: misalignment.laser_offset_mm")
+        las.append(Laser.from_dict(x, off))
+    plate = d.get("plate")
+    if isinstance(plate, dict) and "z_mm" in plate:
+        z_plate = _num(plate, "z_mm", f"{where}: plate")
+        for la in las:
+            if la.position_mm[2] + la.offset_mm <= z_plate:
+                raise InputError(f"{where}: lasers[{la.id}] is behind the plate (Z_w = "
+                                 f"{la.position_mm[2] + la.offset_mm:g} mm <= plate z_mm = "
+                                 f"{z_plate:g} mm)")
+    sensor = d.get("sensor") if isinstance(d.get("sensor"), dict) else {}
+    return Illumination(lasers=tuple(las),
+                        rod_diameter_mm=_num(target, "rod_diameter_mm", f"{where}: target"),
+                        psf_sigma_px=_num(sensor, "psf_sigma_px", f"{where}: sensor",
+                                          DEFAULT_PSF_SIGMA_PX),
+                        estimator=estimator)
+
+
+def read_illumination(path, estimator: str = "centroid") -> Illumination:
+    """:class:`Illumination` from a rig TOML, a render folder, its ``rig.json`` or its
+    ``manifest.json`` (``rig.json`` holds only cameras: the rig comes from the
+    ``manifest.json`` beside it).
+
+    Raises
+    ------
+    InputError
+        Missing or unreadable file, no lasers, bad values (see
+        :func:`illumination_from_rig_dict`).
+    """
+    p = Path(path)
+    if p.is_dir():
+        p = p / "manifest.json"
+    if not p.is_file():
+        raise InputError(f"{p}: no such file (a rig TOML or a render folder's rig.json)")
+    try:
+        if p.suffix.lower() == ".toml":
+            return illumination_from_rig_dict(tomllib.loads(p.read_text()), str(p), estimator)
+        doc = json.loads(p.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise InputError(f"{p}: not a readable rig file ({str(exc).splitlines()[0]})") from None
+    if isinstance(doc, dict) and "lasers" in doc:
+        return illumination_from_rig_dict(doc, str(p), estimator)
+    if isinstance(doc, dict) and isinstance(doc.get("rig"), dict):
+        return illumination_from_rig_dict(doc["rig"], str(p), estimator)
+    manifest = p.with_name("manifest.json")
+    if p.name != "manifest.json" and manifest.is_file():
+        return read_illumination(manifest, estimator)
+    raise InputError(f"{p}: no lasers in it (nor a manifest.json beside it with the rig)")

@@ -1,0 +1,336 @@
+"""A physical model of the detected rod centre: what the detector reports vs the rod's axis.
+
+SYNOPSIS::
+
+    from calib.lasers import read_illumination
+    from calib.rod_bias import predict_image, predict_profile
+    ill = read_illumination("scenes/default.toml")
+    res = predict_image(cam, X_w_mm, Y_w_mm, ill)   # all rods of one image, (N,) each
+    res.bias_px                                     # detected u - projection of the axis, px
+    lo, profile = predict_profile(cam, X_w_mm, Y_w_mm, ill)   # predicted line, pixels lo...
+
+The camera (Eq. 1-9, :class:`calib.model.CameraParams`) sees the surface of each rod,
+not its axis. For every rod of one image the model builds the line profile that the
+camera records and runs the detector's own code on it (:func:`calib.detect.detect_line`,
+then :func:`calib.rod_matching.match_rods` with the axes' projections as predictions),
+exactly as ``linescan detect`` does on an image. It follows the renderer's physics
+(``docs/rendering.md``; the mechanism and the measured agreement: ``docs/detection.md``,
+"A model of the detected centre"):
+
+* rods are circles of ``rod_diameter_mm`` in the viewing plane ``Z_w = 0`` (rods standing
+  upright, sheets horizontal; camera and laser tilts are not modelled);
+* a surface point of normal ``n`` is **seen** when it faces the camera (the arc within
+  ``acos(R / distance)`` of the direction to the projection centre) and the segment to the
+  projection centre passes no other rod;
+* it is **lit** by a laser when it faces it, lies in its fan, and the segment to the laser
+  passes no other rod (neighbour shadowing). Its irradiance is the projector's law
+  ``power d² / (z² cos a) · n·l`` (``z`` the depth along the laser's aim, ``a`` the angle
+  from the aim, ``d`` the aim distance); the radiance of the Lambertian surface is that
+  times ``1/π`` (the reflectance only scales the profile);
+* the pixel integrates across the line over its height ``|Y| <= Z_c / (2 alpha)``; a
+  sheet ``thickness · z / d`` thick at height ``offset_mm`` lights the overlapping part;
+* along the line, the radiance is blurred by the Gaussian PSF ``psf_sigma_px`` and
+  integrated over each pixel ``[i - 1/2, i + 1/2]`` (kernel ``box ⊛ Gaussian``, exact).
+
+The visible arc of each rod is integrated in its surface angle (midpoint rule, ``n_arc``
+samples), with the Jacobian ``dv/dφ`` of Eq. 2, 7, 8 (:func:`calib.model.jacobian_world`),
+so the limb needs no special care. Units and frames: ``docs/conventions.md``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from scipy import special
+
+from .detect import detect_line, estimate_centre
+from .errors import InputError
+from .lasers import Illumination
+from .model import CameraParams, camera_coords, jacobian_world, project
+from .rod_matching import match_rods, occluded_rods
+
+#: Surface samples per rod over its visible arc (midpoint rule in the surface angle).
+N_ARC = 64
+#: Zero pixels kept on each side of the rods before detection: wider than half the
+#: detector's background window (101 px) plus its mask dilation, so cropping the line
+#: changes nothing the detector computes.
+CROP_MARGIN_PX = 64
+
+
+class ImageBias(NamedTuple):
+    """Per-rod prediction for one image; arrays of shape (N,), px."""
+
+    u_axis_px: np.ndarray       # projection of the rod axis (Eq. 2, 7, 8)
+    u_detected_px: np.ndarray   # what the detector reports on the predicted profile (NaN: none)
+    bias_px: np.ndarray         # u_detected - u_axis
+    found: np.ndarray           # bool: a spot was matched to the rod
+    ambiguous: np.ndarray       # bool: the detector would flag it (close, merged, occluded, ...)
+
+
+def _clearance(A: np.ndarray, B, owner: np.ndarray, centres: np.ndarray, radius: float):
+    """How far the segment from each A (K, 2) to B ((K, 2) or (2,)) passes outside the
+    nearest circle other than ``centres[owner[k]]``: min over circles of (distance of the
+    centre from the segment) - ``radius``, mm, shape (K,); negative where blocked."""
+    d = np.broadcast_to(B, A.shape) - A                               # (K, 2)
+    L2 = np.einsum("ki,ki->k", d, d)
+    w = centres[None, :, :] - A[:, None, :]                           # (K, N, 2)
+    s = np.clip(np.einsum("kni,ki->kn", w, d) / L2[:, None], 0.0, 1.0)
+    q = w - s[..., None] * d[:, None, :]
+    dist = np.sqrt(np.einsum("kni,kni->kn", q, q))
+    dist[np.arange(len(A)), owner] = np.inf
+    return dist.min(axis=1) - radius
+
+
+def _clear_fraction(c: np.ndarray, n_arc: int) -> np.ndarray:
+    """Fraction of each sample's arc element that is clear, from the clearances ``c``
+    (n_rods * n_arc,) of consecutive samples: the edge of a shadow or of an occluder is
+    placed within its element by linear interpolation (midpoint rule error O(h^2) instead
+    of O(h) at the edge)."""
+    cc = c.reshape(-1, n_arc)
+    rate = np.abs(np.gradient(cc, axis=1)) if n_arc > 2 else np.zeros_like(cc)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = np.where(rate > 0, np.clip(0.5 + cc / rate, 0.0, 1.0), (cc > 0).astype(float))
+    return f.ravel()
+
+
+def surface_samples(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int = N_ARC):
+    """Radiance-weighted samples of the visible surface of every rod of one image.
+
+    Parameters
+    ----------
+    cam : CameraParams
+    X_w, Y_w : array-like, shape (N,)
+        Rod axes in the viewing plane, mm.
+    ill : Illumination
+    n_arc : int
+        Samples per rod over its visible arc.
+
+    Returns
+    -------
+    v_px : ndarray, shape (N * n_arc,)
+        Distorted pixel coordinate ``u'`` of each sample (Eq. 2, 7, 8).
+    w : ndarray, shape (N * n_arc,)
+        Its contribution to the integral of radiance over ``u'``, radiance · px.
+    rod : ndarray of int, shape (N * n_arc,)
+        The rod each sample belongs to.
+    """
+    P = np.stack([np.asarray(X_w, float).ravel(), np.asarray(Y_w, float).ravel()], axis=1)
+    n = len(P)
+    R = 0.5 * ill.rod_diameter_mm
+    C = cam.center_w_mm
+    to_cam = C - P
+    dist = np.linalg.norm(to_cam, axis=1)
+    if np.any(dist <= R):
+        raise InputError("a rod contains the camera's projection centre")
+    half = np.arccos(R / dist)                                        # visible half-arc
+    t = (np.arange(n_arc) + 0.5) / n_arc * 2.0 - 1.0                  # midpoints in (-1, 1)
+    phi = np.arctan2(to_cam[:, 1], to_cam[:, 0])[:, None] + t[None, :] * half[:, None]
+    dphi = (2.0 * half / n_arc)[:, None] * np.ones_like(phi)
+    rod = np.repeat(np.arange(n), n_arc)
+    phi, dphi = phi.ravel(), dphi.ravel()
+    nrm = np.stack([np.cos(phi), np.sin(phi)], axis=1)
+    H = P[rod] + R * nrm                                              # surface points (K, 2)
+    seen = (_clear_fraction(_clearance(H, C, rod, P, R), n_arc) if n > 1
+            else np.ones(len(H)))
+    _, Z_c = camera_coords(cam, H[:, 0], H[:, 1])
+    h_pix = Z_c / (2.0 * cam.alpha_px)
+    radiance = np.zeros(len(H))
+    for las in ill.lasers:
+        if las.power == 0:
+            continue
+        Lp = np.asarray(las.position_mm[:2], float)
+        aim = np.asarray(las.aim_mm[:2], float) - Lp
+        d_ref = float(np.linalg.norm(aim))
+        aim /= d_ref
+        v = H - Lp
+        r = np.linalg.norm(v, axis=1)
+        z = v @ aim
+        cos_n = -np.einsum("ki,ki->k", nrm, v) / r                    # n · (towards laser)
+        across = v[:, 0] * aim[1] - v[:, 1] * aim[0]
+        ok = (seen > 0) & (cos_n > 0) & (z > 0) & (np.abs(np.arctan2(across, z))
+                                                    <= math.radians(las.fan_deg) / 2.0)
+        lit = seen * (_clear_fraction(_clearance(H, Lp, rod, P, R), n_arc) if n > 1 else 1.0)
+        zz = np.where(ok, z, 1.0)
+        E = las.power * d_ref**2 / (zz * zz * (zz / np.where(ok, r, 1.0))) * cos_n
+        h_las = 0.5 * las.thickness_mm * zz / d_ref
+        o = las.offset_mm
+        overlap = np.clip(np.minimum(h_pix, o + h_las) - np.maximum(-h_pix, o - h_las), 0, None)
+        radiance += np.where(ok, lit * E * overlap / (2.0 * h_pix), 0.0)
+    radiance /= math.pi
+    J = jacobian_world(cam, H[:, 0], H[:, 1])
+    dv = np.abs(J[:, 0] * (-nrm[:, 1]) + J[:, 1] * nrm[:, 0]) * R * dphi
+    v_px = project(cam, H[:, 0], H[:, 1])
+    return v_px, radiance * dv, rod
+
+
+def pixel_kernel(x_px, sigma_px: float):
+    """Response of a pixel to a unit impulse at offset ``x_px`` from its centre: the box
+    ``[-1/2, 1/2]`` convolved with a Gaussian PSF of ``sigma_px`` (a box when 0)."""
+    x = np.asarray(x_px, float)
+    if sigma_px <= 0:
+        return ((x >= -0.5) & (x < 0.5)).astype(float)
+    s = math.sqrt(2.0) * sigma_px
+    return 0.5 * (special.erf((x + 0.5) / s) - special.erf((x - 0.5) / s))
+
+
+def predict_profile(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int = N_ARC,
+                    per_rod: bool = False):
+    """Predicted line profile (radiance per pixel, up to the reflectance) around the rods.
+
+    Returns
+    -------
+    lo : int
+        Index of the first pixel of ``profile`` (may be negative or past the sensor).
+    profile : ndarray, shape (M,), or (N, M) with ``per_rod`` (each rod's own share)
+    """
+    v, w, rod = surface_samples(cam, X_w, Y_w, ill, n_arc)
+    good = np.isfinite(v) & (w > 0)
+    reach = int(math.ceil(4.0 * ill.psf_sigma_px + 1.0))
+    n = len(np.atleast_1d(X_w))
+    if not good.any():
+        return 0, np.zeros((n, 0) if per_rod else 0)
+    v, w, rod = v[good], w[good], rod[good]
+    base = np.rint(v).astype(int)
+    lo = int(base.min()) - reach
+    m = np.arange(-reach, reach + 1)
+    idx = base[:, None] + m[None, :]
+    vals = w[:, None] * pixel_kernel(idx - v[:, None], ill.psf_sigma_px)
+    size = int(idx.max()) - lo + 1
+    if not per_rod:
+        return lo, np.bincount((idx - lo).ravel(), vals.ravel(), minlength=size)
+    flat = (rod[:, None] * size + idx - lo).ravel()
+    return lo, np.bincount(flat, vals.ravel(), minlength=n * size).reshape(n, size)
+
+
+def group_px(cam: CameraParams, X_w, Y_w, rod_diameter_mm: float) -> float:
+    """The detector's ``group_px`` for an image, as ``calib.detect_dir.detect_directory``
+    sets it from predicted positions: the largest apparent rod diameter, at most 0.8 × the
+    smallest predicted spacing."""
+    X_w, Y_w = np.asarray(X_w, float), np.asarray(Y_w, float)
+    pred = project(cam, X_w, Y_w)
+    _, Z_c = camera_coords(cam, X_w, Y_w)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        diam = cam.alpha_px * rod_diameter_mm / Z_c
+    diam = diam[np.isfinite(diam) & (diam > 0)]
+    gaps = np.diff(np.sort(pred[np.isfinite(pred)]))
+    return min(float(diam.max()) if diam.size else 0.0,
+               0.8 * float(gaps.min()) if gaps.size else np.inf)
+
+
+def detect_profile(cam: CameraParams, line, X_w, Y_w, rod_diameter_mm: float,
+                   estimator: str = "centroid", offset_px: int = 0):
+    """Per-rod detection on one line (a rendered or a predicted one), as ``linescan detect``:
+    :func:`calib.detect.detect_line` with :func:`group_px`, then
+    :func:`calib.rod_matching.match_rods` against the axes' projections, with the
+    predicted occlusions. ``offset_px`` is the pixel index of ``line[0]``.
+
+    Returns
+    -------
+    DataFrame of :func:`calib.rod_matching.match_rods` (``u_px`` in sensor pixels).
+    """
+    X_w, Y_w = np.asarray(X_w, float), np.asarray(Y_w, float)
+    pred = project(cam, X_w, Y_w)
+    occ = occluded_rods(cam, X_w, Y_w, rod_diameter_mm) if len(X_w) > 1 else None
+    peaks = detect_line(np.asarray(line, float), None, estimator,
+                        group_px=group_px(cam, X_w, Y_w, rod_diameter_mm))
+    peaks["u_px"] += offset_px
+    return match_rods(peaks, len(X_w), pred, width_px=cam.width_px, occluded=occ)
+
+
+def _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill, window_rel=0.02, margin_px=2,
+                  min_separation_px=6.0, merge_valley=0.5):
+    # The window rule of calib.detect.detect_line on a noise-free line (threshold
+    # window_rel x the spot's height, margin, never past the valley towards a neighbour),
+    # one spot per rod, then the detector's own estimator on it.
+    prof = own.sum(axis=0)
+    n = len(own)
+    u = np.full(n, np.nan)
+    amb = np.zeros(n, bool)
+    has = own.max(axis=1, initial=0.0) > 0
+    peak = np.array([int(np.argmax(prof * (o > 0))) if h else -1 for o, h in zip(own, has)])
+    order = [j for j in np.argsort(peak) if has[j]]
+    occ = occluded_rods(cam, X_w, Y_w, ill.rod_diameter_mm) if n > 1 else np.zeros(n, bool)
+    W = prof.size
+    for k, j in enumerate(order):
+        i = peak[j]
+        h = prof[i]
+        t = window_rel * h
+        sup = np.flatnonzero(own[j] >= t)
+        a, b = int(sup[0]), int(sup[-1])
+        lim_lo = 0 if k == 0 else peak[order[k - 1]] + int(np.argmin(prof[peak[order[k - 1]]:i + 1]))
+        lim_hi = W - 1 if k == len(order) - 1 else i + int(np.argmin(prof[i:peak[order[k + 1]] + 1]))
+        a, b = max(a, lim_lo), min(b, lim_hi)
+        while a > lim_lo and prof[a - 1] > t:
+            a -= 1
+        while b < lim_hi and prof[b + 1] > t:
+            b += 1
+        a, b = max(lim_lo, a - margin_px), min(lim_hi, b + margin_px)
+        u[j] = lo + estimate_centre(prof[a:b + 1], np.arange(a, b + 1), ill.estimator, i - a)
+        for q in (k - 1, k + 1):
+            if 0 <= q < len(order):
+                m = peak[order[q]]
+                valley = prof[min(i, m):max(i, m) + 1].min()
+                if abs(m - i) < min_separation_px or valley > merge_valley * min(h, prof[m]):
+                    amb[j] = True
+        if lo + a <= 0 or lo + b >= cam.width_px - 1:
+            amb[j] = True
+    gaps = np.abs(u_axis[:, None] - u_axis[None, :]) + np.diag(np.full(n, np.inf))
+    amb |= occ | (gaps.min(axis=1, initial=np.inf) < min_separation_px)
+    return u, has & np.isfinite(u), amb
+
+
+def predict_image(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int = N_ARC,
+                  path: str = "fast") -> ImageBias:
+    """Predicted detection bias of every rod of one image (one camera, one placement).
+
+    Parameters
+    ----------
+    cam : CameraParams
+        The current estimate of the camera (Eq. 1-9).
+    X_w, Y_w : array-like, shape (N,)
+        All rods standing in that image (each rod shades and hides the others), mm.
+    ill : Illumination
+        Lasers, rod diameter, PSF, estimator.
+    n_arc : int
+        Surface samples per rod.
+    path : {"fast", "detect"}
+        ``"detect"``: the whole detector on the predicted line (:func:`detect_profile`:
+        ``detect_line`` then ``match_rods``, ~20 ms per image). ``"fast"`` (default):
+        each rod's spot window by ``detect_line``'s rule on the noise-free line, then
+        the detector's own estimator (:func:`calib.detect.estimate_centre`); both agree
+        to ~1e-12 px on the validation images (``tests/test_rod_bias.py``).
+
+    Returns
+    -------
+    ImageBias
+        ``bias_px = u_detected - u_axis`` (NaN where the detector finds no spot for the rod).
+    """
+    X_w = np.atleast_1d(np.asarray(X_w, float))
+    Y_w = np.atleast_1d(np.asarray(Y_w, float))
+    if X_w.shape != Y_w.shape or X_w.ndim != 1 or not np.all(np.isfinite(X_w) & np.isfinite(Y_w)):
+        raise InputError("rod positions must be two finite 1-D arrays of equal length")
+    if path not in ("fast", "detect"):
+        raise InputError(f"path must be 'fast' or 'detect', got {path!r}")
+    u_axis = project(cam, X_w, Y_w)
+    n = len(X_w)
+    nan = np.full(n, np.nan)
+    lo, own = predict_profile(cam, X_w, Y_w, ill, n_arc, per_rod=True)
+    if own.size == 0 or own.max() <= 0:
+        return ImageBias(u_axis, nan, nan, np.zeros(n, bool), np.zeros(n, bool))
+    if path == "fast":
+        u, found, amb = _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill)
+        return ImageBias(u_axis, u, u - u_axis, found, amb)
+    prof = own.sum(axis=0)
+    a = max(lo - CROP_MARGIN_PX, 0)
+    b = min(lo + prof.size + CROP_MARGIN_PX, cam.width_px)
+    if a >= b:
+        return ImageBias(u_axis, nan, nan, np.zeros(n, bool), np.zeros(n, bool))
+    line = np.zeros(b - a)
+    i0, i1 = max(lo, a), min(lo + prof.size, b)
+    line[i0 - a:i1 - a] = prof[i0 - lo:i1 - lo]
+    res = detect_profile(cam, line, X_w, Y_w, ill.rod_diameter_mm, ill.estimator, a)
+    u = res["u_px"].to_numpy(float)
+    return ImageBias(u_axis, u, u - u_axis, res["found"].to_numpy(bool),
+                     res["ambiguous"].to_numpy(bool))

@@ -1,0 +1,173 @@
+"""Validate the rod-centre model (calib.rod_bias) against noise-free renderings.
+
+SYNOPSIS::
+
+    nice .venv/bin/python -m experiments.bias_validation            # 3 rigs, 16384 spp
+    nice .venv/bin/python -m experiments.bias_validation --spp 4096 --rigs default
+
+For each rig (the default one, 6 mm rods, lasers moved by >= 200 mm) it renders, noise
+free, the 56 calibration rods (7 placements of the 8-rod target), the 15 ma2014 rods and
+the 21 test points (Table 2) in both cameras (:func:`sim.render.render_cameras`, cached
+under ``~/.cache/linescan``), detects every rod on the radiance line with the very code
+``linescan detect`` runs (:func:`calib.rod_bias.detect_profile`: ``detect_line`` with the
+predicted ``group_px``, then ``match_rods``), and compares the rendered bias
+``u_detected - u_true`` (``sim.truth.ground_truth``) with the model's prediction
+(:func:`calib.rod_bias.predict_image` with the true cameras). Writes
+``docs/detection_bias.png`` and prints one table (RMS and max of model - rendered, per
+rig, set and camera). Rods the detector flags (ambiguous) are shown but left out of the
+figures of merit, as ``linescan detect`` leaves them out of the observations.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+#: The rigs of the validation: name -> overrides of scenes/default.toml.
+RIGS = {
+    "default": {},
+    "rods6mm": {"target": {"rod_diameter_mm": 6.0}},
+    # laser 1 moved by (+170, -250) mm (302 mm), laser 2 by (+200, +215) mm (294 mm)
+    "lasers_moved": {"lasers": [{"id": 1, "position_mm": [-1200.0, -760.0, 0.0]},
+                                {"id": 2, "position_mm": [1475.0, -300.0, 0.0]}]},
+}
+
+
+def image_sets(rig) -> list[tuple[str, int, pd.DataFrame]]:
+    """(set name, image index, rods (X_w, Y_w) of that image) for the three sets."""
+    from experiments import protocol
+
+    out = []
+    for name, pos in (("wang2022", rig.target.positions()),
+                      ("ma2014", protocol.calibration_points("ma2014"))):
+        for t, g in pos.groupby("translation", sort=True):
+            out.append((name, int(t), g.sort_values("rod")[["X_w", "Y_w"]].reset_index(drop=True)))
+    for i, (x, y) in enumerate(np.asarray(protocol.TEST_POINTS_MM, float)):
+        out.append(("test", i, pd.DataFrame({"X_w": [x], "Y_w": [y]})))
+    return out
+
+
+def compare_rig(name: str, overrides: dict, spp: int, progress: bool = True) -> pd.DataFrame:
+    """One row per (camera, image, rod): rendered and predicted bias, px."""
+    from tqdm import tqdm
+
+    from calib.lasers import illumination_from_rig_dict
+    from calib.rod_bias import detect_profile, predict_image
+    from sim.render import render_cameras
+    from sim.rig import load_rig
+    from sim.truth import ground_truth
+
+    rig = load_rig(overrides=overrides)
+    ill = illumination_from_rig_dict(rig.to_dict(), name)
+    sets = image_sets(rig)
+    rows = []
+    bar = tqdm(total=len(sets), desc=f"{name} {spp} spp", disable=not progress, leave=False)
+    for setname in ("wang2022", "ma2014", "test"):
+        group = [(i, g) for s, i, g in sets if s == setname]
+        lines = render_cameras(rig, [g.to_numpy() for _, g in group], (1, 2), spp=spp,
+                               seed=rig.sensor.seed, max_rods=rig.target.rods)
+        for k, (i, g) in enumerate(group):
+            truth = ground_truth(rig, g.assign(translation=0, rod=np.arange(len(g))))
+            for cam in rig.cameras:
+                tr = truth[truth["camera"] == cam.id].sort_values("rod")
+                det = detect_profile(cam, lines[cam.id][k], g["X_w"], g["Y_w"],
+                                     rig.target.rod_diameter_mm)
+                pred = predict_image(cam, g["X_w"], g["Y_w"], ill)
+                for r in range(len(g)):
+                    rows.append(dict(rig=name, set=setname, image=i, camera=cam.id, rod=r,
+                                     X_w=g["X_w"][r], Y_w=g["Y_w"][r],
+                                     visible=bool(tr["visible"].iloc[r]),
+                                     found=bool(det["found"][r]),
+                                     flagged=bool(det["ambiguous"][r] or det["saturated"][r]),
+                                     rendered_px=det["u_px"][r] - tr["u_true"].iloc[r],
+                                     predicted_px=pred.bias_px[r],
+                                     model_flagged=bool(pred.ambiguous[r])))
+            bar.update(1)
+    bar.close()
+    return pd.DataFrame(rows)
+
+
+def summary(df: pd.DataFrame) -> pd.DataFrame:
+    """RMS / max of predicted - rendered (and the rendered bias itself) per rig/set/camera."""
+    ok = df[df["found"] & ~df["flagged"] & np.isfinite(df["predicted_px"])]
+    out = []
+    for keys, g in list(ok.groupby(["rig", "set", "camera"])) + [
+            ((r, "all", c), g) for (r, c), g in ok.groupby(["rig", "camera"])]:
+        e = g["predicted_px"] - g["rendered_px"]
+        out.append(dict(rig=keys[0], set=keys[1], camera=keys[2], n=len(g),
+                        rendered_rms_px=math.sqrt(np.mean(g["rendered_px"] ** 2)),
+                        model_minus_rendered_rms_px=math.sqrt(np.mean(e**2)),
+                        model_minus_rendered_max_px=float(np.abs(e).max())))
+    return pd.DataFrame(out)
+
+
+def figure(df: pd.DataFrame, path) -> None:
+    """Predicted vs rendered bias, one panel per rig, rods coloured by row (Y_w)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rigs = list(dict.fromkeys(df["rig"]))
+    fig, axes = plt.subplots(1, len(rigs), figsize=(5.2 * len(rigs), 5), squeeze=False)
+    ok = df[df["found"] & np.isfinite(df["predicted_px"])]
+    rows = np.sort(ok["Y_w"].unique())
+    cmap = plt.get_cmap("viridis")
+    for ax, r in zip(axes[0], rigs):
+        g = ok[ok["rig"] == r]
+        lim = 1.1 * max(np.abs(g[["rendered_px", "predicted_px"]].to_numpy()).max(), 0.2)
+        ax.plot([-lim, lim], [-lim, lim], color="0.6", lw=0.8)
+        for setname, marker in (("wang2022", "o"), ("ma2014", "s"), ("test", "^")):
+            s = g[g["set"] == setname]
+            for flagged, face in ((False, None), (True, "none")):
+                q = s[s["flagged"] == flagged]
+                if q.empty:
+                    continue
+                c = cmap((q["Y_w"].to_numpy() - rows.min()) / max(np.ptp(rows), 1e-9))
+                ax.scatter(q["rendered_px"], q["predicted_px"], s=18, marker=marker,
+                           c=c if face is None else "none", edgecolors=c, linewidths=0.8,
+                           label=f"{setname}{' (flagged)' if flagged else ''}"
+                           if flagged or True else None)
+        ax.set_xlim(-lim, lim)
+        ax.set_ylim(-lim, lim)
+        ax.set_aspect("equal")
+        ax.set_title(r)
+        ax.set_xlabel("rendered bias u_detected - u_true (px)")
+        ax.set_ylabel("model bias (px)")
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7, loc="upper left")
+    sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(rows.min(), rows.max()))
+    fig.colorbar(sm, ax=axes[0].tolist(), label="row Y_w (mm)", shrink=0.8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--spp", type=int, default=16384)
+    ap.add_argument("--rigs", default=",".join(RIGS), help="comma-separated: " + ", ".join(RIGS))
+    ap.add_argument("--figure", default=str(Path(__file__).resolve().parents[1] / "docs"
+                                            / "detection_bias.png"))
+    ap.add_argument("--csv", default=None, help="also write every rod's row here")
+    ap.add_argument("--render-only", action="store_true")
+    a = ap.parse_args(argv)
+    from sim.mitsuba_env import configure_llvm_path
+    configure_llvm_path()
+    df = pd.concat([compare_rig(r, RIGS[r], a.spp) for r in a.rigs.split(",")],
+                   ignore_index=True)
+    if a.csv:
+        df.to_csv(a.csv, index=False)
+    if a.render_only:
+        return 0
+    with pd.option_context("display.width", 160, "display.precision", 4):
+        print(summary(df).to_string(index=False))
+    figure(df, a.figure)
+    print(f"wrote {a.figure}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
