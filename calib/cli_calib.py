@@ -21,6 +21,9 @@ CALIBRATE_EPILOG = """examples:
   linescan calibrate obs.csv --out model.json
   linescan calibrate obs.csv --out model.json --method ma2014
   linescan calibrate obs.csv --out model.json --sigma-px 0.43
+  linescan calibrate obs.csv --out model.json --correct-bias --rig scenes/default.toml
+  linescan calibrate obs.csv --out model.json --correct-bias --rig render/rig.json \
+      --targets render/targets.csv --method ma2014
 
 OBS.csv has a header line and the columns camera (1 or 2), X_w, Y_w (mm) and
 u (px, as observed; pixel i is centred at u = i), plus optional translation, rod.
@@ -30,6 +33,7 @@ See docs/conventions.md.
 MEASURE_EPILOG = """examples:
   linescan measure model.json pairs.csv --out points.csv
   linescan measure model.json pairs.csv --out points.csv --sigma-px 0.3 --invalid nan
+  linescan measure model.json pairs.csv --out points.csv --correct-bias
 
 PAIRS.csv has columns u1, u2 (px); other columns are copied to POINTS.csv, which
 adds X_w, Y_w (mm) and their 1-sigma sigma_X, sigma_Y (mm) from the calibration's
@@ -46,7 +50,8 @@ def cmd_calibrate(args) -> int:
     from .stereo import calibrate
     df = read_observations_csv(args.obs)
     validate_observations(df, source=str(args.obs))  # CSV line numbers in messages
-    model = calibrate(df, method=args.method, sigma_px=args.sigma_px)
+    model = calibrate(df, method=args.method, sigma_px=args.sigma_px,
+                      **_bias_options(args))
     model.to_json(args.out)
     print(model.summary())
     print(f"wrote {args.out}")
@@ -75,7 +80,11 @@ def cmd_measure(args) -> int:
                              f"{df[c].iloc[i]!r}")
         u[c] = v.to_numpy(dtype=float)
     on_invalid = args.invalid
-    X, Y = model.measure(u["u1"], u["u2"], on_invalid=on_invalid)
+    if getattr(args, "correct_bias", False):
+        from .bias_correction import measure_corrected
+        X, Y, _ = measure_corrected(model, u["u1"], u["u2"], on_invalid=on_invalid)
+    else:
+        X, Y = model.measure(u["u1"], u["u2"], on_invalid=on_invalid)
     out = df.copy()
     out["X_w"], out["Y_w"] = X, Y
     if model.covariance[0] is not None:
@@ -97,6 +106,21 @@ def cmd_measure(args) -> int:
     return 0
 
 
+def _bias_options(args) -> dict:
+    """``calibrate``'s keyword arguments for ``--correct-bias`` (checked before any fit)."""
+    if not args.correct_bias:
+        if args.rig or args.targets:
+            raise InputError("--rig and --targets are only used with --correct-bias")
+        return {}
+    from .detect_dir import read_targets
+    from .lasers import read_illumination
+    if not args.rig:
+        raise InputError("--correct-bias needs the lasers: give --rig RIG (a rig TOML or a "
+                         "render folder's rig.json)")
+    return {"correct_bias": True, "rig": read_illumination(args.rig),
+            "targets": read_targets(args.targets) if args.targets else None}
+
+
 def add_parsers(subparsers) -> None:
     """Register ``calibrate`` and ``measure`` with the ``linescan`` parser."""
     fmt = argparse.RawDescriptionHelpFormatter
@@ -111,6 +135,14 @@ def add_parsers(subparsers) -> None:
                    help="calibration method (default: wang2022)")
     p.add_argument("--sigma-px", type=float, default=None, metavar="S",
                    help="known pixel noise for the covariance (default: from the residuals)")
+    p.add_argument("--correct-bias", action="store_true",
+                   help="remove the detection bias of thick rods (calib.bias_correction; "
+                        "docs/method.md); needs --rig")
+    p.add_argument("--rig", metavar="RIG", default=None,
+                   help="rig TOML or a render folder's rig.json: lasers, rod diameter, PSF")
+    p.add_argument("--targets", metavar="TARGETS.csv", default=None,
+                   help="every rod of each placement (translation, rod, X_w, Y_w), so rods "
+                        "left out of OBS.csv still shade the others")
     p.set_defaults(func=cmd_calibrate)
 
     m = subparsers.add_parser(
@@ -125,4 +157,7 @@ def add_parsers(subparsers) -> None:
     m.add_argument("--invalid", choices=("raise", "nan"), default="raise",
                    help="invalid pairs (NaN, off the sensor, parallel rays): error (default) "
                         "or NaN in the output")
+    m.add_argument("--correct-bias", action="store_true",
+                   help="remove each rod's detection bias with the lasers stored in MODEL.json "
+                        "(a model from 'linescan calibrate --correct-bias')")
     m.set_defaults(func=cmd_measure)

@@ -187,7 +187,7 @@ def predict_profile(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int =
     """
     v, w, rod = surface_samples(cam, X_w, Y_w, ill, n_arc)
     good = np.isfinite(v) & (w > 0)
-    reach = int(math.ceil(4.0 * ill.psf_sigma_px + 1.0))
+    reach = int(math.ceil(6.0 * ill.psf_sigma_px + 1.0))   # kernel mass lost < 1e-8
     n = len(np.atleast_1d(X_w))
     if not good.any():
         return 0, np.zeros((n, 0) if per_rod else 0)

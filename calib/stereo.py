@@ -356,7 +356,8 @@ def _calibrate_ma2014(observations, per_camera, width_px, sigma_px) -> StereoMod
 
 
 def calibrate(observations, method: str = "wang2022", sigma_px=None,
-              width_px: int = 2048) -> StereoModel:
+              width_px: int = 2048, *, correct_bias: bool = False, rig=None,
+              targets=None) -> StereoModel:
     """Calibrate a stereo line-scan rig from target observations.
 
     Parameters
@@ -371,6 +372,11 @@ def calibrate(observations, method: str = "wang2022", sigma_px=None,
         residuals, ``σ̂² = SSR / (N − p)`` (p = 8 for wang2022, 5 + d − 1 for ma2014).
     width_px : int
         Sensor width of both cameras, px.
+    correct_bias, rig, targets :
+        With ``correct_bias``, remove the detection bias of thick rods by
+        :func:`calib.bias_correction.calibrate_corrected`; ``rig`` is a
+        :class:`calib.lasers.Illumination` (or a path for
+        :func:`calib.lasers.read_illumination`), ``targets`` every rod of each placement.
 
     Returns
     -------
@@ -387,6 +393,13 @@ def calibrate(observations, method: str = "wang2022", sigma_px=None,
     """
     if method not in METHODS:
         raise InputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if correct_bias:
+        from .bias_correction import calibrate_corrected
+        from .lasers import read_illumination
+        ill = read_illumination(rig) if isinstance(rig, str | bytes) or hasattr(
+            rig, "__fspath__") else rig
+        return calibrate_corrected(observations, ill, method, targets=targets,
+                                   sigma_px=sigma_px, width_px=width_px)
     per_camera = validate_observations(observations, width_px=width_px)
     if method == "ma2014":
         return _calibrate_ma2014(observations, per_camera, width_px, sigma_px)

@@ -1,0 +1,249 @@
+"""Removing the detection bias of thick rods inside calibration and measurement (Heikkilä 2000).
+
+SYNOPSIS::
+
+    from calib.bias_correction import calibrate_corrected, measure_corrected
+    from calib.lasers import read_illumination
+    ill = read_illumination("scenes/default.toml")      # lasers, rod diameter, PSF
+    model = calibrate_corrected(obs_df, ill, method="wang2022")
+    model.fit_info["bias_correction"]["iterations"]      # re-calibrations done
+    X_w, Y_w = measure_corrected(model, u1_px, u2_px)    # uses the model's own block
+
+The detector reports the centre of a rod's lit, visible surface, not its axis
+(:mod:`calib.rod_bias`). The loop of Heikkilä (2000) for circular control points:
+
+1. calibrate from the observed ``u``;
+2. predict every observation's bias ``b`` from the current cameras (all rods of its
+   image: ``translation`` groups, or ``targets``);
+3. calibrate again from ``u - b``; repeat 2-3 until ``b`` changes by less than
+   ``tol_px`` (0.001 px) anywhere, at most ``max_iterations`` times.
+
+Measurement does the same per pair: triangulate, predict the bias of a single rod at
+the point in each camera, triangulate ``u - b`` again, until the point moves by less
+than ``tol_px`` in either image. Why it converges from the flat valley of Eq. 14:
+``docs/method.md``, "Correcting the detection bias". Units: ``docs/conventions.md``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pandas as pd
+
+from .errors import InputError
+from .lasers import Illumination
+from .model import CameraParams
+from .rod_bias import predict_image
+
+#: Stop when no predicted bias changes by more than this between iterations, px.
+TOL_PX = 1e-3
+#: Re-calibrations at most.
+MAX_ITERATIONS = 10
+
+
+def bias_camera(model, camera_id: int) -> CameraParams:
+    """The camera of ``model`` as :class:`CameraParams` with its lens as Eq. 7.
+
+    wang2022 models are Eq. 7 already; the ma2014 cubic ``(0, 1, c2, c3, 0, 0)`` is
+    ``k0 = c2, k1 = c3`` (a lens polynomial with ``c0 != 0``, ``c1 != 1`` or
+    ``c4 != 0`` cannot be written so and raises :class:`~calib.errors.InputError`).
+    """
+    cam = model.cameras[camera_id - 1]
+    c = np.asarray(model.lens_coeffs[camera_id - 1], float)
+    if model.method in ("wang2022", "truth"):
+        return cam
+    if c[0] != 0.0 or c[1] != 1.0 or c[4] != 0.0:
+        raise InputError(f"camera {camera_id}: lens polynomial {c.tolist()} is not of the "
+                         "form of Eq. 7; the bias model cannot use it")
+    return cam.replace(k0=float(c[2]), k1=float(c[3]), k2=float(c[5]))
+
+
+def _images(obs: pd.DataFrame, targets: pd.DataFrame | None):
+    """``[(translation or None, rows of obs, rods (rod ids, X_w, Y_w) standing in it)]``."""
+    if "translation" not in obs.columns:
+        # no placements given: every observation is a rod standing alone
+        return [(None, np.array([i]), None) for i in range(len(obs))]
+    out = []
+    rod = obs["rod"].to_numpy() if "rod" in obs.columns else None
+    for t, idx in obs.groupby("translation", sort=True).indices.items():
+        if targets is not None:
+            tg = targets[targets["translation"] == t]
+            if rod is None or tg.empty:
+                raise InputError(f"translation {t}: not in the targets, or the observations "
+                                 "have no 'rod' column to match them")
+            stand = tg[["rod", "X_w", "Y_w"]].drop_duplicates("rod")
+        elif rod is not None:
+            stand = obs.iloc[idx][["rod", "X_w", "Y_w"]].drop_duplicates("rod")
+        else:
+            stand = obs.iloc[idx][["X_w", "Y_w"]].drop_duplicates().reset_index(drop=True)
+            stand.insert(0, "rod", -1 - np.arange(len(stand)))
+        out.append((t, np.asarray(idx), stand.sort_values("rod").reset_index(drop=True)))
+    return out
+
+
+def observation_bias(cameras, obs: pd.DataFrame, ill: Illumination,
+                     targets: pd.DataFrame | None = None) -> np.ndarray:
+    """Predicted detection bias of every row of an observations table, px, shape (N,).
+
+    Parameters
+    ----------
+    cameras : {camera id: CameraParams}
+        The current estimate (lens as Eq. 7, :func:`bias_camera`).
+    obs : DataFrame
+        ``camera, X_w, Y_w, u`` and optionally ``translation, rod``
+        (``docs/conventions.md``). Rows of one translation are one image per camera:
+        its rods shade and hide each other. Without ``translation`` every row is a rod
+        standing alone.
+    ill : Illumination
+    targets : DataFrame, optional
+        ``translation, rod, X_w, Y_w`` of *every* rod that stood in each placement
+        (``targets.csv``), so that rods the detector dropped still shade the others;
+        default: the rods present in ``obs`` for that translation (either camera).
+
+    Returns
+    -------
+    ndarray (N,)
+        0 where the model finds no spot for an observed rod (counted in
+        ``attrs``-less form by :func:`calibrate_corrected` as ``n_unpredicted``).
+    """
+    b = np.zeros(len(obs))
+    cam_col = obs["camera"].to_numpy()
+    for _, idx, stand in _images(obs, targets):
+        for cid in np.unique(cam_col[idx]):
+            rows = idx[cam_col[idx] == cid]
+            cam = cameras[int(cid)]
+            if stand is None:
+                X, Y = obs["X_w"].to_numpy(float)[rows], obs["Y_w"].to_numpy(float)[rows]
+                pos = np.arange(len(rows))
+            else:
+                X, Y = stand["X_w"].to_numpy(float), stand["Y_w"].to_numpy(float)
+                if "rod" in obs.columns and stand["rod"].min() >= 0:
+                    lookup = {r: i for i, r in enumerate(stand["rod"])}
+                    pos = np.array([lookup[r] for r in obs["rod"].to_numpy()[rows]])
+                else:
+                    xy = list(zip(X, Y))
+                    pos = np.array([xy.index(p) for p in zip(obs["X_w"].to_numpy()[rows],
+                                                              obs["Y_w"].to_numpy()[rows])])
+            res = predict_image(cam, X, Y, ill)
+            bb = res.bias_px[pos]
+            b[rows] = np.where(np.isfinite(bb), bb, 0.0)
+    return b
+
+
+def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, method: str = "wang2022",
+                        *, targets: pd.DataFrame | None = None, tol_px: float = TOL_PX,
+                        max_iterations: int = MAX_ITERATIONS, sigma_px=None,
+                        width_px: int = 2048, initial=None):
+    """Calibrate with the detection bias removed (the loop of the module docstring).
+
+    Parameters
+    ----------
+    observations : DataFrame
+        As :func:`calib.stereo.calibrate`.
+    ill : Illumination
+        Lasers, rod diameter, PSF and estimator of the detection.
+    method : {"wang2022", "ma2014"}
+    targets : DataFrame, optional
+        Every rod of every placement (see :func:`observation_bias`).
+    tol_px, max_iterations :
+        Stop when the bias changes by less than ``tol_px`` everywhere; at most
+        ``max_iterations`` re-calibrations.
+    sigma_px, width_px :
+        As :func:`calib.stereo.calibrate`.
+    initial : StereoModel, optional
+        The uncorrected fit, if already computed.
+
+    Returns
+    -------
+    StereoModel
+        Calibrated from ``u - b``; ``fit_info["bias_correction"]`` holds ``illumination``
+        (:meth:`Illumination.to_dict`: what the correction used), ``iterations``,
+        ``converged``, ``last_change_px``, ``tol_px``, ``bias_rms_px`` / ``bias_max_px``
+        (of the final correction), ``n_unpredicted`` and the ``history`` of changes.
+    """
+    from .stereo import calibrate
+
+    if not isinstance(ill, Illumination):
+        raise InputError("correct_bias needs the lasers: pass rig=Illumination "
+                         "(calib.lasers.read_illumination(RIG))")
+    if int(max_iterations) < 1:
+        raise InputError(f"max_iterations must be >= 1, got {max_iterations}")
+    kw = dict(method=method, sigma_px=sigma_px, width_px=width_px)
+    model = initial if initial is not None else calibrate(observations, **kw)
+    u = observations["u"].to_numpy(float)
+    b_prev = np.zeros(len(u))
+    history = []
+    converged = False
+    n_iter = 0
+    for n_iter in range(1, int(max_iterations) + 1):
+        cams = {k: bias_camera(model, k) for k in (1, 2)}
+        b = observation_bias(cams, observations, ill, targets)
+        change = float(np.max(np.abs(b - b_prev))) if len(b) else 0.0
+        history.append(change)
+        if n_iter > 1 and change < tol_px:
+            converged = True
+            n_iter -= 1            # this bias is the one the current model was fitted to
+            break
+        model = calibrate(observations.assign(u=u - b), **kw)
+        b_prev = b
+    cams = {k: bias_camera(model, k) for k in (1, 2)}
+    info = dict(model.fit_info)
+    info["bias_correction"] = {
+        "illumination": ill.to_dict(), "iterations": n_iter, "converged": converged,
+        "last_change_px": history[-1], "tol_px": float(tol_px),
+        "history_px": [float(h) for h in history],
+        "bias_rms_px": float(math.sqrt(np.mean(b_prev**2))) if len(b_prev) else 0.0,
+        "bias_max_px": float(np.max(np.abs(b_prev))) if len(b_prev) else 0.0,
+        "n_unpredicted": int(np.sum(observation_bias(cams, observations, ill, targets) == 0.0)),
+    }
+    return replace(model, fit_info=info)
+
+
+def measure_corrected(model, u1_px, u2_px, ill: Illumination | None = None, *,
+                      tol_px: float = TOL_PX, max_iterations: int = MAX_ITERATIONS,
+                      on_invalid: str = "raise"):
+    """Triangulate pixel pairs of single rods with their detection bias removed.
+
+    Parameters
+    ----------
+    model : StereoModel
+    u1_px, u2_px : array-like, shape (N,)
+        Detected centres in cameras 1 and 2, px.
+    ill : Illumination, optional
+        Default: the one stored in ``model.fit_info["bias_correction"]``.
+    tol_px, max_iterations :
+        Stop when the predicted biases change by less than ``tol_px``.
+
+    Returns
+    -------
+    X_w, Y_w : ndarray (N,), mm
+    iterations : int
+        Triangulations after the first.
+    """
+    from .modelfile import illumination_from_model
+
+    if ill is None:
+        ill = illumination_from_model(model)
+        if ill is None:
+            raise InputError("the model holds no bias-correction block (lasers); calibrate "
+                             "with --correct-bias --rig RIG, or pass the lasers")
+    u1 = np.atleast_1d(np.asarray(u1_px, float))
+    u2 = np.atleast_1d(np.asarray(u2_px, float))
+    cams = (bias_camera(model, 1), bias_camera(model, 2))
+    X, Y = model.measure(u1, u2, on_invalid=on_invalid)
+    b = np.zeros((2, len(u1)))
+    n_iter = 0
+    for n_iter in range(1, int(max_iterations) + 1):
+        new = np.zeros_like(b)
+        for i in np.flatnonzero(np.isfinite(X) & np.isfinite(Y)):
+            for k, cam in enumerate(cams):
+                v = predict_image(cam, [X[i]], [Y[i]], ill).bias_px[0]
+                new[k, i] = v if np.isfinite(v) else 0.0
+        change = float(np.max(np.abs(new - b))) if b.size else 0.0
+        b = new
+        X, Y = model.measure(u1 - b[0], u2 - b[1], on_invalid=on_invalid)
+        if change < tol_px:
+            break
+    return X, Y, n_iter
