@@ -235,7 +235,8 @@ def measure_corrected(model, u1_px, u2_px, ill: Illumination | None = None, *,
     X, Y = model.measure(u1, u2, on_invalid=on_invalid)
     b = np.zeros((2, len(u1)))
     n_iter = 0
-    for n_iter in range(1, int(max_iterations) + 1):
+    while n_iter < int(max_iterations):
+        n_iter += 1
         new = np.zeros_like(b)
         for i in np.flatnonzero(np.isfinite(X) & np.isfinite(Y)):
             for k, cam in enumerate(cams):

@@ -259,8 +259,10 @@ def _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill, window_rel=0.02, margin_p
         t = window_rel * h
         sup = np.flatnonzero(own[j] >= t)
         a, b = int(sup[0]), int(sup[-1])
-        lim_lo = 0 if k == 0 else peak[order[k - 1]] + int(np.argmin(prof[peak[order[k - 1]]:i + 1]))
-        lim_hi = W - 1 if k == len(order) - 1 else i + int(np.argmin(prof[i:peak[order[k + 1]] + 1]))
+        left = peak[order[k - 1]] if k > 0 else None
+        right = peak[order[k + 1]] if k < len(order) - 1 else None
+        lim_lo = 0 if left is None else left + int(np.argmin(prof[left:i + 1]))
+        lim_hi = W - 1 if right is None else i + int(np.argmin(prof[i:right + 1]))
         a, b = max(a, lim_lo), min(b, lim_hi)
         while a > lim_lo and prof[a - 1] > t:
             a -= 1
