@@ -43,7 +43,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from scipy import special
+from scipy import signal, special
 
 from .detect import detect_line, estimate_centre
 from .errors import InputError
@@ -240,7 +240,7 @@ def detect_profile(cam: CameraParams, line, X_w, Y_w, rod_diameter_mm: float,
 
 
 def _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill, window_rel=0.02, margin_px=2,
-                  min_separation_px=6.0, merge_valley=0.5):
+                  min_separation_px=6.0, merge_valley=0.5, max_width_ratio=1.6):
     # The window rule of calib.detect.detect_line on a noise-free line (threshold
     # window_rel x the spot's height, margin, never past the valley towards a neighbour),
     # one spot per rod, then the detector's own estimator on it.
@@ -258,6 +258,8 @@ def _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill, window_rel=0.02, margin_p
         h = prof[i]
         t = window_rel * h
         sup = np.flatnonzero(own[j] >= t)
+        if np.any(np.diff(sup) > 1):
+            return None       # humps split by a dark gap: whether the detector groups them
         a, b = int(sup[0]), int(sup[-1])
         left = peak[order[k - 1]] if k > 0 else None
         right = peak[order[k + 1]] if k < len(order) - 1 else None
@@ -278,6 +280,9 @@ def _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill, window_rel=0.02, margin_p
                     amb[j] = True
         if lo + a <= 0 or lo + b >= cam.width_px - 1:
             amb[j] = True
+    if len(order) >= 3:               # two spots merged into one maximum ("wide")
+        fwhm = signal.peak_widths(prof, peak[order], rel_height=0.5)[0]
+        amb[np.asarray(order)] |= fwhm > max_width_ratio * np.median(fwhm)
     gaps = np.abs(u_axis[:, None] - u_axis[None, :]) + np.diag(np.full(n, np.inf))
     amb |= occ | (gaps.min(axis=1, initial=np.inf) < min_separation_px)
     return u, has & np.isfinite(u), amb
@@ -301,8 +306,10 @@ def predict_image(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int = N
         ``"detect"``: the whole detector on the predicted line (:func:`detect_profile`:
         ``detect_line`` then ``match_rods``, ~20 ms per image). ``"fast"`` (default):
         each rod's spot window by ``detect_line``'s rule on the noise-free line, then
-        the detector's own estimator (:func:`calib.detect.estimate_centre`); both agree
-        to ~1e-12 px on the validation images (``tests/test_rod_bias.py``).
+        the detector's own estimator (:func:`calib.detect.estimate_centre`); an image
+        where a rod's spot is split by a dark gap (two humps: whether the detector
+        groups them depends on its peak finder) goes the ``"detect"`` way. Both agree
+        to ~1e-12 px (centroid) on the validation images (``tests/test_rod_bias.py``).
 
     Returns
     -------
@@ -322,8 +329,10 @@ def predict_image(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int = N
     if own.size == 0 or own.max() <= 0:
         return ImageBias(u_axis, nan, nan, np.zeros(n, bool), np.zeros(n, bool))
     if path == "fast":
-        u, found, amb = _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill)
-        return ImageBias(u_axis, u, u - u_axis, found, amb)
+        fast = _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill)
+        if fast is not None:
+            u, found, amb = fast
+            return ImageBias(u_axis, u, u - u_axis, found, amb)
     prof = own.sum(axis=0)
     a = max(lo - CROP_MARGIN_PX, 0)
     b = min(lo + prof.size + CROP_MARGIN_PX, cam.width_px)

@@ -83,6 +83,8 @@ def compare_rig(name: str, overrides: dict, spp: int, progress: bool = True) -> 
                                      visible=bool(tr["visible"].iloc[r]),
                                      found=bool(det["found"][r]),
                                      flagged=bool(det["ambiguous"][r] or det["saturated"][r]),
+                                     u_detected_px=det["u_px"][r],
+                                     u_true_px=tr["u_true"].iloc[r],
                                      rendered_px=det["u_px"][r] - tr["u_true"].iloc[r],
                                      predicted_px=pred.bias_px[r],
                                      model_flagged=bool(pred.ambiguous[r])))
@@ -102,6 +104,46 @@ def summary(df: pd.DataFrame) -> pd.DataFrame:
                         rendered_rms_px=math.sqrt(np.mean(g["rendered_px"] ** 2)),
                         model_minus_rendered_rms_px=math.sqrt(np.mean(e**2)),
                         model_minus_rendered_max_px=float(np.abs(e).max())))
+    return pd.DataFrame(out)
+
+
+def correction_on_rendered(df: pd.DataFrame, rig_name: str) -> pd.DataFrame:
+    """Both methods calibrated on the rendered detections, without and with the
+    correction; RMS error of the 21 test points (measured from their rendered
+    detections, corrected or not), mm, and the loop's iteration count."""
+    from calib.bias_correction import calibrate_corrected, measure_corrected
+    from calib.lasers import illumination_from_rig_dict
+    from calib.stereo import calibrate
+    from experiments import protocol
+    from sim.rig import load_rig
+
+    rig = load_rig(overrides=RIGS[rig_name])
+    ill = illumination_from_rig_dict(rig.to_dict(), rig_name)
+    d = df[(df["rig"] == rig_name) & df["found"] & ~df["flagged"]]
+    P = np.asarray(protocol.TEST_POINTS_MM, float)
+    test = d[d["set"] == "test"].pivot(index="image", columns="camera", values="u_detected_px")
+    test = test.dropna()
+    truth = P[test.index.to_numpy()]
+    out = []
+    for method in ("wang2022", "ma2014"):
+        c = d[d["set"] == method]
+        obs = pd.DataFrame({"camera": c["camera"], "translation": c["image"], "rod": c["rod"],
+                            "X_w": c["X_w"], "Y_w": c["Y_w"], "u": c["u_detected_px"]})
+        pos = (rig.target.positions() if method == "wang2022"
+               else protocol.calibration_points("ma2014"))
+        plain = calibrate(obs, method)
+        fixed = calibrate_corrected(obs, ill, method, targets=pos, initial=plain)
+        X0, Y0 = plain.measure(test[1].to_numpy(), test[2].to_numpy())
+        X1, Y1, n_meas = measure_corrected(fixed, test[1].to_numpy(), test[2].to_numpy())
+        info = fixed.fit_info["bias_correction"]
+        for arm, X, Y, m in (("uncorrected", X0, Y0, plain), ("corrected", X1, Y1, fixed)):
+            out.append(dict(rig=rig_name, method=method, arm=arm,
+                            rms_X_mm=math.sqrt(np.mean((X - truth[:, 0]) ** 2)),
+                            rms_Y_mm=math.sqrt(np.mean((Y - truth[:, 1]) ** 2)),
+                            rms_px=float(np.mean(m.rms_px)),
+                            iterations=info["iterations"] if arm == "corrected" else 0,
+                            converged=info["converged"] if arm == "corrected" else None,
+                            n_test=len(truth)))
     return pd.DataFrame(out)
 
 
@@ -164,6 +206,8 @@ def main(argv=None) -> int:
         return 0
     with pd.option_context("display.width", 160, "display.precision", 4):
         print(summary(df).to_string(index=False))
+        print(pd.concat([correction_on_rendered(df, r) for r in a.rigs.split(",")])
+              .to_string(index=False))
     figure(df, a.figure)
     print(f"wrote {a.figure}")
     return 0

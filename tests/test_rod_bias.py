@@ -93,8 +93,21 @@ def test_no_neighbour_limit_is_the_lit_arc_centroid(beta_deg):
     assert res.bias_px[0] == pytest.approx(expected, abs=2e-4)
 
 
-def test_fast_path_equals_the_detector_on_the_predicted_line():
-    ill = read_illumination("scenes/default.toml")
+def moved_lasers_illumination():
+    # the validation's "lasers_moved" rig (experiments/bias_validation.py): each laser
+    # moved by ~300 mm; its translation 0 has a rod whose spot splits into two humps
+    import tomllib
+    with open("scenes/default.toml", "rb") as f:
+        d = tomllib.load(f)
+    d["lasers"][0]["position_mm"] = [-1200.0, -760.0, 0.0]
+    d["lasers"][1]["position_mm"] = [1475.0, -300.0, 0.0]
+    return illumination_from_rig_dict(d)
+
+
+@pytest.mark.parametrize("which", ["default", "lasers_moved"])
+def test_fast_path_equals_the_detector_on_the_predicted_line(which):
+    ill = (read_illumination("scenes/default.toml") if which == "default"
+           else moved_lasers_illumination())
     pos = target_points()
     for cam in TABLE1:
         for _, g in pos.groupby("translation"):
