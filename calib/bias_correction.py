@@ -105,8 +105,8 @@ def observation_bias(cameras, obs: pd.DataFrame, ill: Illumination,
     Returns
     -------
     ndarray (N,)
-        0 where the model finds no spot for an observed rod (counted in
-        ``attrs``-less form by :func:`calibrate_corrected` as ``n_unpredicted``).
+        NaN where the model finds no spot for an observed rod (no correction is applied
+        there; :func:`calibrate_corrected` counts them as ``n_unpredicted``).
     """
     b = np.zeros(len(obs))
     cam_col = obs["camera"].to_numpy()
@@ -127,8 +127,7 @@ def observation_bias(cameras, obs: pd.DataFrame, ill: Illumination,
                     pos = np.array([xy.index(p) for p in zip(obs["X_w"].to_numpy()[rows],
                                                               obs["Y_w"].to_numpy()[rows])])
             res = predict_image(cam, X, Y, ill)
-            bb = res.bias_px[pos]
-            b[rows] = np.where(np.isfinite(bb), bb, 0.0)
+            b[rows] = res.bias_px[pos]
     return b
 
 
@@ -179,7 +178,9 @@ def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, method: s
     n_iter = 0
     for n_iter in range(1, int(max_iterations) + 1):
         cams = {k: bias_camera(model, k) for k in (1, 2)}
-        b = observation_bias(cams, observations, ill, targets)
+        b_raw = observation_bias(cams, observations, ill, targets)
+        b = np.nan_to_num(b_raw, nan=0.0)
+        n_unpredicted = int(np.isnan(b_raw).sum())
         change = float(np.max(np.abs(b - b_prev))) if len(b) else 0.0
         history.append(change)
         if n_iter > 1 and change < tol_px:
@@ -188,7 +189,6 @@ def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, method: s
             break
         model = calibrate(observations.assign(u=u - b), **kw)
         b_prev = b
-    cams = {k: bias_camera(model, k) for k in (1, 2)}
     info = dict(model.fit_info)
     info["bias_correction"] = {
         "illumination": ill.to_dict(), "iterations": n_iter, "converged": converged,
@@ -196,7 +196,7 @@ def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, method: s
         "history_px": [float(h) for h in history],
         "bias_rms_px": float(math.sqrt(np.mean(b_prev**2))) if len(b_prev) else 0.0,
         "bias_max_px": float(np.max(np.abs(b_prev))) if len(b_prev) else 0.0,
-        "n_unpredicted": int(np.sum(observation_bias(cams, observations, ill, targets) == 0.0)),
+        "n_unpredicted": n_unpredicted,
     }
     return replace(model, fit_info=info)
 
@@ -240,7 +240,7 @@ def measure_corrected(model, u1_px, u2_px, ill: Illumination | None = None, *,
         new = np.zeros_like(b)
         for i in np.flatnonzero(np.isfinite(X) & np.isfinite(Y)):
             for k, cam in enumerate(cams):
-                v = predict_image(cam, [X[i]], [Y[i]], ill).bias_px[0]
+                v = predict_image(cam, [X[i]], [Y[i]], ill).bias_px[0]   # a lone rod
                 new[k, i] = v if np.isfinite(v) else 0.0
         change = float(np.max(np.abs(new - b))) if b.size else 0.0
         b = new

@@ -42,6 +42,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import numba
 import numpy as np
 from scipy import signal, special
 
@@ -69,18 +70,32 @@ class ImageBias(NamedTuple):
     ambiguous: np.ndarray       # bool: the detector would flag it (close, merged, occluded, ...)
 
 
+@numba.njit(cache=True)
+def _clearance_kernel(A, B, owner, centres, radius):
+    out = np.empty(A.shape[0])
+    for k in range(A.shape[0]):
+        dx, dy = B[k, 0] - A[k, 0], B[k, 1] - A[k, 1]
+        L2 = dx * dx + dy * dy
+        best = np.inf
+        for m in range(centres.shape[0]):
+            if m == owner[k]:
+                continue
+            wx, wy = centres[m, 0] - A[k, 0], centres[m, 1] - A[k, 1]
+            s = min(max((wx * dx + wy * dy) / L2, 0.0), 1.0)
+            qx, qy = wx - s * dx, wy - s * dy
+            best = min(best, qx * qx + qy * qy)
+        out[k] = math.sqrt(best) - radius
+    return out
+
+
 def _clearance(A: np.ndarray, B, owner: np.ndarray, centres: np.ndarray, radius: float):
     """How far the segment from each A (K, 2) to B ((K, 2) or (2,)) passes outside the
     nearest circle other than ``centres[owner[k]]``: min over circles of (distance of the
     centre from the segment) - ``radius``, mm, shape (K,); negative where blocked."""
-    d = np.broadcast_to(B, A.shape) - A                               # (K, 2)
-    L2 = np.einsum("ki,ki->k", d, d)
-    w = centres[None, :, :] - A[:, None, :]                           # (K, N, 2)
-    s = np.clip(np.einsum("kni,ki->kn", w, d) / L2[:, None], 0.0, 1.0)
-    q = w - s[..., None] * d[:, None, :]
-    dist = np.sqrt(np.einsum("kni,kni->kn", q, q))
-    dist[np.arange(len(A)), owner] = np.inf
-    return dist.min(axis=1) - radius
+    B = np.ascontiguousarray(np.broadcast_to(np.asarray(B, float), A.shape))
+    return _clearance_kernel(np.ascontiguousarray(A, dtype=float), B,
+                             np.ascontiguousarray(owner, dtype=np.int64),
+                             np.ascontiguousarray(centres, dtype=float), float(radius))
 
 
 def _clear_fraction(c: np.ndarray, n_arc: int) -> np.ndarray:

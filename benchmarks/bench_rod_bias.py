@@ -1,0 +1,71 @@
+"""Benchmark: the rod-centre model (calib.rod_bias) and the bias-corrected calibration.
+
+Times, on the default rig (Table 1, scenes/default.toml lasers, 10 mm rods):
+
+* the model for one placement of the 8-rod target in both cameras
+  (:func:`calib.rod_bias.predict_image` × 2, the fast path) — target <= 5 ms;
+  the same through the whole detector (``path="detect"``) for comparison;
+* ``calibrate_corrected`` (the Heikkilä loop, wang2022 and ma2014) against the
+  uncorrected ``calibrate`` on the same 2 × 56 (ma2014: 2 × 15) biased observations,
+  run side by side — target: corrected <= 10 × uncorrected.
+
+Prints medians and ratios.
+
+    .venv/bin/python benchmarks/bench_rod_bias.py [--repeats 50]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+
+def median_time(fn, repeats):
+    fn()  # warm up
+    t = np.empty(repeats)
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        t[i] = time.perf_counter() - t0
+    return float(np.median(t))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=50)
+    a = ap.parse_args(argv)
+    from calib import synthetic
+    from calib.bias_correction import calibrate_corrected, observation_bias
+    from calib.lasers import read_illumination
+    from calib.model import TABLE1
+    from calib.rod_bias import predict_image
+    from calib.stereo import calibrate
+    from experiments import protocol
+    from scenes import __file__ as scenes_init
+
+    ill = read_illumination(scenes_init.replace("__init__.py", "default.toml"))
+    g = synthetic.target_points().query("translation == 0")
+    X, Y = g["X_w"].to_numpy(), g["Y_w"].to_numpy()
+    t_fast = median_time(lambda: [predict_image(c, X, Y, ill) for c in TABLE1], a.repeats)
+    t_det = median_time(lambda: [predict_image(c, X, Y, ill, path="detect") for c in TABLE1],
+                        max(5, a.repeats // 5))
+    print(f"model, 2 cameras x 8 rods, fast path:   {t_fast * 1e3:8.2f} ms  (target <= 5 ms)")
+    print(f"model, 2 cameras x 8 rods, detect path: {t_det * 1e3:8.2f} ms  "
+          f"(ratio {t_det / t_fast:.1f})")
+    true = {1: TABLE1[0], 2: TABLE1[1]}
+    for method in ("wang2022", "ma2014"):
+        obs = synthetic.observe(TABLE1, protocol.calibration_points(method))
+        obs = obs.assign(u=obs["u"] + observation_bias(true, obs, ill))
+        reps = max(3, a.repeats // 10)
+        t_plain = median_time(lambda obs=obs, m=method: calibrate(obs, m), reps)
+        t_corr = median_time(lambda obs=obs, m=method: calibrate_corrected(obs, ill, m), reps)
+        it = calibrate_corrected(obs, ill, method).fit_info["bias_correction"]["iterations"]
+        print(f"{method}: calibrate {t_plain * 1e3:8.2f} ms, corrected {t_corr * 1e3:8.2f} ms "
+              f"({it} iterations): ratio {t_corr / t_plain:.1f} (target <= 10)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
