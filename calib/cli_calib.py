@@ -108,17 +108,18 @@ def cmd_measure(args) -> int:
 
 def _bias_options(args) -> dict:
     """``calibrate``'s keyword arguments for ``--correct-bias`` (checked before any fit)."""
-    if not args.correct_bias:
-        if args.rig or args.targets:
+    rig, targets = getattr(args, "rig", None), getattr(args, "targets", None)
+    if not getattr(args, "correct_bias", False):
+        if rig or targets:
             raise InputError("--rig and --targets are only used with --correct-bias")
         return {}
     from .detect_dir import read_targets
     from .lasers import read_illumination
-    if not args.rig:
+    if not rig:
         raise InputError("--correct-bias needs the lasers: give --rig RIG (a rig TOML or a "
                          "render folder's rig.json)")
-    return {"correct_bias": True, "rig": read_illumination(args.rig),
-            "targets": read_targets(args.targets) if args.targets else None}
+    return {"correct_bias": True, "rig": read_illumination(rig),
+            "targets": read_targets(targets) if targets else None}
 
 
 def add_parsers(subparsers) -> None:

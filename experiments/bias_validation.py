@@ -148,42 +148,50 @@ def correction_on_rendered(df: pd.DataFrame, rig_name: str) -> pd.DataFrame:
 
 
 def figure(df: pd.DataFrame, path) -> None:
-    """Predicted vs rendered bias, one panel per rig, rods coloured by row (Y_w)."""
+    """Per rig: model vs rendered bias (top) and model - rendered (bottom), every rod,
+    coloured by its row Y_w; open markers are rods the detector flags."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     rigs = list(dict.fromkeys(df["rig"]))
-    fig, axes = plt.subplots(1, len(rigs), figsize=(5.2 * len(rigs), 5), squeeze=False)
+    fig, axes = plt.subplots(2, len(rigs), figsize=(4.6 * len(rigs), 8.2), squeeze=False,
+                             constrained_layout=True, height_ratios=[3, 2])
     ok = df[df["found"] & np.isfinite(df["predicted_px"])]
-    rows = np.sort(ok["Y_w"].unique())
+    y0, y1 = ok["Y_w"].min(), ok["Y_w"].max()
     cmap = plt.get_cmap("viridis")
-    for ax, r in zip(axes[0], rigs):
+    for col, r in enumerate(rigs):
         g = ok[ok["rig"] == r]
+        top, bot = axes[0][col], axes[1][col]
         lim = 1.1 * max(np.abs(g[["rendered_px", "predicted_px"]].to_numpy()).max(), 0.2)
-        ax.plot([-lim, lim], [-lim, lim], color="0.6", lw=0.8)
+        top.plot([-lim, lim], [-lim, lim], color="0.6", lw=0.8)
+        for band in (-0.03, 0.03):
+            bot.axhline(band, color="0.6", lw=0.8, ls="--")
         for setname, marker in (("wang2022", "o"), ("ma2014", "s"), ("test", "^")):
-            s = g[g["set"] == setname]
-            for flagged, face in ((False, None), (True, "none")):
-                q = s[s["flagged"] == flagged]
+            for flagged in (False, True):
+                q = g[(g["set"] == setname) & (g["flagged"] == flagged)]
                 if q.empty:
                     continue
-                c = cmap((q["Y_w"].to_numpy() - rows.min()) / max(np.ptp(rows), 1e-9))
-                ax.scatter(q["rendered_px"], q["predicted_px"], s=18, marker=marker,
-                           c=c if face is None else "none", edgecolors=c, linewidths=0.8,
-                           label=f"{setname}{' (flagged)' if flagged else ''}"
-                           if flagged or True else None)
-        ax.set_xlim(-lim, lim)
-        ax.set_ylim(-lim, lim)
-        ax.set_aspect("equal")
-        ax.set_title(r)
-        ax.set_xlabel("rendered bias u_detected - u_true (px)")
-        ax.set_ylabel("model bias (px)")
-        ax.grid(alpha=0.3)
+                c = cmap((q["Y_w"].to_numpy() - y0) / max(y1 - y0, 1e-9))
+                kw = dict(s=16, marker=marker, edgecolors=c, linewidths=0.8,
+                          c="none" if flagged else c,
+                          label=f"{setname}{' (flagged)' if flagged else ''}")
+                top.scatter(q["rendered_px"], q["predicted_px"], **kw)
+                bot.scatter(q["rendered_px"], q["predicted_px"] - q["rendered_px"], **kw)
+        top.set_xlim(-lim, lim)
+        top.set_ylim(-lim, lim)
+        top.set_aspect("equal")
+        top.set_title(r)
+        top.set_ylabel("model bias (px)")
+        bot.set_xlim(-lim, lim)
+        bot.set_xlabel("rendered bias u_detected - u_true (px)")
+        bot.set_ylabel("model - rendered (px)")
+        for ax in (top, bot):
+            ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=7, loc="upper left")
-    sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(rows.min(), rows.max()))
-    fig.colorbar(sm, ax=axes[0].tolist(), label="row Y_w (mm)", shrink=0.8)
-    fig.savefig(path, dpi=110)
+    sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(y0, y1))
+    fig.colorbar(sm, ax=axes[:, -1].tolist(), label="row Y_w (mm)", shrink=0.6)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
