@@ -22,8 +22,8 @@ CALIBRATE_EPILOG = """examples:
   linescan calibrate obs.csv --out model.json --method ma2014
   linescan calibrate obs.csv --out model.json --sigma-px 0.43
   linescan calibrate obs.csv --out model.json --correct-bias --rig scenes/default.toml
-  linescan calibrate obs.csv --out model.json --correct-bias --rig render/rig.json \
-      --targets render/targets.csv --method ma2014
+  linescan calibrate obs.csv --out m.json --correct-bias --rig render/rig.json --method ma2014
+  linescan calibrate obs.csv --out m.json --correct-bias --rig r.toml --targets targets.csv
 
 OBS.csv has a header line and the columns camera (1 or 2), X_w, Y_w (mm) and
 u (px, as observed; pixel i is centred at u = i), plus optional translation, rod.
