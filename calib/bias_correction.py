@@ -83,8 +83,38 @@ def _images(obs: pd.DataFrame, targets: pd.DataFrame | None):
     return out
 
 
+def image_plan(obs: pd.DataFrame, targets: pd.DataFrame | None = None) -> list:
+    """The images of an observations table: ``[(camera id, rows of obs (K,), X_w (M,),
+    Y_w (M,) of every rod standing in it, index (K,) of each row's rod in X_w)]``
+    (see :func:`observation_bias`); computed once per calibration."""
+    plan = []
+    cam_col = obs["camera"].to_numpy()
+    Xo, Yo = obs["X_w"].to_numpy(float), obs["Y_w"].to_numpy(float)
+    rod_col = obs["rod"].to_numpy() if "rod" in obs.columns else None
+    for _, idx, stand in _images(obs, targets):
+        for cid in np.unique(cam_col[idx]):
+            rows = idx[cam_col[idx] == cid]
+            if stand is None:
+                plan.append((int(cid), rows, Xo[rows], Yo[rows], np.arange(len(rows))))
+                continue
+            X, Y = stand["X_w"].to_numpy(float), stand["Y_w"].to_numpy(float)
+            if rod_col is not None and stand["rod"].min() >= 0:
+                lookup = {r: i for i, r in enumerate(stand["rod"])}
+                missing = [r for r in rod_col[rows] if r not in lookup]
+                if missing:
+                    raise InputError(f"rod {missing[0]} is observed but not in the targets "
+                                     "of its translation")
+                pos = np.array([lookup[r] for r in rod_col[rows]])
+            else:
+                xy = list(zip(X, Y))
+                pos = np.array([xy.index(p) for p in zip(Xo[rows], Yo[rows])])
+            plan.append((int(cid), rows, X, Y, pos))
+    return plan
+
+
 def observation_bias(cameras, obs: pd.DataFrame, ill: Illumination,
-                     targets: pd.DataFrame | None = None) -> np.ndarray:
+                     targets: pd.DataFrame | None = None, plan: list | None = None
+                     ) -> np.ndarray:
     """Predicted detection bias of every row of an observations table, px, shape (N,).
 
     Parameters
@@ -101,6 +131,8 @@ def observation_bias(cameras, obs: pd.DataFrame, ill: Illumination,
         ``translation, rod, X_w, Y_w`` of *every* rod that stood in each placement
         (``targets.csv``), so that rods the detector dropped still shade the others;
         default: the rods present in ``obs`` for that translation (either camera).
+    plan : list, optional
+        :func:`image_plan` of ``obs`` and ``targets``, if already computed.
 
     Returns
     -------
@@ -109,25 +141,8 @@ def observation_bias(cameras, obs: pd.DataFrame, ill: Illumination,
         there; :func:`calibrate_corrected` counts them as ``n_unpredicted``).
     """
     b = np.zeros(len(obs))
-    cam_col = obs["camera"].to_numpy()
-    for _, idx, stand in _images(obs, targets):
-        for cid in np.unique(cam_col[idx]):
-            rows = idx[cam_col[idx] == cid]
-            cam = cameras[int(cid)]
-            if stand is None:
-                X, Y = obs["X_w"].to_numpy(float)[rows], obs["Y_w"].to_numpy(float)[rows]
-                pos = np.arange(len(rows))
-            else:
-                X, Y = stand["X_w"].to_numpy(float), stand["Y_w"].to_numpy(float)
-                if "rod" in obs.columns and stand["rod"].min() >= 0:
-                    lookup = {r: i for i, r in enumerate(stand["rod"])}
-                    pos = np.array([lookup[r] for r in obs["rod"].to_numpy()[rows]])
-                else:
-                    xy = list(zip(X, Y))
-                    pos = np.array([xy.index(p) for p in zip(obs["X_w"].to_numpy()[rows],
-                                                              obs["Y_w"].to_numpy()[rows])])
-            res = predict_image(cam, X, Y, ill)
-            b[rows] = res.bias_px[pos]
+    for cid, rows, X, Y, pos in (image_plan(obs, targets) if plan is None else plan):
+        b[rows] = predict_image(cameras[cid], X, Y, ill).bias_px[pos]
     return b
 
 
@@ -173,12 +188,13 @@ def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, method: s
     model = initial if initial is not None else calibrate(observations, **kw)
     u = observations["u"].to_numpy(float)
     b_prev = np.zeros(len(u))
+    plan = image_plan(observations, targets)
     history = []
     converged = False
     n_iter = 0
     for n_iter in range(1, int(max_iterations) + 1):
         cams = {k: bias_camera(model, k) for k in (1, 2)}
-        b_raw = observation_bias(cams, observations, ill, targets)
+        b_raw = observation_bias(cams, observations, ill, plan=plan)
         b = np.nan_to_num(b_raw, nan=0.0)
         n_unpredicted = int(np.isnan(b_raw).sum())
         change = float(np.max(np.abs(b - b_prev))) if len(b) else 0.0
