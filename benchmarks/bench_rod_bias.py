@@ -22,14 +22,20 @@ import time
 import numpy as np
 
 
-def median_time(fn, repeats):
+def median_time(fn, repeats, clock=time.perf_counter):
     fn()  # warm up
     t = np.empty(repeats)
     for i in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        t[i] = time.perf_counter() - t0
+        t[i] = clock() - t0
     return float(np.median(t))
+
+
+def both(fn, repeats):
+    """Median wall time and median process CPU time (on a shared, loaded machine the
+    CPU time is the steadier figure of the code's own cost), s."""
+    return median_time(fn, repeats), median_time(fn, repeats, time.process_time)
 
 
 def main(argv=None):
@@ -48,22 +54,25 @@ def main(argv=None):
     ill = read_illumination(scenes_init.replace("__init__.py", "default.toml"))
     g = synthetic.target_points().query("translation == 0")
     X, Y = g["X_w"].to_numpy(), g["Y_w"].to_numpy()
-    t_fast = median_time(lambda: [predict_image(c, X, Y, ill) for c in TABLE1], a.repeats)
-    t_det = median_time(lambda: [predict_image(c, X, Y, ill, path="detect") for c in TABLE1],
+    t_fast, c_fast = both(lambda: [predict_image(c, X, Y, ill) for c in TABLE1], a.repeats)
+    t_det, c_det = both(lambda: [predict_image(c, X, Y, ill, path="detect") for c in TABLE1],
                         max(5, a.repeats // 5))
-    print(f"model, 2 cameras x 8 rods, fast path:   {t_fast * 1e3:8.2f} ms  (target <= 5 ms)")
-    print(f"model, 2 cameras x 8 rods, detect path: {t_det * 1e3:8.2f} ms  "
-          f"(ratio {t_det / t_fast:.1f})")
+    print(f"model, 2 cameras x 8 rods, fast path:   wall {t_fast * 1e3:7.2f} ms, CPU "
+          f"{c_fast * 1e3:7.2f} ms  (target <= 5 ms)")
+    print(f"model, 2 cameras x 8 rods, detect path: wall {t_det * 1e3:7.2f} ms, CPU "
+          f"{c_det * 1e3:7.2f} ms  (CPU ratio {c_det / c_fast:.1f})")
     true = {1: TABLE1[0], 2: TABLE1[1]}
     for method in ("wang2022", "ma2014"):
         obs = synthetic.observe(TABLE1, protocol.calibration_points(method))
         obs = obs.assign(u=obs["u"] + observation_bias(true, obs, ill))
         reps = max(3, a.repeats // 10)
-        t_plain = median_time(lambda obs=obs, m=method: calibrate(obs, m), reps)
-        t_corr = median_time(lambda obs=obs, m=method: calibrate_corrected(obs, ill, m), reps)
+        t_plain, c_plain = both(lambda obs=obs, m=method: calibrate(obs, m), reps)
+        t_corr, c_corr = both(lambda obs=obs, m=method: calibrate_corrected(obs, ill, m), reps)
         it = calibrate_corrected(obs, ill, method).fit_info["bias_correction"]["iterations"]
-        print(f"{method}: calibrate {t_plain * 1e3:8.2f} ms, corrected {t_corr * 1e3:8.2f} ms "
-              f"({it} iterations): ratio {t_corr / t_plain:.1f} (target <= 10)")
+        print(f"{method}: calibrate wall {t_plain * 1e3:7.2f} / CPU {c_plain * 1e3:7.2f} ms, "
+              f"corrected wall {t_corr * 1e3:7.2f} / CPU {c_corr * 1e3:7.2f} ms ({it} "
+              f"iterations): ratio wall {t_corr / t_plain:.1f}, CPU {c_corr / c_plain:.1f} "
+              "(target <= 10)")
     return 0
 
 
