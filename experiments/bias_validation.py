@@ -2,8 +2,8 @@
 
 SYNOPSIS::
 
-    nice .venv/bin/python -m experiments.bias_validation            # 3 rigs, 4096 spp
-    nice .venv/bin/python -m experiments.bias_validation --spp 16384 --rigs default
+    nice .venv/bin/python -m experiments.bias_validation            # 3 rigs, 16384 spp
+    nice .venv/bin/python -m experiments.bias_validation --spp 4096 --rigs default
 
 For each rig (the default one, 6 mm rods, lasers moved by >= 200 mm) it renders, noise
 free, the 56 calibration rods (7 placements of the 8-rod target), the 15 ma2014 rods and
@@ -197,7 +197,7 @@ def figure(df: pd.DataFrame, path) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--spp", type=int, default=4096)
+    ap.add_argument("--spp", type=int, default=16384)
     ap.add_argument("--rigs", default=",".join(RIGS), help="comma-separated: " + ", ".join(RIGS))
     ap.add_argument("--figure", default=str(Path(__file__).resolve().parents[1] / "docs"
                                             / "detection_bias.png"))
