@@ -174,3 +174,35 @@ def test_render_folder_rig_json_reads_the_manifest_beside_it(tmp_path):
     (tmp_path / "manifest.json").unlink()
     with pytest.raises(InputError, match="no lasers"):
         read_illumination(tmp_path / "rig.json")
+
+
+# -- against a rendering --------------------------------------------------------------------
+@pytest.mark.render
+@pytest.mark.slow
+def test_model_matches_a_rendered_placement_of_the_shadowed_row():
+    # The row nearest the lasers (translation 0, Y_w = -400), where neighbour shadowing
+    # drives the bias to ~1 px. At 4096 spp the Monte Carlo noise of one rendered centre is
+    # ~0.0125 px (0.05 px at 256 spp, / sqrt(16)), so 16 rods give an RMS near that and a
+    # max below ~4 sigma; the bounds are the targets (0.03 px RMS, 0.1 px max).
+    from calib.rod_bias import detect_profile
+    from sim.render import render_cameras
+    from sim.rig import load_rig
+    from sim.truth import ground_truth
+
+    rig = load_rig()
+    ill = illumination_from_rig_dict(rig.to_dict())
+    g = rig.target.positions().query("translation == 0").reset_index(drop=True)
+    lines = render_cameras(rig, [g[["X_w", "Y_w"]].to_numpy()], (1, 2), spp=4096)
+    truth = ground_truth(rig, g)
+    err, rendered = [], []
+    for cam in rig.cameras:
+        u_true = truth[truth["camera"] == cam.id].sort_values("rod")["u_true"].to_numpy()
+        det = detect_profile(cam, lines[cam.id][0], g["X_w"], g["Y_w"], ill.rod_diameter_mm)
+        pred = predict_image(cam, g["X_w"], g["Y_w"], ill)
+        keep = det["found"].to_numpy() & ~det["ambiguous"].to_numpy()
+        rendered.append((det["u_px"].to_numpy() - u_true)[keep])
+        err.append((pred.bias_px - (det["u_px"].to_numpy() - u_true))[keep])
+    err, rendered = np.concatenate(err), np.concatenate(rendered)
+    assert len(err) >= 14 and np.max(np.abs(rendered)) > 0.5   # the effect is there
+    assert np.sqrt(np.mean(err**2)) < 0.03
+    assert np.max(np.abs(err)) < 0.1
