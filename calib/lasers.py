@@ -84,6 +84,11 @@ class Laser:
 
     def __post_init__(self):
         w = f"lasers[{self.id}]"
+        for key in ("position_mm", "aim_mm"):
+            v = np.asarray(getattr(self, key), dtype=float)
+            if v.shape != (3,) or not np.all(np.isfinite(v)):
+                raise InputError(f"{w}.{key} must be 3 finite numbers (mm)")
+            object.__setattr__(self, key, tuple(float(x) for x in v))
         if np.allclose(self.position_mm, self.aim_mm):
             raise InputError(f"{w}: aim_mm must differ from position_mm")
         if math.hypot(self.aim_mm[0] - self.position_mm[0],
