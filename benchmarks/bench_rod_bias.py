@@ -43,7 +43,7 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=50)
     a = ap.parse_args(argv)
     from calib import synthetic
-    from calib.bias_correction import calibrate_corrected, observation_bias
+    from calib.bias_correction import observation_bias
     from calib.lasers import read_illumination
     from calib.model import TABLE1
     from calib.rod_bias import predict_image
@@ -62,13 +62,17 @@ def main(argv=None):
     print(f"model, 2 cameras x 8 rods, detect path: wall {t_det * 1e3:7.2f} ms, CPU "
           f"{c_det * 1e3:7.2f} ms  (CPU ratio {c_det / c_fast:.1f})")
     true = {1: TABLE1[0], 2: TABLE1[1]}
+
+    def corrected(obs, m):
+        return calibrate(obs, m, correct_bias=True, rig=ill)
+
     for method in ("wang2022", "ma2014"):
         obs = synthetic.observe(TABLE1, protocol.calibration_points(method))
         obs = obs.assign(u=obs["u"] + observation_bias(true, obs, ill))
         reps = max(3, a.repeats // 10)
         t_plain, c_plain = both(lambda obs=obs, m=method: calibrate(obs, m), reps)
-        t_corr, c_corr = both(lambda obs=obs, m=method: calibrate_corrected(obs, ill, m), reps)
-        it = calibrate_corrected(obs, ill, method).fit_info["bias_correction"]["iterations"]
+        t_corr, c_corr = both(lambda obs=obs, m=method: corrected(obs, m), reps)
+        it = corrected(obs, method).fit_info["bias_correction"]["iterations"]
         print(f"{method}: calibrate wall {t_plain * 1e3:7.2f} / CPU {c_plain * 1e3:7.2f} ms, "
               f"corrected wall {t_corr * 1e3:7.2f} / CPU {c_corr * 1e3:7.2f} ms ({it} "
               f"iterations): ratio wall {t_corr / t_plain:.1f}, CPU {c_corr / c_plain:.1f} "

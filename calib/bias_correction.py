@@ -2,10 +2,11 @@
 
 SYNOPSIS::
 
-    from calib.bias_correction import calibrate_corrected, measure_corrected
+    import calib
+    from calib.bias_correction import measure_corrected
     from calib.lasers import read_illumination
     ill = read_illumination("scenes/default.toml")      # lasers, rod diameter, PSF
-    model = calibrate_corrected(obs_df, ill, method="wang2022")
+    model = calib.calibrate(obs_df, method="wang2022", correct_bias=True, rig=ill)
     model.fit_info["bias_correction"]["iterations"]      # re-calibrations done
     X_w, Y_w = measure_corrected(model, u1_px, u2_px)    # uses the model's own block
 
@@ -32,7 +33,8 @@ from dataclasses import replace
 import numpy as np
 import pandas as pd
 
-from .errors import InputError
+from .errors import InputError, ModelFileError
+from .frozen import thaw
 from .lasers import Illumination
 from .model import CameraParams
 from .rod_bias import predict_image
@@ -146,10 +148,9 @@ def observation_bias(cameras, obs: pd.DataFrame, ill: Illumination,
     return b
 
 
-def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, method: str = "wang2022",
+def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, fit,
                         *, targets: pd.DataFrame | None = None, tol_px: float = TOL_PX,
-                        max_iterations: int = MAX_ITERATIONS, sigma_px=None,
-                        width_px: int = 2048, initial=None):
+                        max_iterations: int = MAX_ITERATIONS, initial=None):
     """Calibrate with the detection bias removed (the loop of the module docstring).
 
     Parameters
@@ -158,14 +159,15 @@ def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, method: s
         As :func:`calib.stereo.calibrate`.
     ill : Illumination
         Lasers, rod diameter, PSF and estimator of the detection.
-    method : {"wang2022", "ma2014"}
+    fit : callable
+        ``fit(observations) -> StereoModel``: the uncorrected calibration, for example
+        ``functools.partial(calib.stereo.calibrate, method="ma2014")``. Users call
+        ``calib.calibrate(..., correct_bias=True, rig=...)``, which passes it.
     targets : DataFrame, optional
         Every rod of every placement (see :func:`observation_bias`).
     tol_px, max_iterations :
         Stop when the bias changes by less than ``tol_px`` everywhere; at most
         ``max_iterations`` re-calibrations.
-    sigma_px, width_px :
-        As :func:`calib.stereo.calibrate`.
     initial : StereoModel, optional
         The uncorrected fit, if already computed.
 
@@ -177,15 +179,12 @@ def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, method: s
         ``converged``, ``last_change_px``, ``tol_px``, ``bias_rms_px`` / ``bias_max_px``
         (of the final correction), ``n_unpredicted`` and the ``history`` of changes.
     """
-    from .stereo import calibrate
-
     if not isinstance(ill, Illumination):
         raise InputError("correct_bias needs the lasers: pass rig=Illumination "
                          "(calib.lasers.read_illumination(RIG))")
     if int(max_iterations) < 1:
         raise InputError(f"max_iterations must be >= 1, got {max_iterations}")
-    kw = dict(method=method, sigma_px=sigma_px, width_px=width_px)
-    model = initial if initial is not None else calibrate(observations, **kw)
+    model = initial if initial is not None else fit(observations)
     u = observations["u"].to_numpy(float)
     b_prev = np.zeros(len(u))
     plan = image_plan(observations, targets)
@@ -203,7 +202,7 @@ def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, method: s
             converged = True
             n_iter -= 1            # this bias is the one the current model was fitted to
             break
-        model = calibrate(observations.assign(u=u - b), **kw)
+        model = fit(observations.assign(u=u - b))
         b_prev = b
     info = dict(model.fit_info)
     info["bias_correction"] = {
@@ -238,7 +237,6 @@ def measure_corrected(model, u1_px, u2_px, ill: Illumination | None = None, *,
     iterations : int
         Triangulations after the first.
     """
-    from .modelfile import illumination_from_model
 
     if ill is None:
         ill = illumination_from_model(model)
@@ -264,3 +262,17 @@ def measure_corrected(model, u1_px, u2_px, ill: Illumination | None = None, *,
         if change < tol_px:
             break
     return X, Y, n_iter
+
+
+def illumination_from_model(model):
+    """The lasers, rod diameter, PSF and estimator a bias-corrected calibration used
+    (``fit_info["bias_correction"]["illumination"]``, written by
+    :func:`calib.bias_correction.calibrate_corrected`), as a
+    :class:`calib.lasers.Illumination`; None when the model was not bias-corrected."""
+    block = thaw(model.fit_info).get("bias_correction")
+    if not isinstance(block, dict) or "illumination" not in block:
+        return None
+    try:
+        return Illumination.from_dict(block["illumination"])
+    except InputError as exc:
+        raise ModelFileError(f"bias_correction block: {exc}") from None

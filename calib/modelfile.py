@@ -47,9 +47,10 @@ import numpy as np
 
 from .errors import InputError, ModelFileError
 from .fileio import write_atomic
+from .frozen import thaw
 from .lens_models import LENS_MODELS, lens_model
 from .model import DEFAULT_WIDTH_PX, FIELD_NAMES, PARAM_NAMES, PARAM_UNITS, CameraParams
-from .stereo import StereoModel, thaw
+from .stereo import StereoModel
 
 FORMAT_NAME = "linescan-stereo-model"
 FORMAT_VERSION = 1
@@ -283,18 +284,3 @@ def load_cameras(path) -> tuple[CameraParams, CameraParams]:
     """Cameras 1 and 2 of a model or rig file (any method)."""
     return load_model(path).cameras
 
-
-def illumination_from_model(model):
-    """The lasers, rod diameter, PSF and estimator a bias-corrected calibration used
-    (``fit_info["bias_correction"]["illumination"]``, written by
-    :func:`calib.bias_correction.calibrate_corrected`), as a
-    :class:`calib.lasers.Illumination`; None when the model was not bias-corrected."""
-    from .lasers import Illumination
-    from .stereo import _thaw
-    block = _thaw(model.fit_info).get("bias_correction")
-    if not isinstance(block, dict) or "illumination" not in block:
-        return None
-    try:
-        return Illumination.from_dict(block["illumination"])
-    except InputError as exc:
-        raise ModelFileError(f"bias_correction block: {exc}") from None

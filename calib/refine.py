@@ -27,6 +27,7 @@ import numpy as np
 from numba import njit
 
 from .errors import ConvergenceError, InputError
+from .frozen import readonly
 from .lm import least_squares_lm
 from .model import N_PARAMS, CameraParams, camera_coords
 
@@ -180,7 +181,7 @@ def refine_camera(cam0: CameraParams, X_w, Y_w, u_px, *, max_nfev: int | None = 
     _check_result(res, f"refinement of camera {cam0.id} (Eq. 14)")
     r, J = residual_jacobian(res.x, g, X, Y, u)
     cam = _camera_from_vector(cam0, res.x, "Eq. 14", X, Y)
-    return CameraFit(camera=cam, residuals_px=_ro(r), jacobian=_ro(J),
+    return CameraFit(camera=cam, residuals_px=readonly(r), jacobian=readonly(J),
                      rms_px=float(np.sqrt(np.mean(r * r))), nfev=int(res.nfev),
                      njev=int(res.njev or 0), status=int(res.status), message=res.message)
 
@@ -194,12 +195,6 @@ def _camera_from_vector(cam0, p, what, X=None, Y=None):
         raise ConvergenceError(f"refinement of camera {cam0.id} ({what}) converged to a pose "
                                "with calibration points behind the camera")
     return cam
-
-
-def _ro(a):
-    a = np.asarray(a)
-    a.flags.writeable = False
-    return a
 
 
 # -- joint stereo fit (Eq. 15) ---------------------------------------------------------
@@ -329,7 +324,7 @@ def refine_stereo(cam1: CameraParams, cam2: CameraParams, obs1, obs2, *,
     c2 = _camera_from_vector(cam2, pp2, "Eq. 15", X2, Y2)
     r = res.fun
     phi, T = relative_pose(c1, c2)
-    return StereoFit(cameras=(c1, c2), phi_rad=phi, T_mm=_ro(T),
+    return StereoFit(cameras=(c1, c2), phi_rad=phi, T_mm=readonly(T),
                      rms_px=(float(np.sqrt(np.mean(r[:n1] ** 2))),
                              float(np.sqrt(np.mean(r[n1:] ** 2)))),
                      cost=float(0.5 * r @ r), nfev=int(res.nfev), njev=int(res.njev or 0),

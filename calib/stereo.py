@@ -30,6 +30,7 @@ from . import lens
 from . import uncertainty as unc
 from .baselines import ma2014
 from .errors import DistortionNotInvertibleError, InputError
+from .frozen import freeze, readonly, thaw
 from .init_linear import init_camera
 from .lens_models import lens_model
 from .model import DEFAULT_WIDTH_PX, PARAM_NAMES, CameraParams, camera_coords, project
@@ -39,23 +40,6 @@ from .triangulate import triangulate
 
 #: The calibration methods :func:`calibrate` runs.
 METHODS = ("wang2022", "ma2014")
-
-
-def _ro(a):
-    a = np.array(a, dtype=float)
-    a.flags.writeable = False
-    return a
-
-
-def _freeze(d):
-    return types.MappingProxyType({k: _freeze(v) if isinstance(v, dict) else v
-                                   for k, v in dict(d).items()})
-
-
-def thaw(m) -> dict:
-    """A plain (nested) dict of a read-only mapping such as :attr:`StereoModel.fit_info`."""
-    return {k: thaw(v) if isinstance(v, types.MappingProxyType | dict) else v
-            for k, v in m.items()}
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,10 +82,10 @@ class StereoModel:
         cams = tuple(self.cameras)
         if len(cams) != 2 or [c.id for c in cams] != [1, 2]:
             raise InputError("a stereo model needs cameras with ids 1 and 2, in that order")
-        lens = tuple(_ro(c) for c in self.lens_coeffs)
+        lens = tuple(readonly(c) for c in self.lens_coeffs)
         if len(lens) != 2 or any(c.shape != (6,) for c in lens):
             raise InputError("lens_coeffs must be two arrays of 6 coefficients")
-        cov = tuple(None if C is None else _ro(C) for C in self.covariance)
+        cov = tuple(None if C is None else readonly(C) for C in self.covariance)
         if len(cov) != 2:
             raise InputError("covariance must be two matrices (or None)")
         lens_model(self.method).check(cov, lens)
@@ -111,7 +95,7 @@ class StereoModel:
         object.__setattr__(self, "sigma_px", tuple(float(v) for v in self.sigma_px))
         object.__setattr__(self, "rms_px", tuple(float(v) for v in self.rms_px))
         object.__setattr__(self, "n_points", tuple(int(v) for v in self.n_points))
-        object.__setattr__(self, "fit_info", _freeze(self.fit_info))
+        object.__setattr__(self, "fit_info", freeze(self.fit_info))
 
     def __eq__(self, other):
         if not isinstance(other, StereoModel):
@@ -358,8 +342,10 @@ def calibrate(observations, method: str = "wang2022", sigma_px=None,
         from .lasers import read_illumination
         ill = read_illumination(rig) if isinstance(rig, str | bytes) or hasattr(
             rig, "__fspath__") else rig
-        return calibrate_corrected(observations, ill, method, targets=targets,
-                                   sigma_px=sigma_px, width_px=width_px)
+
+        def fit(obs):
+            return calibrate(obs, method=method, sigma_px=sigma_px, width_px=width_px)
+        return calibrate_corrected(observations, ill, fit, targets=targets)
     per_camera = validate_observations(observations, width_px=width_px)
     if method == "ma2014":   # it validates the table itself, with its own point count check
         return calibrate_ma2014(observations, per_camera, sigma_px=sigma_px, width_px=width_px)
@@ -367,4 +353,4 @@ def calibrate(observations, method: str = "wang2022", sigma_px=None,
 
 
 __all__ = ["METHODS", "PARAM_NAMES", "StereoModel", "calibrate", "calibrate_arrays",
-           "calibrate_ma2014", "thaw"]
+           "calibrate_ma2014"]

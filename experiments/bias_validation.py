@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -132,7 +133,8 @@ def correction_on_rendered(df: pd.DataFrame, rig_name: str) -> pd.DataFrame:
         pos = (rig.target.positions() if method == "wang2022"
                else protocol.calibration_points("ma2014"))
         plain = calibrate(obs, method)
-        fixed = calibrate_corrected(obs, ill, method, targets=pos, initial=plain)
+        fixed = calibrate_corrected(obs, ill, partial(calibrate, method=method), targets=pos,
+                                    initial=plain)
         X0, Y0 = plain.measure(test[1].to_numpy(), test[2].to_numpy())
         X1, Y1, n_meas = measure_corrected(fixed, test[1].to_numpy(), test[2].to_numpy())
         info = fixed.fit_info["bias_correction"]

@@ -20,6 +20,7 @@ from calib.bias_correction import (
     MAX_ITERATIONS,
     bias_camera,
     calibrate_corrected,
+    illumination_from_model,
     measure_corrected,
     observation_bias,
 )
@@ -27,7 +28,6 @@ from calib.cli import main
 from calib.errors import InputError
 from calib.lasers import read_illumination
 from calib.model import TABLE1, project
-from calib.modelfile import illumination_from_model
 from calib.stereo import calibrate
 from experiments import protocol
 
@@ -56,7 +56,7 @@ def biased_pairs(ill):
 @pytest.fixture(scope="module")
 def wang(ill):
     obs = biased_observations("wang2022", ill)
-    return obs, calibrate(obs), calibrate_corrected(obs, ill)
+    return obs, calibrate(obs), calibrate(obs, correct_bias=True, rig=ill)
 
 
 def test_corrected_calibration_recovers_the_truth_from_the_flat_valley(wang):
@@ -102,7 +102,7 @@ def test_ma2014_loop_converges_and_helps(ill):
 
 def test_loop_stops_at_max_iterations(ill):
     obs = biased_observations("wang2022", ill)
-    m = calibrate_corrected(obs, ill, max_iterations=1)
+    m = calibrate_corrected(obs, ill, calibrate, max_iterations=1)
     info = m.fit_info["bias_correction"]
     assert info["iterations"] == 1 and not info["converged"]
     assert MAX_ITERATIONS >= 5
