@@ -1,0 +1,614 @@
+"""The bad-input table of issue 10 item 8: one row per class of bad input or fault.
+
+Each :class:`Case` is a ``linescan`` command line run against fixture files the row
+builds in its own empty folder, with what must come out of it. The harness is
+``tests/test_bad_input_table.py``; it checks, for every row:
+
+- the exit status is ``exit``;
+- for exit 2, stderr is exactly one line starting with ``linescan <verb>: error:``;
+- ``phrase`` (a regular expression, case-insensitive) is found in that line (for
+  other exit statuses: in stdout + stderr);
+- no ``Traceback`` anywhere, no hang (``timeout`` seconds);
+- every fixture file is byte for byte unchanged afterwards;
+- a refused command (exit 2) leaves no new file or folder behind (``allow_new``:
+  glob patterns that may appear).
+
+Paths in ``argv`` are written ``{d}/name``: ``{d}`` is the row's folder (also the
+working directory of the command). ``issue`` names the item of issue 10 whose fix the
+row checks (such rows fail on code without that fix).
+
+To add a class: append a ``Case`` to :data:`CASES`; build its files with the helpers
+below (each returns a ``builder(d: Path)``).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+Builder = Callable[[Path], None]
+
+
+@dataclass(frozen=True)
+class Case:
+    id: str
+    argv: tuple[str, ...]
+    files: tuple[Builder, ...] = ()
+    exit: int = 2
+    phrase: str = ""
+    mode: str = "inproc"            # "inproc": calib.cli.main(argv); "subprocess": .venv/bin/linescan
+    timeout: float = 60.0
+    render: bool = False            # renders (pytest mark ``render``)
+    issue: str | None = None        # item of issue 10 this row checks
+    allow_new: tuple[str, ...] = ()  # globs (relative to {d}) a refused command may create
+    umask_out: str | None = None    # exit 0 rows: this output must honour the umask
+    verb: str | None = None         # expected "linescan <verb>: error:" (default argv[0])
+
+    def prefix(self) -> str:
+        verb = self.verb if self.verb is not None else self.argv[0]
+        return f"linescan {verb}: error:" if verb else "linescan: error:"
+
+
+# --------------------------------------------------------------------------- fixtures
+
+
+@functools.cache
+def _good_obs_csv() -> str:
+    from calib import synthetic
+    from calib.model import TABLE1
+    return synthetic.observe(TABLE1, synthetic.target_points(7)).to_csv(index=False)
+
+
+def _good_obs():
+    import io
+
+    import pandas as pd
+    return pd.read_csv(io.StringIO(_good_obs_csv()))
+
+
+@functools.cache
+def _good_model_json() -> str:
+    from calib import calibrate
+    from calib.modelfile import model_to_dict
+    return json.dumps(model_to_dict(calibrate(_good_obs())), indent=1)
+
+
+def text(name: str, content: str | bytes) -> Builder:
+    """A file with exactly this content (str as UTF-8)."""
+    def build(d: Path) -> None:
+        p = d / name
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_bytes(content.encode() if isinstance(content, str) else content)
+    return build
+
+
+def obs(name: str = "obs.csv", edit: Callable | None = None) -> Builder:
+    """The paper's 7 x 8 target seen by Table 1's cameras, noise-free; ``edit(df) -> df``."""
+    def build(d: Path) -> None:
+        if edit is None:
+            (d / name).write_text(_good_obs_csv())
+            return
+        df = _good_obs()
+        df = edit(df)
+        df.to_csv(d / name, index=False)
+    return build
+
+
+def _set(row: int, col: str, value):
+    def edit(df):
+        df[col] = df[col].astype(object)
+        df.loc[row, col] = value
+        return df
+    return edit
+
+
+def model(name: str = "model.json", edit: Callable | None = None) -> Builder:
+    """A model file calibrated from :func:`obs`; ``edit(dict) -> dict`` corrupts it."""
+    def build(d: Path) -> None:
+        doc = json.loads(_good_model_json())
+        if edit is not None:
+            doc = edit(doc)
+        (d / name).write_text(json.dumps(doc, indent=1))
+    return build
+
+
+def _model_set(key: str, value):
+    def edit(doc):
+        doc[key] = value
+        return doc
+    return edit
+
+
+def _cam_set(i: int, key: str, value):
+    def edit(doc):
+        doc["cameras"][i][key] = value
+        return doc
+    return edit
+
+
+def pairs(content: str = "u1,u2\n1000,1000\n900,1100\n", name: str = "pairs.csv") -> Builder:
+    return text(name, content)
+
+
+def detect_dir(name: str = "d", *, rig: bool = True, n: int = 2, mutate: Callable | None = None,
+               ext: str = "png") -> Builder:
+    """A rendered-like folder (``tests.test_detect.make_dir``); ``mutate(folder)`` breaks it."""
+    def build(d: Path) -> None:
+        from tests.test_detect import make_dir
+        make_dir(d / name, rig=rig, n_translations=n, ext=ext)
+        if mutate is not None:
+            mutate(d / name)
+    return build
+
+
+def _write_png(rel: str, img):
+    def mutate(folder: Path) -> None:
+        import cv2
+        assert cv2.imwrite(str(folder / rel), img)
+    return mutate
+
+
+def _truncate(rel: str):
+    def mutate(folder: Path) -> None:
+        data = (folder / rel).read_bytes()
+        (folder / rel).write_bytes(data[: len(data) // 2])
+    return mutate
+
+
+def _unlink(rel: str):
+    def mutate(folder: Path) -> None:
+        (folder / rel).unlink()
+    return mutate
+
+
+def _put(rel: str, content: str | bytes):
+    def mutate(folder: Path) -> None:
+        (folder / rel).write_bytes(content.encode() if isinstance(content, str) else content)
+    return mutate
+
+
+def _copy(src: str, dst: str):
+    def mutate(folder: Path) -> None:
+        (folder / dst).write_bytes((folder / src).read_bytes())
+    return mutate
+
+
+def _targets_edit(edit: Callable):
+    def mutate(folder: Path) -> None:
+        import pandas as pd
+        df = pd.read_csv(folder / "targets.csv")
+        edit(df).to_csv(folder / "targets.csv", index=False)
+    return mutate
+
+
+def _all(*fns):
+    def mutate(folder: Path) -> None:
+        for f in fns:
+            f(folder)
+    return mutate
+
+
+def symlink(name: str, target: str) -> Builder:
+    def build(d: Path) -> None:
+        (d / name).symlink_to(d / target)
+    return build
+
+
+def hardlink(name: str, target: str) -> Builder:
+    def build(d: Path) -> None:
+        (d / name).hardlink_to(d / target)
+    return build
+
+
+def folder(name: str) -> Builder:
+    def build(d: Path) -> None:
+        (d / name).mkdir(parents=True, exist_ok=True)
+    return build
+
+
+#: A sweep config of 1 point x 1 trial, analytic only: a fast run when accepted.
+SWEEP_OK = """name = "t"
+seed = 1
+trials = 1
+[[sweep]]
+name = "s"
+param = "pixel_sigma_px"
+values = [0.1]
+analytic_sigma_px = "$x"
+analytic_only = true
+"""
+
+
+def sweep_cfg(body: str = SWEEP_OK, name: str = "cfg.toml") -> Builder:
+    return text(name, body)
+
+
+_SWEEP_SET = """name = "t"
+seed = 1
+trials = 1
+[[sweep]]
+name = "s"
+param = "{param}"
+values = {values}
+analytic_sigma_px = 0.1
+[sweep.set]
+"{key}" = {value}
+"""
+
+_SWEEP_RIG = SWEEP_OK.replace('trials = 1\n', 'trials = 1\n[rig]\n{rig}\n')
+
+OBS = ("{d}/obs.csv", "--out", "{d}/model.json")
+MEASURE = ("measure", "{d}/model.json", "{d}/pairs.csv", "--out", "{d}/points.csv")
+DETECT = ("detect", "{d}/d", "--out", "{d}/obs.csv")
+SWEEP = ("sweep", "{d}/cfg.toml", "--out", "{d}/sw", "--data", "analytic", "--workers", "0",
+         "--quiet")
+RENDER_FAST = ("--translations", "1", "--spp", "1", "--no-cache", "--quiet")
+REPRO = ("reproduce", "--reports", "{d}/rep", "--data", "analytic", "--trials", "1", "--quiet")
+
+_flat_sat = np.full((30, 2048), 65535, np.uint16)
+_narrow = np.full((30, 2), 100, np.uint16)
+_wide = np.full((30, 1024), 100, np.uint16)
+
+def _noninvertible_obs(d: Path) -> None:
+    # k1 = -3 folds Eq. 7 at |x| = 1/3, inside camera 1's field (tests/test_bad_input.py)
+    from calib import synthetic
+    from calib.model import TABLE1
+    rig = (TABLE1[0].replace(k1=-3.0, k2=0.0), TABLE1[1])
+    synthetic.observe(rig, synthetic.target_points()).to_csv(d / "obs.csv", index=False)
+
+
+def _two_u_columns(d: Path) -> None:
+    lines = _good_obs_csv().splitlines()
+    header = lines[0] + ",u"
+    col = lines[0].split(",").index("u")
+    body = [f"{ln},{ln.split(',')[col]}" for ln in lines[1:]]
+    (d / "obs.csv").write_text("\n".join([header, *body]) + "\n")
+
+
+# --------------------------------------------------------------------------- the table
+
+CASES: list[Case] = [
+    # ---- the command line itself
+    Case("no verb", (), phrase="required", verb=""),
+    Case("unknown verb", ("frobnicate",), phrase="invalid choice", verb=""),
+
+    # ---- calibrate: the observations CSV
+    Case("calibrate: missing CSV", ("calibrate", *OBS), phrase=r"no such file.*obs\.csv"),
+    Case("calibrate: empty CSV", ("calibrate", *OBS), (text("obs.csv", ""),), phrase="empty"),
+    Case("calibrate: header-only CSV", ("calibrate", *OBS), (text("obs.csv", "camera,X_w,Y_w,u\n"),),
+         phrase=r"obs\.csv", issue="10.7"),
+    Case("calibrate: malformed CSV", ("calibrate", *OBS),
+         (text("obs.csv", 'camera,X_w,Y_w,u\n1,2,3,4\n1,2,"3\n'),), phrase="malformed CSV"),
+    Case("calibrate: binary file", ("calibrate", *OBS),
+         (text("obs.csv", b"\x89PNG\r\n\x1a\n\xff\xfe\x00\x01" * 8),), phrase=r"obs\.csv"),
+    Case("calibrate: missing column u", ("calibrate", *OBS),
+         (obs(edit=lambda df: df.drop(columns="u")),), phrase="lack column"),
+    Case("calibrate: misnamed column", ("calibrate", *OBS),
+         (obs(edit=lambda df: df.rename(columns={"X_w": "x_w"})),), phrase="did you mean"),
+    Case("calibrate: two u columns", ("calibrate", *OBS), (_two_u_columns,),
+         phrase=r"\bu\b.*(duplicate|twice|more than once)|(duplicate|twice|more than once).*\bu\b",
+         issue="10.7"),
+    Case("calibrate: non-numeric value", ("calibrate", *OBS), (obs(edit=_set(3, "u", "abc")),),
+         phrase=r"obs\.csv line 5"),
+    Case("calibrate: NaN", ("calibrate", *OBS), (obs(edit=_set(5, "Y_w", np.nan)),),
+         phrase="non-finite"),
+    Case("calibrate: inf", ("calibrate", *OBS), (obs(edit=_set(7, "X_w", np.inf)),),
+         phrase="non-finite"),
+    Case("calibrate: coordinate 1e308", ("calibrate", *OBS), (obs(edit=_set(4, "X_w", 1e308)),),
+         phrase="coordinate out of range", issue="10.7"),
+    Case("calibrate: camera id 3", ("calibrate", *OBS), (obs(edit=_set(2, "camera", 3)),),
+         phrase="camera id must be 1 or 2"),
+    Case("calibrate: camera id 1.5", ("calibrate", *OBS), (obs(edit=_set(2, "camera", 1.5)),),
+         phrase="camera id must be 1 or 2"),
+    Case("calibrate: one camera only", ("calibrate", *OBS),
+         (obs(edit=lambda df: df[df.camera == 1]),), phrase="no observations for camera 2"),
+    Case("calibrate: too few points", ("calibrate", *OBS),
+         (obs(edit=lambda df: df.groupby("camera").head(7)),), phrase="fewer than its 8"),
+    Case("calibrate: single translation (degenerate target)", ("calibrate", *OBS),
+         (obs(edit=lambda df: df[df.translation == 0]),), phrase="collinear|fewer than"),
+    Case("calibrate: constant u", ("calibrate", *OBS),
+         (obs(edit=lambda df: df.assign(u=df.u.where(df.camera == 1, 900.0))),),
+         phrase="all u are equal"),
+    Case("calibrate: duplicated point", ("calibrate", *OBS),
+         (obs(edit=lambda df: __import__("pandas").concat([df, df.iloc[[4]]])),),
+         phrase="duplicated point"),
+    Case("calibrate: u off the sensor", ("calibrate", *OBS),
+         (obs(edit=lambda df: df.assign(u=df.u * 3)),), phrase="off the sensor"),
+    Case("calibrate: missing rod (a row dropped)", ("calibrate", *OBS),
+         (obs(edit=lambda df: df.drop(index=[3]).reset_index(drop=True)),), exit=0,
+         phrase="RMS"),
+    Case("calibrate: fractional translation number", ("calibrate", *OBS),
+         (obs(edit=_set(3, "translation", 1.5)),), phrase="translation", issue="10.7"),
+    Case("calibrate: distortion not invertible", ("calibrate", *OBS),
+         (_noninvertible_obs,), phrase="not invertible"),
+    Case("calibrate: --sigma-px negative", ("calibrate", *OBS, "--sigma-px", "-1"), (obs(),),
+         phrase="sigma"),
+    Case("calibrate: --sigma-px nan", ("calibrate", *OBS, "--sigma-px", "nan"), (obs(),),
+         phrase="sigma"),
+    Case("calibrate: --sigma-px abc", ("calibrate", *OBS, "--sigma-px", "abc"), (obs(),),
+         phrase="invalid float"),
+    Case("calibrate: --method foo", ("calibrate", *OBS, "--method", "foo"), (obs(),),
+         phrase="invalid choice"),
+    Case("calibrate: --out missing", ("calibrate", "{d}/obs.csv"), (obs(),), phrase="--out"),
+    Case("calibrate: --out folder does not exist",
+         ("calibrate", "{d}/obs.csv", "--out", "{d}/nowhere/model.json"), (obs(),),
+         phrase=r"nowhere"),
+    Case("calibrate: --out is a folder", ("calibrate", "{d}/obs.csv", "--out", "{d}/m"),
+         (obs(), folder("m")), phrase=r"\bm\b"),
+    Case("calibrate: --out = the CSV", ("calibrate", "{d}/obs.csv", "--out", "{d}/obs.csv"),
+         (obs(),), phrase=r"obs\.csv", issue="10.1"),
+    Case("calibrate: --out = the CSV by another spelling",
+         ("calibrate", "{d}/obs.csv", "--out", "{d}/sub/../obs.csv"), (obs(), folder("sub")),
+         phrase=r"obs\.csv", issue="10.1"),
+    Case("calibrate: --out = a symlink to the CSV",
+         ("calibrate", "{d}/obs.csv", "--out", "{d}/link.csv"),
+         (obs(), symlink("link.csv", "obs.csv")), phrase=r"obs\.csv|link\.csv", issue="10.1"),
+    Case("calibrate: --out = a hard link to the CSV",
+         ("calibrate", "{d}/obs.csv", "--out", "{d}/hard.csv"),
+         (obs(), hardlink("hard.csv", "obs.csv")), phrase=r"obs\.csv|hard\.csv", issue="10.1"),
+    Case("calibrate: output honours the umask", ("calibrate", *OBS), (obs(),), exit=0,
+         phrase="wrote", umask_out="model.json", issue="10.7"),
+
+    # ---- measure: the model file
+    Case("measure: missing model", MEASURE, (pairs(),), phrase=r"model\.json"),
+    Case("measure: empty model", MEASURE, (text("model.json", ""), pairs()),
+         phrase=r"model\.json"),
+    Case("measure: truncated model", MEASURE,
+         (lambda d: (d / "model.json").write_text(_good_model_json()[:300]), pairs()),
+         phrase=r"model\.json"),
+    Case("measure: binary model", MEASURE, (text("model.json", b"\x00\xff\xfe" * 20), pairs()),
+         phrase=r"model\.json"),
+    Case("measure: model JSON not an object", MEASURE, (text("model.json", "[1, 2]"), pairs()),
+         phrase=r"model\.json"),
+    Case("measure: model version 9", MEASURE,
+         (model(edit=_model_set("format", {"name": "linescan-stereo-model", "version": 9})),
+          pairs()), phrase="version is 9"),
+    Case("measure: model of another format", MEASURE,
+         (model(edit=_model_set("format", {"name": "something-else", "version": 1})), pairs()),
+         phrase="something-else|format"),
+    Case("measure: model method 'foo'", MEASURE, (model(edit=_model_set("method", "foo")), pairs()),
+         phrase="unknown method 'foo'", issue="10.7"),
+    Case("measure: model parameter NaN", MEASURE,
+         (text("model.json", _good_model_json().replace('"alpha_px": ', '"alpha_px": NaN, "x": ', 1)),
+          pairs()), phrase="alpha_px|NaN|non-finite"),
+    Case("measure: model parameter a string", MEASURE,
+         (model(edit=_cam_set(0, "alpha_px", "big")), pairs()), phrase="alpha_px"),
+    Case("measure: model camera 2 missing", MEASURE,
+         (model(edit=lambda doc: {**doc, "cameras": doc["cameras"][:1]}), pairs()),
+         phrase="camera"),
+    Case("measure: model camera ids 1, 1", MEASURE,
+         (model(edit=lambda doc: {**doc, "cameras": [doc["cameras"][0]] * 2}), pairs()),
+         phrase=r"ids \[1, 2\]"),
+    Case("measure: model covariance wrong size", MEASURE,
+         (model(edit=lambda doc: (doc["cameras"][0]["covariance"].update(matrix=[[1.0]]), doc)[1]),
+          pairs()), phrase="covariance"),
+    # ---- measure: the pairs file
+    Case("measure: missing pairs", MEASURE, (model(),), phrase=r"pairs\.csv"),
+    Case("measure: header-only pairs", MEASURE, (model(), pairs("u1,u2\n")),
+         phrase=r"pairs\.csv", issue="10.7"),
+    Case("measure: empty pairs file", MEASURE, (model(), pairs("")), phrase=r"pairs\.csv"),
+    Case("measure: pairs missing u2", MEASURE, (model(), pairs("u1,v2\n1000,1000\n")),
+         phrase="missing column"),
+    Case("measure: pairs non-numeric", MEASURE, (model(), pairs("u1,u2\n1000,1000\n1000,abc\n")),
+         phrase=r"pairs\.csv line 3"),
+    Case("measure: pairs NaN", MEASURE, (model(), pairs("u1,u2\n1000,1000\nnan,1000\n")),
+         phrase=r"pairs\.csv.*line 3", issue="10.7"),
+    Case("measure: pair off the sensor", MEASURE, (model(), pairs("u1,u2\n1000,1000\n5000,1000\n")),
+         phrase=r"pairs\.csv.*line 3", issue="10.7"),
+    Case("measure: pairs already have X_w", MEASURE, (model(), pairs("u1,u2,X_w\n1000,1000,3\n")),
+         phrase="already has output column"),
+    Case("measure: two u1 columns", MEASURE, (model(), pairs("u1,u2,u1\n1000,1000,900\n")),
+         phrase=r"u1.*(duplicate|twice|more than once)|(duplicate|twice|more than once).*u1",
+         issue="10.7"),
+    Case("measure: --invalid bogus", (*MEASURE, "--invalid", "bogus"), (model(), pairs()),
+         phrase="invalid choice"),
+    Case("measure: --sigma-px negative", (*MEASURE, "--sigma-px", "-1"), (model(), pairs()),
+         phrase="sigma"),
+    Case("measure: --out = the model", ("measure", "{d}/model.json", "{d}/pairs.csv", "--out",
+                                        "{d}/model.json"), (model(), pairs()),
+         phrase=r"model\.json", issue="10.1"),
+    Case("measure: --out = the pairs", ("measure", "{d}/model.json", "{d}/pairs.csv", "--out",
+                                        "{d}/./pairs.csv"), (model(), pairs()),
+         phrase=r"pairs\.csv", issue="10.1"),
+
+    # ---- detect: the image folder
+    Case("detect: no such folder", DETECT, phrase="no such directory"),
+    Case("detect: no targets.csv", DETECT, (detect_dir(mutate=_unlink("targets.csv")),),
+         phrase=r"targets\.csv"),
+    Case("detect: targets.csv bad column", DETECT,
+         (detect_dir(mutate=_put("targets.csv", "translation,rod,X,Y_w\n0,0,1,2\n")),),
+         phrase="missing column"),
+    Case("detect: targets.csv non-numeric", DETECT,
+         (detect_dir(mutate=_targets_edit(lambda t: t.astype({"X_w": object}).assign(
+             X_w=lambda f: f.X_w.where(f.index != 3, "abc")))),), phrase=r"targets\.csv line 5"),
+    Case("detect: targets.csv duplicated rod", DETECT,
+         (detect_dir(mutate=_targets_edit(lambda t: __import__("pandas").concat(
+             [t, t.iloc[[2]]]))),), phrase="duplicated"),
+    Case("detect: targets.csv fractional translation", DETECT,
+         (detect_dir(mutate=_targets_edit(lambda t: t.assign(
+             translation=t.translation.where(t.index != 3, 0.5)))),), phrase="integer"),
+    Case("detect: targets.csv header only", DETECT,
+         (detect_dir(mutate=_put("targets.csv", "translation,rod,X_w,Y_w\n")),),
+         phrase=r"targets\.csv"),
+    Case("detect: missing image", DETECT, (detect_dir(mutate=_unlink("cam2_t01.png")),),
+         phrase="missing image cam2_t01"),
+    Case("detect: corrupt image", DETECT,
+         (detect_dir(mutate=_put("cam2_t00.png", b"\x89PNG\r\n\x1a\n garbage")),),
+         phrase="cam2_t00.png"),
+    Case("detect: empty image file", DETECT, (detect_dir(mutate=_put("cam1_t01.png", b"")),),
+         phrase="cam1_t01.png"),
+    Case("detect: not an image", DETECT, (detect_dir(mutate=_put("cam1_t01.png", "hello\n")),),
+         phrase="cam1_t01.png"),
+    Case("detect: truncated PNG (real stderr)", DETECT,
+         (detect_dir(mutate=_truncate("cam1_t00.png")),), phrase="cam1_t00.png",
+         mode="subprocess"),
+    Case("detect: truncated TIFF (real stderr)", DETECT,
+         (detect_dir(ext="tif", mutate=_truncate("cam1_t00.tif")),), phrase="cam1_t00.tif",
+         mode="subprocess"),
+    Case("detect: image 2 px wide", DETECT, (detect_dir(mutate=_write_png("cam1_t00.png", _narrow)),),
+         phrase="cam1_t00.png"),
+    Case("detect: image width differs from rig.json", DETECT,
+         (detect_dir(mutate=_write_png("cam1_t00.png", _wide)),), phrase="1024 px wide"),
+    Case("detect: camera 3 image", DETECT, (detect_dir(mutate=_copy("cam1_t00.png", "cam3_t00.png")),),
+         phrase="cameras are 1 and 2"),
+    Case("detect: translation not in targets.csv", DETECT,
+         (detect_dir(mutate=_copy("cam1_t00.png", "cam1_t09.png")),), phrase="translation 9"),
+    Case("detect: two images for one view", DETECT,
+         (detect_dir(mutate=_copy("cam1_t00.png", "cam1_t00.tif")),), phrase="two images"),
+    Case("detect: no images", DETECT,
+         (detect_dir(mutate=lambda f: [p.unlink() for p in f.glob("cam*.png")]),),
+         phrase="no line images"),
+    Case("detect: no rig.json, no --orientation", DETECT, (detect_dir(rig=False),),
+         phrase="orientation"),
+    Case("detect: corrupt rig.json", DETECT, (detect_dir(mutate=_put("rig.json", "{not json")),),
+         phrase=r"rig\.json"),
+    Case("detect: --orientation 1:+2", (*DETECT, "--orientation", "1:+2"), (detect_dir(),),
+         phrase="--orientation"),
+    Case("detect: --estimator bogus", (*DETECT, "--estimator", "bogus"), (detect_dir(),),
+         phrase="invalid choice"),
+    Case("detect: --saturation-level -5", (*DETECT, "--saturation-level", "-5"), (detect_dir(),),
+         phrase="saturation level"),
+    Case("detect: --saturation-level nan", (*DETECT, "--saturation-level", "nan"), (detect_dir(),),
+         phrase="saturation"),
+    Case("detect: --rod-diameter-mm -10", (*DETECT, "--rod-diameter-mm", "-10"), (detect_dir(),),
+         phrase="rod.diameter"),
+    Case("detect: --out folder does not exist",
+         ("detect", "{d}/d", "--out", "{d}/nowhere/obs.csv"), (detect_dir(),),
+         phrase="does not exist"),
+    Case("detect: saturated image", DETECT,
+         (detect_dir(mutate=_write_png("cam1_t00.png", _flat_sat)),), exit=0,
+         phrase="saturated", allow_new=("obs.csv",), issue="10.7"),
+    Case("detect: all images saturated", DETECT,
+         (detect_dir(mutate=lambda f: [_write_png(p.name, _flat_sat)(f)
+                                       for p in f.glob("cam*.png")]),),
+         phrase="saturated", issue="10.7"),
+    Case("detect: corrupt manifest.json", DETECT,
+         (detect_dir(mutate=_put("manifest.json", "{corrupt")),), phrase=r"manifest\.json",
+         issue="10.4"),
+    Case("detect: --out = targets.csv", ("detect", "{d}/d", "--out", "{d}/d/targets.csv"),
+         (detect_dir(),), phrase=r"targets\.csv", issue="10.1"),
+    Case("detect: --out = an image", ("detect", "{d}/d", "--out", "{d}/d/cam1_t00.png"),
+         (detect_dir(),), phrase=r"cam1_t00\.png", issue="10.1"),
+    Case("detect: --out = --report", (*DETECT, "--report", "{d}/obs.csv"), (detect_dir(),),
+         phrase=r"obs\.csv|--report", issue="10.1"),
+    Case("detect: --report = targets.csv", (*DETECT, "--report", "{d}/d/targets.csv"),
+         (detect_dir(),), phrase=r"targets\.csv", issue="10.1"),
+
+    # ---- render: rig files and parameters (refused before any rendering)
+    Case("render: --rig missing", ("render", "--rig", "{d}/rig.toml", "--out", "{d}/out"),
+         phrase="cannot read"),
+    Case("render: --rig malformed TOML", ("render", "--rig", "{d}/rig.toml", "--out", "{d}/out"),
+         (text("rig.toml", "[sensor\nrows = 3\n"),), phrase="malformed TOML"),
+    Case("render: --rig binary", ("render", "--rig", "{d}/rig.toml", "--out", "{d}/out"),
+         (text("rig.toml", b"\xff\xfe\x00rows"),), phrase="malformed TOML"),
+    Case("render: --rig unknown key", ("render", "--rig", "{d}/rig.toml", "--out", "{d}/out"),
+         (text("rig.toml", "[sensor]\nfoo = 1\n"),), phrase="foo"),
+    Case("render: --rig no rods", ("render", "--rig", "{d}/rig.toml", "--out", "{d}/out"),
+         (text("rig.toml", "[target]\nrods = 0\n"),), phrase="target.rods"),
+    Case("render: --rig fractional translations",
+         ("render", "--rig", "{d}/rig.toml", "--out", "{d}/out"),
+         (text("rig.toml", "[target]\ntranslations = 2.5\n"),), phrase="target.translations"),
+    Case("render: --rig camera 3", ("render", "--rig", "{d}/rig.toml", "--out", "{d}/out"),
+         (text("rig.toml", "[[cameras]]\nid = 3\nk1 = 0\n"),), phrase="cameras.id"),
+    Case("render: --rig lens not invertible",
+         ("render", "--rig", "{d}/rig.toml", "--out", "{d}/out"),
+         (text("rig.toml", "[[cameras]]\nid = 2\nk2 = -3.0\n"),), phrase="not invertible"),
+    Case("render: --rig is a folder", ("render", "--rig", "{d}/r", "--out", "{d}/out"),
+         (folder("r"),), phrase="cannot read"),
+    Case("render: --translations 0", ("render", "--translations", "0", "--out", "{d}/out"),
+         phrase="--translations"),
+    Case("render: --translations abc", ("render", "--translations", "abc", "--out", "{d}/out"),
+         phrase="--translations"),
+    Case("render: --spp 0", ("render", "--spp", "0", "--out", "{d}/out"), phrase="--spp"),
+    Case("render: --seed -1", ("render", "--seed", "-1", "--out", "{d}/out"), phrase="--seed"),
+    Case("render: --integrator bogus", ("render", "--integrator", "bogus", "--out", "{d}/out"),
+         phrase="invalid choice"),
+    Case("render: --out missing", ("render",), phrase="--out"),
+    Case("render: --out is a file", ("render", *RENDER_FAST, "--out", "{d}/out"),
+         (text("out", "a file\n"),), phrase="out"),
+    Case("render: --variant bogus", ("render", *RENDER_FAST, "--variant", "bogus", "--out", "{d}/out"),
+         phrase="bogus"),
+    Case("render: non-empty foreign --out folder",
+         ("render", *RENDER_FAST, "--out", "{d}/out"), (text("out/notes.txt", "mine\n"),),
+         phrase="--overwrite", render=True, issue="10.6"),
+
+    # ---- sweep: configs and arguments
+    Case("sweep: config missing", SWEEP, phrase="cannot read"),
+    Case("sweep: config is a folder", SWEEP, (folder("cfg.toml"),), phrase="cannot read"),
+    Case("sweep: config malformed TOML", SWEEP, (sweep_cfg("name = ["),), phrase="malformed TOML"),
+    Case("sweep: config unknown key", SWEEP, (sweep_cfg(SWEEP_OK + "bogus = 2\n"),),
+         phrase="bogus"),
+    Case("sweep: config without seed", SWEEP, (sweep_cfg(SWEEP_OK.replace("seed = 1\n", "")),),
+         phrase="seed"),
+    Case("sweep: config negative seed", SWEEP,
+         (sweep_cfg(SWEEP_OK.replace("seed = 1\n", "seed = -5\n")),), phrase="seed"),
+    Case("sweep: config empty values", SWEEP,
+         (sweep_cfg(SWEEP_OK.replace("values = [0.1]", "values = []")),), phrase="non-empty list"),
+    Case("sweep: config string values", SWEEP,
+         (sweep_cfg(SWEEP_OK.replace("values = [0.1]", 'values = ["a"]')),), phrase="values"),
+    Case("sweep: config reserved param", SWEEP,
+         (sweep_cfg(SWEEP_OK.replace('"pixel_sigma_px"', '"trial"')),), phrase="reserved"),
+    Case("sweep: config trials 0", SWEEP,
+         (sweep_cfg(SWEEP_OK.replace("trials = 1", "trials = 0")),), phrase="trials"),
+    Case("sweep: config \"$y\" typo", SWEEP,
+         (sweep_cfg(_SWEEP_SET.format(param="n", values="[7, 9]", key="target.translations",
+                                      value='"$y"')),), phrase=r"\$y", issue="10.5"),
+    Case("sweep: bad rig value at the 2nd point", SWEEP,
+         (sweep_cfg(_SWEEP_SET.format(param="rods", values="[8, 0]", key="target.rods",
+                                      value='"$x"')),), phrase="target.rods", issue="10.5"),
+    Case("sweep: unknown rig key in [sweep.set]", SWEEP,
+         (sweep_cfg(_SWEEP_SET.format(param="n", values="[1]", key="sensor.nonsense",
+                                      value='"$x"')),), phrase="nonsense", issue="10.5"),
+    Case("sweep: unknown rig key in [rig]", SWEEP,
+         (sweep_cfg(_SWEEP_RIG.format(rig='"sensor.nonsense" = 1')),), phrase="nonsense",
+         issue="10.5"),
+    Case("sweep: --trials 0", (*SWEEP, "--trials", "0"), (sweep_cfg(),), phrase="--trials",
+         issue="10.5"),
+    Case("sweep: --trials -3", (*SWEEP, "--trials", "-3"), (sweep_cfg(),), phrase="--trials"),
+    Case("sweep: --trials abc", (*SWEEP, "--trials", "abc"), (sweep_cfg(),), phrase="--trials"),
+    Case("sweep: --spp 0", (*SWEEP, "--spp", "0"), (sweep_cfg(),), phrase="--spp", issue="10.5"),
+    Case("sweep: --spp -4", (*SWEEP, "--spp", "-4"), (sweep_cfg(),), phrase="--spp"),
+    Case("sweep: --data bogus", (*SWEEP, "--data", "bogus"), (sweep_cfg(),), phrase="invalid choice"),
+    Case("sweep: --workers -1", ("sweep", "{d}/cfg.toml", "--out", "{d}/sw", "--data", "analytic",
+                                 "--workers", "-1", "--quiet"), (sweep_cfg(),),
+         phrase="--workers", mode="subprocess", timeout=30, issue="10.5"),
+    Case("sweep: --scheduler notaurl", ("sweep", "{d}/cfg.toml", "--out", "{d}/sw", "--data",
+                                        "analytic", "--scheduler", "notaurl", "--quiet"),
+         (sweep_cfg(),), phrase="notaurl", mode="subprocess", timeout=30, issue="10.5"),
+    Case("sweep: --out is a file", ("sweep", "{d}/cfg.toml", "--out", "{d}/cfg.toml", "--data",
+                                    "analytic", "--workers", "0", "--quiet"), (sweep_cfg(),),
+         phrase=r"cfg\.toml"),
+    Case("sweep: corrupt sweep.json in --out", SWEEP,
+         (sweep_cfg(), text("sw/sweep.json", "{corrupt")), phrase=r"sweep\.json", issue="10.4"),
+
+    # ---- report
+    Case("report: not a sweep folder", ("report", "{d}/x", "--reports", "{d}/rep"), (folder("x"),),
+         phrase="not a sweep folder"),
+    Case("report: no such folder", ("report", "{d}/x", "--reports", "{d}/rep"),
+         phrase="not a sweep folder|no such"),
+    Case("report: corrupt sweep.json", ("report", "{d}/sw", "--reports", "{d}/rep"),
+         (text("sw/sweep.json", "{corrupt"),), phrase=r"sweep\.json", issue="10.4"),
+    Case("report: sweep.json without results", ("report", "{d}/sw", "--reports", "{d}/rep"),
+         (text("sw/sweep.json", json.dumps({"identity": {"name": "t"}})),), phrase="no results"),
+
+    # ---- reproduce
+    Case("reproduce: --seed -5", (*REPRO, "--seed", "-5"), phrase="--seed", issue="10.5"),
+    Case("reproduce: --trials 0", ("reproduce", "--reports", "{d}/rep", "--data", "analytic",
+                                   "--trials", "0", "--quiet"), phrase="--trials"),
+    Case("reproduce: --trials abc", ("reproduce", "--trials", "abc"), phrase="--trials"),
+    Case("reproduce: --spp 0", (*REPRO, "--spp", "0"), phrase="--spp", issue="10.5"),
+    Case("reproduce: --data bogus", ("reproduce", "--data", "bogus"), phrase="invalid choice"),
+    Case("reproduce: --rig with analytic data", (*REPRO, "--rig", "{d}/rig.toml"),
+         (text("rig.toml", "[sensor]\nrows = 8\n"),), phrase="--rig"),
+    Case("reproduce: --reports is a file", ("reproduce", "--reports", "{d}/rep", "--data",
+                                            "analytic", "--trials", "1", "--quiet"),
+         (text("rep", "a file\n"),), phrase="rep"),
+]
+
+
+assert len({c.id for c in CASES}) == len(CASES), "duplicate row id"

@@ -1,0 +1,226 @@
+"""Issue 10 item 8: every row of ``tests/bad_input_cases.py`` through the ``linescan`` CLI.
+
+For each row: exit status as expected; for exit 2, stderr exactly one line
+``linescan <verb>: error: ...`` containing the row's phrase; no traceback; no hang;
+every fixture file byte for byte unchanged; nothing new written when refused.
+
+At the end of the session a summary is printed (classes tried, clean errors,
+tracebacks, silent accepts, hangs, inputs destroyed, ...) and the failing rows with
+the message each gave. Set ``BAD_INPUT_SUMMARY=path.json`` to also write it as JSON.
+
+Rows run in-process (``calib.cli.main``, a SIGALRM timer for hangs) unless they say
+``mode="subprocess"`` (real file descriptor 2, process-group kill on a hang).
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import hashlib
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import traceback
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from tests.bad_input_cases import CASES, Case
+
+LINESCAN = Path(sys.executable).with_name("linescan")
+
+#: Outcomes, worst first; a row gets the first that applies.
+OUTCOMES = ("hang", "traceback", "input destroyed", "silent accept", "wrong exit status",
+            "output left behind", "wrong message", "umask ignored", "clean error",
+            "accepted as expected")
+
+
+@dataclass
+class Run:
+    rc: int | None
+    out: str
+    err: str
+    hung: bool = False
+    crashed: bool = False        # an exception escaped main() (in-process)
+
+
+class _Hang(BaseException):
+    """Raised by the SIGALRM handler; a BaseException so no ``except Exception`` eats it."""
+
+
+def _run_inproc(case: Case, argv: list[str], capsys) -> Run:
+    from calib.cli import main
+
+    def on_alarm(signum, frame):
+        raise _Hang()
+
+    old = signal.signal(signal.SIGALRM, on_alarm)
+    signal.setitimer(signal.ITIMER_REAL, case.timeout)
+    rc, hung, crashed, tb = None, False, False, ""
+    try:
+        try:
+            rc = main(argv)
+        except SystemExit as exc:
+            rc = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+        except _Hang:
+            hung = True
+        except Exception:
+            crashed = True
+            tb = traceback.format_exc()
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+    out, err = capsys.readouterr()
+    return Run(rc, out, err + tb, hung, crashed)
+
+
+def _run_subprocess(case: Case, argv: list[str], cwd: Path, env: dict) -> Run:
+    proc = subprocess.Popen([str(LINESCAN), *argv], cwd=cwd, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=case.timeout)
+        return Run(proc.returncode, out, err)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)        # the whole group: dask workers too
+        out, err = proc.communicate()
+        return Run(None, out, err, hung=True)
+
+
+def _snapshot(root: Path) -> dict[str, str]:
+    """``relative path -> sha256`` of every file (``"dir"`` / ``"link:target"`` otherwise)."""
+    snap = {}
+    for dirpath, dirnames, filenames in os.walk(root):
+        for name in dirnames + filenames:
+            p = Path(dirpath) / name
+            rel = str(p.relative_to(root))
+            if p.is_symlink():
+                snap[rel] = f"link:{os.readlink(p)}"
+            elif p.is_dir():
+                snap[rel] = "dir"
+            else:
+                snap[rel] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return snap
+
+
+def _judge(case: Case, run: Run, before: dict, after: dict, d: Path) -> tuple[str, str]:
+    """``(outcome, detail)`` for one row; ``outcome`` is one of :data:`OUTCOMES`."""
+    last = (run.err.strip().splitlines() or [""])[-1][:300]
+    if run.hung:
+        return "hang", f"no exit after {case.timeout:g} s"
+    if run.crashed or "Traceback" in run.err or "Traceback" in run.out:
+        return "traceback", last
+    destroyed = [k for k, v in before.items() if after.get(k) != v]
+    if destroyed:
+        return "input destroyed", f"rc {run.rc}; changed or removed: {', '.join(destroyed)}"
+    if case.exit != 0 and run.rc == 0:
+        return "silent accept", f"rc 0; stdout: {run.out.strip()[:200]!r}"
+    if run.rc != case.exit:
+        return "wrong exit status", f"rc {run.rc}, expected {case.exit}: {last}"
+    new = [k for k in after if k not in before
+           and not any(fnmatch.fnmatch(k, g) for g in case.allow_new)]
+    if case.exit == 2:
+        if new:
+            return "output left behind", f"refused but wrote {', '.join(sorted(new))}: {last}"
+        lines = run.err.splitlines()
+        if len(lines) != 1 or not lines[0].startswith(case.prefix() + " "):
+            return "wrong message", f"stderr not one '{case.prefix()} ...' line: {run.err!r:.300}"
+        if not re.search(case.phrase, lines[0], re.IGNORECASE):
+            return "wrong message", f"no /{case.phrase}/ in: {lines[0][:300]}"
+        return "clean error", lines[0]
+    text = run.out + run.err
+    if case.phrase and not re.search(case.phrase, text, re.IGNORECASE):
+        return "wrong message", f"no /{case.phrase}/ in the output: {text.strip()[-300:]!r}"
+    if case.umask_out:
+        mask = os.umask(0)
+        os.umask(mask)
+        mode = (d / case.umask_out).stat().st_mode & 0o777
+        if mode != 0o666 & ~mask:
+            return "umask ignored", f"{case.umask_out} is {mode:o}, umask {mask:03o} gives " \
+                                    f"{0o666 & ~mask:o}"
+    return "accepted as expected", ""
+
+
+# --------------------------------------------------------------------------- summary
+
+_RESULTS: dict[str, tuple[str, str, str | None]] = {}
+
+
+def summary_lines() -> list[str]:
+    counts = Counter(outcome for outcome, _, _ in _RESULTS.values())
+    head = (f"bad-input table: {len(_RESULTS)} of {len(CASES)} classes tried: "
+            + ", ".join(f"{counts.get(o, 0)} {o}" for o in OUTCOMES))
+    key = (f"  (quote: classes tried {len(_RESULTS)}, clean errors {counts['clean error']}, "
+           f"tracebacks {counts['traceback']}, silent accepts {counts['silent accept']}, "
+           f"hangs {counts['hang']}, inputs destroyed {counts['input destroyed']})")
+    bad = [f"  FAIL [{o}] {cid}{f' (issue {iss})' if iss else ''}: {detail}"
+           for cid, (o, detail, iss) in _RESULTS.items()
+           if o not in ("clean error", "accepted as expected")]
+    return [head, key, *bad]
+
+
+class _SummaryPlugin:
+    def pytest_terminal_summary(self, terminalreporter):
+        if not _RESULTS:
+            return
+        terminalreporter.section("bad-input table (issue 10 item 8)")
+        for line in summary_lines():
+            terminalreporter.write_line(line)
+        path = os.environ.get("BAD_INPUT_SUMMARY")
+        if path:
+            Path(path).write_text(json.dumps(
+                {cid: {"outcome": o, "detail": det, "issue": iss}
+                 for cid, (o, det, iss) in _RESULTS.items()}, indent=1) + "\n")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _bad_input_summary(request):
+    pm = request.config.pluginmanager
+    if not pm.has_plugin("bad-input-table-summary"):
+        pm.register(_SummaryPlugin(), "bad-input-table-summary")
+
+
+# --------------------------------------------------------------------------- the test
+
+
+def _param(case: Case):
+    marks = [pytest.mark.render] if case.render else []
+    return pytest.param(case, id=case.id, marks=marks)
+
+
+@pytest.mark.parametrize("case", [_param(c) for c in CASES])
+def test_bad_input(case: Case, tmp_path, capsys, monkeypatch):
+    d = tmp_path / "w"
+    d.mkdir()
+    cache = tmp_path / "cache"
+    for build in case.files:
+        build(d)
+    argv = [a.format(d=d) for a in case.argv]
+    before = _snapshot(d)
+    env = {**os.environ, "LINESCAN_CACHE": str(cache)}
+    if case.mode == "subprocess":
+        run = _run_subprocess(case, argv, d, env)
+    else:
+        monkeypatch.setenv("LINESCAN_CACHE", str(cache))
+        monkeypatch.chdir(d)
+        capsys.readouterr()
+        run = _run_inproc(case, argv, capsys)
+    after = _snapshot(d)
+    outcome, detail = _judge(case, run, before, after, d)
+    _RESULTS[case.id] = (outcome, detail, case.issue)
+    expected = "clean error" if case.exit == 2 else "accepted as expected"
+    assert outcome == expected, f"{outcome}: {detail}\nstdout: {run.out[-2000:]}\n" \
+                                f"stderr: {run.err[-3000:]}"
+
+
+def test_table_is_well_formed():
+    """Every row is runnable as written: a verb or none, a phrase, a known mode."""
+    assert len(CASES) >= 72
+    for c in CASES:
+        assert c.mode in ("inproc", "subprocess"), c.id
+        assert c.exit == 0 or c.phrase, f"{c.id}: a refused row needs a phrase"
+        re.compile(c.phrase)
+        assert all("{" not in a.replace("{d}", "") for a in c.argv), c.id
