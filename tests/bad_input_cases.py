@@ -25,9 +25,9 @@ from __future__ import annotations
 
 import functools
 import json
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -41,12 +41,15 @@ class Case:
     files: tuple[Builder, ...] = ()
     exit: int = 2
     phrase: str = ""
-    mode: str = "inproc"            # "inproc": calib.cli.main(argv); "subprocess": .venv/bin/linescan
+    mode: str = "inproc"            # "inproc": calib.cli.main(argv); "subprocess": linescan
     timeout: float = 60.0
     render: bool = False            # renders (pytest mark ``render``)
     issue: str | None = None        # item of issue 10 this row checks
     allow_new: tuple[str, ...] = ()  # globs (relative to {d}) a refused command may create
+    may_change: tuple[str, ...] = ()  # globs of fixture files an accepted command may rewrite
     umask_out: str | None = None    # exit 0 rows: this output must honour the umask
+    check: Callable | None = None   # check(d) -> problem text or None, run after the command
+    interrupt_when: str | None = None  # subprocess: SIGINT once this glob exists under {d}
     verb: str | None = None         # expected "linescan <verb>: error:" (default argv[0])
 
     def prefix(self) -> str:
@@ -228,6 +231,54 @@ def sweep_cfg(body: str = SWEEP_OK, name: str = "cfg.toml") -> Builder:
     return text(name, body)
 
 
+def prior_sweep(body: str = SWEEP_OK, out: str = "sw", trials: int = 2,
+                mutate: Callable | None = None) -> Builder:
+    """``cfg.toml`` and a finished analytic sweep of it in ``{d}/<out>`` (through the API)."""
+    def build(d: Path) -> None:
+        from experiments import sweep
+        (d / "cfg.toml").write_text(body)
+        sweep.run_sweep(d / "cfg.toml", d / out, trials=trials, workers=0, data="analytic",
+                        progress=False)
+        if mutate is not None:
+            mutate(d / out)
+    return build
+
+
+def _corrupt_first_part(sw: Path) -> None:
+    part = sorted((sw / "results.parquet").glob("part-*.parquet"))[0]
+    data = part.read_bytes()
+    part.write_bytes(data[: len(data) // 2])
+
+
+def _parts_readable(d: Path) -> str | None:
+    import pandas as pd
+    for f in sorted((d / "sw" / "results.parquet").glob("part-*.parquet")):
+        try:
+            pd.read_parquet(f)
+        except Exception as exc:            # noqa: BLE001 - any unreadable part is the finding
+            return f"{f.name} is unreadable: {type(exc).__name__}"
+    return None
+
+
+def sweep_complete(n_trials: int, out: str = "sw"):
+    """A ``check``: every part readable, each (point, trial, data, method) once, n_trials."""
+    def check(d: Path) -> str | None:
+        import pandas as pd
+        parts = sorted((d / out / "results.parquet").glob("part-*.parquet"))
+        try:
+            df = pd.concat([pd.read_parquet(f) for f in parts], ignore_index=True)
+        except Exception as exc:            # noqa: BLE001 - any unreadable part is the finding
+            return f"a part is unreadable: {type(exc).__name__}: {exc}"
+        dup = int(df.duplicated(["point", "trial", "data", "method"]).sum())
+        if dup:
+            return f"{dup} duplicated rows"
+        if sorted(df["trial"].unique()) != list(range(n_trials)):
+            return f"trials {sorted(df['trial'].unique())}, expected 0..{n_trials - 1}"
+        return None
+    return check
+
+
+
 _SWEEP_SET = """name = "t"
 seed = 1
 trials = 1
@@ -280,12 +331,16 @@ CASES: list[Case] = [
     # ---- calibrate: the observations CSV
     Case("calibrate: missing CSV", ("calibrate", *OBS), phrase=r"no such file.*obs\.csv"),
     Case("calibrate: empty CSV", ("calibrate", *OBS), (text("obs.csv", ""),), phrase="empty"),
-    Case("calibrate: header-only CSV", ("calibrate", *OBS), (text("obs.csv", "camera,X_w,Y_w,u\n"),),
-         phrase=r"obs\.csv", issue="10.7"),
+    Case("calibrate: header-only CSV", ("calibrate", *OBS),
+         (text("obs.csv", "camera,X_w,Y_w,u\n"),), phrase=r"obs\.csv", issue="10.7"),
     Case("calibrate: malformed CSV", ("calibrate", *OBS),
          (text("obs.csv", 'camera,X_w,Y_w,u\n1,2,3,4\n1,2,"3\n'),), phrase="malformed CSV"),
     Case("calibrate: binary file", ("calibrate", *OBS),
          (text("obs.csv", b"\x89PNG\r\n\x1a\n\xff\xfe\x00\x01" * 8),), phrase=r"obs\.csv"),
+    Case("calibrate: OBS.csv is a folder", ("calibrate", *OBS), (folder("obs.csv"),),
+         phrase=r"obs\.csv"),
+    Case("calibrate: semicolon-separated CSV", ("calibrate", *OBS),
+         (text("obs.csv", _good_obs_csv().replace(",", ";")),), phrase="lack column"),
     Case("calibrate: missing column u", ("calibrate", *OBS),
          (obs(edit=lambda df: df.drop(columns="u")),), phrase="lack column"),
     Case("calibrate: misnamed column", ("calibrate", *OBS),
@@ -365,6 +420,8 @@ CASES: list[Case] = [
          phrase=r"model\.json"),
     Case("measure: model JSON not an object", MEASURE, (text("model.json", "[1, 2]"), pairs()),
          phrase=r"model\.json"),
+    Case("measure: model is an observations CSV", MEASURE,
+         (obs("model.json"), pairs()), phrase=r"model\.json"),
     Case("measure: model version 9", MEASURE,
          (model(edit=_model_set("format", {"name": "linescan-stereo-model", "version": 9})),
           pairs()), phrase="version is 9"),
@@ -374,8 +431,8 @@ CASES: list[Case] = [
     Case("measure: model method 'foo'", MEASURE, (model(edit=_model_set("method", "foo")), pairs()),
          phrase="unknown method 'foo'", issue="10.7"),
     Case("measure: model parameter NaN", MEASURE,
-         (text("model.json", _good_model_json().replace('"alpha_px": ', '"alpha_px": NaN, "x": ', 1)),
-          pairs()), phrase="alpha_px|NaN|non-finite"),
+         (model(edit=_cam_set(0, "alpha_px", float("nan"))), pairs()),
+         phrase="alpha_px|NaN|non-finite"),
     Case("measure: model parameter a string", MEASURE,
          (model(edit=_cam_set(0, "alpha_px", "big")), pairs()), phrase="alpha_px"),
     Case("measure: model camera 2 missing", MEASURE,
@@ -409,6 +466,9 @@ CASES: list[Case] = [
          phrase="invalid choice"),
     Case("measure: --sigma-px negative", (*MEASURE, "--sigma-px", "-1"), (model(), pairs()),
          phrase="sigma"),
+    Case("measure: --out folder does not exist",
+         ("measure", "{d}/model.json", "{d}/pairs.csv", "--out", "{d}/nowhere/p.csv"),
+         (model(), pairs()), phrase="nowhere"),
     Case("measure: --out = the model", ("measure", "{d}/model.json", "{d}/pairs.csv", "--out",
                                         "{d}/model.json"), (model(), pairs()),
          phrase=r"model\.json", issue="10.1"),
@@ -418,6 +478,10 @@ CASES: list[Case] = [
 
     # ---- detect: the image folder
     Case("detect: no such folder", DETECT, phrase="no such directory"),
+    Case("detect: DIR is a file", DETECT, (text("d", "a file\n"),),
+         phrase="no such directory|not a directory"),
+    Case("detect: empty targets.csv", DETECT, (detect_dir(mutate=_put("targets.csv", "")),),
+         phrase=r"targets\.csv"),
     Case("detect: no targets.csv", DETECT, (detect_dir(mutate=_unlink("targets.csv")),),
          phrase=r"targets\.csv"),
     Case("detect: targets.csv bad column", DETECT,
@@ -447,14 +511,15 @@ CASES: list[Case] = [
     Case("detect: truncated PNG (real stderr)", DETECT,
          (detect_dir(mutate=_truncate("cam1_t00.png")),), phrase="cam1_t00.png",
          mode="subprocess"),
-    Case("detect: truncated TIFF (real stderr)", DETECT,
-         (detect_dir(ext="tif", mutate=_truncate("cam1_t00.tif")),), phrase="cam1_t00.tif",
-         mode="subprocess"),
-    Case("detect: image 2 px wide", DETECT, (detect_dir(mutate=_write_png("cam1_t00.png", _narrow)),),
+    Case("detect: truncated TIFF", DETECT,
+         (detect_dir(ext="tif", mutate=_truncate("cam1_t00.tif")),), phrase="cam1_t00.tif"),
+    Case("detect: image 2 px wide", DETECT,
+         (detect_dir(mutate=_write_png("cam1_t00.png", _narrow)),),
          phrase="cam1_t00.png"),
     Case("detect: image width differs from rig.json", DETECT,
          (detect_dir(mutate=_write_png("cam1_t00.png", _wide)),), phrase="1024 px wide"),
-    Case("detect: camera 3 image", DETECT, (detect_dir(mutate=_copy("cam1_t00.png", "cam3_t00.png")),),
+    Case("detect: camera 3 image", DETECT,
+         (detect_dir(mutate=_copy("cam1_t00.png", "cam3_t00.png")),),
          phrase="cameras are 1 and 2"),
     Case("detect: translation not in targets.csv", DETECT,
          (detect_dir(mutate=_copy("cam1_t00.png", "cam1_t09.png")),), phrase="translation 9"),
@@ -476,13 +541,13 @@ CASES: list[Case] = [
     Case("detect: --saturation-level nan", (*DETECT, "--saturation-level", "nan"), (detect_dir(),),
          phrase="saturation"),
     Case("detect: --rod-diameter-mm -10", (*DETECT, "--rod-diameter-mm", "-10"), (detect_dir(),),
-         phrase="rod.diameter"),
+         phrase="rod.diameter", issue="new"),
     Case("detect: --out folder does not exist",
          ("detect", "{d}/d", "--out", "{d}/nowhere/obs.csv"), (detect_dir(),),
          phrase="does not exist"),
     Case("detect: saturated image", DETECT,
          (detect_dir(mutate=_write_png("cam1_t00.png", _flat_sat)),), exit=0,
-         phrase="saturated", allow_new=("obs.csv",), issue="10.7"),
+         phrase=r"cam1_t00\.png[^\n]*saturated", allow_new=("obs.csv",), issue="10.7"),
     Case("detect: all images saturated", DETECT,
          (detect_dir(mutate=lambda f: [_write_png(p.name, _flat_sat)(f)
                                        for p in f.glob("cam*.png")]),),
@@ -531,8 +596,9 @@ CASES: list[Case] = [
     Case("render: --out missing", ("render",), phrase="--out"),
     Case("render: --out is a file", ("render", *RENDER_FAST, "--out", "{d}/out"),
          (text("out", "a file\n"),), phrase="out"),
-    Case("render: --variant bogus", ("render", *RENDER_FAST, "--variant", "bogus", "--out", "{d}/out"),
-         phrase="bogus"),
+    Case("render: --variant bogus",
+         ("render", *RENDER_FAST, "--variant", "bogus", "--out", "{d}/out"),
+         phrase="bogus", issue="new"),
     Case("render: non-empty foreign --out folder",
          ("render", *RENDER_FAST, "--out", "{d}/out"), (text("out/notes.txt", "mine\n"),),
          phrase="--overwrite", render=True, issue="10.6"),
@@ -572,8 +638,10 @@ CASES: list[Case] = [
     Case("sweep: --trials -3", (*SWEEP, "--trials", "-3"), (sweep_cfg(),), phrase="--trials"),
     Case("sweep: --trials abc", (*SWEEP, "--trials", "abc"), (sweep_cfg(),), phrase="--trials"),
     Case("sweep: --spp 0", (*SWEEP, "--spp", "0"), (sweep_cfg(),), phrase="--spp", issue="10.5"),
-    Case("sweep: --spp -4", (*SWEEP, "--spp", "-4"), (sweep_cfg(),), phrase="--spp"),
-    Case("sweep: --data bogus", (*SWEEP, "--data", "bogus"), (sweep_cfg(),), phrase="invalid choice"),
+    Case("sweep: --spp -4", (*SWEEP, "--spp", "-4"), (sweep_cfg(),), phrase="--spp",
+         issue="10.5"),
+    Case("sweep: --data bogus", (*SWEEP, "--data", "bogus"), (sweep_cfg(),),
+         phrase="invalid choice"),
     Case("sweep: --workers -1", ("sweep", "{d}/cfg.toml", "--out", "{d}/sw", "--data", "analytic",
                                  "--workers", "-1", "--quiet"), (sweep_cfg(),),
          phrase="--workers", mode="subprocess", timeout=30, issue="10.5"),
@@ -586,7 +654,36 @@ CASES: list[Case] = [
     Case("sweep: corrupt sweep.json in --out", SWEEP,
          (sweep_cfg(), text("sw/sweep.json", "{corrupt")), phrase=r"sweep\.json", issue="10.4"),
 
+    Case("sweep: config NaN value", SWEEP,
+         (sweep_cfg(SWEEP_OK.replace("values = [0.1]", "values = [nan]")),), phrase="values|nan",
+         issue="10.5"),
+    Case("sweep: config negative analytic_sigma_px", SWEEP,
+         (sweep_cfg(SWEEP_OK.replace('analytic_sigma_px = "$x"', "analytic_sigma_px = -1")),),
+         phrase="analytic_sigma_px"),
+    Case("sweep: config fractional trials", SWEEP,
+         (sweep_cfg(SWEEP_OK.replace("trials = 1", "trials = 1.5")),), phrase="trials"),
+    Case("sweep: --workers abc", (*SWEEP, "--workers", "abc"), (sweep_cfg(),), phrase="--workers"),
+    Case("sweep: resume with another config", SWEEP,
+         (prior_sweep(), sweep_cfg(SWEEP_OK.replace("seed = 1", "seed = 2"))),
+         phrase="different settings"),
+    Case("sweep: resume with fewer --trials", (*SWEEP, "--trials", "1"), (prior_sweep(),),
+         phrase="trials", issue="10.3"),
+    Case("sweep: resume adding trials", (*SWEEP, "--trials", "3"), (prior_sweep(),), exit=0,
+         phrase="sweep t", check=sweep_complete(3), may_change=("sw/sweep.json",)),
+    Case("sweep: resume over a truncated part", (*SWEEP, "--trials", "2"),
+         (prior_sweep(mutate=_corrupt_first_part),), exit=0, phrase="sweep t",
+         check=sweep_complete(2), may_change=("sw/sweep.json", "sw/results.parquet/*"),
+         issue="10.4"),
+    Case("sweep: SIGINT mid-run", ("sweep", "{d}/cfg.toml", "--out", "{d}/sw", "--data",
+                                   "analytic", "--workers", "0", "--trials", "400", "--quiet"),
+         (sweep_cfg(),), exit=130, phrase="interrupted", mode="subprocess",
+         interrupt_when="sw/results.parquet/part-*.parquet", check=_parts_readable),
+
     # ---- report
+    Case("report: corrupt result part", ("report", "{d}/sw", "--reports", "{d}/rep"),
+         (prior_sweep(mutate=_corrupt_first_part),), phrase="part|parquet", issue="10.4"),
+    Case("report: --reports is a file", ("report", "{d}/sw", "--reports", "{d}/rep"),
+         (prior_sweep(), text("rep", "a file\n")), phrase="rep"),
     Case("report: not a sweep folder", ("report", "{d}/x", "--reports", "{d}/rep"), (folder("x"),),
          phrase="not a sweep folder"),
     Case("report: no such folder", ("report", "{d}/x", "--reports", "{d}/rep"),
@@ -602,9 +699,10 @@ CASES: list[Case] = [
                                    "--trials", "0", "--quiet"), phrase="--trials"),
     Case("reproduce: --trials abc", ("reproduce", "--trials", "abc"), phrase="--trials"),
     Case("reproduce: --spp 0", (*REPRO, "--spp", "0"), phrase="--spp", issue="10.5"),
+    Case("reproduce: --seed abc", ("reproduce", "--seed", "abc"), phrase="--seed"),
     Case("reproduce: --data bogus", ("reproduce", "--data", "bogus"), phrase="invalid choice"),
     Case("reproduce: --rig with analytic data", (*REPRO, "--rig", "{d}/rig.toml"),
-         (text("rig.toml", "[sensor]\nrows = 8\n"),), phrase="--rig"),
+         (text("rig.toml", "[sensor]\nrows = 8\n"),), phrase="--rig", issue="new"),
     Case("reproduce: --reports is a file", ("reproduce", "--reports", "{d}/rep", "--data",
                                             "analytic", "--trials", "1", "--quiet"),
          (text("rep", "a file\n"),), phrase="rep"),

@@ -22,6 +22,7 @@ import re
 import signal
 import subprocess
 import sys
+import time
 import traceback
 from collections import Counter
 from dataclasses import dataclass
@@ -35,7 +36,7 @@ LINESCAN = Path(sys.executable).with_name("linescan")
 
 #: Outcomes, worst first; a row gets the first that applies.
 OUTCOMES = ("hang", "traceback", "input destroyed", "silent accept", "wrong exit status",
-            "output left behind", "wrong message", "umask ignored", "clean error",
+            "output left behind", "wrong message", "wrong result", "umask ignored", "clean error",
             "accepted as expected")
 
 
@@ -81,8 +82,15 @@ def _run_inproc(case: Case, argv: list[str], capsys) -> Run:
 def _run_subprocess(case: Case, argv: list[str], cwd: Path, env: dict) -> Run:
     proc = subprocess.Popen([str(LINESCAN), *argv], cwd=cwd, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
+    t0 = time.monotonic()
+    if case.interrupt_when:             # Ctrl-C once the command has started writing
+        while (proc.poll() is None and time.monotonic() - t0 < case.timeout
+               and not any(cwd.glob(case.interrupt_when))):
+            time.sleep(0.02)
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
     try:
-        out, err = proc.communicate(timeout=case.timeout)
+        out, err = proc.communicate(timeout=max(1.0, case.timeout - (time.monotonic() - t0)))
         return Run(proc.returncode, out, err)
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, signal.SIGKILL)        # the whole group: dask workers too
@@ -113,7 +121,8 @@ def _judge(case: Case, run: Run, before: dict, after: dict, d: Path) -> tuple[st
         return "hang", f"no exit after {case.timeout:g} s"
     if run.crashed or "Traceback" in run.err or "Traceback" in run.out:
         return "traceback", last
-    destroyed = [k for k, v in before.items() if after.get(k) != v]
+    destroyed = [k for k, v in before.items() if after.get(k) != v
+                 and not any(fnmatch.fnmatch(k, g) for g in case.may_change)]
     if destroyed:
         return "input destroyed", f"rc {run.rc}; changed or removed: {', '.join(destroyed)}"
     if case.exit != 0 and run.rc == 0:
@@ -134,6 +143,8 @@ def _judge(case: Case, run: Run, before: dict, after: dict, d: Path) -> tuple[st
     text = run.out + run.err
     if case.phrase and not re.search(case.phrase, text, re.IGNORECASE):
         return "wrong message", f"no /{case.phrase}/ in the output: {text.strip()[-300:]!r}"
+    if case.check is not None and (problem := case.check(d)):
+        return "wrong result", problem
     if case.umask_out:
         mask = os.umask(0)
         os.umask(mask)
