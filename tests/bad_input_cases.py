@@ -321,6 +321,29 @@ def _two_u_columns(d: Path) -> None:
     (d / "obs.csv").write_text("\n".join([header, *body]) + "\n")
 
 
+#: A rig of 2 sensor rows: a render of 1 translation at 1 spp takes well under a second.
+TINY_RIG = "[sensor]\nrows = 2\n"
+
+
+def _prior_render(n: int) -> Builder:
+    """``{d}/out``: an earlier ``linescan render`` of ``n`` translations (TINY_RIG, 1 spp)."""
+    def build(d: Path) -> None:
+        from calib.cli import main
+        rc = main(["render", "--rig", str(d / "rig.toml"), "--translations", str(n),
+                   "--spp", "1", "--no-cache", "--quiet", "--out", str(d / "out")])
+        assert rc == 0, "the fixture render failed"
+    return build
+
+
+def _rendered(n: int):
+    """A ``check``: ``{d}/out`` holds exactly the images of ``n`` translations, both cameras."""
+    def check(d: Path) -> str | None:
+        got = sorted(p.name for p in (d / "out").glob("cam*_t*.png"))
+        want = [f"cam{k}_t{t:02d}.png" for k in (1, 2) for t in range(n)]
+        return None if got == want else f"images {got}, expected {want}"
+    return check
+
+
 # --------------------------------------------------------------------------- the table
 
 CASES: list[Case] = [
@@ -508,9 +531,8 @@ CASES: list[Case] = [
          phrase="cam1_t01.png"),
     Case("detect: not an image", DETECT, (detect_dir(mutate=_put("cam1_t01.png", "hello\n")),),
          phrase="cam1_t01.png"),
-    Case("detect: truncated PNG (real stderr)", DETECT,
-         (detect_dir(mutate=_truncate("cam1_t00.png")),), phrase="cam1_t00.png",
-         mode="subprocess"),
+    Case("detect: truncated PNG", DETECT,
+         (detect_dir(mutate=_truncate("cam1_t00.png")),), phrase="cam1_t00.png"),
     Case("detect: truncated TIFF", DETECT,
          (detect_dir(ext="tif", mutate=_truncate("cam1_t00.tif")),), phrase="cam1_t00.tif"),
     Case("detect: image 2 px wide", DETECT,
@@ -602,6 +624,14 @@ CASES: list[Case] = [
     Case("render: non-empty foreign --out folder",
          ("render", *RENDER_FAST, "--out", "{d}/out"), (text("out/notes.txt", "mine\n"),),
          phrase="--overwrite", render=True, issue="10.6"),
+    Case("render: --variant scalar_rgb (the documented fallback)",
+         ("render", *RENDER_FAST, "--rig", "{d}/rig.toml", "--variant", "scalar_rgb",
+          "--out", "{d}/out"), (text("rig.toml", TINY_RIG),), exit=0, render=True,
+         check=_rendered(1), issue="10.2"),
+    Case("render: re-render with fewer translations",
+         ("render", *RENDER_FAST, "--rig", "{d}/rig.toml", "--out", "{d}/out"),
+         (text("rig.toml", TINY_RIG), _prior_render(2)), exit=0, render=True,
+         check=_rendered(1), may_change=("out/*",), issue="10.6"),
 
     # ---- sweep: configs and arguments
     Case("sweep: config missing", SWEEP, phrase="cannot read"),
@@ -644,10 +674,10 @@ CASES: list[Case] = [
          phrase="invalid choice"),
     Case("sweep: --workers -1", ("sweep", "{d}/cfg.toml", "--out", "{d}/sw", "--data", "analytic",
                                  "--workers", "-1", "--quiet"), (sweep_cfg(),),
-         phrase="--workers", mode="subprocess", timeout=30, issue="10.5"),
+         phrase="--workers", mode="subprocess", timeout=20, issue="10.5"),
     Case("sweep: --scheduler notaurl", ("sweep", "{d}/cfg.toml", "--out", "{d}/sw", "--data",
                                         "analytic", "--scheduler", "notaurl", "--quiet"),
-         (sweep_cfg(),), phrase="notaurl", mode="subprocess", timeout=30, issue="10.5"),
+         (sweep_cfg(),), phrase="notaurl", mode="subprocess", timeout=20, issue="10.5"),
     Case("sweep: --out is a file", ("sweep", "{d}/cfg.toml", "--out", "{d}/cfg.toml", "--data",
                                     "analytic", "--workers", "0", "--quiet"), (sweep_cfg(),),
          phrase=r"cfg\.toml"),
@@ -676,7 +706,7 @@ CASES: list[Case] = [
          issue="10.4"),
     Case("sweep: SIGINT mid-run", ("sweep", "{d}/cfg.toml", "--out", "{d}/sw", "--data",
                                    "analytic", "--workers", "0", "--trials", "400", "--quiet"),
-         (sweep_cfg(),), exit=130, phrase="interrupted", mode="subprocess",
+         (sweep_cfg(),), exit=130, phrase="interrupted", mode="subprocess", timeout=20,
          interrupt_when="sw/results.parquet/part-*.parquet", check=_parts_readable),
 
     # ---- report

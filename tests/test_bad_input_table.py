@@ -235,3 +235,33 @@ def test_table_is_well_formed():
         assert c.exit == 0 or c.phrase, f"{c.id}: a refused row needs a phrase"
         re.compile(c.phrase)
         assert all("{" not in a.replace("{d}", "") for a in c.argv), c.id
+
+
+def test_harness_tells_the_outcomes_apart(tmp_path, capsys, monkeypatch):
+    """The judge itself: each failure kind is named, a clean refusal passes."""
+    import calib.cli
+
+    case = Case("x", ("calibrate",), phrase="bad thing")
+    snap = {"obs.csv": "h1"}
+    line = "linescan calibrate: error: a bad thing\n"
+    assert _judge(case, Run(2, "", line), snap, snap, tmp_path)[0] == "clean error"
+    assert _judge(case, Run(2, "", "linescan calibrate: error: other\n"), snap, snap,
+                  tmp_path)[0] == "wrong message"
+    assert _judge(case, Run(2, "", "warning\n" + line), snap, snap, tmp_path)[0] == \
+        "wrong message"
+    assert _judge(case, Run(0, "done", ""), snap, snap, tmp_path)[0] == "silent accept"
+    assert _judge(case, Run(1, "", "Traceback (most recent call last):\n"), snap, snap,
+                  tmp_path)[0] == "traceback"
+    assert _judge(case, Run(0, "", ""), snap, {"obs.csv": "h2"}, tmp_path)[0] == \
+        "input destroyed"
+    assert _judge(case, Run(2, "", line), snap, {**snap, "model.json": "h"}, tmp_path)[0] == \
+        "output left behind"
+    assert _judge(case, Run(None, "", "", hung=True), snap, snap, tmp_path)[0] == "hang"
+
+    def hangs(argv):
+        while True:
+            time.sleep(0.01)
+
+    monkeypatch.setattr(calib.cli, "main", hangs)
+    run = _run_inproc(Case("h", ("calibrate",), timeout=0.3), ["calibrate"], capsys)
+    assert run.hung and run.rc is None
