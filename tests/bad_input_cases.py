@@ -6,8 +6,9 @@ builds in its own empty folder, with what must come out of it. The harness is
 
 - the exit status is ``exit``;
 - for exit 2, stderr is exactly one line starting with ``linescan <verb>: error:``;
-- ``phrase`` (a regular expression, case-insensitive) is found in that line (for
-  other exit statuses: in stdout + stderr);
+- ``phrase`` (a regular expression, case-insensitive; ``{d}`` stands for the row's
+  folder) is found in that line (for other exit statuses: in stdout + stderr); the
+  line names no hidden temporary file (``.name.XXXX.tmp``);
 - no ``Traceback`` anywhere, no hang (``timeout`` seconds);
 - every fixture file is byte for byte unchanged afterwards;
 - a refused command (exit 2) leaves no new file or folder behind (``allow_new``:
@@ -415,9 +416,9 @@ CASES: list[Case] = [
     Case("calibrate: --out missing", ("calibrate", "{d}/obs.csv"), (obs(),), phrase="--out"),
     Case("calibrate: --out folder does not exist",
          ("calibrate", "{d}/obs.csv", "--out", "{d}/nowhere/model.json"), (obs(),),
-         phrase=r"nowhere"),
+         phrase=r"{d}/nowhere/model\.json", issue="10.7"),
     Case("calibrate: --out is a folder", ("calibrate", "{d}/obs.csv", "--out", "{d}/m"),
-         (obs(), folder("m")), phrase=r"\bm\b"),
+         (obs(), folder("m")), phrase=r"{d}/m\b", issue="10.7"),
     Case("calibrate: --out = the CSV", ("calibrate", "{d}/obs.csv", "--out", "{d}/obs.csv"),
          (obs(),), phrase=r"obs\.csv", issue="10.1"),
     Case("calibrate: --out = the CSV by another spelling",
@@ -491,7 +492,10 @@ CASES: list[Case] = [
          phrase="sigma"),
     Case("measure: --out folder does not exist",
          ("measure", "{d}/model.json", "{d}/pairs.csv", "--out", "{d}/nowhere/p.csv"),
-         (model(), pairs()), phrase="nowhere"),
+         (model(), pairs()), phrase=r"{d}/nowhere/p\.csv", issue="10.7"),
+    Case("measure: --out is a folder",
+         ("measure", "{d}/model.json", "{d}/pairs.csv", "--out", "{d}/p"),
+         (model(), pairs(), folder("p")), phrase=r"{d}/p\b", issue="10.7"),
     Case("measure: --out = the model", ("measure", "{d}/model.json", "{d}/pairs.csv", "--out",
                                         "{d}/model.json"), (model(), pairs()),
          phrase=r"model\.json", issue="10.1"),
@@ -567,6 +571,8 @@ CASES: list[Case] = [
     Case("detect: --out folder does not exist",
          ("detect", "{d}/d", "--out", "{d}/nowhere/obs.csv"), (detect_dir(),),
          phrase="does not exist"),
+    Case("detect: --out is a folder", ("detect", "{d}/d", "--out", "{d}/o"),
+         (detect_dir(), folder("o")), phrase=r"{d}/o\b", issue="10.7"),
     Case("detect: saturated image", DETECT,
          (detect_dir(mutate=_write_png("cam1_t00.png", _flat_sat)),), exit=0,
          phrase=r"cam1_t00\.png[^\n]*saturated", allow_new=("obs.csv",), issue="10.7"),

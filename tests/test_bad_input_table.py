@@ -34,6 +34,9 @@ from tests.bad_input_cases import CASES, Case
 
 LINESCAN = Path(sys.executable).with_name("linescan")
 
+#: A hidden temporary file beside a target (calib.fileio.write_atomic's naming).
+TEMP_FILE = re.compile(r"/\.[^/\s]+\.tmp\b")
+
 #: Outcomes, worst first; a row gets the first that applies.
 OUTCOMES = ("hang", "traceback", "input destroyed", "silent accept", "wrong exit status",
             "output left behind", "wrong message", "wrong result", "umask ignored", "clean error",
@@ -117,6 +120,7 @@ def _snapshot(root: Path) -> dict[str, str]:
 def _judge(case: Case, run: Run, before: dict, after: dict, d: Path) -> tuple[str, str]:
     """``(outcome, detail)`` for one row; ``outcome`` is one of :data:`OUTCOMES`."""
     last = (run.err.strip().splitlines() or [""])[-1][:300]
+    phrase = case.phrase.replace("{d}", re.escape(str(d)))
     if run.hung:
         return "hang", f"no exit after {case.timeout:g} s"
     if run.crashed or "Traceback" in run.err or "Traceback" in run.out:
@@ -137,11 +141,13 @@ def _judge(case: Case, run: Run, before: dict, after: dict, d: Path) -> tuple[st
         lines = run.err.splitlines()
         if len(lines) != 1 or not lines[0].startswith(case.prefix() + " "):
             return "wrong message", f"stderr not one '{case.prefix()} ...' line: {run.err!r:.300}"
-        if not re.search(case.phrase, lines[0], re.IGNORECASE):
+        if TEMP_FILE.search(lines[0]):
+            return "wrong message", f"names a temporary file: {lines[0][:300]}"
+        if not re.search(phrase, lines[0], re.IGNORECASE):
             return "wrong message", f"no /{case.phrase}/ in: {lines[0][:300]}"
         return "clean error", lines[0]
     text = run.out + run.err
-    if case.phrase and not re.search(case.phrase, text, re.IGNORECASE):
+    if case.phrase and not re.search(phrase, text, re.IGNORECASE):
         return "wrong message", f"no /{case.phrase}/ in the output: {text.strip()[-300:]!r}"
     if case.check is not None and (problem := case.check(d)):
         return "wrong result", problem
@@ -247,6 +253,8 @@ def test_harness_tells_the_outcomes_apart(tmp_path, capsys, monkeypatch):
     assert _judge(case, Run(2, "", line), snap, snap, tmp_path)[0] == "clean error"
     assert _judge(case, Run(2, "", "linescan calibrate: error: other\n"), snap, snap,
                   tmp_path)[0] == "wrong message"
+    assert _judge(case, Run(2, "", "linescan calibrate: error: bad thing: /x/.m.j2k.tmp\n"),
+                  snap, snap, tmp_path)[0] == "wrong message"
     assert _judge(case, Run(2, "", "warning\n" + line), snap, snap, tmp_path)[0] == \
         "wrong message"
     assert _judge(case, Run(0, "done", ""), snap, snap, tmp_path)[0] == "silent accept"
