@@ -642,7 +642,7 @@ CASES: list[Case] = [
     Case("render: --variant scalar_rgb (the documented fallback)",
          ("render", *RENDER_FAST, "--rig", "{d}/rig.toml", "--variant", "scalar_rgb",
           "--out", "{d}/out"), (text("rig.toml", TINY_RIG),), exit=0, render=True,
-         check=_rendered(1), issue="10.2"),
+         check=_rendered(1), issue="10.2", mode="subprocess"),  # the variant is process-wide
     Case("render: re-render with fewer translations",
          ("render", *RENDER_FAST, "--rig", "{d}/rig.toml", "--out", "{d}/out"),
          (text("rig.toml", TINY_RIG), _prior_render(2)), exit=0, render=True,

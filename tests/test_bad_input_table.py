@@ -39,8 +39,8 @@ TEMP_FILE = re.compile(r"/\.[^/\s]+\.tmp\b")
 
 #: Outcomes, worst first; a row gets the first that applies.
 OUTCOMES = ("hang", "traceback", "input destroyed", "silent accept", "wrong exit status",
-            "output left behind", "wrong message", "wrong result", "umask ignored", "clean error",
-            "accepted as expected")
+            "output left behind", "wrong message", "wrong result", "umask ignored",
+            "fixture error", "clean error", "accepted as expected")
 
 
 @dataclass
@@ -213,8 +213,12 @@ def test_bad_input(case: Case, tmp_path, capsys, monkeypatch):
     d = tmp_path / "w"
     d.mkdir()
     cache = tmp_path / "cache"
-    for build in case.files:
-        build(d)
+    try:
+        for build in case.files:
+            build(d)
+    except Exception as exc:
+        _RESULTS[case.id] = ("fixture error", f"{type(exc).__name__}: {exc}", case.issue)
+        raise
     argv = [a.format(d=d) for a in case.argv]
     before = _snapshot(d)
     env = {**os.environ, "LINESCAN_CACHE": str(cache)}
