@@ -10,13 +10,18 @@ builds in its own empty folder, with what must come out of it. The harness is
   folder) is found in that line (for other exit statuses: in stdout + stderr); the
   line names no hidden temporary file (``.name.XXXX.tmp``);
 - no ``Traceback`` anywhere, no hang (``timeout`` seconds);
-- every fixture file is byte for byte unchanged afterwards;
+- every fixture file is byte for byte unchanged afterwards (``may_change``: globs an
+  accepted command may rewrite, e.g. its own earlier output);
 - a refused command (exit 2) leaves no new file or folder behind (``allow_new``:
-  glob patterns that may appear).
+  glob patterns that may appear);
+- ``check(d)``, when given, returns None (e.g. no duplicated sweep rows);
+  ``umask_out`` names an output whose mode must honour the umask.
 
 Paths in ``argv`` are written ``{d}/name``: ``{d}`` is the row's folder (also the
 working directory of the command). ``issue`` names the item of issue 10 whose fix the
-row checks (such rows fail on code without that fix).
+row checks (such rows fail on code without that fix; ``"new"``: a fault found by this
+table that the issue does not list). Rows run in-process unless ``mode="subprocess"``
+(hangs that spawn processes, signals, process-wide state such as the Mitsuba variant).
 
 To add a class: append a ``Case`` to :data:`CASES`; build its files with the helpers
 below (each returns a ``builder(d: Path)``).
