@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import InputError
+from .fileio import write_atomic
 from .observations import read_observations_csv, validate_observations
 
 CALIBRATE_EPILOG = """examples:
@@ -35,11 +36,6 @@ PAIRS.csv has columns u1, u2 (px); other columns are copied to POINTS.csv, which
 adds X_w, Y_w (mm) and their 1-sigma sigma_X, sigma_Y (mm) from the calibration's
 covariance plus pixel noise sigma_px on the pairs (default: the calibration's).
 """
-
-
-def _write_text_atomic(text: str, path) -> None:
-    from .modelfile import _write_atomic
-    _write_atomic(text, path)
 
 
 def cmd_calibrate(args) -> int:
@@ -90,7 +86,7 @@ def cmd_measure(args) -> int:
               "sigma_X, sigma_Y not written", file=sys.stderr)
     buf = io.StringIO()
     out.to_csv(buf, index=False)  # shortest round-trip repr; input columns unchanged
-    _write_text_atomic(buf.getvalue(), args.out)
+    write_atomic(args.out, buf.getvalue())
     n_bad = int((~np.isfinite(X)).sum())
     print(f"measured {len(out)} pairs ({n_bad} invalid, NaN)" if n_bad
           else f"measured {len(out)} pairs", f"-> {args.out}")

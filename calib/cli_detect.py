@@ -10,6 +10,7 @@ import argparse
 from pathlib import Path
 
 from .errors import InputError
+from .fileio import write_atomic
 
 EXAMPLES = """examples:
   linescan detect out/render --out obs.csv
@@ -30,12 +31,6 @@ def parse_orientation(text: str) -> dict[int, int]:
             raise InputError(f"--orientation: expected CAM:±1 items like 1:+1,2:-1, got {item!r}")
         out[k] = o
     return out
-
-
-def write_csv_atomic(df, path) -> None:
-    """Write ``df`` to ``path`` through a temporary file in the same directory."""
-    from .modelfile import _write_atomic
-    _write_atomic(df.to_csv(index=False), path)
 
 
 def summarize(obs, report, max_lines: int = 20) -> str:
@@ -71,9 +66,9 @@ def run_detect(args) -> int:
                                    keep_flagged=args.keep_flagged)
     if obs.empty:
         raise InputError(f"{args.dir}: no rod centres detected; nothing written")
-    write_csv_atomic(obs, out)
+    write_atomic(out, obs.to_csv(index=False))
     if args.report:
-        write_csv_atomic(report, args.report)
+        write_atomic(args.report, report.to_csv(index=False))
     print(summarize(obs, report))
     print(f"wrote {len(obs)} observation(s) to {out}")
     return 0

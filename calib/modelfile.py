@@ -38,13 +38,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from .errors import InputError, ModelFileError
+from .fileio import write_atomic
 from .model import PARAM_NAMES, CameraParams
 
 FORMAT_NAME = "linescan-stereo-model"
@@ -88,23 +87,6 @@ def model_to_dict(model) -> dict:
             "stereo_pose": {"phi_deg": phi, "T_mm": [float(v) for v in T]}}
 
 
-def _write_atomic(text: str, path) -> None:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
 def _format(v, level=0) -> str:
     # json.dumps of scalars (shortest round-trip repr); lists of scalars on one line
     pad, inner = "  " * level, "  " * (level + 1)
@@ -129,7 +111,7 @@ def _dumps(d: dict) -> str:
 
 def save_model(model, path) -> None:
     """Write ``model`` to ``path`` atomically (a failure never leaves a partial file)."""
-    _write_atomic(_dumps(model_to_dict(model)), path)
+    write_atomic(path, _dumps(model_to_dict(model)))
 
 
 def cameras_to_json(cameras, path, method: str = "truth") -> None:

@@ -10,6 +10,7 @@ Units and frames: ``docs/conventions.md``.
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import matplotlib
@@ -19,9 +20,18 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Ellipse  # noqa: E402
 
+from calib.fileio import write_atomic  # noqa: E402
 from calib.model import project  # noqa: E402
 
 from . import protocol  # noqa: E402
+
+
+def _save(fig, path) -> None:
+    """PNG of ``fig`` written atomically (calib.fileio.write_atomic), then closed."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    write_atomic(path, buf.getvalue())
 
 
 def model_error_grid(model, true_cameras, nx: int = 41, ny: int = 33):
@@ -98,8 +108,7 @@ def error_map(models: dict, true_cameras, points, path, title: str = "",
     fig.suptitle(f"{title}\narrows: test-point errors ×{arrow_scale_mm:g}; "
                  f"red: predicted 1σ ×{arrow_scale_mm:g}", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
     return Path(path)
 
 
@@ -132,6 +141,5 @@ def line_profiles(profiles: list, path, title: str = ""):
         ax.legend(loc="upper right", fontsize=8)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
     return Path(path)

@@ -16,6 +16,7 @@ the covariance propagated to the 21 points) and the paper's operating point
 
 from __future__ import annotations
 
+import io
 import json
 from pathlib import Path
 
@@ -28,6 +29,7 @@ import pandas as pd  # noqa: E402
 
 from calib import synthetic  # noqa: E402
 from calib.errors import InputError  # noqa: E402
+from calib.fileio import write_atomic  # noqa: E402
 
 from . import protocol  # noqa: E402
 from .sweep import load_results  # noqa: E402
@@ -112,8 +114,10 @@ def plot(agg: pd.DataFrame, sweeps: list, title: str, path) -> Path:
         row[0].legend(fontsize=7, loc="best")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
     plt.close(fig)
+    write_atomic(path, buf.getvalue())
     return Path(path)
 
 
@@ -157,5 +161,5 @@ def write_report(sweep_dir, reports_dir="reports") -> list[Path]:
                      + ", ".join(f"{k} × {v}" for k, v in kinds.items())
                      + " (excluded from the means; `ok/trials` counts them).\n")
     md = out / f"{name}.md"
-    md.write_text("\n".join(lines))
+    write_atomic(md, "\n".join(lines))
     return [md, png]

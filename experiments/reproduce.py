@@ -24,6 +24,8 @@ from pathlib import Path
 import pandas as pd
 from tqdm import tqdm
 
+from calib.fileio import write_atomic
+
 from . import figures, protocol, tables, trial
 
 #: Paper's seed-free experiment: our default seed is the paper's publication date.
@@ -141,7 +143,7 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
                 "failed_calibrations": int((rows["status"] != "ok").sum()),
                 "seconds": round(seconds, 2),
                 "versions": _versions(), "verdict": verdict}
-    (out / "reproduce.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    write_atomic(out / "reproduce.json", json.dumps(manifest, indent=2) + "\n")
     files.append(out / "reproduce.json")
     return {"data": data, "trials": int(trials), "seconds": seconds, "files": files,
             "verdict": verdict}
@@ -173,7 +175,7 @@ def _write(out, data, shown, d0, points, models, rows, cameras, trials, seed, sp
     if "profiles" in d0.aux:
         files.append(figures.line_profiles(d0.aux["profiles"], out / "line_profiles.png",
                                            title=f"rendered line profiles, trial {shown}"))
-    rows.to_csv(out / "trials.csv", index=False, float_format="%.17g")
+    write_atomic(out / "trials.csv", rows.to_csv(index=False, float_format="%.17g"))
     files.append(out / "trials.csv")
     return files
 

@@ -21,10 +21,10 @@ with different settings in the same folder is refused.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import time
-import uuid
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +32,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from calib.errors import InputError, LinescanError
+from calib.fileio import write_atomic
 
 from . import config as cfgmod
 from . import protocol, seeds, trial
@@ -148,11 +149,9 @@ def _done(parts_dir: Path) -> set:
 
 def _write_part(parts_dir: Path, df: pd.DataFrame, point: int, trials) -> Path:
     final = parts_dir / _part_name(point, trials)
-    tmp = parts_dir / f".tmp-{uuid.uuid4().hex}.parquet"    # ignored by readers ('.' prefix)
-    df.to_parquet(tmp, index=False)
-    with open(tmp, "rb") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, final)
+    buf = io.BytesIO()
+    df.to_parquet(buf, index=False)
+    write_atomic(final, buf.getvalue())     # hidden temporary name until complete
     return final
 
 
@@ -186,10 +185,8 @@ def _manifest(out: Path, identity: dict) -> None:
             raise InputError(f"{out} holds a sweep with different settings ({', '.join(diff)}); "
                              "use another --out or the same arguments")
         return
-    tmp = out / ".sweep.json.tmp"
-    tmp.write_text(json.dumps({"identity": identity, "created": time.strftime("%FT%T")},
-                              indent=2) + "\n")
-    os.replace(tmp, path)
+    write_atomic(path, json.dumps({"identity": identity, "created": time.strftime("%FT%T")},
+                                  indent=2) + "\n")
 
 
 def run_sweep(config_path, out_dir, trials: int | None = None, workers: int | None = None,

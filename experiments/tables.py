@@ -17,6 +17,7 @@ import numpy as np
 import pandas as pd
 
 from calib import synthetic
+from calib.fileio import write_atomic
 
 from . import protocol
 
@@ -241,11 +242,11 @@ def write_table1(t1: pd.DataFrame, out_dir, caption: str, tex: bool = True) -> l
     out.mkdir(parents=True, exist_ok=True)
     wide = table1_wide(t1)
     paths = [out / "table1.csv", out / "table1.md"]
-    t1.to_csv(paths[0], index=False, float_format="%.17g")
-    paths[1].write_text(f"# Table 1: calibration results\n\n{caption}\n\n{to_markdown(wide)}")
+    write_atomic(paths[0], t1.to_csv(index=False, float_format="%.17g"))
+    write_atomic(paths[1], f"# Table 1: calibration results\n\n{caption}\n\n{to_markdown(wide)}")
     if tex:
         paths.append(out / "table1.tex")
-        paths[-1].write_text(to_latex(wide, "Calibration results (Table 1). " + caption))
+        write_atomic(paths[-1], to_latex(wide, "Calibration results (Table 1). " + caption))
     return paths
 
 
@@ -260,14 +261,14 @@ def write_table2(points: pd.DataFrame, trials: pd.DataFrame, out_dir, caption: s
     summ = trials_summary(trials)
     lines = verdict(summ)
     paths = [out / "table2.csv", out / "table2.md"]
-    points[list(TABLE2_COLUMNS)].to_csv(paths[0], index=False, float_format="%.17g")
+    write_atomic(paths[0], points[list(TABLE2_COLUMNS)].to_csv(index=False, float_format="%.17g"))
     md = [f"# Table 2: 2-D coordinate measurement\n\n{caption}\n", to_markdown(wide),
           f"\n## Spread over {summ['n_trials'].max()} trials (Table 2's RMS)\n",
           to_markdown(fmt_summary(summ)), "\n" + "\n".join(f"- {s}" for s in lines) + "\n"]
-    paths[1].write_text("\n".join(md))
+    write_atomic(paths[1], "\n".join(md))
     if tex:
         paths.append(out / "table2.tex")
-        paths[-1].write_text(to_latex(wide, "2-D coordinate measurement (Table 2). " + caption)
+        write_atomic(paths[-1], to_latex(wide, "2-D coordinate measurement (Table 2). " + caption)
                              + "\n" + to_latex(fmt_summary(summ), "Spread over trials. "
                                                + " ".join(lines)))
     return paths

@@ -23,13 +23,13 @@ import hashlib
 import io
 import json
 import os
-import tempfile
 import warnings
 from pathlib import Path
 
 import numpy as np
 
 from calib.errors import RenderError
+from calib.fileio import write_atomic
 
 #: Modules whose source defines what a render produces.
 _CODE_FILES = ("sensor.py", "scene.py", "render.py", "geometry.py", "mitsuba_env.py")
@@ -70,20 +70,6 @@ def _canonical(obj):
     if isinstance(obj, float):
         return repr(obj)               # exact: 0.1 and 0.1000000001 differ
     return obj
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 class RenderCache:
@@ -162,8 +148,8 @@ class RenderCache:
             buf = io.BytesIO()
             np.save(buf, array, allow_pickle=False)
             data = buf.getvalue()
-            _atomic_write(npy, data)
-            _atomic_write(meta, json.dumps(
+            write_atomic(npy, data)
+            write_atomic(meta, json.dumps(
                 {"sha256": hashlib.sha256(data).hexdigest(), "shape": list(array.shape),
                  "dtype": str(array.dtype), "info": _canonical(info)}, indent=1).encode())
         except OSError as exc:

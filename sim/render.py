@@ -29,6 +29,7 @@ import numpy as np
 import pandas as pd
 
 from calib.errors import ImageError, RenderError, RigError
+from calib.fileio import write_atomic
 
 from .cache import RenderCache, code_version
 from .mitsuba_env import mitsuba, thread_count, versions
@@ -174,8 +175,10 @@ def write_png(path, image) -> None:
     img = np.asarray(image)
     if img.dtype != np.uint16 or img.ndim != 2:
         raise ImageError(f"expected a 2-D uint16 image, got {img.dtype} {img.shape}")
-    if not cv2.imwrite(str(path), img):
-        raise ImageError(f"cannot write image {str(path)!r}")
+    ok, png = cv2.imencode(".png", img)
+    if not ok:
+        raise ImageError(f"cannot encode image {str(path)!r}")
+    write_atomic(path, png.tobytes())
 
 
 def _progress(total: int, enabled: bool, desc: str):
@@ -257,16 +260,17 @@ def render_dataset(rig, out_dir, translations: int | None = None, spp: int | Non
         for t, line in zip(sorted(pos["translation"].unique()), cam_lines):
             write_png(out / f"cam{cid}_t{int(t):02d}.png",
                       noisy_image(rig, line, seed, cid, int(t)))
-    pos.to_csv(out / "targets.csv", index=False)
+    write_atomic(out / "targets.csv", pos.to_csv(index=False))
     truth = ground_truth(rig, pos)
-    truth[["camera", "translation", "rod", "X_w", "Y_w", "u_true", "visible"]].to_csv(
-        out / "truth.csv", index=False, float_format="%.17g")
+    write_atomic(out / "truth.csv", truth[["camera", "translation", "rod", "X_w", "Y_w",
+                                           "u_true", "visible"]].to_csv(index=False,
+                                                                      float_format="%.17g"))
     cameras_to_json(rig.cameras, out / "rig.json")
     man = _manifest(rig, spp=spp, seed=seed, cache=cache, integrator=integrator,
                     rod_shape="mesh", extra={"translations": int(n_img),
                                              "cache_hits": cache.hits,
                                              "cache_misses": cache.misses})
-    (out / "manifest.json").write_text(json.dumps(man, indent=1, sort_keys=True))
+    write_atomic(out / "manifest.json", json.dumps(man, indent=1, sort_keys=True))
     return out
 
 
@@ -312,13 +316,13 @@ def render_points(rig, points_mm, spp: int | None = None, seed: int | None = Non
             for i, line in enumerate(lines):
                 write_png(d / f"cam{cid}_p{i:02d}.png", noisy_image(rig, line, seed, cid, i))
         pts = pd.DataFrame({"point": np.arange(len(P)), "X_w": P[:, 0], "Y_w": P[:, 1]})
-        pts.to_csv(d / "points.csv", index=False)
+        write_atomic(d / "points.csv", pts.to_csv(index=False))
         truth = ground_truth(rig, pd.DataFrame({"translation": np.arange(len(P)),
                                                 "rod": 0, "X_w": P[:, 0], "Y_w": P[:, 1]}))
         truth = truth.rename(columns={"translation": "point"})
-        truth[["camera", "point", "X_w", "Y_w", "u_true", "visible"]].to_csv(
-            d / "truth.csv", index=False, float_format="%.17g")
+        write_atomic(d / "truth.csv", truth[["camera", "point", "X_w", "Y_w", "u_true",
+                                             "visible"]].to_csv(index=False, float_format="%.17g"))
         man = _manifest(rig, spp=spp, seed=seed, cache=cache, integrator=integrator,
                         rod_shape="mesh", extra={"points": P.tolist()})
-        (d / "manifest.json").write_text(json.dumps(man, indent=1, sort_keys=True))
+        write_atomic(d / "manifest.json", json.dumps(man, indent=1, sort_keys=True))
     return out
