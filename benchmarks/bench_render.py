@@ -99,7 +99,7 @@ def bench_dataset(rig, mi) -> None:
 def bench_process() -> None:
     env = dict(os.environ)
     env.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1")
-    linescan = [sys.executable, "-c", "import sys; from calib.cli import main; "
+    linescan = [sys.executable, "-c", "import sys; from experiments.cli_main import main; "
                 "sys.exit(main(sys.argv[1:]))"]
     ts_cli, ts_bare = [], []
     with tempfile.TemporaryDirectory() as tmp:

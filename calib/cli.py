@@ -1,8 +1,18 @@
-"""``linescan`` command line: a thin layer over the Python API.
+"""Command-line machinery shared by every ``linescan`` verb: parser, dispatch, errors.
 
-Each sub-command lives beside the code it drives and registers itself with
-``add_parsers(subparsers)``; this module only dispatches and turns the
-project's errors into one-line messages with exit status 2.
+SYNOPSIS::
+
+    from calib import cli
+    parser = cli.build_parser(("calib.cli_calib", "calib.cli_detect"))
+    sys.exit(cli.run(parser, sys.argv[1:]))
+
+Each verb module lives beside the code it drives and defines
+``add_parsers(subparsers)``; its top level imports only argparse and the
+project's light modules (numpy, pandas, scipy, Mitsuba are imported inside the
+command), so that ``linescan --help`` stays fast. This module knows only the
+calibration package's verbs; the ``linescan`` entry point, which knows every
+package, is :mod:`experiments.cli_main`. A verb module that fails to import is
+an error (:class:`VerbLoadError`), never a verb silently missing.
 """
 
 from __future__ import annotations
@@ -13,8 +23,8 @@ from importlib import import_module
 
 from .errors import LinescanError
 
-#: Modules that contribute sub-commands (each defines ``add_parsers``).
-_COMMAND_MODULES = ("calib.cli_calib", "calib.cli_detect", "sim.cli", "experiments.cli")
+#: The calibration package's verb modules (each defines ``add_parsers``).
+CALIB_VERB_MODULES = ("calib.cli_calib", "calib.cli_detect")
 
 EPILOG = """examples:
   linescan calibrate obs.csv --out model.json
@@ -25,28 +35,42 @@ EPILOG = """examples:
 """
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # usage errors: one line, exit 2 (argparse's own convention)
+class VerbLoadError(RuntimeError):
+    """A verb module could not be imported or registered: the installation is broken."""
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with usage errors on one line and exit status 2 (argparse's convention)."""
+
+    def error(self, message):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="linescan", description=__doc__.splitlines()[0], epilog=EPILOG,
-                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for name in _COMMAND_MODULES:
+def build_parser(verb_modules=CALIB_VERB_MODULES, *, description=None,
+                 epilog=EPILOG) -> argparse.ArgumentParser:
+    """The ``linescan`` parser with the verbs of ``verb_modules`` (module names, in order).
+
+    Raises
+    ------
+    VerbLoadError
+        A module cannot be imported or its ``add_parsers`` fails.
+    """
+    parser = Parser(prog="linescan",
+                    description=description or "linescan command line: a thin layer over the "
+                    "Python API.", epilog=epilog,
+                    formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
+    for name in verb_modules:
         try:
-            mod = import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name != name:
-                raise
-            continue
-        mod.add_parsers(sub)
+            import_module(name).add_parsers(sub)
+        except Exception as exc:     # a broken verb is loud, not silently dropped
+            raise VerbLoadError(f"cannot load the commands of {name}: "
+                                f"{type(exc).__name__}: {exc}") from exc
     return parser
 
 
-def main(argv=None) -> int:
-    parser = build_parser()
+def run(parser: argparse.ArgumentParser, argv=None) -> int:
+    """Parse ``argv``, run the verb; the project's errors become one line and exit 2."""
     args = parser.parse_args(argv)
     try:
         rc = args.func(args)
@@ -61,6 +85,16 @@ def main(argv=None) -> int:
         print(f"linescan {args.command}: interrupted", file=sys.stderr)
         return 130
     return int(rc or 0)
+
+
+def main(argv=None, verb_modules=CALIB_VERB_MODULES) -> int:
+    """Run a ``linescan`` command line made of ``verb_modules`` (default: calib's verbs)."""
+    try:
+        parser = build_parser(verb_modules)
+    except VerbLoadError as exc:
+        print(f"linescan: internal error: {exc}", file=sys.stderr)
+        return 1
+    return run(parser, argv)
 
 
 if __name__ == "__main__":

@@ -11,12 +11,11 @@ import argparse
 import io
 import sys
 
-import numpy as np
-import pandas as pd
-
 from .errors import InputError
 from .fileio import write_atomic
-from .observations import read_observations_csv, validate_observations
+
+# numpy, pandas and the fitting code are imported inside the commands: `linescan --help`
+# must not pay for them.
 
 CALIBRATE_EPILOG = """examples:
   linescan calibrate obs.csv --out model.json
@@ -39,6 +38,7 @@ covariance plus pixel noise sigma_px on the pairs (default: the calibration's).
 
 
 def cmd_calibrate(args) -> int:
+    from .observations import read_observations_csv, validate_observations
     from .stereo import calibrate
     df = read_observations_csv(args.obs)
     validate_observations(df, source=str(args.obs))  # CSV line numbers in messages
@@ -50,7 +50,11 @@ def cmd_calibrate(args) -> int:
 
 
 def cmd_measure(args) -> int:
+    import numpy as np
+    import pandas as pd
+
     from .modelfile import load_model
+    from .observations import read_observations_csv
     model = load_model(args.model)
     df = read_observations_csv(args.pairs)
     missing = [c for c in ("u1", "u2") if c not in df.columns]

@@ -1,7 +1,7 @@
 """``linescan render``: a thin wrapper over :func:`sim.render.render_dataset`.
 
 Errors (bad rig file, unknown variant, unwritable output) are raised as
-:class:`~calib.errors.LinescanError`; ``calib.cli`` prints them on one line and
+:class:`~calib.errors.LinescanError`; ``calib.cli.run`` prints them on one line and
 exits with status 2.
 """
 

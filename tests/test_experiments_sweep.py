@@ -100,8 +100,8 @@ def test_more_trials_later_extends(small_cfg, tmp_path):
 def test_resume_after_sigkill(small_cfg, tmp_path):
     """A real process killed mid-sweep; restarted, it completes to the same result."""
     out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "calib.cli", "sweep", str(small_cfg), "--out", str(out),
-           "--data", "analytic", "--workers", "0", "--trials", "3", "--quiet"]
+    cmd = [sys.executable, "-m", "experiments.cli_main", "sweep", str(small_cfg),
+           "--out", str(out), "--data", "analytic", "--workers", "0", "--trials", "3", "--quiet"]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
@@ -173,7 +173,7 @@ def test_bad_config(tmp_path, text, match):
 
 
 def test_cli_sweep_and_report(small_cfg, tmp_path, capsys):
-    from calib.cli import main
+    from experiments.cli_main import main
 
     out = tmp_path / "cli"
     assert main(["sweep", str(small_cfg), "--out", str(out), "--data", "analytic",

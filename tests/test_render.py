@@ -265,7 +265,7 @@ def test_render_lines_uses_the_cache(rig, tmp_path):
 def test_cli_render_writes_the_directory_layout(rig, tmp_path, monkeypatch):
     import cv2
 
-    from calib.cli import main
+    from experiments.cli_main import main
     from calib.modelfile import load_cameras
     monkeypatch.setenv("LINESCAN_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "ds"
@@ -293,7 +293,7 @@ def test_cli_render_writes_the_directory_layout(rig, tmp_path, monkeypatch):
 
 
 def test_cli_render_bad_input_is_one_line_exit_2(tmp_path, capsys):
-    from calib.cli import main
+    from experiments.cli_main import main
     bad = tmp_path / "bad.toml"
     bad.write_text("[sensor]\nspp = -3\n")
     assert main(["render", "--rig", str(bad), "--out", str(tmp_path / "o")]) == 2

@@ -76,7 +76,7 @@ def test_trial_uses_given_noise_and_same_test_pairs():
 
 
 def test_cli_reproduce_analytic(tmp_path):
-    from calib.cli import main
+    from experiments.cli_main import main
 
     assert main(["reproduce", "--data", "analytic", "--trials", "1", "--reports",
                  str(tmp_path), "--quiet"]) == 0
