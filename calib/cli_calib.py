@@ -39,7 +39,9 @@ covariance plus pixel noise sigma_px on the pairs (default: the calibration's).
 
 def cmd_calibrate(args) -> int:
     from .observations import read_observations_csv, validate_observations
+    from .cli import refuse_overwrite
     from .stereo import calibrate
+    refuse_overwrite([("--out", args.out)], [("observations file", args.obs)])
     df = read_observations_csv(args.obs)
     validate_observations(df, source=str(args.obs))  # CSV line numbers in messages
     model = calibrate(df, method=args.method, sigma_px=args.sigma_px)
@@ -53,8 +55,11 @@ def cmd_measure(args) -> int:
     import numpy as np
     import pandas as pd
 
+    from .cli import refuse_overwrite
     from .modelfile import load_model
     from .observations import read_observations_csv
+    refuse_overwrite([("--out", args.out)], [("model file", args.model),
+                                             ("pairs file", args.pairs)])
     model = load_model(args.model)
     df = read_observations_csv(args.pairs)
     missing = [c for c in ("u1", "u2") if c not in df.columns]

@@ -33,6 +33,21 @@ def parse_orientation(text: str) -> dict[int, int]:
     return out
 
 
+#: Files of a detect directory that detect reads (besides its line images).
+INPUT_NAMES = ("targets.csv", "rig.json", "manifest.json")
+IMAGE_SUFFIXES = (".png", ".tif", ".tiff")
+
+
+def detect_inputs(directory) -> list[tuple[str, Path]]:
+    """``(what, path)`` of every file in ``directory`` that ``detect`` may read."""
+    d = Path(directory)
+    found = [(f"input {name}", d / name) for name in INPUT_NAMES if (d / name).exists()]
+    if d.is_dir():
+        found += [("input image", f) for f in sorted(d.iterdir())
+                  if f.suffix.lower() in IMAGE_SUFFIXES]
+    return found
+
+
 def summarize(obs, report, max_lines: int = 20) -> str:
     """Short text summary: per camera images, rods kept, problems; then the problems."""
     lines = []
@@ -56,9 +71,13 @@ def summarize(obs, report, max_lines: int = 20) -> str:
 def run_detect(args) -> int:
     from .detect_dir import detect_directory
 
+    from .cli import refuse_overwrite
+
     out = Path(args.out)
-    if not out.parent.is_dir():
-        raise InputError(f"--out: directory {out.parent} does not exist")
+    refuse_overwrite([("--out", out), ("--report", args.report)], detect_inputs(args.dir))
+    for opt, path in (("--out", out), ("--report", args.report)):
+        if path is not None and not Path(path).parent.is_dir():
+            raise InputError(f"{opt}: directory {Path(path).parent} does not exist")
     orientation = parse_orientation(args.orientation) if args.orientation else None
     obs, report = detect_directory(args.dir, estimator=args.estimator, orientation=orientation,
                                    saturation_level=args.saturation_level,

@@ -1,4 +1,4 @@
-"""Nothing lost, nothing silent: one writer, the entry point."""
+"""Nothing lost, nothing silent: one writer, the entry point, outputs never overwrite inputs."""
 
 import os
 import stat
@@ -103,3 +103,53 @@ def test_a_broken_verb_fails_loudly(capsys, monkeypatch, tmp_path):
 def test_entry_point_is_the_top_floor():
     text = (ROOT / "pyproject.toml").read_text()
     assert 'linescan = "experiments.cli_main:main"' in text
+
+
+# -- an output never overwrites an input (issue 10 item 1) ------------------------------
+
+def _obs_csv(path):
+    synthetic.observe(TABLE1, synthetic.target_points(7)).to_csv(path, index=False)
+    return path
+
+
+def _refused(argv, capsys, *unchanged, phrase="refusing to overwrite"):
+    before = {p: Path(p).read_bytes() for p in unchanged}
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert phrase in err and len(err.strip().splitlines()) == 1, err
+    for p, b in before.items():
+        assert Path(p).read_bytes() == b, p
+
+
+def test_calibrate_out_is_its_csv(tmp_path, capsys):
+    obs = _obs_csv(tmp_path / "obs.csv")
+    _refused(["calibrate", str(obs), "--out", str(obs)], capsys, obs)
+    # through another spelling of the same file, and through a symlink
+    _refused(["calibrate", str(obs), "--out", str(tmp_path / "." / "obs.csv")], capsys, obs)
+    (tmp_path / "link.csv").symlink_to(obs)
+    _refused(["calibrate", str(obs), "--out", str(tmp_path / "link.csv")], capsys, obs)
+
+
+def test_measure_out_is_the_model_or_the_pairs(tmp_path, capsys):
+    model = tmp_path / "model.json"
+    pairs = tmp_path / "pairs.csv"
+    pairs.write_bytes((DATA / "hand_pairs.csv").read_bytes())
+    assert main(["calibrate", str(DATA / "hand_obs.csv"), "--out", str(model)]) == 0
+    capsys.readouterr()
+    for out in (model, pairs):
+        _refused(["measure", str(model), str(pairs), "--out", str(out)], capsys, model, pairs)
+
+
+def test_detect_out_is_an_input(tmp_path, capsys):
+    d = tmp_path / "render"
+    d.mkdir()
+    (d / "targets.csv").write_text("translation,rod,X_w,Y_w\n0,0,0,0\n")
+    (d / "cam1_t00.png").write_bytes(b"not really an image")
+    files = [d / "targets.csv", d / "cam1_t00.png"]
+    for out in files:
+        _refused(["detect", str(d), "--out", str(out)], capsys, *files)
+    _refused(["detect", str(d), "--out", str(tmp_path / "obs.csv"), "--report",
+              str(d / "targets.csv")], capsys, *files)
+    _refused(["detect", str(d), "--out", str(tmp_path / "obs.csv"), "--report",
+              str(tmp_path / "obs.csv")], capsys, *files, phrase="same file")
+    assert not (tmp_path / "obs.csv").exists()
