@@ -38,8 +38,8 @@ covariance plus pixel noise sigma_px on the pairs (default: the calibration's).
 
 
 def cmd_calibrate(args) -> int:
-    from .observations import read_observations_csv, validate_observations
     from .cli import refuse_overwrite
+    from .observations import read_observations_csv, validate_observations
     from .stereo import calibrate
     refuse_overwrite([("--out", args.out)], [("observations file", args.obs)])
     df = read_observations_csv(args.obs)

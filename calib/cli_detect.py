@@ -69,9 +69,8 @@ def summarize(obs, report, max_lines: int = 20) -> str:
 
 
 def run_detect(args) -> int:
-    from .detect_dir import detect_directory
-
     from .cli import refuse_overwrite
+    from .detect_dir import detect_directory
 
     out = Path(args.out)
     refuse_overwrite([("--out", out), ("--report", args.report)], detect_inputs(args.dir))

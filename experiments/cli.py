@@ -7,6 +7,11 @@ from __future__ import annotations
 
 import argparse
 
+from calib.cli import int_at_least
+
+_positive = int_at_least(1)
+_non_negative = int_at_least(0)
+
 REPRODUCE_EPILOG = """examples:
   linescan reproduce                           # rendered when the renderer works, else analytic
   linescan reproduce --data analytic --trials 50 --reports reports
@@ -61,10 +66,10 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--data", choices=("auto", "rendered", "analytic"), default="auto",
                    help="rendered line images or analytic observations (default: auto = "
                    "rendered when the renderer is available)")
-    p.add_argument("--trials", type=int, default=None,
+    p.add_argument("--trials", type=_positive, default=None,
                    help="repeated trials for the spread (default: 10)")
-    p.add_argument("--spp", type=int, default=None, help="samples per pixel (rendered)")
-    p.add_argument("--seed", type=int, default=None, help="seed (default: 20220621)")
+    p.add_argument("--spp", type=_positive, default=None, help="samples per pixel (rendered)")
+    p.add_argument("--seed", type=_non_negative, default=None, help="seed (default: 20220621)")
     p.add_argument("--rig", default=None, help="rig TOML overriding the default (rendered)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_reproduce)
@@ -75,15 +80,17 @@ def add_parsers(subparsers) -> None:
                               epilog=SWEEP_EPILOG, formatter_class=raw)
     s.add_argument("config", help="sweep config TOML (experiments/*.toml)")
     s.add_argument("--out", required=True, help="output folder (results.parquet inside)")
-    s.add_argument("--trials", type=int, default=None, help="trials per point (default: config)")
-    s.add_argument("--workers", type=int, default=None,
+    s.add_argument("--trials", type=_positive, default=None,
+                   help="trials per point (default: config)")
+    s.add_argument("--workers", type=_non_negative, default=None,
                    help="local dask workers (default: one per core); 0 = run in this process")
     s.add_argument("--scheduler", default=None, help="address of an existing dask scheduler")
     s.add_argument("--tiny", action="store_true",
                    help="dry run: 1 trial, low spp, first and last value of each sweep")
     s.add_argument("--data", choices=("auto", "rendered", "analytic"), default="auto",
                    help="auto = rendered + analytic when the renderer is available")
-    s.add_argument("--spp", type=int, default=None, help="samples per pixel (default: config)")
+    s.add_argument("--spp", type=_positive, default=None,
+                   help="samples per pixel (default: config)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=_sweep)
 

@@ -196,6 +196,11 @@ def load_config(path) -> SweepConfig:
             raise ConfigError(f"{w}: analytic_sigma_px must be numbers >= 0 or \"$x\"")
         if not isinstance(sw.get("set", {}), dict):
             raise ConfigError(f"{w}: set must be a table of rig keys")
+        for key, v in _flatten(sw.get("set", {})).items():
+            for e in v if isinstance(v, list) else [v]:
+                if isinstance(e, str) and e.startswith("$") and e != "$x":
+                    raise ConfigError(f"{w}: set.{key} = {e!r}: unknown placeholder; "
+                                      "the swept value is \"$x\"")
     trials = raw.get("trials", 8)
     if not isinstance(trials, int) or trials < 1:
         raise ConfigError(f"{where}: trials must be an integer >= 1")

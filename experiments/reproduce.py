@@ -93,6 +93,10 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
 
     if int(trials) < 1:
         raise InputError(f"--trials must be >= 1, got {trials}")
+    if int(seed) < 0:
+        raise InputError(f"--seed must be >= 0, got {seed}")
+    if spp is not None and int(spp) < 1:
+        raise InputError(f"--spp must be >= 1, got {spp}")
     if data == "auto":
         data = "rendered" if rendered_available() else "analytic"
         if data == "analytic":

@@ -24,6 +24,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import re
 import time
 from pathlib import Path
 
@@ -236,14 +237,19 @@ def run_sweep(config_path, out_dir, trials: int | None = None, workers: int | No
         data = "rendered" if rendered_available() else "analytic"
     if data not in ("rendered", "analytic"):
         raise InputError(f"--data must be rendered or analytic, got {data!r}")
-    n_trials = 1 if tiny else int(trials or cfg.trials)
-    if n_trials < 1:
-        raise InputError(f"--trials must be >= 1, got {n_trials}")
-    spp = spp or (TINY_SPP if tiny else cfg.spp)
+    for name, v, lo in (("--trials", trials, 1), ("--spp", spp, 1), ("--workers", workers, 0)):
+        if v is not None and (isinstance(v, bool) or int(v) != v or v < lo):
+            raise InputError(f"{name} must be an integer >= {lo}, got {v!r}")
+    if scheduler is not None:
+        check_scheduler_address(scheduler)
+    n_trials = 1 if tiny else int(cfg.trials if trials is None else trials)
+    if spp is None:
+        spp = TINY_SPP if tiny else cfg.spp
     if tiny:
         cfg = cfgmod.SweepConfig(**{**cfg.__dict__, "tiny": {
             "rig": {**TINY_RIG, **cfg.tiny.get("rig", {})}}})
     points = cfg.points(tiny=tiny)
+    check_points(points, need_render=data == "rendered")   # before anything is written
     out = Path(out_dir)
     parts = out / "results.parquet"
     parts.mkdir(parents=True, exist_ok=True)
@@ -272,6 +278,32 @@ def run_sweep(config_path, out_dir, trials: int | None = None, workers: int | No
             "rows": rows, "seconds": time.perf_counter() - t0}
 
 
+_ADDRESS_RE = re.compile(r"^([a-z][a-z0-9+.-]*://)?[^\s:/]+(:\d+)$|^[a-z][a-z0-9+.-]*://\S+$")
+
+
+def check_scheduler_address(address: str) -> None:
+    """Raise InputError unless ``address`` looks like a dask scheduler (``tcp://host:port``)."""
+    if not isinstance(address, str) or not _ADDRESS_RE.match(address):
+        raise InputError(f"--scheduler {address!r}: not a scheduler address; expected "
+                         "tcp://HOST:PORT")
+
+
+def check_points(points, need_render: bool) -> None:
+    """Build every point's rig now: a bad override fails before any trial runs.
+
+    Raises
+    ------
+    InputError
+        Naming the sub-sweep, the swept value and the rig's complaint.
+    """
+    for pt in points:
+        try:
+            _rig_for(pt, need_render and not pt.analytic_only)
+        except LinescanError as exc:
+            raise InputError(f"sweep {pt.sweep!r} at {pt.param} = {pt.x:g} (point {pt.index}): "
+                             f"{exc}") from None
+
+
 def _execute(spec, todo, workers, scheduler):
     """Yield ``(point, trials, rows)`` as chunks finish (any order)."""
     if not todo:
@@ -289,7 +321,10 @@ def _execute(spec, todo, workers, scheduler):
                                dashboard_address=":0", silence_logs=40)
         client = Client(cluster)
     else:
-        client = Client(scheduler)
+        try:
+            client = Client(scheduler)
+        except (OSError, ValueError, TimeoutError) as exc:
+            raise InputError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
     try:
         futs = {client.submit(run_chunk, spec, pt, tr, pure=False): (pt, tr) for pt, tr in todo}
         for fut in as_completed(futs):

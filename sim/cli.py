@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import argparse
 
+from calib.cli import int_at_least
+
 RENDER_EPILOG = """examples:
   linescan render --out out/render
   linescan render --rig my_rig.toml --translations 5 --spp 64 --seed 3 --out out/quick
@@ -20,21 +22,8 @@ manifest.json (layout: docs/rendering.md). A rig file overrides only the keys it
 """
 
 
-def _int_at_least(lo: int):
-    """An argparse ``type``: an integer ``>= lo``."""
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-        if v < lo:
-            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {v}")
-        return v
-    return parse
-
-
-_positive_int = _int_at_least(1)
-_seed = _int_at_least(0)
+_positive_int = int_at_least(1)
+_seed = int_at_least(0)
 
 
 def cmd_render(args) -> int:

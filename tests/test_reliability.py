@@ -153,3 +153,101 @@ def test_detect_out_is_an_input(tmp_path, capsys):
     _refused(["detect", str(d), "--out", str(tmp_path / "obs.csv"), "--report",
               str(tmp_path / "obs.csv")], capsys, *files, phrase="same file")
     assert not (tmp_path / "obs.csv").exists()
+
+
+# -- arguments (issue 10 item 5) -----------------------------------------------------------
+
+SMALL = """
+name = "small"
+seed = 11
+trials = 2
+[[sweep]]
+name = "n"
+param = "n_translations"
+values = [7, 9]
+analytic_sigma_px = 0.05
+[sweep.set]
+"target.translations" = "$x"
+"""
+
+
+@pytest.fixture
+def small_cfg(tmp_path):
+    p = tmp_path / "small.toml"
+    p.write_text(SMALL)
+    return p
+
+
+def _status(argv) -> int:
+    """main's exit status, argparse's usage errors (SystemExit) included."""
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return exc.code
+
+
+def _exit2(argv, capsys, phrase):
+    assert _status(argv) == 2
+    err = capsys.readouterr().err
+    assert phrase in err and len(err.strip().splitlines()) == 1, err
+    return err
+
+
+@pytest.mark.parametrize("flag, value, phrase", [
+    ("--workers", "-1", "must be >= 0, got -1"),
+    ("--trials", "0", "must be >= 1, got 0"),
+    ("--spp", "0", "must be >= 1, got 0"),
+    ("--scheduler", "notaurl", "not a scheduler address"),
+])
+def test_sweep_bad_arguments(small_cfg, tmp_path, capsys, flag, value, phrase):
+    out = tmp_path / "out"
+    _exit2(["sweep", str(small_cfg), "--out", str(out), "--data", "analytic", "--quiet",
+            flag, value], capsys, phrase)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("kw, phrase", [({"workers": -1}, "--workers"), ({"trials": 0}, "--trials"),
+                                        ({"spp": 0}, "--spp"),
+                                        ({"scheduler": "notaurl"}, "--scheduler")])
+def test_sweep_api_refuses_bad_arguments(small_cfg, tmp_path, kw, phrase):
+    from calib.errors import InputError
+    from experiments import sweep
+    with pytest.raises(InputError, match=phrase):
+        sweep.run_sweep(small_cfg, tmp_path / "out", data="analytic", progress=False, **kw)
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("argv, phrase", [
+    (["reproduce", "--seed", "-5"], "must be >= 0, got -5"),
+    (["reproduce", "--trials", "0"], "must be >= 1, got 0"),
+    (["reproduce", "--spp", "0"], "must be >= 1, got 0"),
+    (["render", "--spp", "0", "--out", "x"], "must be >= 1, got 0"),
+])
+def test_other_bad_arguments(argv, phrase, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    _exit2(argv, capsys, phrase)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_reproduce_api_refuses_negative_seed(tmp_path):
+    from calib.errors import InputError
+    from experiments import reproduce
+    with pytest.raises(InputError, match="--seed"):
+        reproduce.run(tmp_path / "r", data="analytic", trials=1, seed=-5, progress=False)
+
+
+def test_placeholder_typo_in_config(tmp_path, capsys):
+    cfg = tmp_path / "typo.toml"
+    cfg.write_text(SMALL.replace('"$x"', '"$y"'))
+    _exit2(["sweep", str(cfg), "--out", str(tmp_path / "out"), "--data", "analytic",
+            "--workers", "0", "--quiet"], capsys, "unknown placeholder")
+    assert not (tmp_path / "out").exists()
+
+
+def test_bad_override_at_a_later_point_fails_before_anything_runs(tmp_path, capsys):
+    cfg = tmp_path / "bad_point.toml"
+    cfg.write_text(SMALL.replace("values = [7, 9]", "values = [7, -3]"))
+    err = _exit2(["sweep", str(cfg), "--out", str(tmp_path / "out"), "--data", "analytic",
+                  "--workers", "0", "--quiet"], capsys, "n_translations = -3 (point 1)")
+    assert "translations" in err
+    assert not (tmp_path / "out").exists()
