@@ -28,11 +28,10 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from calib import synthetic  # noqa: E402
-from calib.errors import InputError  # noqa: E402
 from calib.fileio import write_atomic  # noqa: E402
 
 from . import protocol  # noqa: E402
-from .sweep import load_results  # noqa: E402
+from .sweep import load_results, read_manifest  # noqa: E402
 from .tables import to_markdown  # noqa: E402
 
 _STYLE = {("wang2022", "rendered"): dict(color="tab:blue", ls="-", marker="o"),
@@ -130,10 +129,7 @@ def write_report(sweep_dir, reports_dir="reports") -> list[Path]:
         The folder holds no sweep (no ``sweep.json`` or no results).
     """
     d = Path(sweep_dir)
-    man = d / "sweep.json"
-    if not man.is_file():
-        raise InputError(f"{d}: not a sweep folder (no sweep.json)")
-    ident = json.loads(man.read_text())["identity"]
+    ident = read_manifest(d)["identity"]      # InputError: missing or corrupt sweep.json
     df = load_results(d)
     agg = aggregate(df)
     out = Path(reports_dir)

@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pandas as pd
 import pytest
 
 from calib import synthetic
@@ -251,3 +252,103 @@ def test_bad_override_at_a_later_point_fails_before_anything_runs(tmp_path, caps
                   "--workers", "0", "--quiet"], capsys, "n_translations = -3 (point 1)")
     assert "translations" in err
     assert not (tmp_path / "out").exists()
+
+
+# -- one owner per sweep folder; resumes only add trials (issue 10 item 3) -----------------
+
+def _sweep(cfg, out, **kw):
+    from experiments import sweep
+    kw.setdefault("workers", 0)
+    return sweep.run_sweep(cfg, out, data="analytic", progress=False, **kw)
+
+
+def test_second_run_on_a_locked_folder_is_refused(small_cfg, tmp_path, capsys):
+    from calib.dirlock import folder_lock
+    out = tmp_path / "out"
+    out.mkdir()
+    with folder_lock(out, what="sweep"):
+        err = _exit2(["sweep", str(small_cfg), "--out", str(out), "--data", "analytic",
+                      "--workers", "0", "--quiet"], capsys, "in use by another sweep")
+        assert f"pid {os.getpid()}" in err
+    assert not (out / "sweep.json").exists()
+    assert _sweep(small_cfg, out)["chunks_run"] == 2        # free again afterwards
+
+
+def test_resume_may_only_add_trials(small_cfg, tmp_path, capsys):
+    from experiments import sweep
+    out = tmp_path / "out"
+    _sweep(small_cfg, out, trials=3, chunk_trials=1)
+    before = sweep.load_results(out)
+    _exit2(["sweep", str(small_cfg), "--out", str(out), "--data", "analytic", "--workers", "0",
+            "--trials", "2", "--quiet"], capsys, "may only add trials")
+    r = _sweep(small_cfg, out)                       # no --trials: the folder's 3, not config's 2
+    assert r["n_trials"] == 3 and r["chunks_run"] == 0
+    r = _sweep(small_cfg, out, trials=4, chunk_trials=1)
+    assert r["chunks_run"] == 2                      # one new trial per point, nothing repeated
+    after = sweep.load_results(out)
+    assert len(after) == len(before) * 4 // 3
+    assert not after.duplicated(["point", "trial", "data", "method"]).any()
+    pd.testing.assert_frame_equal(after[after["trial"] < 3].reset_index(drop=True), before)
+    other = small_cfg.with_name("other.toml")
+    other.write_text(small_cfg.read_text().replace("seed = 11", "seed = 12"))
+    _exit2(["sweep", str(other), "--out", str(out), "--data", "analytic", "--workers", "0",
+            "--quiet"], capsys, "different settings (seed)")
+
+
+def test_duplicated_parts_are_not_averaged_twice(small_cfg, tmp_path):
+    import shutil
+
+    from experiments import report, sweep
+    a, b = tmp_path / "a", tmp_path / "b"
+    _sweep(small_cfg, a, chunk_trials=1)
+    _sweep(small_cfg, b, chunk_trials=2)             # same trials, other part boundaries
+    for f in (b / "results.parquet").glob("part-*"):
+        shutil.copy(f, a / "results.parquet" / f.name)
+    got = sweep.load_results(a)
+    pd.testing.assert_frame_equal(got, sweep.load_results(b), check_exact=True)
+    agg = report.aggregate(got)
+    assert set(agg["n_trials"]) == {2}
+
+
+# -- corrupt files are detected (issue 10 item 4) ------------------------------------------
+
+def test_truncated_part_is_detected_and_recomputed(small_cfg, tmp_path, capsys):
+    from experiments import sweep
+    good, out = tmp_path / "good", tmp_path / "out"
+    _sweep(small_cfg, good, chunk_trials=1)
+    _sweep(small_cfg, out, chunk_trials=1)
+    part = sorted((out / "results.parquet").glob("part-*"))[1]
+    part.write_bytes(part.read_bytes()[:-40])        # truncated (a disk-full write, say)
+    with pytest.raises(sweep.InputError, match="corrupt result part"):
+        sweep.load_results(out)
+    _exit2(["report", str(out), "--reports", str(tmp_path / "rep")], capsys,
+           "corrupt result part")
+    with pytest.warns(sweep.CorruptPartWarning, match=part.name):
+        r = _sweep(small_cfg, out, chunk_trials=1)
+    assert r["chunks_run"] == 1
+    pd.testing.assert_frame_equal(sweep.load_results(out), sweep.load_results(good),
+                                  check_exact=True)
+    assert (out / "results.parquet" / f".corrupt-{part.name}").exists()   # kept aside
+
+
+def test_part_with_flipped_byte_is_detected(small_cfg, tmp_path):
+    from experiments import sweep
+    _sweep(small_cfg, tmp_path / "out")
+    part = sorted((tmp_path / "out" / "results.parquet").glob("part-*"))[0]
+    raw = bytearray(part.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    part.write_bytes(bytes(raw))
+    with pytest.raises(sweep.InputError, match=part.name):
+        sweep.load_results(tmp_path / "out")
+
+
+@pytest.mark.parametrize("text", ["{not json", "[]", '{"identity": {"name": "x"}}', ""])
+def test_corrupt_sweep_json_is_one_line(small_cfg, tmp_path, capsys, text):
+    out = tmp_path / "out"
+    _sweep(small_cfg, out)
+    (out / "sweep.json").write_text(text)
+    for argv in (["sweep", str(small_cfg), "--out", str(out), "--data", "analytic",
+                  "--workers", "0", "--quiet"], ["report", str(out), "--reports",
+                                                 str(tmp_path / "rep")]):
+        _exit2(argv, capsys, "corrupt sweep manifest")
+    assert (out / "sweep.json").read_text() == text
