@@ -11,7 +11,7 @@ import argparse
 import io
 import sys
 
-from .errors import InputError
+from .errors import InputError, MeasurementError
 from .fileio import write_atomic
 
 # numpy, pandas and the fitting code are imported inside the commands: `linescan --help`
@@ -80,7 +80,15 @@ def cmd_measure(args) -> int:
                              f"{df[c].iloc[i]!r}")
         u[c] = v.to_numpy(dtype=float)
     on_invalid = args.invalid
-    X, Y = model.measure(u["u1"], u["u2"], on_invalid=on_invalid)
+    try:
+        X, Y = model.measure(u["u1"], u["u2"], on_invalid=on_invalid)
+    except MeasurementError as exc:       # name the file and its 1-based line, not "pair i"
+        if not isinstance(exc.index, int):
+            raise
+        detail = str(exc).removeprefix(f"pair {exc.index}: ").replace("on_invalid='nan'",
+                                                                      "--invalid nan")
+        raise MeasurementError(f"{args.pairs} line {exc.index + 2}: {detail}",
+                               index=exc.index) from None
     out = df.copy()
     out["X_w"], out["Y_w"] = X, Y
     if model.covariance[0] is not None:

@@ -32,7 +32,15 @@ class ModelFileError(LinescanError, ValueError):
 
 
 class MeasurementError(InputError):
-    """Pixel pairs given to ``measure`` are NaN, off the sensor, or give parallel rays."""
+    """Pixel pairs given to ``measure`` are NaN, off the sensor, or give parallel rays.
+
+    ``index`` is the 0-based position of the first invalid pair (None if unknown), so
+    that a caller reading a file can name its line.
+    """
+
+    def __init__(self, message: str, index=None):
+        super().__init__(message)
+        self.index = index
 
 
 class ImageError(InputError):

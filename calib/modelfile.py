@@ -246,9 +246,12 @@ def load_model(path):
     OSError
         If the file cannot be read.
     """
-    from .stereo import StereoModel, wang_lens_coeffs
+    from .stereo import METHODS, StereoModel, wang_lens_coeffs
     d = _read_json(path)
     method = _get(d, "method", str(path), str)
+    if method not in (*METHODS, "truth"):
+        raise ModelFileError(f"{path}: unknown method {method!r}; expected one of "
+                             f"{', '.join((*METHODS, 'truth'))}")
     cams = _get(d, "cameras", str(path), list)
     parsed = [_parse_camera(c, i, path, method) for i, c in enumerate(cams)]
     if [p[0].id for p in parsed] != [1, 2]:

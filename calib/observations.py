@@ -14,6 +14,7 @@ the column, the row and the problem.
 
 from __future__ import annotations
 
+import csv
 import difflib
 
 import numpy as np
@@ -25,6 +26,9 @@ from .model import N_PARAMS
 
 REQUIRED_COLUMNS = ("camera", "X_w", "Y_w", "u")
 OPTIONAL_COLUMNS = ("translation", "rod")
+#: Largest |X_w|, |Y_w| accepted, mm (1 km): beyond it a coordinate is a typo or an overflow
+#: (1e308 would overflow the fit's squares and pass for collinear points).
+MAX_ABS_MM = 1e6
 
 
 def _where(i: int, source: str | None) -> str:
@@ -101,12 +105,27 @@ def validate_observations(df, *, width_px: int | None = 2048,
     if not isinstance(df, pd.DataFrame):
         raise InputError(f"observations must be a pandas DataFrame, got {type(df).__name__}")
     if len(df) == 0:
-        raise InputError("observations table is empty")
+        raise InputError("observations table is empty" if source is None else
+                         f"{source}: observations table is empty (a header line, no data rows)")
     _check_columns(df)
     cam = _numeric(df, "camera", source)
     X = _numeric(df, "X_w", source)
     Y = _numeric(df, "Y_w", source)
     u = _numeric(df, "u", source)
+    for name, a in (("X_w", X), ("Y_w", Y)):
+        far = np.abs(a) > MAX_ABS_MM
+        if far.any():
+            i = int(np.flatnonzero(far)[0])
+            raise InputError(f"column {name!r}: coordinate out of range ({a[i]:g} mm, limit "
+                             f"±{MAX_ABS_MM:g} mm) at {_where(i, source)}")
+    for name in OPTIONAL_COLUMNS:
+        if name in df.columns:
+            a = _numeric(df, name, source)
+            frac = (a != np.round(a)) | (a < 0)
+            if frac.any():
+                i = int(np.flatnonzero(frac)[0])
+                raise InputError(f"column {name!r} must hold integers >= 0, got {a[i]:g} at "
+                                 f"{_where(i, source)}")
     bad_id = ~np.isin(cam, (1.0, 2.0))
     if bad_id.any():
         i = int(np.flatnonzero(bad_id)[0])
@@ -176,5 +195,19 @@ def read_observations_csv(path) -> pd.DataFrame:
         raise InputError(f"{path}: malformed CSV: {msg}") from None
     except UnicodeDecodeError:
         raise InputError(f"{path}: not a text CSV file (cannot decode as UTF-8)") from None
+    header = _header(path)
+    dup = sorted({c for c in header if header.count(c) > 1})
+    if dup:
+        raise InputError(f"{path}: column(s) {', '.join(map(repr, dup))} appear more than once "
+                         "in the header line")
     df.columns = [str(c).strip() for c in df.columns]
     return df
+
+
+def _header(path) -> list[str]:
+    """The header line's column names, as written (pandas would rename a duplicate)."""
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            return [c.strip() for c in next(csv.reader(fh, skipinitialspace=True), [])]
+    except (TypeError, ValueError, csv.Error):    # a buffer or an odd file: pandas read it
+        return []

@@ -446,7 +446,7 @@ def _finish(X, Y, st, bad, shape, on_invalid, return_status, u1, u2, cams):
         where = i if len(shape) <= 1 else tuple(int(j) for j in np.unravel_index(i, shape))
         raise MeasurementError(
             f"pair {where}: {_describe(i, int(st[i]), u1, u2, cams)} "
-            f"({bad} of {st.size} pairs invalid; on_invalid='nan' gives NaN there)")
+            f"({bad} of {st.size} pairs invalid; on_invalid='nan' gives NaN there)", index=where)
     out = (X.reshape(shape), Y.reshape(shape))
     return out + (st.reshape(shape),) if return_status else out
 

@@ -352,3 +352,70 @@ def test_corrupt_sweep_json_is_one_line(small_cfg, tmp_path, capsys, text):
                                                  str(tmp_path / "rep")]):
         _exit2(argv, capsys, "corrupt sweep manifest")
     assert (out / "sweep.json").read_text() == text
+
+
+# -- messages name the user's things (issue 10 item 7) -------------------------------------
+
+def _obs_variant(tmp_path, name, edit):
+    df = synthetic.observe(TABLE1, synthetic.target_points(7))
+    text = edit(df)
+    p = tmp_path / name
+    if isinstance(text, str):
+        p.write_text(text)
+    else:
+        text.to_csv(p, index=False)
+    return p
+
+
+@pytest.mark.parametrize("name, edit, phrase", [
+    ("header_only.csv", lambda d: d.head(0).to_csv(index=False),
+     "header_only.csv: observations table is empty"),
+    ("huge.csv", lambda d: d.assign(X_w=d.X_w.where(d.index != 3, 1e308)),
+     ["coordinate out of range (1e+308 mm, limit ±1e+06 mm)", "huge.csv line 5"]),
+    ("two_u.csv", None, None),
+    ("fractional.csv", lambda d: d.assign(translation=d.translation.astype(float).where(
+        d.index != 2, 1.5)), ["column 'translation' must hold integers >= 0, got 1.5",
+                         "fractional.csv line 4"]),
+])
+def test_bad_observation_files(tmp_path, capsys, name, edit, phrase):
+    if name == "two_u.csv":
+        df = synthetic.observe(TABLE1, synthetic.target_points(7))
+        df.insert(len(df.columns), "u2", df["u"])
+        (tmp_path / name).write_text(df.to_csv(index=False).replace(",u2\n", ",u\n", 1))
+        phrase = "two_u.csv: column(s) 'u' appear more than once"
+    else:
+        _obs_variant(tmp_path, name, edit)
+    out = tmp_path / "m.json"
+    phrases = [phrase] if isinstance(phrase, str) else phrase
+    err = _exit2(["calibrate", str(tmp_path / name), "--out", str(out)], capsys, phrases[0])
+    assert all(ph in err for ph in phrases), err
+    assert not out.exists()
+
+
+def test_bad_pair_names_file_and_line(tmp_path, capsys):
+    model = tmp_path / "model.json"
+    assert main(["calibrate", str(DATA / "hand_obs.csv"), "--out", str(model)]) == 0
+    pairs = tmp_path / "pairs.csv"
+    pairs.write_text("u1,u2\n1000,1000\n5000,1000\n")
+    capsys.readouterr()
+    err = _exit2(["measure", str(model), str(pairs), "--out", str(tmp_path / "p.csv")], capsys,
+                 "pairs.csv line 3: u1 = 5000.0 px is off camera 1's sensor")
+    assert "pair 1" not in err and "--invalid nan" in err
+    assert not (tmp_path / "p.csv").exists()
+
+
+def test_unknown_method_in_model_file(tmp_path, capsys):
+    model = tmp_path / "model.json"
+    assert main(["calibrate", str(DATA / "hand_obs.csv"), "--out", str(model)]) == 0
+    model.write_text(model.read_text().replace('"method": "wang2022"', '"method": "foo"'))
+    capsys.readouterr()
+    err = _exit2(["measure", str(model), str(DATA / "hand_pairs.csv"), "--out",
+                  str(tmp_path / "p.csv")], capsys, "unknown method 'foo'")
+    assert "missing key" not in err
+
+
+def test_write_error_names_the_users_path(tmp_path, capsys):
+    out = tmp_path / "no_such_dir" / "model.json"
+    err = _exit2(["calibrate", str(DATA / "hand_obs.csv"), "--out", str(out)], capsys,
+                 str(out))
+    assert ".tmp" not in err
