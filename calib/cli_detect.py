@@ -83,7 +83,9 @@ def run_detect(args) -> int:
                                    rod_diameter_mm=args.rod_diameter_mm,
                                    keep_flagged=args.keep_flagged)
     if obs.empty:
-        raise InputError(f"{args.dir}: no rod centres detected; nothing written")
+        counts = report["problem"].value_counts()
+        found = f" ({', '.join(f'{v} {k}' for k, v in counts.items())})" if len(counts) else ""
+        raise InputError(f"{args.dir}: no rod centres detected{found}; nothing written")
     write_atomic(out, obs.to_csv(index=False))
     if args.report:
         write_atomic(args.report, report.to_csv(index=False))

@@ -25,6 +25,9 @@ from .line_image import load_line_image
 from .model import CameraParams, camera_coords, project
 from .rod_matching import detect_image, occluded_rods
 
+#: Percentage of an image's pixels at the clipping level from which a rod not found in it
+#: is reported as "saturated" rather than "missing".
+SATURATED_IMAGE_PCT = 1.0
 _IMAGE_RE = re.compile(r"^cam(\d+)_t(\d+)\.(png|tif|tiff)$", re.IGNORECASE)
 
 
@@ -83,10 +86,14 @@ def read_rig_cameras(path) -> dict[int, CameraParams]:
 
 def _manifest_saturation(directory: Path) -> float | None:
     # the renderer records the ADC bit depth of its sensor; a 12-bit image sits in a 16-bit PNG
-    try:
-        doc = json.loads((directory / "manifest.json").read_text())
-    except (OSError, ValueError):
+    path = directory / "manifest.json"
+    if not path.is_file():
         return None
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:     # never switch the saturation check off silently
+        raise InputError(f"{path}: corrupt manifest ({exc}); it sets the saturation level: "
+                         "repair it, remove it, or give --saturation-level") from None
     stack = [doc]
     while stack:
         d = stack.pop()
@@ -199,6 +206,8 @@ def detect_directory(directory, *, estimator: str = "centroid",
             res = detect_image(img, n_rods, predicted_u=pred, estimator=estimator,
                                orientation=(orientation or {}).get(k, 1), occluded=occ, **kw)
             name = images[(k, t)].name
+            # a rod lost in a clipped image is reported as saturated, not as not found
+            sat_pct = 100.0 * float(np.mean(img.saturated))
             for extra in ("extra_peaks", "unidentified_peaks"):
                 if res.attrs.get(extra):
                     detail = (f"{res.attrs[extra]} peak(s) not matched to a rod" if
@@ -210,7 +219,11 @@ def detect_directory(directory, *, estimator: str = "centroid",
                 if r.rod not in listed:
                     continue
                 if not r.found:
-                    if r.reason != "unidentified":
+                    if r.reason != "unidentified" and sat_pct >= SATURATED_IMAGE_PCT:
+                        report.append((k, t, r.rod, name, "saturated", f"not found; {sat_pct:.0f}%"
+                                       f" of the image at the clipping level "
+                                       f"{img.saturation_level:g} DN"))
+                    elif r.reason != "unidentified":
                         report.append((k, t, r.rod, name, "missing", r.reason))
                     continue
                 for flag in ("saturated", "ambiguous"):

@@ -85,3 +85,40 @@ def test_cli_truncated_image_one_line_on_real_stderr(name, tmp_path):
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 2
     assert res.stderr.count("\n") == 1 and name in res.stderr, res.stderr
+
+
+def _rc(argv):
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return exc.code
+
+
+def test_saturated_image_says_saturated(tmp_path, capsys):
+    import cv2
+    make_dir(tmp_path / "d", n_translations=2)
+    img = cv2.imread(str(tmp_path / "d" / "cam1_t00.png"), cv2.IMREAD_UNCHANGED)
+    img[:] = 65535                                       # clipped everywhere
+    cv2.imwrite(str(tmp_path / "d" / "cam1_t00.png"), img)
+    rep = tmp_path / "report.csv"
+    assert main(["detect", str(tmp_path / "d"), "--out", str(tmp_path / "obs.csv"),
+                 "--report", str(rep)]) == 0
+    r = pd.read_csv(rep)
+    mine = r[(r["camera"] == 1) & (r["translation"] == 0)]
+    assert len(mine) == 8 and set(mine["problem"]) == {"saturated"}
+    assert "clipping level 65535" in mine["detail"].iloc[0]
+    assert "8 saturated" in capsys.readouterr().out
+    assert "not_found" not in rep.read_text()
+
+
+def test_corrupt_manifest_does_not_switch_off_the_saturation_check(tmp_path, capsys):
+    make_dir(tmp_path / "d", n_translations=2)
+    (tmp_path / "d" / "manifest.json").write_text('{"sensor": {"bit_depth": 12')   # truncated
+    out = tmp_path / "obs.csv"
+    assert _rc(["detect", str(tmp_path / "d"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "manifest.json: corrupt manifest" in err and "--saturation-level" in err
+    assert len(err.strip().splitlines()) == 1 and not out.exists()
+    # the user's explicit level makes the manifest unnecessary
+    assert main(["detect", str(tmp_path / "d"), "--out", str(out),
+                 "--saturation-level", "4095"]) == 0
