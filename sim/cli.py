@@ -19,6 +19,8 @@ RENDER_EPILOG = """examples:
 writes DIR/camK_tNN.png (16-bit, rows x 2048), targets.csv, truth.csv, rig.json and
 manifest.json (layout: docs/rendering.md). A rig file overrides only the keys it sets
 (keys: docs/rig.md). Renders are cached in $LINESCAN_CACHE (default ~/.cache/linescan).
+A folder holding other files is refused unless --overwrite; a re-render replaces the
+earlier render's files as a set (no stale images, no mixed seeds).
 """
 
 
@@ -28,15 +30,17 @@ _seed = int_at_least(0)
 
 def cmd_render(args) -> int:
     from .cache import RenderCache
-    from .render import render_dataset
+    from .outdir import render_folder
     from .rig import load_rig
     rig = load_rig(args.rig)
-    cache = RenderCache(args.cache_dir, enabled=not args.no_cache)
-    out = render_dataset(rig, args.out, translations=args.translations, spp=args.spp,
-                         seed=args.seed, progress=not args.quiet, variant=args.variant,
-                         cache=cache, integrator=args.integrator)
+    with render_folder(args.out, overwrite=args.overwrite) as staging:
+        from .render import render_dataset  # after the folder checks: they need no Mitsuba
+        cache = RenderCache(args.cache_dir, enabled=not args.no_cache)
+        render_dataset(rig, staging, translations=args.translations, spp=args.spp,
+                       seed=args.seed, progress=not args.quiet, variant=args.variant,
+                       cache=cache, integrator=args.integrator)
     if not args.quiet:
-        print(f"wrote {out}")
+        print(f"wrote {args.out}")
     return 0
 
 
@@ -61,5 +65,9 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--cache-dir", metavar="DIR", help="cache directory (default "
                    "$LINESCAN_CACHE or ~/.cache/linescan)")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
-    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="output directory: empty, new, or an earlier render's (its render "
+                        "files are replaced as a set; other files are kept)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="render into a non-empty DIR that is not an earlier render's output")
     p.set_defaults(func=cmd_render)

@@ -419,3 +419,68 @@ def test_write_error_names_the_users_path(tmp_path, capsys):
     err = _exit2(["calibrate", str(DATA / "hand_obs.csv"), "--out", str(out)], capsys,
                  str(out))
     assert ".tmp" not in err
+
+
+# -- render protects its folder (issue 10 item 6) ------------------------------------------
+
+def test_render_refuses_a_folder_of_other_files(tmp_path, capsys):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "cam1_t00.png").write_bytes(b"my real camera image")
+    (out / "notes.txt").write_text("keep me")
+    _exit2(["render", "--translations", "2", "--quiet", "--out", str(out)], capsys,
+           "is not an earlier 'linescan render' output")
+    assert sorted(p.name for p in out.iterdir()) == ["cam1_t00.png", "notes.txt"]
+    assert (out / "cam1_t00.png").read_bytes() == b"my real camera image"
+    (tmp_path / "file").write_text("x")
+    _exit2(["render", "--quiet", "--out", str(tmp_path / "file")], capsys, "is a file")
+
+
+def test_render_refuses_a_folder_in_use(tmp_path, capsys):
+    from calib.dirlock import folder_lock
+    out = tmp_path / "busy"
+    out.mkdir()
+    with folder_lock(out, what="render"):
+        _exit2(["render", "--quiet", "--out", str(out)], capsys, "in use by another render")
+    assert list(out.iterdir()) == []                 # the lock file goes with its owner
+
+
+def test_failed_render_leaves_the_folder_as_it_was(tmp_path, monkeypatch):
+    from sim.outdir import render_folder
+    out = tmp_path / "r"
+    with render_folder(out) as st:
+        (st / "cam1_t00.png").write_bytes(b"a")
+        (st / "manifest.json").write_text('{"generator": "linescan render", "seed": 1}')
+    with pytest.raises(RuntimeError):
+        with render_folder(out) as st:
+            (st / "cam1_t00.png").write_bytes(b"b")
+            raise RuntimeError("renderer crashed")
+    assert sorted(p.name for p in out.iterdir()) == ["cam1_t00.png", "manifest.json"]
+    assert (out / "cam1_t00.png").read_bytes() == b"a"
+
+
+@pytest.mark.render
+def test_rerender_replaces_the_set(tmp_path, monkeypatch):
+    import json
+    monkeypatch.setenv("LINESCAN_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "ds"
+    base = ["render", "--spp", "2", "--quiet", "--out", str(out)]
+    assert main([*base, "--translations", "3", "--seed", "1"]) == 0
+    (out / "notes.txt").write_text("mine")
+    first = (out / "cam1_t00.png").read_bytes()
+    assert main([*base, "--translations", "2", "--seed", "2"]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["cam1_t00.png", "cam1_t01.png", "cam2_t00.png", "cam2_t01.png",
+                     "manifest.json", "notes.txt", "rig.json", "targets.csv", "truth.csv"]
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["seed"] == 2 and man["translations"] == 2
+    assert (out / "cam1_t00.png").read_bytes() != first           # seed 2's, not seed 1's
+    assert (out / "notes.txt").read_text() == "mine"
+    # a foreign folder with --overwrite: rendered into, other files kept
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "cam1_t05.png").write_bytes(b"stale image")
+    (other / "readme.txt").write_text("x")
+    assert main(["render", "--spp", "2", "--quiet", "--translations", "2", "--overwrite",
+                 "--out", str(other)]) == 0
+    assert not (other / "cam1_t05.png").exists() and (other / "readme.txt").exists()

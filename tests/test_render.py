@@ -265,8 +265,8 @@ def test_render_lines_uses_the_cache(rig, tmp_path):
 def test_cli_render_writes_the_directory_layout(rig, tmp_path, monkeypatch):
     import cv2
 
-    from experiments.cli_main import main
     from calib.modelfile import load_cameras
+    from experiments.cli_main import main
     monkeypatch.setenv("LINESCAN_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "ds"
     assert main(["render", "--translations", "2", "--spp", "4", "--seed", "9", "--quiet",

@@ -1,0 +1,109 @@
+"""The render folder: one render's files at a time, never a stranger's files overwritten.
+
+SYNOPSIS::
+
+    from sim.outdir import render_folder
+    with render_folder("out/render", overwrite=False) as staging:
+        render_dataset(rig, staging, ...)      # writes into a hidden staging folder
+    # on success the staging files replace the folder's render files as one set
+
+Rules (``linescan render --out DIR``):
+
+- DIR missing or empty, or holding an earlier ``linescan render`` output (its
+  ``manifest.json`` says so): rendered into. Anything else is refused unless
+  ``overwrite``: a folder of other files is not the renderer's to change.
+- The new render is written into a hidden staging folder inside DIR first and
+  moved in only when complete, so a failed render leaves DIR as it was.
+- Moving in, every render file of the earlier output that the new one does not
+  write (e.g. ``cam1_t06.png`` after a re-render with fewer translations) is
+  removed, so images of two renders (two seeds) are never mixed. Other files
+  (the user's notes, a detect output) are kept.
+- DIR is locked (:func:`calib.dirlock.folder_lock`) for the whole render: two
+  renders into one folder at once are refused.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import re
+import shutil
+import tempfile
+from pathlib import Path
+
+from calib.dirlock import LOCK_NAME, folder_lock
+from calib.errors import InputError, RenderError
+
+__all__ = ["render_folder", "is_render_output", "RENDER_FILE_RE"]
+
+#: Names a render writes (the line images, tables, cameras and manifest).
+RENDER_FILE_RE = re.compile(r"^(cam\d+_[tp]\d+\.png|targets\.csv|truth\.csv|points\.csv|"
+                            r"rig\.json|manifest\.json)$")
+_STAGING_PREFIX = ".render-staging-"
+GENERATOR = "linescan render"
+
+
+def is_render_output(directory) -> bool:
+    """True when ``directory/manifest.json`` is a readable ``linescan render`` manifest."""
+    try:
+        doc = json.loads((Path(directory) / "manifest.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(doc, dict) and doc.get("generator") == GENERATOR
+
+
+def _foreign_entries(d: Path) -> list[str]:
+    return sorted(p.name for p in d.iterdir()
+                  if p.name != LOCK_NAME and not p.name.startswith(_STAGING_PREFIX))
+
+
+@contextlib.contextmanager
+def render_folder(out_dir, overwrite: bool = False):
+    """Yield a staging folder to render into; on success its files become ``out_dir``'s.
+
+    Raises
+    ------
+    InputError
+        ``out_dir`` is a file, or a non-empty folder that is not an earlier render
+        output and ``overwrite`` is false, or another render holds it.
+    RenderError
+        The folder cannot be created or written.
+    """
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out} is a file, not a folder")
+    if out.is_dir() and not overwrite:
+        entries = _foreign_entries(out)
+        if entries and not is_render_output(out):
+            shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
+            raise InputError(f"--out {out} is not empty ({shown}) and is not an earlier "
+                             "'linescan render' output; choose an empty folder or give "
+                             "--overwrite")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RenderError(f"cannot create output directory {str(out)!r}: "
+                          f"{exc.strerror or exc}") from None
+    with folder_lock(out, what="render"):
+        staging = Path(tempfile.mkdtemp(prefix=_STAGING_PREFIX, dir=out))
+        try:
+            yield staging
+            _move_in(staging, out)
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
+
+
+def _move_in(staging: Path, out: Path) -> None:
+    new = {p.name for p in staging.iterdir()}
+    try:
+        # the old manifest goes first: a folder caught half-way never claims a complete render
+        (out / "manifest.json").unlink(missing_ok=True)
+        for p in out.iterdir():
+            if RENDER_FILE_RE.match(p.name) and p.name not in new and p.is_file():
+                p.unlink()                               # stale: not part of the new render
+        for name in sorted(new - {"manifest.json"}) + ["manifest.json"] * ("manifest.json" in new):
+            os.replace(staging / name, out / name)
+    except OSError as exc:
+        raise RenderError(f"cannot move the render into {str(out)!r}: "
+                          f"{exc.strerror or exc}") from None
