@@ -25,10 +25,12 @@ from .errors import (  # noqa: F401
     RenderError,
     RigError,
 )
-from .model import TABLE1, CameraParams, project  # noqa: F401
 
 # Public names re-exported lazily, so that importing the package stays cheap.
 _LAZY = {
+    "TABLE1": "calib.model",          # numpy: not needed by `linescan --help`
+    "CameraParams": "calib.model",
+    "project": "calib.model",
     "calibrate": "calib.stereo",
     "StereoModel": "calib.stereo",
     "load_model": "calib.modelfile",

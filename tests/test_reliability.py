@@ -76,8 +76,8 @@ def test_help_lists_every_verb_and_imports_nothing_heavy():
              "with contextlib.redirect_stdout(buf):\n"
              "    try: main(['--help'])\n"
              "    except SystemExit: pass\n"
-             "heavy = [m for m in ('pandas', 'scipy', 'mitsuba', 'drjit', 'matplotlib', 'numba',"
-             " 'trimesh', 'cv2', 'dask') if m in sys.modules]\n"
+             "heavy = [m for m in ('numpy', 'pandas', 'scipy', 'mitsuba', 'drjit', 'matplotlib',"
+             " 'numba', 'trimesh', 'cv2', 'dask') if m in sys.modules]\n"
              "print(heavy); print(buf.getvalue())")
     assert r.returncode == 0, r.stderr
     heavy, _, text = r.stdout.partition("\n")
