@@ -76,7 +76,7 @@ def test_failed_write_leaves_old_file(model, tmp_path, monkeypatch):
     p = tmp_path / "m.json"
     model.to_json(p)
     before = p.read_bytes()
-    import calib.fileio as mf        # the writer save_model uses
+    import calib.fileio as mf  # the writer save_model uses
 
     def boom(*a, **k):
         raise OSError("disk full")
