@@ -33,7 +33,7 @@ import tempfile
 from pathlib import Path
 
 from calib.dirlock import LOCK_NAME, folder_lock
-from calib.errors import InputError, RenderError
+from calib.errors import InputError, LinescanError, RenderError
 
 __all__ = ["render_folder", "is_render_output", "RENDER_FILE_RE"]
 
@@ -88,10 +88,22 @@ def render_folder(out_dir, overwrite: bool = False):
     with folder_lock(out, what="render"):
         staging = Path(tempfile.mkdtemp(prefix=_STAGING_PREFIX, dir=out))
         try:
-            yield staging
+            try:
+                yield staging
+            except (OSError, LinescanError) as exc:
+                _rename_in_message(exc, staging, out)
+                raise
             _move_in(staging, out)
         finally:
             shutil.rmtree(staging, ignore_errors=True)
+
+
+def _rename_in_message(exc, staging: Path, out: Path) -> None:
+    """Errors name the user's folder, not the hidden staging one (in place)."""
+    if isinstance(exc, OSError) and exc.filename is not None:
+        exc.filename = str(exc.filename).replace(str(staging), str(out))
+    exc.args = tuple(a.replace(str(staging), str(out)) if isinstance(a, str) else a
+                     for a in exc.args)
 
 
 def _move_in(staging: Path, out: Path) -> None:

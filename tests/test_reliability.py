@@ -484,3 +484,17 @@ def test_rerender_replaces_the_set(tmp_path, monkeypatch):
     assert main(["render", "--spp", "2", "--quiet", "--translations", "2", "--overwrite",
                  "--out", str(other)]) == 0
     assert not (other / "cam1_t05.png").exists() and (other / "readme.txt").exists()
+
+
+def test_render_errors_name_the_users_folder(tmp_path):
+    from calib.errors import ImageError
+    from sim.outdir import render_folder
+    out = tmp_path / "r"
+    with pytest.raises(ImageError) as info:
+        with render_folder(out) as st:
+            raise ImageError(f"cannot write image {str(st / 'cam1_t00.png')!r}")
+    assert str(out / "cam1_t00.png") in str(info.value) and "staging" not in str(info.value)
+    with pytest.raises(OSError) as info:
+        with render_folder(out) as st:
+            raise OSError(28, "No space left on device", str(st / "truth.csv"))
+    assert info.value.filename == str(out / "truth.csv")
