@@ -81,7 +81,8 @@ def add_parsers(subparsers) -> None:
     s.add_argument("config", help="sweep config TOML (experiments/*.toml)")
     s.add_argument("--out", required=True, help="output folder (results.parquet inside)")
     s.add_argument("--trials", type=_positive, default=None,
-                   help="trials per point (default: config)")
+                   help="trials per point (default: the folder's on a resume, else the "
+                        "config's); a resume may only add trials")
     s.add_argument("--workers", type=_non_negative, default=None,
                    help="local dask workers (default: one per core); 0 = run in this process")
     s.add_argument("--scheduler", default=None, help="address of an existing dask scheduler")
