@@ -123,8 +123,17 @@ def refuse_overwrite(outputs, inputs) -> None:
 
 
 def run(parser: argparse.ArgumentParser, argv=None) -> int:
-    """Parse ``argv``, run the verb; the project's errors become one line and exit 2."""
-    args = parser.parse_args(argv)
+    """Parse ``argv``, run the verb; return the exit status.
+
+    The project's errors and usage errors become one line on stderr and status 2
+    (``--help`` still exits through ``SystemExit(0)``, as argparse does).
+    """
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:          # usage error: already printed on one line
+        if exc.code in (0, None):
+            raise
+        return exc.code if isinstance(exc.code, int) else 2
     try:
         rc = args.func(args)
     except LinescanError as exc:
