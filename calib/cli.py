@@ -1,20 +1,32 @@
-"""``linescan`` command line: a thin layer over the Python API.
+"""Command-line machinery shared by every ``linescan`` verb: parser, dispatch, errors.
 
-Each sub-command lives beside the code it drives and registers itself with
-``add_parsers(subparsers)``; this module only dispatches and turns the
-project's errors into one-line messages with exit status 2.
+SYNOPSIS::
+
+    from calib import cli
+    parser = cli.build_parser(("calib.cli_calib", "calib.cli_detect"))
+    sys.exit(cli.run(parser, sys.argv[1:]))
+
+Each verb module lives beside the code it drives and defines
+``add_parsers(subparsers)``; its top level imports only argparse and the
+project's light modules (numpy, pandas, scipy, Mitsuba are imported inside the
+command), so that ``linescan --help`` stays fast. This module knows only the
+calibration package's verbs; the ``linescan`` entry point, which knows every
+package, is :mod:`experiments.cli_main`. A verb module that fails to import is
+an error (:class:`VerbLoadError`), never a verb silently missing.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from importlib import import_module
+from pathlib import Path
 
-from .errors import LinescanError
+from .errors import InputError, LinescanError
 
-#: Modules that contribute sub-commands (each defines ``add_parsers``).
-_COMMAND_MODULES = ("calib.cli_calib", "calib.cli_detect", "sim.cli", "experiments.cli")
+#: The calibration package's verb modules (each defines ``add_parsers``).
+CALIB_VERB_MODULES = ("calib.cli_calib", "calib.cli_detect")
 
 EPILOG = """examples:
   linescan calibrate obs.csv --out model.json
@@ -25,29 +37,103 @@ EPILOG = """examples:
 """
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # usage errors: one line, exit 2 (argparse's own convention)
+class VerbLoadError(RuntimeError):
+    """A verb module could not be imported or registered: the installation is broken."""
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with usage errors on one line and exit status 2 (argparse's convention)."""
+
+    def error(self, message):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="linescan", description=__doc__.splitlines()[0], epilog=EPILOG,
-                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for name in _COMMAND_MODULES:
+def build_parser(verb_modules=CALIB_VERB_MODULES, *, description=None,
+                 epilog=EPILOG) -> argparse.ArgumentParser:
+    """The ``linescan`` parser with the verbs of ``verb_modules`` (module names, in order).
+
+    Raises
+    ------
+    VerbLoadError
+        A module cannot be imported or its ``add_parsers`` fails.
+    """
+    parser = Parser(prog="linescan",
+                    description=description or "linescan command line: a thin layer over the "
+                    "Python API.", epilog=epilog,
+                    formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
+    for name in verb_modules:
         try:
-            mod = import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name != name:
-                raise
-            continue
-        mod.add_parsers(sub)
+            import_module(name).add_parsers(sub)
+        except Exception as exc:     # a broken verb is loud, not silently dropped
+            raise VerbLoadError(f"cannot load the commands of {name}: "
+                                f"{type(exc).__name__}: {exc}") from exc
     return parser
 
 
-def main(argv=None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+def int_at_least(lo: int):
+    """An argparse ``type``: an integer ``>= lo`` (else a one-line usage error, exit 2)."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {v}")
+        return v
+    parse.__name__ = f"integer >= {lo}"      # argparse names the type in its message
+    return parse
+
+
+def same_file(a, b) -> bool:
+    """True when paths ``a`` and ``b`` name one file (links and ``..`` resolved)."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:          # one does not exist (yet): compare the resolved names
+        return Path(a).resolve() == Path(b).resolve()
+
+
+def refuse_overwrite(outputs, inputs) -> None:
+    """Refuse, before anything is written, an output that is an input or another output.
+
+    Parameters
+    ----------
+    outputs : sequence of (str, path or None)
+        ``(option, path)`` of each file the command will write, e.g. ``("--out", ...)``;
+        None entries are skipped.
+    inputs : sequence of (str, path or None)
+        ``(what, path)`` of each file the command reads.
+
+    Raises
+    ------
+    InputError
+        Naming the option, the path and the input it would destroy.
+    """
+    outs = [(k, p) for k, p in outputs if p is not None]
+    for i, (opt, out) in enumerate(outs):
+        for what, src in inputs:
+            if src is not None and same_file(out, src):
+                raise InputError(f"{opt} {out} is the {what} ({src}); refusing to overwrite "
+                                 "an input, choose another output file")
+        for opt2, out2 in outs[:i]:
+            if same_file(out, out2):
+                raise InputError(f"{opt} {out} is the same file as {opt2} {out2}")
+        if Path(out).is_dir():
+            raise InputError(f"{opt} {out} is a directory; give a file name")
+
+
+def run(parser: argparse.ArgumentParser, argv=None) -> int:
+    """Parse ``argv``, run the verb; return the exit status.
+
+    The project's errors and usage errors become one line on stderr and status 2
+    (``--help`` still exits through ``SystemExit(0)``, as argparse does).
+    """
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:          # usage error: already printed on one line
+        if exc.code in (0, None):
+            raise
+        return exc.code if isinstance(exc.code, int) else 2
     try:
         rc = args.func(args)
     except LinescanError as exc:
@@ -61,6 +147,16 @@ def main(argv=None) -> int:
         print(f"linescan {args.command}: interrupted", file=sys.stderr)
         return 130
     return int(rc or 0)
+
+
+def main(argv=None, verb_modules=CALIB_VERB_MODULES) -> int:
+    """Run a ``linescan`` command line made of ``verb_modules`` (default: calib's verbs)."""
+    try:
+        parser = build_parser(verb_modules)
+    except VerbLoadError as exc:
+        print(f"linescan: internal error: {exc}", file=sys.stderr)
+        return 1
+    return run(parser, argv)
 
 
 if __name__ == "__main__":

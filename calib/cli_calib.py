@@ -11,11 +11,11 @@ import argparse
 import io
 import sys
 
-import numpy as np
-import pandas as pd
+from .errors import InputError, MeasurementError
+from .fileio import write_atomic
 
-from .errors import InputError
-from .observations import read_observations_csv, validate_observations
+# numpy, pandas and the fitting code are imported inside the commands: `linescan --help`
+# must not pay for them.
 
 CALIBRATE_EPILOG = """examples:
   linescan calibrate obs.csv --out model.json
@@ -41,14 +41,14 @@ covariance plus pixel noise sigma_px on the pairs (default: the calibration's).
 """
 
 
-def _write_text_atomic(text: str, path) -> None:
-    from .fileio import write_atomic
-    write_atomic(path, text)
-
-
 def cmd_calibrate(args) -> int:
+    from .cli import refuse_overwrite
     from .modelfile import save_model
+    from .observations import read_observations_csv, validate_observations
     from .stereo import calibrate
+    inputs = [("observations file", args.obs)]
+    inputs += [(f"--{k} file", v) for k in ("rig", "targets") if (v := getattr(args, k, None))]
+    refuse_overwrite([("--out", args.out)], inputs)
     df = read_observations_csv(args.obs)
     validate_observations(df, source=str(args.obs))  # CSV line numbers in messages
     model = calibrate(df, method=args.method, sigma_px=args.sigma_px,
@@ -60,7 +60,14 @@ def cmd_calibrate(args) -> int:
 
 
 def cmd_measure(args) -> int:
+    import numpy as np
+    import pandas as pd
+
+    from .cli import refuse_overwrite
     from .modelfile import load_model
+    from .observations import read_observations_csv
+    refuse_overwrite([("--out", args.out)], [("model file", args.model),
+                                             ("pairs file", args.pairs)])
     model = load_model(args.model)
     df = read_observations_csv(args.pairs)
     missing = [c for c in ("u1", "u2") if c not in df.columns]
@@ -81,11 +88,19 @@ def cmd_measure(args) -> int:
                              f"{df[c].iloc[i]!r}")
         u[c] = v.to_numpy(dtype=float)
     on_invalid = args.invalid
-    if getattr(args, "correct_bias", False):
-        from .bias_correction import measure_corrected
-        X, Y, _ = measure_corrected(model, u["u1"], u["u2"], on_invalid=on_invalid)
-    else:
-        X, Y = model.measure(u["u1"], u["u2"], on_invalid=on_invalid)
+    try:
+        if getattr(args, "correct_bias", False):
+            from .bias_correction import measure_corrected
+            X, Y, _ = measure_corrected(model, u["u1"], u["u2"], on_invalid=on_invalid)
+        else:
+            X, Y = model.measure(u["u1"], u["u2"], on_invalid=on_invalid)
+    except MeasurementError as exc:       # name the file and its 1-based line, not "pair i"
+        if not isinstance(exc.index, int):
+            raise
+        detail = str(exc).removeprefix(f"pair {exc.index}: ").replace("on_invalid='nan'",
+                                                                      "--invalid nan")
+        raise MeasurementError(f"{args.pairs} line {exc.index + 2}: {detail}",
+                               index=exc.index) from None
     out = df.copy()
     out["X_w"], out["Y_w"] = X, Y
     if model.covariance[0] is not None:
@@ -100,7 +115,7 @@ def cmd_measure(args) -> int:
               "sigma_X, sigma_Y not written", file=sys.stderr)
     buf = io.StringIO()
     out.to_csv(buf, index=False)  # shortest round-trip repr; input columns unchanged
-    _write_text_atomic(buf.getvalue(), args.out)
+    write_atomic(args.out, buf.getvalue())
     n_bad = int((~np.isfinite(X)).sum())
     print(f"measured {len(out)} pairs ({n_bad} invalid, NaN)" if n_bad
           else f"measured {len(out)} pairs", f"-> {args.out}")

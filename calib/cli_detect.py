@@ -10,6 +10,7 @@ import argparse
 from pathlib import Path
 
 from .errors import InputError
+from .fileio import write_atomic
 
 EXAMPLES = """examples:
   linescan detect out/render --out obs.csv
@@ -32,10 +33,19 @@ def parse_orientation(text: str) -> dict[int, int]:
     return out
 
 
-def write_csv_atomic(df, path) -> None:
-    """Write ``df`` to ``path`` through a temporary file in the same directory."""
-    from .fileio import write_atomic
-    write_atomic(path, df.to_csv(index=False))
+#: Files of a detect directory that detect reads (besides its line images).
+INPUT_NAMES = ("targets.csv", "rig.json", "manifest.json")
+IMAGE_SUFFIXES = (".png", ".tif", ".tiff")
+
+
+def detect_inputs(directory) -> list[tuple[str, Path]]:
+    """``(what, path)`` of every file in ``directory`` that ``detect`` may read."""
+    d = Path(directory)
+    found = [(f"input {name}", d / name) for name in INPUT_NAMES if (d / name).exists()]
+    if d.is_dir():
+        found += [("input image", f) for f in sorted(d.iterdir())
+                  if f.suffix.lower() in IMAGE_SUFFIXES]
+    return found
 
 
 def summarise(obs, report, max_lines: int = 20) -> str:
@@ -59,21 +69,26 @@ def summarise(obs, report, max_lines: int = 20) -> str:
 
 
 def run_detect(args) -> int:
+    from .cli import refuse_overwrite
     from .detect_dir import detect_directory
 
     out = Path(args.out)
-    if not out.parent.is_dir():
-        raise InputError(f"--out: directory {out.parent} does not exist")
+    refuse_overwrite([("--out", out), ("--report", args.report)], detect_inputs(args.dir))
+    for opt, path in (("--out", out), ("--report", args.report)):
+        if path is not None and not Path(path).parent.is_dir():
+            raise InputError(f"{opt}: directory {Path(path).parent} does not exist")
     orientation = parse_orientation(args.orientation) if args.orientation else None
     obs, report = detect_directory(args.dir, estimator=args.estimator, orientation=orientation,
                                    saturation_level=args.saturation_level,
                                    rod_diameter_mm=args.rod_diameter_mm,
                                    keep_flagged=args.keep_flagged)
     if obs.empty:
-        raise InputError(f"{args.dir}: no rod centres detected; nothing written")
-    write_csv_atomic(obs, out)
+        counts = report["problem"].value_counts()
+        found = f" ({', '.join(f'{v} {k}' for k, v in counts.items())})" if len(counts) else ""
+        raise InputError(f"{args.dir}: no rod centres detected{found}; nothing written")
+    write_atomic(out, obs.to_csv(index=False))
     if args.report:
-        write_csv_atomic(report, args.report)
+        write_atomic(args.report, report.to_csv(index=False))
     print(summarise(obs, report))
     print(f"wrote {len(obs)} observation(s) to {out}")
     return 0

@@ -16,6 +16,7 @@ the covariance propagated to the 21 points) and the paper's operating point
 
 from __future__ import annotations
 
+import io
 import json
 from pathlib import Path
 
@@ -27,10 +28,10 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from calib import synthetic  # noqa: E402
-from calib.errors import InputError  # noqa: E402
+from calib.fileio import write_atomic  # noqa: E402
 
 from . import protocol  # noqa: E402
-from .sweep import load_results  # noqa: E402
+from .sweep import load_results, read_manifest  # noqa: E402
 from .tables import to_markdown  # noqa: E402
 
 _STYLE = {("wang2022", "rendered"): dict(color="tab:blue", ls="-", marker="o"),
@@ -112,8 +113,10 @@ def plot(agg: pd.DataFrame, sweeps: list, title: str, path) -> Path:
         row[0].legend(fontsize=7, loc="best")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
     plt.close(fig)
+    write_atomic(path, buf.getvalue())
     return Path(path)
 
 
@@ -126,10 +129,7 @@ def write_report(sweep_dir, reports_dir="reports") -> list[Path]:
         The folder holds no sweep (no ``sweep.json`` or no results).
     """
     d = Path(sweep_dir)
-    man = d / "sweep.json"
-    if not man.is_file():
-        raise InputError(f"{d}: not a sweep folder (no sweep.json)")
-    ident = json.loads(man.read_text())["identity"]
+    ident = read_manifest(d)["identity"]      # InputError: missing or corrupt sweep.json
     df = load_results(d)
     agg = aggregate(df)
     out = Path(reports_dir)
@@ -157,5 +157,5 @@ def write_report(sweep_dir, reports_dir="reports") -> list[Path]:
                      + ", ".join(f"{k} × {v}" for k, v in kinds.items())
                      + " (excluded from the means; `ok/trials` counts them).\n")
     md = out / f"{name}.md"
-    md.write_text("\n".join(lines))
+    write_atomic(md, "\n".join(lines))
     return [md, png]

@@ -15,34 +15,43 @@ point, a few trials); each finished chunk is one Parquet part under
 a sweep killed at any moment and started again with the same arguments loses
 no finished trial and repeats none. Seeds come from (config seed, point,
 trial) alone (:mod:`experiments.seeds`), so results do not depend on the
-number of workers. ``OUT/sweep.json`` records the resolved settings; a restart
-with different settings in the same folder is refused.
+number of workers. ``OUT/sweep.json`` records the resolved settings and the trials
+per point; a restart with different settings or fewer trials in the same folder is
+refused, and a running sweep holds ``OUT/.linescan.lock`` (:mod:`calib.dirlock`).
+Part names carry a checksum of their bytes: a corrupt part is set aside and run again.
 """
 
 from __future__ import annotations
 
-import json
 import os
+import re
 import time
-import uuid
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from calib.dirlock import folder_lock
 from calib.errors import InputError, LinescanError
 
 from . import config as cfgmod
 from . import protocol, seeds, trial
+from .sweepdir import (  # noqa: F401  (re-exported: the sweep's public API)
+    KEY_COLUMNS,
+    CorruptPartWarning,
+    check_manifest,
+    done_trials,
+    load_results,
+    read_manifest,
+    write_part,
+)
 
 #: Trials per chunk (one Parquet part each).
 CHUNK_TRIALS = 2
 #: Tiny (dry-run) mode: samples per pixel and rig overrides that make renders cheap.
 TINY_SPP = 16
 TINY_RIG = {"sensor.rows": 8}
-#: Identity columns, in order, at the front of every results row.
-KEY_COLUMNS = ("config", "sweep", "point", "x", "trial", "data", "method")
 SEED_COLUMNS = ("seed", "seed_calib", "seed_test", "seed_render", "seed_sensor")
 
 
@@ -133,29 +142,6 @@ def _conform(df: pd.DataFrame, columns: list[str]) -> pd.DataFrame:
     return df.sort_values(list(KEY_COLUMNS[2:])).reset_index(drop=True)
 
 
-def _part_name(point: int, trials) -> str:
-    return f"part-p{point:04d}-t{min(trials):05d}-{max(trials):05d}.parquet"
-
-
-def _done(parts_dir: Path) -> set:
-    """(point, trial) pairs already written, read from the part names."""
-    done = set()
-    for f in parts_dir.glob("part-p*-t*-*.parquet"):
-        p, a, b = f.stem.split("-")[1:]
-        done |= {(int(p[1:]), t) for t in range(int(a[1:]), int(b) + 1)}
-    return done
-
-
-def _write_part(parts_dir: Path, df: pd.DataFrame, point: int, trials) -> Path:
-    final = parts_dir / _part_name(point, trials)
-    tmp = parts_dir / f".tmp-{uuid.uuid4().hex}.parquet"    # ignored by readers ('.' prefix)
-    df.to_parquet(tmp, index=False)
-    with open(tmp, "rb") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, final)
-    return final
-
-
 def _chunks(points, n_trials: int, done: set, size: int):
     """Missing trials of each point as runs of consecutive trials, at most ``size`` long."""
     out = []
@@ -176,22 +162,6 @@ def _chunks(points, n_trials: int, done: set, size: int):
     return out
 
 
-def _manifest(out: Path, identity: dict) -> None:
-    path = out / "sweep.json"
-    if path.exists():
-        old = json.loads(path.read_text())
-        if old.get("identity") != identity:
-            diff = sorted(k for k in set(old.get("identity", {})) | set(identity)
-                          if old.get("identity", {}).get(k) != identity.get(k))
-            raise InputError(f"{out} holds a sweep with different settings ({', '.join(diff)}); "
-                             "use another --out or the same arguments")
-        return
-    tmp = out / ".sweep.json.tmp"
-    tmp.write_text(json.dumps({"identity": identity, "created": time.strftime("%FT%T")},
-                              indent=2) + "\n")
-    os.replace(tmp, path)
-
-
 def run_sweep(config_path, out_dir, trials: int | None = None, workers: int | None = None,
               scheduler: str | None = None, tiny: bool = False, data: str = "auto",
               spp: int | None = None, progress: bool = True, chunk_trials: int = CHUNK_TRIALS,
@@ -205,8 +175,9 @@ def run_sweep(config_path, out_dir, trials: int | None = None, workers: int | No
     out_dir : path-like
         Output folder: ``results.parquet/`` (dataset of parts) and ``sweep.json``.
     trials : int, optional
-        Trials per point (default: the config's; tiny: 1). Raising it later in
-        the same folder adds trials; finished ones are kept.
+        Trials per point (default: the folder's ``sweep.json`` on a resume, else the
+        config's; tiny: 1). Raising it later in the same folder adds trials; finished
+        ones are kept; lowering it is refused.
     workers : int, optional
         Local dask workers (processes, one thread each; default one per core).
         0 runs in this process without dask.
@@ -239,20 +210,32 @@ def run_sweep(config_path, out_dir, trials: int | None = None, workers: int | No
         data = "rendered" if rendered_available() else "analytic"
     if data not in ("rendered", "analytic"):
         raise InputError(f"--data must be rendered or analytic, got {data!r}")
-    n_trials = 1 if tiny else int(trials or cfg.trials)
-    if n_trials < 1:
-        raise InputError(f"--trials must be >= 1, got {n_trials}")
-    spp = spp or (TINY_SPP if tiny else cfg.spp)
+    for name, v, lo in (("--trials", trials, 1), ("--spp", spp, 1), ("--workers", workers, 0)):
+        if v is not None and (isinstance(v, bool) or int(v) != v or v < lo):
+            raise InputError(f"{name} must be an integer >= {lo}, got {v!r}")
+    if scheduler is not None:
+        check_scheduler_address(scheduler)
+    n_trials = 1 if tiny else trials          # None: the folder's count, else the config's
+    if spp is None:
+        spp = TINY_SPP if tiny else cfg.spp
     if tiny:
         cfg = cfgmod.SweepConfig(**{**cfg.__dict__, "tiny": {
             "rig": {**TINY_RIG, **cfg.tiny.get("rig", {})}}})
     points = cfg.points(tiny=tiny)
+    check_points(points, need_render=data == "rendered")   # before anything is written
     out = Path(out_dir)
     parts = out / "results.parquet"
     parts.mkdir(parents=True, exist_ok=True)
+    with folder_lock(out, what="sweep"):
+        return _run_locked(cfg, out, parts, points, n_trials, data, spp, tiny, workers,
+                           scheduler, progress, chunk_trials, stop_after_chunks, t0)
+
+
+def _run_locked(cfg, out, parts, points, n_trials, data, spp, tiny, workers, scheduler,
+                progress, chunk_trials, stop_after_chunks, t0) -> dict:
     identity = {**cfg.identity(), "data": data, "spp": spp, "tiny": bool(tiny)}
-    _manifest(out, identity)
-    done = _done(parts)
+    n_trials = check_manifest(out, identity, n_trials, cfg.trials)
+    done = done_trials(parts)
     todo = _chunks(points, n_trials, done, max(1, int(chunk_trials)))
     spec = {"config": cfg.name, "seed": cfg.seed, "data": data, "spp": spp,
             "columns": result_columns(cfg)}
@@ -262,7 +245,7 @@ def run_sweep(config_path, out_dir, trials: int | None = None, workers: int | No
     written = 0
     try:
         for pt, tr, df in _execute(spec, todo, workers, scheduler):
-            _write_part(parts, df, pt.index, tr)
+            write_part(parts, df, pt.index, tr)
             written += 1
             bar.update(len(tr))
             if stop_after_chunks is not None and written >= stop_after_chunks:
@@ -273,6 +256,32 @@ def run_sweep(config_path, out_dir, trials: int | None = None, workers: int | No
     return {"out": str(out), "config": cfg.name, "data": data, "n_points": len(points),
             "n_trials": n_trials, "chunks_run": written, "chunks_skipped": len(done),
             "rows": rows, "seconds": time.perf_counter() - t0}
+
+
+_ADDRESS_RE = re.compile(r"^([a-z][a-z0-9+.-]*://)?[^\s:/]+(:\d+)$|^[a-z][a-z0-9+.-]*://\S+$")
+
+
+def check_scheduler_address(address: str) -> None:
+    """Raise InputError unless ``address`` looks like a dask scheduler (``tcp://host:port``)."""
+    if not isinstance(address, str) or not _ADDRESS_RE.match(address):
+        raise InputError(f"--scheduler {address!r}: not a scheduler address; expected "
+                         "tcp://HOST:PORT")
+
+
+def check_points(points, need_render: bool) -> None:
+    """Build every point's rig now: a bad override fails before any trial runs.
+
+    Raises
+    ------
+    InputError
+        Naming the sub-sweep, the swept value and the rig's complaint.
+    """
+    for pt in points:
+        try:
+            _rig_for(pt, need_render and not pt.analytic_only)
+        except LinescanError as exc:
+            raise InputError(f"sweep {pt.sweep!r} at {pt.param} = {pt.x:g} (point {pt.index}): "
+                             f"{exc}") from None
 
 
 def _execute(spec, todo, workers, scheduler):
@@ -292,7 +301,10 @@ def _execute(spec, todo, workers, scheduler):
                                dashboard_address=":0", silence_logs=40)
         client = Client(cluster)
     else:
-        client = Client(scheduler)
+        try:
+            client = Client(scheduler)
+        except (OSError, ValueError, TimeoutError) as exc:
+            raise InputError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
     try:
         futs = {client.submit(run_chunk, spec, pt, tr, pure=False): (pt, tr) for pt, tr in todo}
         for fut in as_completed(futs):
@@ -302,16 +314,6 @@ def _execute(spec, todo, workers, scheduler):
         client.close()
         if cluster is not None:
             cluster.close()
-
-
-def load_results(out_dir) -> pd.DataFrame:
-    """All finished rows of a sweep, in a canonical order (independent of how it ran)."""
-    parts = Path(out_dir) / "results.parquet"
-    if not parts.is_dir() or not any(parts.glob("part-*.parquet")):
-        raise InputError(f"{out_dir}: no results (results.parquet/part-*.parquet)")
-    df = pd.concat([pd.read_parquet(f) for f in sorted(parts.glob("part-*.parquet"))],
-                   ignore_index=True)
-    return df.sort_values(list(KEY_COLUMNS[2:])).reset_index(drop=True)
 
 
 def summary_line(result: dict) -> str:

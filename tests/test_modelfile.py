@@ -76,11 +76,11 @@ def test_failed_write_leaves_old_file(model, tmp_path, monkeypatch):
     p = tmp_path / "m.json"
     save_model(model, p)
     before = p.read_bytes()
-    import calib.fileio
+    import calib.fileio as mf  # the writer save_model uses
 
     def boom(*a, **k):
         raise OSError("disk full")
-    monkeypatch.setattr(calib.fileio.os, "replace", boom)
+    monkeypatch.setattr(mf.os, "replace", boom)
     with pytest.raises(OSError):
         save_model(model, p)
     assert p.read_bytes() == before
