@@ -70,6 +70,8 @@ def cmd_measure(args) -> int:
                                              ("pairs file", args.pairs)])
     model = load_model(args.model)
     df = read_observations_csv(args.pairs)
+    if df.empty:
+        raise InputError(f"{args.pairs}: no pairs (only a header line)")
     missing = [c for c in ("u1", "u2") if c not in df.columns]
     if missing:
         raise InputError(f"{args.pairs}: missing column(s) {', '.join(missing)}; "

@@ -14,6 +14,7 @@ are described in ``docs/detection.md``; units and frames in ``docs/conventions.m
 from __future__ import annotations
 
 import json
+import math
 import re
 from pathlib import Path
 
@@ -141,6 +142,9 @@ def detect_directory(directory, *, estimator: str = "centroid",
         ``camera, translation, rod, image, problem, detail``, one row per problem
         (rod −1 for a problem of the whole image).
     """
+    if not (isinstance(rod_diameter_mm, int | float) and math.isfinite(rod_diameter_mm)
+            and rod_diameter_mm > 0):
+        raise InputError(f"rod diameter must be a positive number of mm, got {rod_diameter_mm!r}")
     directory = Path(directory)
     if not directory.is_dir():
         raise InputError(f"{directory}: no such directory")

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -185,8 +186,9 @@ def load_config(path) -> SweepConfig:
         names.add(sw["name"])
         vals = sw["values"]
         if not isinstance(vals, list) or not vals or not all(
-                isinstance(v, int | float) and not isinstance(v, bool) for v in vals):
-            raise ConfigError(f"{w}: values must be a non-empty list of numbers")
+                isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+                for v in vals):
+            raise ConfigError(f"{w}: values must be a non-empty list of finite numbers")
         sig = sw.get("analytic_sigma_px", protocol.SIGMA_PX)
         if isinstance(sig, list) and len(sig) != len(vals):
             raise ConfigError(f"{w}: analytic_sigma_px has {len(sig)} entries, values "

@@ -104,6 +104,8 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
     if data not in ("rendered", "analytic"):
         raise InputError(f"--data must be rendered or analytic, got {data!r}")
     t0 = time.perf_counter()
+    if data == "analytic" and rig_path is not None:
+        raise InputError("--rig applies to rendered data only")
     out = Path(reports_dir)
     out.mkdir(parents=True, exist_ok=True)
     if data == "rendered":
@@ -116,8 +118,6 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
             return rendered.rendered_data(rig, spp=spp, seed=seed, point=0, trial=t,
                                           keep_profiles=True, vary_render_seed=True)
     else:
-        if rig_path is not None:
-            raise InputError("--rig applies to rendered data only")
         cameras = protocol.DEFAULT_CAMERAS
 
         def make(t):

@@ -225,7 +225,7 @@ def run_sweep(config_path, out_dir, trials: int | None = None, workers: int | No
     check_points(points, need_render=data == "rendered")   # before anything is written
     out = Path(out_dir)
     parts = out / "results.parquet"
-    parts.mkdir(parents=True, exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
     with folder_lock(out, what="sweep"):
         return _run_locked(cfg, out, parts, points, n_trials, data, spp, tiny, workers,
                            scheduler, progress, chunk_trials, stop_after_chunks, t0)
@@ -235,6 +235,7 @@ def _run_locked(cfg, out, parts, points, n_trials, data, spp, tiny, workers, sch
                 progress, chunk_trials, stop_after_chunks, t0) -> dict:
     identity = {**cfg.identity(), "data": data, "spp": spp, "tiny": bool(tiny)}
     n_trials = check_manifest(out, identity, n_trials, cfg.trials)
+    parts.mkdir(exist_ok=True)            # after the manifest check: a refusal writes nothing
     done = done_trials(parts)
     todo = _chunks(points, n_trials, done, max(1, int(chunk_trials)))
     spec = {"config": cfg.name, "seed": cfg.seed, "data": data, "spp": spp,

@@ -33,6 +33,9 @@ def cmd_render(args) -> int:
     from .outdir import render_folder
     from .rig import load_rig
     rig = load_rig(args.rig)
+    if args.variant is not None:          # an unknown variant is refused before the folder
+        from .mitsuba_env import choose_variant
+        choose_variant(args.variant)
     with render_folder(args.out, overwrite=args.overwrite) as staging:
         from .render import render_dataset  # after the folder checks: they need no Mitsuba
         cache = RenderCache(args.cache_dir, enabled=not args.no_cache)

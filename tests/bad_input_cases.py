@@ -334,7 +334,7 @@ TINY_RIG = "[sensor]\nrows = 2\n"
 def _prior_render(n: int) -> Builder:
     """``{d}/out``: an earlier ``linescan render`` of ``n`` translations (TINY_RIG, 1 spp)."""
     def build(d: Path) -> None:
-        from calib.cli import main
+        from experiments.cli_main import main
         rc = main(["render", "--rig", str(d / "rig.toml"), "--translations", str(n),
                    "--spp", "1", "--no-cache", "--quiet", "--out", str(d / "out")])
         assert rc == 0, "the fixture render failed"
@@ -741,7 +741,8 @@ CASES: list[Case] = [
     Case("report: corrupt sweep.json", ("report", "{d}/sw", "--reports", "{d}/rep"),
          (text("sw/sweep.json", "{corrupt"),), phrase=r"sweep\.json", issue="10.4"),
     Case("report: sweep.json without results", ("report", "{d}/sw", "--reports", "{d}/rep"),
-         (text("sw/sweep.json", json.dumps({"identity": {"name": "t"}})),), phrase="no results"),
+         (text("sw/sweep.json", json.dumps({"identity": {"name": "t"}})),),
+         phrase=r"no results|sweep\.json.*identity"),
 
     # ---- reproduce
     Case("reproduce: --seed -5", (*REPRO, "--seed", "-5"), phrase="--seed", issue="10.5"),

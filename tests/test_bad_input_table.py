@@ -57,7 +57,7 @@ class _Hang(BaseException):
 
 
 def _run_inproc(case: Case, argv: list[str], capsys) -> Run:
-    from calib.cli import main
+    from experiments.cli_main import main
 
     def on_alarm(signum, frame):
         raise _Hang()
@@ -249,7 +249,7 @@ def test_table_is_well_formed():
 
 def test_harness_tells_the_outcomes_apart(tmp_path, capsys, monkeypatch):
     """The judge itself: each failure kind is named, a clean refusal passes."""
-    import calib.cli
+    import experiments.cli_main
 
     case = Case("x", ("calibrate",), phrase="bad thing")
     snap = {"obs.csv": "h1"}
@@ -274,6 +274,6 @@ def test_harness_tells_the_outcomes_apart(tmp_path, capsys, monkeypatch):
         while True:
             time.sleep(0.01)
 
-    monkeypatch.setattr(calib.cli, "main", hangs)
+    monkeypatch.setattr(experiments.cli_main, "main", hangs)
     run = _run_inproc(Case("h", ("calibrate",), timeout=0.3), ["calibrate"], capsys)
     assert run.hung and run.rc is None
