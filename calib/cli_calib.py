@@ -49,6 +49,8 @@ def cmd_calibrate(args) -> int:
     model = calibrate(df, method=args.method, sigma_px=args.sigma_px)
     model.to_json(args.out)
     print(model.summary())
+    from .identifiability import identifiability_report
+    print(identifiability_report(model, df).text())
     print(f"wrote {args.out}")
     return 0
 

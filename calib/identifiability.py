@@ -1,0 +1,237 @@
+"""Which camera parameters a set of observations determines (the normal matrix of Eq. 14).
+
+SYNOPSIS::
+
+    from calib.identifiability import identifiability_report
+    rep = identifiability_report(model, obs_df)        # model from calib.calibrate(obs_df)
+    print(rep.text())                                  # condition, weakest direction, sentence
+    rep.cameras[0].condition, rep.cameras[0].correlation, rep.cameras[0].poorly_determined
+
+For each camera the Jacobian J (N, m) of the reprojections (Eq. 14; for ma2014
+its polynomial lens) is evaluated at the calibrated parameters and its columns
+are scaled to unit length, ``J_s = J D⁻¹`` with ``D = diag(‖J_:,i‖)``. The
+column-normalised normal matrix ``N = J_sᵀ J_s`` (unit diagonal) is invariant
+to the units of the parameters, so its condition number ``λ_max / λ_min``
+measures the near-dependence of the parameters' effects on the observations,
+not their scales.
+
+* **Weakest directions**: the eigenvectors of N with the smallest eigenvalues,
+  mapped back to physical units, ``δp = σ D⁻¹ v / √λ`` (θ in degrees): the 1σ
+  extent of the parameter covariance ellipsoid along v, i.e. the change of all
+  parameters together that the pixel noise σ cannot tell from zero.
+* **Correlations** of the parameters, from ``C = σ² (JᵀJ)⁻¹``.
+* **Poorly determined** parameters: those whose variance inflation factor
+  ``VIF_i = (N⁻¹)_ii = 1 / (1 − R_i²)`` exceeds ``vif_limit`` (default 100, i.e.
+  more than 99 % of the effect of parameter i on the pixels can be mimicked by
+  the others). Their individual values in Table 1 mean little, even where the
+  measured points are accurate (``docs/method.md``, "Identifiability").
+
+Parameter order: ``docs/conventions.md``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import DegenerateDataError, InputError
+from .model import jacobian_params, jacobian_world
+from .observations import validate_observations
+
+#: Default limit on the variance inflation factor above which a parameter is "poorly determined".
+VIF_LIMIT = 100.0
+
+
+def camera_jacobians(model, camera_id: int, X_w, Y_w):
+    """∂u/∂p (N, m) and ∂u/∂(X_w, Y_w) (N, 2) of one camera of a model.
+
+    wang2022: Eq. 7 (:func:`calib.model.jacobian_params`, m = 8); ma2014: its
+    polynomial lens (:func:`calib.baselines.ma2014.jacobians`, m = 5 + d − 1),
+    columns in ``model.covariance_names`` order (θ in rad).
+    """
+    cam = model.cameras[camera_id - 1]
+    if model.method == "ma2014":
+        from .baselines.ma2014 import jacobians
+        degree = len(model.covariance_names) - 4
+        return jacobians(cam, model.lens_coeffs[camera_id - 1], X_w, Y_w, degree)
+    return jacobian_params(cam, X_w, Y_w), jacobian_world(cam, X_w, Y_w)
+
+
+@dataclass(frozen=True)
+class CameraIdentifiability:
+    """Identifiability of one camera's parameters.
+
+    Attributes
+    ----------
+    camera_id : int
+    names : tuple of str
+        Parameter names (``theta_rad`` reported as ``theta_deg`` in :attr:`weakest`).
+    condition : float
+        Condition number of the column-normalised normal matrix ``JᵀJ``.
+    eigenvalues : ndarray (m,)
+        Its eigenvalues, ascending.
+    weakest : ndarray (k, m)
+        The k weakest directions, each the 1σ extent of the covariance
+        ellipsoid along that direction, in physical units (px, deg, mm, 1);
+        the sign is chosen so that the largest entry is positive.
+    weakest_sigma : ndarray (k,)
+        ``σ / √λ`` of each weakest direction, in normalised units.
+    correlation : ndarray (m, m)
+        Parameter correlations.
+    vif : ndarray (m,)
+        Variance inflation factors ``(N⁻¹)_ii``.
+    poorly_determined : tuple of str
+        Names of the parameters with ``vif > vif_limit``.
+    """
+
+    camera_id: int
+    names: tuple
+    condition: float
+    eigenvalues: np.ndarray
+    weakest: np.ndarray
+    weakest_sigma: np.ndarray
+    correlation: np.ndarray
+    vif: np.ndarray
+    poorly_determined: tuple
+    vif_limit: float = VIF_LIMIT
+
+    def sentence(self) -> str:
+        """One plain sentence naming the poorly determined parameters."""
+        if not self.poorly_determined:
+            return (f"camera {self.camera_id}: every parameter is determined by the observations "
+                    f"(condition number {self.condition:.2g}).")
+        names = _display(self.names)
+        off = np.abs(self.correlation - np.eye(len(names)))
+        i, j = np.unravel_index(np.argmax(off), off.shape)
+        return (f"camera {self.camera_id}: {', '.join(_display(self.poorly_determined))} "
+                f"{'is' if len(self.poorly_determined) == 1 else 'are'} poorly determined "
+                f"(variance inflation > {self.vif_limit:g}: the other parameters mimic their "
+                f"effect on the pixels; strongest correlation {names[i]}/{names[j]} "
+                f"{self.correlation[i, j]:+.4f}), so their individual values mean little.")
+
+    def correlated_pairs(self, limit: float = 0.99):
+        """``(name_i, name_j, r)`` of the parameter pairs with ``|r| > limit``."""
+        names = _display(self.names)
+        m = len(names)
+        return [(names[i], names[j], float(self.correlation[i, j]))
+                for i in range(m) for j in range(i + 1, m) if abs(self.correlation[i, j]) > limit]
+
+
+def _display(names):
+    return tuple(n.replace("theta_rad", "theta_deg") for n in names)
+
+
+@dataclass(frozen=True)
+class IdentifiabilityReport:
+    """:class:`CameraIdentifiability` of cameras 1 and 2 (attribute ``cameras``)."""
+
+    cameras: tuple
+
+    def text(self, n_directions: int = 1) -> str:
+        """Human-readable report (printed by ``linescan calibrate``)."""
+        lines = ["identifiability (column-normalised JᵀJ of Eq. 14):"]
+        for c in self.cameras:
+            names = _display(c.names)
+            lines.append(f"camera {c.camera_id}: condition number {c.condition:.3g}")
+            for k in range(min(n_directions, len(c.weakest))):
+                terms = ", ".join(f"{n} {v:+.3g}" for n, v in zip(names, c.weakest[k]))
+                lines.append(f"  weakest direction {k + 1} (1σ): {terms}")
+            lines.append("  VIF: " + ", ".join(f"{n} {v:.3g}" for n, v in zip(names, c.vif)))
+            pairs = c.correlated_pairs()
+            if pairs:
+                lines.append("  |correlation| > 0.99: "
+                             + ", ".join(f"{a}/{b} {r:+.4f}" for a, b, r in pairs))
+            lines.append("  " + c.sentence())
+        return "\n".join(lines)
+
+
+def camera_identifiability(J, sigma_px: float, names, camera_id: int = 1, *,
+                           n_directions: int = 2, vif_limit: float = VIF_LIMIT):
+    """Identifiability of one camera from its Jacobian at the optimum.
+
+    Parameters
+    ----------
+    J : ndarray, shape (N, m)
+        ∂u/∂p, columns in ``names`` order (θ in rad), px per unit.
+    sigma_px : float
+        Pixel noise σ, px (scales :attr:`~CameraIdentifiability.weakest`).
+    names : sequence of str, length m
+    n_directions : int
+        How many weakest directions to keep.
+    vif_limit : float
+        VIF above which a parameter is named poorly determined.
+
+    Raises
+    ------
+    DegenerateDataError
+        If a parameter has no effect or ``JᵀJ`` is singular.
+    """
+    J = np.asarray(J, dtype=float)
+    if J.ndim != 2 or J.shape[1] != len(names):
+        raise InputError(f"J must have shape (N, {len(names)}), got {J.shape}")
+    d = np.sqrt(np.einsum("ij,ij->j", J, J))
+    if np.any(d == 0):
+        raise DegenerateDataError(f"camera {camera_id}: parameter "
+                                  f"{names[int(np.argmin(d))]} has no effect on the observations")
+    _, s, vt = np.linalg.svd(J / d, full_matrices=False)
+    if s[-1] <= 1e-14 * s[0]:
+        raise DegenerateDataError(f"camera {camera_id}: JᵀJ is singular")
+    lam = s[::-1] ** 2                       # eigenvalues of N, ascending
+    V = vt[::-1]                             # rows: eigenvectors, weakest first
+    Ninv = (vt.T / s**2) @ vt
+    vif = np.diag(Ninv).copy()
+    corr = Ninv / np.sqrt(np.outer(vif, vif))
+    unit = np.array([math.degrees(1.0) if n == "theta_rad" else 1.0 for n in names])
+    k = int(min(n_directions, len(names)))
+    w_sigma = sigma_px / np.sqrt(lam[:k])
+    weakest = (V[:k] / d) * w_sigma[:, None] * unit
+    big = np.argmax(np.abs(V[:k]), axis=1)
+    weakest *= np.sign(V[np.arange(k), big])[:, None]
+    poor = tuple(n for n, v in zip(names, vif) if v > vif_limit)
+    return CameraIdentifiability(camera_id=camera_id, names=tuple(names),
+                                 condition=float(lam[-1] / lam[0]), eigenvalues=lam,
+                                 weakest=weakest, weakest_sigma=w_sigma, correlation=corr,
+                                 vif=vif, poorly_determined=poor,
+                                 vif_limit=float(vif_limit))
+
+
+def identifiability_report(model, observations, *, n_directions: int = 2,
+                           vif_limit: float = VIF_LIMIT) -> IdentifiabilityReport:
+    """Identifiability of both cameras of a calibrated model on its observations.
+
+    Parameters
+    ----------
+    model : calib.stereo.StereoModel
+        From :func:`calib.stereo.calibrate` (wang2022 or ma2014).
+    observations : pandas.DataFrame
+        The observations it was calibrated from (``docs/conventions.md``).
+    n_directions, vif_limit :
+        See :func:`camera_identifiability`.
+
+    Returns
+    -------
+    IdentifiabilityReport
+    """
+    if model.method not in ("wang2022", "ma2014"):
+        raise InputError(f"identifiability needs a calibrated model, got method {model.method!r}")
+    per_camera = validate_observations(observations, width_px=None)
+    out = []
+    for cid in (1, 2):
+        X, Y, _ = per_camera[cid]
+        J, _ = camera_jacobians(model, cid, X, Y)
+        names = model.covariance_names if model.method == "ma2014" else _wang_names()
+        s = model.sigma_px[cid - 1]
+        out.append(camera_identifiability(J, s if math.isfinite(s) else 1.0, names, cid,
+                                          n_directions=n_directions, vif_limit=vif_limit))
+    return IdentifiabilityReport(cameras=tuple(out))
+
+
+def _wang_names():
+    from .model import PARAM_NAMES
+    return PARAM_NAMES
+
+
+__all__ = ["VIF_LIMIT", "CameraIdentifiability", "IdentifiabilityReport", "camera_identifiability",
+           "camera_jacobians", "identifiability_report"]
