@@ -14,8 +14,8 @@ from importlib import import_module
 from .errors import LinescanError
 
 #: Modules that contribute sub-commands (each defines ``add_parsers``).
-_COMMAND_MODULES = ("calib.cli_calib", "calib.cli_detect", "calib.cli_crossval", "sim.cli",
-                    "experiments.cli")
+_COMMAND_MODULES = ("calib.cli_calib", "calib.cli_detect", "calib.cli_crossval",
+                    "calib.cli_plan", "sim.cli", "experiments.cli")
 
 EPILOG = """examples:
   linescan calibrate obs.csv --out model.json

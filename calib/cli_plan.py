@@ -1,0 +1,139 @@
+"""``linescan plan``: a thin layer over :mod:`calib.plan`.
+
+Errors are :class:`~calib.errors.LinescanError` (one line, exit 2 via ``calib.cli``);
+everything is computed before the first file is written, each file atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+from pathlib import Path
+
+import numpy as np
+
+from .fileio import write_atomic
+
+EPILOG = """examples:
+  linescan plan --out PLAN.toml
+  linescan plan --rig my_rig.toml --translations 9 --out PLAN.toml
+  linescan plan --rig my_rig.toml --score
+  linescan plan --rig my_rig.toml --score --out SCORE.toml
+
+PLAN.toml holds a [target] table with placement = [[x0_mm, y0_mm], ...] (rod 0 of
+each translation) that a rig file takes as it is. Beside it: PLAN.png (layout over
+the field with the predicted sigma map, rods as each camera sees them),
+PLAN_compare.csv (planned vs zigzag) and PLAN_rods.csv (constraints per rod).
+"""
+
+
+def plan_toml(result, rig) -> str:
+    """The placement block for a rig file."""
+    s = result.score.summary()
+    pairs = ",\n    ".join(f"[{x:.1f}, {y:.1f}]" for x, y in result.placement)
+    return (f"# linescan plan: {len(result.placement)} translations of {rig.rods} rods; predicted "
+            f"calibration sigma over the field: mean X {s['mean_sigma_X_mm']:.3g} mm, "
+            f"worst X {s['max_sigma_X_mm']:.3g} mm, mean Y {s['mean_sigma_Y_mm']:.3g} mm, "
+            f"worst Y {s['max_sigma_Y_mm']:.3g} mm\n"
+            f"[target]\ntranslations = {len(result.placement)}\n"
+            f"placement = [\n    {pairs},\n]  # rod 0's [X_w, Y_w] per translation, mm\n")
+
+
+def plan_png(rig, scores, titles) -> bytes:
+    """PNG: per layout, the σ map over the field, the rods, and each camera's view."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .model import project
+    fig, axes = plt.subplots(2, len(scores), figsize=(6 * len(scores), 9), squeeze=False,
+                             constrained_layout=True)
+    vmax = max(float(np.sqrt(0.5 * (sc.sigma.sigma_X**2 + sc.sigma.sigma_Y**2)).max())
+               for sc in scores)
+    for col, (sc, title) in enumerate(zip(scores, titles)):
+        ax, bx = axes[0, col], axes[1, col]
+        sg = sc.sigma
+        nx = int(np.unique(sg.X_w).size)
+        sP = np.sqrt(0.5 * (sg.sigma_X**2 + sg.sigma_Y**2)).to_numpy().reshape(-1, nx)
+        im = ax.imshow(sP, origin="lower", cmap="magma_r", vmin=0, vmax=vmax, aspect="equal",
+                       extent=[sg.X_w.min(), sg.X_w.max(), sg.Y_w.min(), sg.Y_w.max()])
+        r = sc.rods
+        ax.scatter(r.X_w, r.Y_w, c=np.where(r.ok, "tab:green", "tab:red"), s=12)
+        fig.colorbar(im, ax=ax, label="predicted σ_P = √((σ_X²+σ_Y²)/2), mm")
+        ax.set_title(f"{title}: mean σ_X {sg.sigma_X.mean():.3g}, worst {sg.sigma_X.max():.3g} mm; "
+                     f"{int((~r.ok).sum())} rods violate", fontsize=9)
+        ax.set_xlabel("X_w (mm)")
+        ax.set_ylabel("Y_w (mm)")
+        for k, cam in enumerate(rig.cameras):
+            u = project(cam, r.X_w.to_numpy(), r.Y_w.to_numpy())
+            bx.scatter(u, r.translation + 0.2 * k, s=8, c=np.where(r.ok, f"C{k}", "tab:red"),
+                       label=f"camera {cam.id}")
+        bx.set_xlim(-0.5, rig.cameras[0].width_px - 0.5)
+        bx.set_xlabel("u (px)")
+        bx.set_ylabel("translation")
+        bx.set_title("rods as each camera sees them (red: violates a constraint)", fontsize=9)
+        bx.legend(fontsize=8)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def _csv(df) -> str:
+    buf = io.StringIO()
+    df.to_csv(buf, index=False)
+    return buf.getvalue()
+
+
+def cmd_plan(args) -> int:
+    from .errors import InputError
+    from .plan import PlanResult, plan_layout, read_rig, rig_placement, score_layout
+    rig = read_rig(args.rig, translations=args.translations)
+    kw = dict(sigma_px=args.sigma_px, gap_px=args.gap_px)
+    if args.score:
+        sc = score_layout(rig, rig_placement(rig), **kw)
+        print(sc.rods.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+        print(", ".join(f"{k} = {v:.4g}" for k, v in sc.summary().items()))
+        if args.out:
+            res = PlanResult(placement=sc.placement, score=sc, zigzag=sc, nfev=0)
+            _write(args.out, rig, res, [sc], ["rig's placement"])
+        return 0
+    if not args.out:
+        raise InputError("--out PLAN.toml is needed (or --score)")
+    res = plan_layout(rig, seed=args.seed, **kw)
+    print(res.comparison().to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    _write(args.out, rig, res, [res.score, res.zigzag], ["planned", "zigzag"])
+    return 0
+
+
+def _write(out, rig, res, scores, titles):
+    out = Path(out)
+    stem = out.with_suffix("")
+    files = {out: plan_toml(res, rig), Path(f"{stem}.png"): plan_png(rig, scores, titles),
+             Path(f"{stem}_compare.csv"): _csv(res.comparison()),
+             Path(f"{stem}_rods.csv"): _csv(res.score.rods)}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    for path, data in files.items():
+        write_atomic(path, data)
+    print("wrote " + ", ".join(str(p) for p in files))
+
+
+def add_parsers(subparsers) -> None:
+    """Register ``plan`` with the ``linescan`` parser."""
+    p = subparsers.add_parser(
+        "plan", help="plan the target placements (or score a rig's own)",
+        description="Propose n placements of the target that minimise the predicted "
+                    "measurement uncertainty under the per-rod constraints, or score a layout.",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--rig", metavar="RIG.toml", default=None,
+                   help="rig file over scenes/default.toml (default: the default rig)")
+    p.add_argument("--translations", type=int, default=None, metavar="N",
+                   help="number of translations (default: the rig's)")
+    p.add_argument("--out", metavar="PLAN.toml", default=None, help="placement block to write")
+    p.add_argument("--score", action="store_true", help="score the rig's own placement")
+    p.add_argument("--gap-px", type=float, default=15.0, metavar="G",
+                   help="least distance between two rods' images, px (default 15)")
+    p.add_argument("--sigma-px", type=float, default=0.43, metavar="S",
+                   help="pixel noise of the calibration observations, px (default 0.43)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the search (default 0)")
+    p.set_defaults(func=cmd_plan)

@@ -1,0 +1,351 @@
+"""Target-layout planner: where to put the rods so that the calibrated rig measures best.
+
+SYNOPSIS::
+
+    from calib.plan import read_rig, score_layout, plan_layout, zigzag_placement
+    rig = read_rig()                                  # scenes/default.toml (+ a user rig file)
+    zz = score_layout(rig, zigzag_placement(rig))     # constraints per rod, predicted σ
+    res = plan_layout(rig, seed=0)                    # differential evolution, deterministic
+    res.placement                       # (n, 2): rod 0's (X_w, Y_w) per translation, mm
+    print(res.comparison())             # planned vs zigzag: mean and worst σ_X, σ_Y
+
+A layout is n placements of the straight target (rods along +X_w, ``spacing_mm``
+apart; ``calib.synthetic.target_points``), given by rod 0's (X_w, Y_w) each.
+It is scored on the approximate cameras of the rig:
+
+* **Constraints, per rod**: within its translation, its image is at least
+  ``gap_px`` from every other rod's in both cameras; no nearer rod hides it
+  (:func:`calib.rod_matching.occluded_rods`); its predicted detected-centre bias
+  (the lit-arc shadow) is below ``bias_limit_px`` where a ``bias_fn`` is given.
+* **Objective**: the predicted 1σ of points measured over the field (an
+  ``nx × ny`` grid) from the calibration's propagated covariance: the
+  Cramér–Rao bound ``C_k = σ² (JᵀJ)⁻¹`` of each camera on the layout's points
+  (Eq. 14) propagated by ``calib.uncertainty.point_covariance`` (calibration
+  part, ``sigma_px = 0`` on the measured pair). Minimised: mean plus worst of
+  ``σ_P = √((σ_X² + σ_Y²) / 2)`` over the grid, plus ``bias_weight`` times the
+  RMS predicted bias (px) of the layout's rods, plus a penalty per violated
+  constraint.
+
+Frames and units: ``docs/conventions.md``; rig file keys: ``docs/rig.md``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy.optimize import differential_evolution
+
+from . import uncertainty as unc
+from .errors import DegenerateDataError, RigError
+from .model import CameraParams, jacobian_params, project
+from .rod_matching import occluded_rods
+
+#: The project's default rig file.
+DEFAULT_RIG = Path(__file__).resolve().parents[1] / "scenes" / "default.toml"
+_CAM_KEYS = ("id", "alpha_px", "u0_px", "theta_deg", "tx_mm", "tz_mm", "k0", "k1", "k2",
+             "width_px")
+_PENALTY = 1e3        # objective added per violated constraint (σ_P is ~1 mm)
+
+
+@dataclass(frozen=True)
+class PlanRig:
+    """What the planner needs of a rig (read by :func:`read_rig`).
+
+    ``cameras`` (CameraParams, CameraParams); ``lasers``: tuple of dicts as in
+    the rig file (``position_mm``, ``aim_mm``, …); ``rods``; ``spacing_mm``;
+    ``rod_diameter_mm``; ``translations``; ``placement``: ``"zigzag"`` or an
+    (n, 2) tuple of rod 0's (X_w, Y_w), mm; ``field_mm`` ((X_min, X_max), (Y_min, Y_max)).
+    """
+
+    cameras: tuple
+    lasers: tuple
+    rods: int
+    spacing_mm: float
+    rod_diameter_mm: float
+    translations: int
+    placement: object
+    field_mm: tuple
+
+
+def _load(path) -> dict:
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise RigError(f"{path}: not a valid TOML rig file: {exc}") from None
+
+
+def read_rig(path=None, translations: int | None = None) -> PlanRig:
+    """The planner's view of a rig file (``docs/rig.md``) over the default rig.
+
+    Only the keys the planner needs are read: ``[[cameras]]`` (merged by id),
+    ``[[lasers]]`` (by id) and ``[target]``. ``translations`` overrides the
+    file's (and then the placement is the zigzag unless the file lists n pairs).
+
+    Raises
+    ------
+    RigError
+        An unreadable file, a bad placement (``"zigzag"`` or a list of
+        ``[x0_mm, y0_mm]``), fewer than 2 translations, a field the target
+        cannot fit in.
+    """
+    d = _load(DEFAULT_RIG)
+    if path is not None:
+        user = _load(path)
+        for key in ("cameras", "lasers"):
+            by_id = {e["id"]: dict(e) for e in d.get(key, [])}
+            for e in user.get(key, []):
+                if "id" not in e:
+                    raise RigError(f"{path}: every [[{key}]] entry needs an id")
+                by_id.setdefault(e["id"], {}).update(e)
+            d[key] = list(by_id.values())
+        d["target"] = {**d["target"], **user.get("target", {})}
+    t = d["target"]
+    try:
+        cams = tuple(CameraParams(**{k: c[k] for k in _CAM_KEYS if k in c})
+                     for c in sorted(d["cameras"], key=lambda c: c["id"]))
+        fx, fy = (tuple(float(v) for v in t[k]) for k in ("field_x_mm", "field_y_mm"))
+        rods, spacing = int(t["rods"]), float(t["spacing_mm"])
+        diameter = float(t["rod_diameter_mm"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise RigError(f"rig: bad or missing key: {exc}") from None
+    placement = t.get("placement", "zigzag")
+    n = int(t.get("translations", 7))
+    if isinstance(placement, str):
+        if placement != "zigzag":
+            raise RigError(f"rig: target.placement must be 'zigzag' or a list of [x0_mm, y0_mm], "
+                           f"got {placement!r}")
+    else:
+        try:
+            placement = tuple((float(x), float(y)) for x, y in placement)
+        except (TypeError, ValueError):
+            raise RigError("rig: target.placement must be 'zigzag' or a list of "
+                           "[x0_mm, y0_mm] pairs") from None
+        n = len(placement)
+    if translations is not None:
+        n = int(translations)
+        if placement != "zigzag" and len(placement) != n:
+            placement = "zigzag"
+    if n < 2:
+        raise RigError(f"need at least 2 translations, got {n}: one placement of the straight "
+                       "target is collinear and cannot calibrate a camera")
+    if rods < 2 or not (spacing > 0 and diameter > 0):
+        raise RigError(f"rig: need rods >= 2, spacing_mm > 0, rod_diameter_mm > 0, got "
+                       f"{rods}, {spacing}, {diameter}")
+    if fx[1] - fx[0] < (rods - 1) * spacing or fy[1] <= fy[0]:
+        raise RigError(f"impossible field: X_w {fx[0]:g}..{fx[1]:g}, Y_w {fy[0]:g}..{fy[1]:g} mm "
+                       f"cannot hold a target of {rods} rods {spacing:g} mm apart")
+    if len(cams) != 2 or [c.id for c in cams] != [1, 2]:
+        raise RigError("rig: need cameras with ids 1 and 2")
+    return PlanRig(cameras=cams, lasers=tuple(d.get("lasers", [])), rods=rods, spacing_mm=spacing,
+                   rod_diameter_mm=diameter, translations=n, placement=placement,
+                   field_mm=(fx, fy))
+
+
+def zigzag_placement(rig: PlanRig, n: int | None = None) -> np.ndarray:
+    """Rod 0 of the default zigzag (``calib.synthetic.target_points``), shape (n, 2), mm."""
+    n = rig.translations if n is None else n
+    (x_lo, x_hi), (y_lo, y_hi) = rig.field_mm
+    ys = np.linspace(y_lo, y_hi, n)
+    xs = [x_lo if j % 2 == 0 else x_hi - (rig.rods - 1) * rig.spacing_mm for j in range(n)]
+    return np.column_stack([xs, ys])
+
+
+def rig_placement(rig: PlanRig) -> np.ndarray:
+    """The rig's own placement, shape (n, 2), mm."""
+    if isinstance(rig.placement, str):
+        return zigzag_placement(rig)
+    return np.asarray(rig.placement, dtype=float)
+
+
+def layout_points(rig: PlanRig, placement) -> pd.DataFrame:
+    """Rod positions ``translation, rod, X_w, Y_w`` (mm) of a placement (n, 2)."""
+    P = np.asarray(placement, dtype=float).reshape(-1, 2)
+    rod = np.arange(rig.rods)
+    return pd.DataFrame({"translation": np.repeat(np.arange(len(P)), rig.rods),
+                         "rod": np.tile(rod, len(P)),
+                         "X_w": (P[:, :1] + rod * rig.spacing_mm).ravel(),
+                         "Y_w": np.repeat(P[:, 1], rig.rods)})
+
+
+def field_points(rig: PlanRig, nx: int = 11, ny: int = 9):
+    """The field grid where σ is predicted, ``(X_w, Y_w)`` each shape (nx·ny,), mm."""
+    (x_lo, x_hi), (y_lo, y_hi) = rig.field_mm
+    gx, gy = np.meshgrid(np.linspace(x_lo, x_hi, nx), np.linspace(y_lo, y_hi, ny))
+    return gx.ravel(), gy.ravel()
+
+
+def predicted_sigma(cameras, X_cal, Y_cal, X_w, Y_w, sigma_px: float = 0.43):
+    """Predicted 1σ (σ_X, σ_Y) mm of points measured at ``(X_w, Y_w)`` after calibrating on
+    ``(X_cal, Y_cal)`` with i.i.d. pixel noise ``sigma_px`` (Cramér–Rao bound, Eq. 14).
+
+    Raises
+    ------
+    DegenerateDataError
+        If the calibration points do not determine a camera.
+    """
+    covs = [unc.parameter_covariance(jacobian_params(c, X_cal, Y_cal), sigma_px=sigma_px)[0]
+            for c in cameras]
+    return unc.sigma_xy(unc.point_covariance(cameras, covs, X_w, Y_w, sigma_px=0.0))
+
+
+@dataclass(frozen=True)
+class LayoutScore:
+    """Score of one layout: ``rods`` (per-rod constraints), ``sigma`` (field σ), summaries.
+
+    ``rods`` and ``sigma`` are None when scored ``with_tables=False`` (inside the search).
+    """
+
+    placement: np.ndarray
+    rods: pd.DataFrame
+    sigma: pd.DataFrame
+    objective: float
+    feasible: bool
+
+    def summary(self) -> dict:
+        s = self.sigma
+        return {"mean_sigma_X_mm": float(s.sigma_X.mean()),
+                "max_sigma_X_mm": float(s.sigma_X.max()),
+                "mean_sigma_Y_mm": float(s.sigma_Y.mean()),
+                "max_sigma_Y_mm": float(s.sigma_Y.max()),
+                "min_gap_px": float(self.rods.min_gap_px.min()),
+                "occluded_rods": int(self.rods.occluded.sum()),
+                "violations": int((~self.rods.ok).sum()), "objective": self.objective}
+
+
+def score_layout(rig: PlanRig, placement, *, sigma_px: float = 0.43, gap_px: float = 15.0,
+                 bias_fn=None, bias_limit_px: float = 0.1, bias_weight: float = 1.0,
+                 grid=(11, 9), with_tables: bool = True) -> LayoutScore:
+    """Constraints per rod and the predicted field uncertainty of a layout.
+
+    Parameters
+    ----------
+    rig : PlanRig
+    placement : array-like, shape (n, 2)
+        Rod 0's (X_w, Y_w) per translation, mm.
+    sigma_px : float
+        Pixel noise of the calibration observations, px (σ scales with it).
+    gap_px : float
+        Least distance between two rods' images of one translation, px.
+    bias_fn : callable, optional
+        ``bias_fn(cameras, lasers, rod_diameter_mm, X_w (rods,), Y_w (rods,)) ->
+        ndarray (2, rods)``: predicted detected-centre bias of each rod of one
+        translation in each camera, px. TODO: ``calib.rod_bias`` (being
+        written) provides this predictor; until then no bias is counted.
+    bias_limit_px : float
+        Largest accepted |bias| per rod, px.
+    bias_weight : float
+        Weight of the RMS predicted bias (px) in the objective (mm per px).
+    grid : (int, int)
+        Field points for σ.
+    """
+    P = np.asarray(placement, dtype=float).reshape(-1, 2)
+    n, m = len(P), rig.rods
+    X = (P[:, :1] + np.arange(m) * rig.spacing_mm).ravel()
+    Y = np.repeat(P[:, 1], m)
+    gap = np.full((2, n * m), np.inf)
+    occ = np.zeros((2, n * m), bool)
+    bias = np.zeros((2, n * m))
+    for k, cam in enumerate(rig.cameras):
+        u = project(cam, X, Y).reshape(n, m)
+        d = np.abs(u[:, :, None] - u[:, None, :]) + np.where(np.eye(m, dtype=bool), np.inf, 0)
+        gap[k] = np.nan_to_num(d.min(axis=2), nan=-np.inf).ravel()
+        off = ~((u > -0.5) & (u < cam.width_px - 0.5))
+        gap[k][off.ravel()] = -np.inf
+        for j in range(n):
+            occ[k, j * m:(j + 1) * m] = occluded_rods(cam, X[j * m:(j + 1) * m],
+                                                     Y[j * m:(j + 1) * m], rig.rod_diameter_mm)
+    if bias_fn is not None:
+        for j in range(n):
+            sl = slice(j * m, (j + 1) * m)
+            bias[:, sl] = np.asarray(bias_fn(rig.cameras, rig.lasers, rig.rod_diameter_mm,
+                                             X[sl], Y[sl]), dtype=float).reshape(2, m)
+    min_gap = gap.min(axis=0)
+    ok = (min_gap >= gap_px) & ~occ.any(axis=0) & (np.abs(bias).max(axis=0) <= bias_limit_px)
+    gx, gy = field_points(rig, *grid)
+    try:
+        sX, sY = predicted_sigma(rig.cameras, X, Y, gx, gy, sigma_px)
+        sP = np.sqrt(0.5 * (sX**2 + sY**2))
+        obj = float(sP.mean() + sP.max())
+    except DegenerateDataError:
+        sX = sY = np.full(gx.shape, np.inf)
+        obj = 1e6
+    obj += bias_weight * float(np.sqrt(np.mean(bias**2))) + _PENALTY * int((~ok).sum())
+    rods = sigma = None
+    if with_tables:
+        pts = layout_points(rig, P)
+        rods = pd.DataFrame({**{c: pts[c] for c in pts.columns},
+                             "gap_cam1_px": gap[0], "gap_cam2_px": gap[1], "min_gap_px": min_gap,
+                             "occluded_cam1": occ[0], "occluded_cam2": occ[1],
+                             "occluded": occ.any(axis=0), "bias_cam1_px": bias[0],
+                             "bias_cam2_px": bias[1], "ok": ok})
+        sigma = pd.DataFrame({"X_w": gx, "Y_w": gy, "sigma_X": sX, "sigma_Y": sY})
+    return LayoutScore(placement=P, rods=rods, sigma=sigma, objective=obj,
+                       feasible=bool(ok.all()) and math.isfinite(obj))
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """``placement`` (n, 2) mm, its ``score``, the zigzag's ``zigzag`` score, DE's ``nfev``."""
+
+    placement: np.ndarray
+    score: LayoutScore
+    zigzag: LayoutScore
+    nfev: int
+
+    def comparison(self) -> pd.DataFrame:
+        """One row per layout (planned, zigzag) with :meth:`LayoutScore.summary`."""
+        return pd.DataFrame([{"layout": "planned", **self.score.summary()},
+                             {"layout": "zigzag", **self.zigzag.summary()}])
+
+
+def plan_layout(rig: PlanRig, n_translations: int | None = None, *, seed: int = 0,
+                maxiter: int = 50, popsize: int = 6, **score_kw) -> PlanResult:
+    """Propose n placements by differential evolution (scipy), seeded and deterministic.
+
+    The unknowns are rod 0's (X_w, Y_w) of each translation, bounded so the
+    whole target lies in the field; the zigzag is one member of the initial
+    population, so the plan is never worse than it by the objective.
+    ``score_kw`` go to :func:`score_layout`.
+
+    Raises
+    ------
+    RigError
+        If no layout found satisfies the constraints (e.g. the rods cannot keep
+        ``gap_px`` apart in this field).
+    """
+    n = rig.translations if n_translations is None else int(n_translations)
+    if n < 2:
+        raise RigError(f"need at least 2 translations, got {n}")
+    (x_lo, x_hi), (y_lo, y_hi) = rig.field_mm
+    x_max = x_hi - (rig.rods - 1) * rig.spacing_mm
+    bounds = [(x_lo, x_max), (y_lo, y_hi)] * n
+    zz = zigzag_placement(rig, n)
+
+    def f(v):
+        return score_layout(rig, v, with_tables=False, **score_kw).objective
+
+    rng = np.random.default_rng(seed)
+    lo, hi = np.array(bounds).T
+    init = lo + rng.random((popsize * 2 * n, 2 * n)) * (hi - lo)
+    init[0] = zz.ravel()
+    res = differential_evolution(f, bounds, init=init, seed=seed, maxiter=maxiter, tol=1e-8,
+                                 polish=False, updating="immediate")
+    best = score_layout(rig, res.x.reshape(n, 2), **score_kw)
+    if not best.feasible:
+        bad = best.rods[~best.rods.ok]
+        raise RigError(f"no layout of {n} translations of {rig.rods} rods satisfies the "
+                       f"constraints in this field ({len(bad)} rods violate them; least gap "
+                       f"{best.rods.min_gap_px.min():.3g} px): the rods cannot fit the gap")
+    return PlanResult(placement=best.placement, score=best,
+                      zigzag=score_layout(rig, zz, **score_kw), nfev=int(res.nfev))
+
+
+__all__ = ["DEFAULT_RIG", "LayoutScore", "PlanResult", "PlanRig", "field_points", "layout_points",
+           "plan_layout", "predicted_sigma", "read_rig", "rig_placement", "score_layout",
+           "zigzag_placement"]
