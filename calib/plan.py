@@ -269,9 +269,12 @@ def score_layout(rig: PlanRig, placement, *, sigma_px: float = 0.43, gap_px: flo
     ok = (min_gap >= gap_px) & ~occ.any(axis=0) & (np.abs(bias).max(axis=0) <= bias_limit_px)
     gx, gy = field_points(rig, *grid)
     try:
-        sX, sY = predicted_sigma(rig.cameras, X, Y, gx, gy, sigma_px)
+        with np.errstate(invalid="ignore"):
+            sX, sY = predicted_sigma(rig.cameras, X, Y, gx, gy, sigma_px)
         sP = np.sqrt(0.5 * (sX**2 + sY**2))
         obj = float(sP.mean() + sP.max())
+        if not math.isfinite(obj):            # rounding in a near-singular JᵀJ
+            raise DegenerateDataError("layout does not determine the cameras")
     except DegenerateDataError:
         sX = sY = np.full(gx.shape, np.inf)
         obj = 1e6

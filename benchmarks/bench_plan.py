@@ -1,0 +1,48 @@
+"""Benchmark: ``linescan plan`` for 7 translations of 8 rods (issue 8, target <= 30 s on 2 cores).
+
+Times :func:`calib.plan.plan_layout` on the default rig (the search behind
+``linescan plan``), and beside it the baseline: one :func:`calib.plan.score_layout`
+of the zigzag (one objective evaluation), so the ratio says how many
+evaluations the search costs. Prints wall time, evaluations and the ratio.
+
+    .venv/bin/python benchmarks/bench_plan.py [--translations 7] [--gap-px 15]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from calib.plan import plan_layout, read_rig, score_layout, zigzag_placement
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--translations", type=int, default=7)
+    ap.add_argument("--gap-px", type=float, default=15.0)
+    ap.add_argument("--repeats", type=int, default=200, help="repeats of the single evaluation")
+    args = ap.parse_args(argv)
+    rig = read_rig(translations=args.translations)
+    zz = zigzag_placement(rig)
+    score_layout(rig, zz, with_tables=False)          # warm up (imports, numba)
+    t = np.empty(args.repeats)
+    for i in range(args.repeats):
+        t0 = time.perf_counter()
+        score_layout(rig, zz, gap_px=args.gap_px, with_tables=False)
+        t[i] = time.perf_counter() - t0
+    one = float(np.median(t))
+    t0 = time.perf_counter()
+    res = plan_layout(rig, gap_px=args.gap_px, seed=0)
+    wall = time.perf_counter() - t0
+    print(f"plan {args.translations} translations x {rig.rods} rods: {wall:.2f} s wall, "
+          f"{res.nfev} evaluations (target <= 30 s)")
+    print(f"one evaluation (baseline): {one * 1e3:.3f} ms; plan / evaluation = {wall / one:.0f}; "
+          f"search overhead per evaluation {(wall / res.nfev - one) * 1e3:.3f} ms")
+    print(res.comparison().to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    return 0 if wall <= 30.0 else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,120 @@
+"""Target-layout planner (calib.plan, linescan plan)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import calib
+from calib import synthetic
+from calib.cli import main
+from calib.model import TABLE1, project
+from calib.plan import (
+    layout_points,
+    plan_layout,
+    predicted_sigma,
+    read_rig,
+    score_layout,
+    zigzag_placement,
+)
+from calib.rod_matching import occluded_rods
+
+RIG = read_rig()
+
+
+def test_default_rig_and_zigzag_match_the_synthetic_target():
+    assert RIG.cameras == TABLE1 and RIG.translations == 7 and RIG.placement == "zigzag"
+    ours = layout_points(RIG, zigzag_placement(RIG))
+    theirs = synthetic.target_points(7)
+    cols = ["X_w", "Y_w"]
+    np.testing.assert_array_equal(ours[cols].to_numpy(), theirs[cols].to_numpy())
+
+
+def test_gap_and_occlusion_are_reported_per_rod():
+    sc = score_layout(RIG, zigzag_placement(RIG), gap_px=15.0)
+    r = sc.rods
+    # the zigzag's nearest row (Y_w = -400) crowds its far rods to ~11 px (synthetic's docstring)
+    u = project(RIG.cameras[0], r.X_w[:8].to_numpy(), r.Y_w[:8].to_numpy())
+    gaps = np.abs(u[:, None] - u[None, :]) + np.diag(np.full(8, np.inf))
+    np.testing.assert_allclose(r.gap_cam1_px[:8], gaps.min(axis=1), rtol=1e-12)
+    assert 11.0 < r.min_gap_px.min() < 11.2
+    assert set(r.translation[~r.ok]) == {0} and not sc.feasible
+    assert score_layout(RIG, zigzag_placement(RIG), gap_px=10.0).feasible
+    # rods 12 mm apart along a camera's line of sight hide one another
+    crowded = dataclasses.replace(RIG, spacing_mm=12.0)
+    c = RIG.cameras[0].center_w_mm
+    P = np.array([[-400.0, c[1] + 0.0], [-400.0, 300.0]])
+    sc = score_layout(crowded, P, gap_px=0.0)
+    expect = occluded_rods(RIG.cameras[0], sc.rods.X_w[:8], sc.rods.Y_w[:8], RIG.rod_diameter_mm)
+    assert expect.sum() >= 6
+    np.testing.assert_array_equal(sc.rods.occluded_cam1[:8], expect)
+    assert not sc.rods.ok[:8][expect].any()
+
+
+def test_injected_bias_model_is_a_constraint_and_a_cost():
+    calls = []
+
+    def bias_fn(cameras, lasers, rod_diameter_mm, X_w, Y_w):
+        calls.append(len(X_w))
+        assert len(cameras) == 2 and len(lasers) == 2 and rod_diameter_mm == 10.0
+        return np.stack([np.where(X_w > 250, 0.3, 0.01)] * 2)
+
+    plain = score_layout(RIG, zigzag_placement(RIG), gap_px=10.0)
+    biased = score_layout(RIG, zigzag_placement(RIG), gap_px=10.0, bias_fn=bias_fn,
+                          bias_limit_px=0.1)
+    assert calls == [8] * 7
+    np.testing.assert_array_equal(biased.rods.ok, plain.rods.ok & (biased.rods.X_w <= 250))
+    assert biased.objective > plain.objective
+
+
+def test_plan_is_deterministic_feasible_and_no_worse_than_the_zigzag():
+    kw = dict(gap_px=10.0, maxiter=4, popsize=4)
+    a = plan_layout(RIG, 4, seed=3, **kw)
+    b = plan_layout(RIG, 4, seed=3, **kw)
+    np.testing.assert_array_equal(a.placement, b.placement)
+    assert a.score.feasible
+    assert a.score.objective <= a.zigzag.objective
+    (x_lo, x_hi), (y_lo, y_hi) = RIG.field_mm
+    assert a.score.rods.X_w.between(x_lo, x_hi).all() and a.score.rods.Y_w.between(y_lo, y_hi).all()
+
+
+def test_predicted_sigma_is_the_calibrated_models_covariance():
+    """On noise-free data the calibrated model is the truth: its propagated σ is the plan's."""
+    pts = layout_points(RIG, zigzag_placement(RIG))
+    model = calib.calibrate(synthetic.observe(RIG.cameras, pts), sigma_px=0.43)
+    tp = synthetic.TABLE2_POINTS
+    sX, sY = predicted_sigma(RIG.cameras, pts.X_w, pts.Y_w, tp[:, 0], tp[:, 1], 0.43)
+    u = [project(cam, tp[:, 0], tp[:, 1]) for cam in RIG.cameras]
+    mX, mY = model.uncertainty(u[0], u[1], sigma_px=0)
+    np.testing.assert_allclose(sX, mX, rtol=1e-6)
+    np.testing.assert_allclose(sY, mY, rtol=1e-6)
+
+
+def test_cli_writes_a_placement_block_a_rig_file_takes(tmp_path, capsys):
+    out = tmp_path / "PLAN.toml"
+    assert main(["plan", "--translations", "3", "--gap-px", "10", "--out", str(out)]) == 0
+    rig = read_rig(out)                       # the block is a valid rig file on its own
+    assert rig.translations == 3 and len(rig.placement) == 3
+    for suffix in (".png", "_compare.csv", "_rods.csv"):
+        assert (tmp_path / f"PLAN{suffix}").exists()
+    assert "zigzag" in (tmp_path / "PLAN_compare.csv").read_text()
+    assert main(["plan", "--rig", str(out), "--score"]) == 0
+    assert "mean_sigma_X_mm" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("rig_text, args, what", [
+    ("[target]\nplacement = \"spiral\"\n", [], "placement must be 'zigzag'"),
+    ("[target]\nplacement = [[0.0, 1.0, 2.0]]\n", [], "placement must be 'zigzag'"),
+    ("[target]\nfield_x_mm = [-300.0, 300.0]\n", [], "impossible field"),
+    ("", ["--translations", "1"], "at least 2 translations"),
+    ("[target]\nfield_y_mm = [-10.0, 10.0]\n", ["--translations", "2", "--gap-px", "400"],
+     "cannot fit the gap"),
+])
+def test_bad_input_one_line_exit_2_no_file(tmp_path, capsys, rig_text, args, what):
+    rig = tmp_path / "rig.toml"
+    rig.write_text(rig_text)
+    out = tmp_path / "PLAN.toml"
+    assert main(["plan", "--rig", str(rig), "--out", str(out), *args]) == 2
+    err = capsys.readouterr().err
+    assert what in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
