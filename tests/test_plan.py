@@ -118,3 +118,32 @@ def test_bad_input_one_line_exit_2_no_file(tmp_path, capsys, rig_text, args, wha
     err = capsys.readouterr().err
     assert what in err and len(err.strip().splitlines()) == 1
     assert not out.exists()
+
+
+#: ``linescan plan --gap-px 10`` on the default rig (seed 0), rod 0 per translation, mm.
+PLANNED = np.array([[-285.8, -377.1], [-236.7, -155.2], [-420.5, 98.0], [-413.8, -397.0],
+                    [-496.4, 362.9], [-252.0, 359.8], [-348.9, -399.3]])
+
+
+@pytest.mark.slow
+def test_predicted_sigma_matches_the_observed_spread():
+    """1000 noisy calibrations on the planned layout; the 21 Table-2 points measured at their
+    exact pixels. The observed RMS error of each coordinate is within 10 % of the planner's σ.
+
+    The sampling std of an RMS from 1000 trials is 2.2 %, so 10 % is 4.5 of it. σ = 0.1 px:
+    at the rig's 0.43 px the likelihood is not quadratic along Eq. 14's weak direction
+    (docs/method.md, "Conditioning") and the spread is a few % smaller than linear theory
+    (measured with 1000 trials: ratio 0.91–1.045, pooled 0.98; at 0.1 px: 0.94–1.035, pooled 1.00).
+    """
+    sig = 0.1
+    pts = layout_points(RIG, PLANNED)
+    tp = synthetic.TABLE2_POINTS
+    sX, sY = predicted_sigma(RIG.cameras, pts.X_w, pts.Y_w, tp[:, 0], tp[:, 1], sig)
+    u = [project(cam, tp[:, 0], tp[:, 1]) for cam in RIG.cameras]
+    err = []
+    for t in range(1000):
+        obs = synthetic.observe(RIG.cameras, pts, sigma_px=sig, rng=np.random.default_rng([11, t]))
+        X, Y = calib.calibrate(obs, sigma_px=sig).measure(u[0], u[1])
+        err.append(np.column_stack([X - tp[:, 0], Y - tp[:, 1]]))
+    ratio = np.sqrt(np.mean(np.square(err), axis=0)) / np.column_stack([sX, sY])
+    assert np.all(np.abs(ratio - 1) < 0.10), ratio
