@@ -226,14 +226,14 @@ def _factor(C):
     return d[:, None] * V * np.sqrt(np.clip(w, 0.0, None))
 
 
-def _calibrate_fold(df, f, method, sigma_px):
+def _calibrate_fold(df, what, method, sigma_px):
     from .stereo import calibrate
     try:
         return calibrate(df, method=method, sigma_px=sigma_px)
     except (DegenerateDataError, ConvergenceError) as exc:
-        raise type(exc)(f"fold {f}: {exc}") from None
+        raise type(exc)(f"{what}: {exc}") from None
     except LinescanError as exc:
-        raise InputError(f"fold {f}: {exc}") from None
+        raise InputError(f"{what}: {exc}") from None
 
 
 def crossval(observations: pd.DataFrame, method: str = "wang2022", folds: int = 2,
@@ -266,9 +266,9 @@ def crossval(observations: pd.DataFrame, method: str = "wang2022", folds: int = 
         Bad observations or a fold too small to calibrate.
     """
     parts = split_by_translation(observations, folds)
-    ref = _calibrate_fold(observations, "all", method, 1.0)
+    ref = _calibrate_fold(observations, "all data", method, 1.0)
     s_fit = 1.0 if sigma_px is None else sigma_px
-    models = [_calibrate_fold(p, f + 1, method, s_fit) for f, p in enumerate(parts)]
+    models = [_calibrate_fold(p, f"fold {f + 1}", method, s_fit) for f, p in enumerate(parts)]
     m = [len(models[0].covariance_names)] * 2
     if any(len(md.covariance_names) != m[0] for md in models):
         raise InputError("the folds' models have different numbers of parameters")

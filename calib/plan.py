@@ -90,7 +90,7 @@ def read_rig(path=None, translations: int | None = None) -> PlanRig:
     Raises
     ------
     RigError
-        An unreadable file, a bad placement (``"zigzag"`` or a list of
+        An unreadable file, an unknown ``[target]`` key, a bad placement (``"zigzag"`` or a list of
         ``[x0_mm, y0_mm]``), fewer than 2 translations, a field the target
         cannot fit in.
     """
@@ -104,6 +104,10 @@ def read_rig(path=None, translations: int | None = None) -> PlanRig:
                     raise RigError(f"{path}: every [[{key}]] entry needs an id")
                 by_id.setdefault(e["id"], {}).update(e)
             d[key] = list(by_id.values())
+        unknown = sorted(set(user.get("target", {})) - set(d["target"]))
+        if unknown:   # the default rig names every [target] key
+            raise RigError(f"{path}: unknown key(s) in [target]: {', '.join(unknown)}; known: "
+                           f"{', '.join(d['target'])}")
         d["target"] = {**d["target"], **user.get("target", {})}
     t = d["target"]
     try:

@@ -105,6 +105,7 @@ def test_cli_writes_a_placement_block_a_rig_file_takes(tmp_path, capsys):
 @pytest.mark.parametrize("rig_text, args, what", [
     ("[target]\nplacement = \"spiral\"\n", [], "placement must be 'zigzag'"),
     ("[target]\nplacement = [[0.0, 1.0, 2.0]]\n", [], "placement must be 'zigzag'"),
+    ("[target]\nplacment = \"zigzag\"\n", [], "unknown key(s) in [target]: placment"),
     ("[target]\nfield_x_mm = [-300.0, 300.0]\n", [], "impossible field"),
     ("", ["--translations", "1"], "at least 2 translations"),
     ("[target]\nfield_y_mm = [-10.0, 10.0]\n", ["--translations", "2", "--gap-px", "400"],
