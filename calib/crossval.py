@@ -134,7 +134,7 @@ def difference_test(factors, diffs, nu=None, camera_cols=None, rtol: float = 1e-
     chi2 : float
         ``Dᵀ Σ⁺ D`` of the stacked differences D.
     dof : int
-        rank Σ.
+        The rank used: ``min(P (K − 1), numerical rank of Σ)``.
     p_value : float
         From χ²(dof) (σ known) or ``F(dof, ν_eff)`` on ``chi2 / dof`` (σ estimated).
     blocks : ndarray (M (K − 1), 2, 2)
@@ -149,15 +149,20 @@ def difference_test(factors, diffs, nu=None, camera_cols=None, rtol: float = 1e-
     is huge along the weak direction of Eq. 14 (``calib.identifiability``), a
     direction its own G maps to almost nothing in the field but another
     model's G does not, so a common G overstates the difference by orders of
-    magnitude. The 2M(K − 1) stacked coordinates are strongly correlated through
-    the parameters: Σ has rank at most P·K (≤ 16 K) however many field points
-    are used, so summing the points' χ² as if independent would give a
-    meaningless dof. The statistic is the Mahalanobis distance with the
-    pseudo-inverse on the range of Σ, computed from the SVD of Σ's factor
-    ``(C ⊗ I) blockdiag(F_j)`` (C the contrast), which under the null is χ² with
-    dof = rank Σ. When the pixel noise is estimated (``σ̂_k² = SSR_k / ν_k``
-    pooled over the folds, independent of the estimates in least squares),
-    ``chi2 / dof`` is compared with ``F(dof, ν_eff)``, ν_eff the Satterthwaite
+    magnitude. The 2M(K − 1) stacked coordinates are strongly correlated
+    through the parameters, so summing the points' χ² as if they were
+    independent would give a meaningless dof. To first order all G_j are the
+    same G (every fold estimates the same rig), so D = (I ⊗ G)(δp_j − δp_1) lies
+    in a space of dimension P(K − 1) (P = 16 for two wang2022 cameras) however
+    many field points are used; the further directions that the G_j's
+    differences add are second order, and the noise along them is not
+    Gaussian. The statistic is the Mahalanobis distance ``Dᵀ Σ⁺ D`` with the
+    pseudo-inverse on the P(K − 1) leading singular directions of Σ's factor
+    ``(C ⊗ I) blockdiag(F_j)`` (C the contrast; fewer where Σ's numerical rank,
+    singular values above ``rtol`` of the largest, is smaller), which under
+    the null is χ² with dof = that rank. When the pixel noise is estimated
+    (``σ̂_k² = SSR_k / ν_k`` pooled over the folds, independent of the
+    estimates in least squares), ``chi2 / dof`` is compared with ``F(dof, ν_eff)``, ν_eff the Satterthwaite
     combination of the cameras' ν_k with weights ``w_k = tr(Σ⁺ Σ_k) / dof``.
     """
     diffs = np.asarray(diffs, dtype=float)
