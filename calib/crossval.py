@@ -163,7 +163,8 @@ def difference_test(factors, diffs, nu=None, camera_cols=None, rtol: float = 1e-
     the null is χ² with dof = that rank. When the pixel noise is estimated
     (``σ̂_k² = SSR_k / ν_k`` pooled over the folds, independent of the
     estimates in least squares), ``chi2 / dof`` is compared with
-    ``F(dof, ν_eff)``, ν_eff the Satterthwaite combination of the cameras' ν_k with weights ``w_k = tr(Σ⁺ Σ_k) / dof``.
+    ``F(dof, ν_eff)``, ν_eff the Satterthwaite combination of the cameras'
+    ν_k with weights ``w_k = tr(Σ⁺ Σ_k) / dof``.
     """
     diffs = np.asarray(diffs, dtype=float)
     K1, n = diffs.shape
