@@ -49,7 +49,7 @@ from .rod_matching import occluded_rods
 DEFAULT_RIG = Path(__file__).resolve().parents[1] / "scenes" / "default.toml"
 _CAM_KEYS = ("id", "alpha_px", "u0_px", "theta_deg", "tx_mm", "tz_mm", "k0", "k1", "k2",
              "width_px")
-_PENALTY = 1e3        # objective added per violated constraint (σ_P is ~1 mm)
+_PENALTY = 10.0       # objective added per violating rod, + as much per unit gap shortfall
 
 
 @dataclass(frozen=True)
@@ -282,7 +282,9 @@ def score_layout(rig: PlanRig, placement, *, sigma_px: float = 0.43, gap_px: flo
     except DegenerateDataError:
         sX = sY = np.full(gx.shape, np.inf)
         obj = 1e6
-    obj += bias_weight * float(np.sqrt(np.mean(bias**2))) + _PENALTY * int((~ok).sum())
+    shortfall = np.clip(1.0 - min_gap / gap_px, 0.0, 1.0) if gap_px > 0 else 0.0 * min_gap
+    obj += bias_weight * float(np.sqrt(np.mean(bias**2))) + _PENALTY * float(
+        np.sum(~ok) + np.sum(shortfall))
     rods = sigma = None
     if with_tables:
         pts = layout_points(rig, P)
@@ -312,7 +314,7 @@ class PlanResult:
 
 
 def plan_layout(rig: PlanRig, n_translations: int | None = None, *, seed: int = 0,
-                maxiter: int = 50, popsize: int = 6, **score_kw) -> PlanResult:
+                maxiter: int = 80, popsize: int = 8, **score_kw) -> PlanResult:
     """Propose n placements by differential evolution (scipy), seeded and deterministic.
 
     The unknowns are rod 0's (X_w, Y_w) of each translation, bounded so the

@@ -122,8 +122,8 @@ def test_bad_input_one_line_exit_2_no_file(tmp_path, capsys, rig_text, args, wha
 
 
 #: ``linescan plan --gap-px 10`` on the default rig (seed 0), rod 0 per translation, mm.
-PLANNED = np.array([[-285.8, -377.1], [-236.7, -155.2], [-420.5, 98.0], [-413.8, -397.0],
-                    [-496.4, 362.9], [-252.0, 359.8], [-348.9, -399.3]])
+PLANNED = np.array([[-490.0, -396.7], [-300.6, -207.4], [-499.1, -177.3], [-495.4, 31.1],
+                    [-214.1, -397.6], [-471.6, 396.5], [-205.7, 345.2]])
 
 
 @pytest.mark.slow
