@@ -271,6 +271,11 @@ def crossval(observations: pd.DataFrame, method: str = "wang2022", folds: int = 
     InputError
         Bad observations or a fold too small to calibrate.
     """
+    if sigma_px is not None:
+        sv = np.atleast_1d(np.asarray(sigma_px, dtype=float))
+        if sv.size not in (1, 2) or not np.all(np.isfinite(sv) & (sv > 0)):
+            raise InputError(f"sigma_px must be finite and > 0 (one value or one per camera), "
+                             f"got {sigma_px!r}")
     parts = split_by_translation(observations, folds)
     ref = _calibrate_fold(observations, "all data", method, 1.0)
     s_fit = 1.0 if sigma_px is None else sigma_px

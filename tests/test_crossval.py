@@ -84,6 +84,7 @@ def test_cli_writes_verdict_table_and_map(tmp_path, capsys):
 @pytest.mark.parametrize("args, what", [
     (["--folds", "1"], "folds"),
     (["--folds", "4"], "each fold needs at least 2"),
+    (["--sigma-px", "-1"], "sigma_px must be finite and > 0"),
 ])
 def test_cli_bad_input_exits_2_without_output(tmp_path, capsys, args, what):
     _obs(5).to_csv(tmp_path / "obs.csv", index=False)
