@@ -134,7 +134,8 @@ def test_predicted_sigma_matches_the_observed_spread():
     The sampling std of an RMS from 1000 trials is 2.2 %, so 10 % is 4.5 of it. σ = 0.1 px:
     at the rig's 0.43 px the likelihood is not quadratic along Eq. 14's weak direction
     (docs/method.md, "Conditioning") and the spread is a few % smaller than linear theory
-    (measured with 1000 trials: ratio 0.91–1.045, pooled 0.98; at 0.1 px: 0.94–1.035, pooled 1.00).
+    (measured with 1000 trials: ratio 0.927–1.040, pooled 0.981; at 0.1 px: 0.940–1.042,
+    pooled 0.999).
     """
     sig = 0.1
     pts = layout_points(RIG, PLANNED)
