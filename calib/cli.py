@@ -26,13 +26,16 @@ from pathlib import Path
 from .errors import InputError, LinescanError
 
 #: The calibration package's verb modules (each defines ``add_parsers``).
-CALIB_VERB_MODULES = ("calib.cli_calib", "calib.cli_detect")
+CALIB_VERB_MODULES = ("calib.cli_calib", "calib.cli_detect", "calib.cli_crossval",
+                      "calib.cli_plan")
 
 EPILOG = """examples:
   linescan calibrate obs.csv --out model.json
   linescan measure model.json pairs.csv --out points.csv
   linescan render --translations 7 --out out/render
   linescan detect out/render --out obs.csv
+  linescan crossval obs.csv --out out/crossval
+  linescan plan --translations 7 --out plan.toml
   linescan reproduce
 """
 

@@ -55,6 +55,8 @@ def cmd_calibrate(args) -> int:
                       **_bias_options(args))
     save_model(model, args.out)
     print(model.summary())
+    from .identifiability import identifiability_report
+    print(identifiability_report(model, df).text())
     print(f"wrote {args.out}")
     return 0
 
