@@ -12,11 +12,8 @@ import io
 import json
 from pathlib import Path
 
-import numpy as np
-
 from .errors import InputError
 from .fileio import write_atomic
-from .observations import read_observations_csv, validate_observations
 
 EPILOG = """examples:
   linescan crossval obs.csv --out out/crossval
@@ -35,6 +32,7 @@ the map. Exit status 0 whatever the verdict, 2 on bad input.
 def map_png(result) -> bytes:
     """PNG of the per-point differences over the field (fold 2 − fold 1) and the folds' rods."""
     import matplotlib
+    import numpy as np
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     pts = result.points[result.points["fold"] == 2]
@@ -65,6 +63,7 @@ def map_png(result) -> bytes:
 
 def cmd_crossval(args) -> int:
     from .crossval import crossval
+    from .observations import read_observations_csv, validate_observations
     df = read_observations_csv(args.obs)
     validate_observations(df, source=str(args.obs))
     if args.folds < 2:

@@ -10,8 +10,6 @@ import argparse
 import io
 from pathlib import Path
 
-import numpy as np
-
 from .fileio import write_atomic
 
 EPILOG = """examples:
@@ -42,6 +40,7 @@ def plan_toml(result, rig) -> str:
 def plan_png(rig, scores, titles) -> bytes:
     """PNG: per layout, the σ map over the field, the rods, and each camera's view."""
     import matplotlib
+    import numpy as np
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 

@@ -146,9 +146,9 @@ def pairs(content: str = "u1,u2\n1000,1000\n900,1100\n", name: str = "pairs.csv"
 
 def detect_dir(name: str = "d", *, rig: bool = True, n: int = 2, mutate: Callable | None = None,
                ext: str = "png") -> Builder:
-    """A rendered-like folder (``tests.test_detect.make_dir``); ``mutate(folder)`` breaks it."""
+    """A rendered-like folder (``tests.helpers.make_dir``); ``mutate(folder)`` breaks it."""
     def build(d: Path) -> None:
-        from tests.test_detect import make_dir
+        from tests.helpers import make_dir
         make_dir(d / name, rig=rig, n_translations=n, ext=ext)
         if mutate is not None:
             mutate(d / name)
