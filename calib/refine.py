@@ -30,6 +30,7 @@ from .errors import ConvergenceError, InputError
 from .frozen import readonly
 from .lm import least_squares_lm
 from .model import N_PARAMS, CameraParams, camera_coords
+from .parametrisation import Parametrisation, Reduced, joint_reduced, parse
 
 #: Typical size of each parameter (PARAM_NAMES order), the solver's ``x_scale``.
 X_SCALE = np.array([100.0, 10.0, 0.01, 10.0, 10.0, 0.01, 0.01, 0.01])
@@ -126,6 +127,8 @@ class CameraFit:
     njev: int
     status: int
     message: str
+    #: Pixel noise σ that weighted the parametrisation's prior rows, px (NaN: no prior).
+    prior_sigma_px: float = math.nan
 
 
 def _check_result(res, what: str):
@@ -135,7 +138,8 @@ def _check_result(res, what: str):
 
 
 def refine_camera(cam0: CameraParams, X_w, Y_w, u_px, *, max_nfev: int | None = None,
-                  start_with_k_zero: bool = True) -> CameraFit:
+                  start_with_k_zero: bool = True, parametrisation=None,
+                  sigma_px: float | None = None) -> CameraFit:
     """Levenberg–Marquardt refinement of one camera over all 8 parameters (Eq. 14).
 
     Parameters
@@ -149,6 +153,11 @@ def refine_camera(cam0: CameraParams, X_w, Y_w, u_px, *, max_nfev: int | None = 
         Observed (distorted) pixel coordinates, px.
     max_nfev : int, optional
         Evaluation budget (default :data:`MAX_NFEV`); exceeding it raises.
+    parametrisation : str or Parametrisation, optional
+        :mod:`calib.parametrisation` (default ``"eq14"``, the paper's).
+    sigma_px : float, optional
+        Pixel noise that weights a prior, px; default estimated by an Eq. 14 fit
+        first, which is then the prior fit's start.
 
     Raises
     ------
@@ -156,6 +165,10 @@ def refine_camera(cam0: CameraParams, X_w, Y_w, u_px, *, max_nfev: int | None = 
         If the solver stops without convergence, or the optimum is not finite or
         puts a point behind the camera (``tz <= 0`` or ``Z_c <= 0``).
     """
+    par = parse(parametrisation)
+    if not par.is_default:
+        return _refine_camera_reduced(cam0, X_w, Y_w, u_px, par, max_nfev, start_with_k_zero,
+                                      sigma_px)
     X = np.ascontiguousarray(X_w, dtype=float)
     Y = np.ascontiguousarray(Y_w, dtype=float)
     u = np.ascontiguousarray(u_px, dtype=float)
@@ -184,6 +197,48 @@ def refine_camera(cam0: CameraParams, X_w, Y_w, u_px, *, max_nfev: int | None = 
     return CameraFit(camera=cam, residuals_px=readonly(r), jacobian=readonly(J),
                      rms_px=float(np.sqrt(np.mean(r * r))), nfev=int(res.nfev),
                      njev=int(res.njev or 0), status=int(res.status), message=res.message)
+
+
+def _refine_camera_reduced(cam0, X_w, Y_w, u_px, par: Parametrisation, max_nfev,
+                           start_with_k_zero, sigma_px):
+    """:func:`refine_camera` under a non-default parametrisation (fixed entries, priors)."""
+    X, Y, u = (np.ascontiguousarray(a, dtype=float) for a in (X_w, Y_w, u_px))
+    g, n = cam0.sign, X.size
+    p0 = cam0.to_vector()
+    if start_with_k_zero:
+        p0[5:] = 0.0
+    if par.has_prior and sigma_px is None:   # σ from Eq. 14's residuals; its optimum starts
+        first = refine_camera(cam0, X, Y, u, max_nfev=max_nfev,
+                              start_with_k_zero=start_with_k_zero)
+        sigma_px = float(np.sqrt(first.residuals_px @ first.residuals_px / (n - N_PARAMS)))
+        p0 = first.camera.to_vector()
+    # floor: with exact data the prior's weight is immaterial, but must stay > 0
+    priors = par.priors(cam0.width_px, max(sigma_px, 1e-12)) if par.has_prior else []
+    red = Reduced(p0, par.fixed(), priors)
+    fg = float(g)
+
+    def fun(z):
+        p = red.full(z)
+        r = np.empty(n)
+        _residual(p, fg, X, Y, u, r)
+        return red.residuals(p, r)
+
+    def jac(z):
+        J = np.empty((n, N_PARAMS))
+        _jacobian(red.full(z), fg, X, Y, J)
+        return red.jacobian(J)
+
+    with np.errstate(all="ignore"):
+        res = least_squares_lm(fun, red.start(), jac, x_scale=X_SCALE[red.free],
+                               max_nfev=max_nfev or MAX_NFEV, **LM_TOL)
+    _check_result(res, f"refinement of camera {cam0.id} ({par.label()})")
+    p = red.full(res.x)
+    r, J = residual_jacobian(p, g, X, Y, u)
+    cam = _camera_from_vector(cam0, p, par.label(), X, Y)
+    return CameraFit(camera=cam, residuals_px=readonly(r), jacobian=readonly(J),
+                     rms_px=float(np.sqrt(np.mean(r * r))), nfev=int(res.nfev),
+                     njev=int(res.njev or 0), status=int(res.status), message=res.message,
+                     prior_sigma_px=float(sigma_px) if par.has_prior else math.nan)
 
 
 def _camera_from_vector(cam0, p, what, X=None, Y=None):
@@ -258,7 +313,8 @@ def _cam2_vector(q, baseline_mm):
 
 
 def refine_stereo(cam1: CameraParams, cam2: CameraParams, obs1, obs2, *,
-                  baseline_mm: float | None = None, max_nfev: int | None = None) -> StereoFit:
+                  baseline_mm: float | None = None, max_nfev: int | None = None,
+                  parametrisation=None, sigma_px=(math.nan, math.nan)) -> StereoFit:
     """Joint refinement of both cameras (Eq. 15), camera 2 given by (R, T) relative to camera 1.
 
     Unknowns: camera 1's 8 parameters; camera 2's α, u0, k0..k2; and the relative
@@ -277,6 +333,9 @@ def refine_stereo(cam1: CameraParams, cam2: CameraParams, obs1, obs2, *,
         ``(X_w mm, Y_w mm, u px)`` of each camera.
     baseline_mm : float, optional
         Known distance between the two projection centres, mm.
+    parametrisation, sigma_px :
+        As for :func:`refine_camera`, applied to both cameras (``sigma_px``, one
+        per camera, weights the priors: :attr:`CameraFit.prior_sigma_px`).
 
     Raises
     ------
@@ -316,8 +375,17 @@ def refine_stereo(cam1: CameraParams, cam2: CameraParams, obs1, obs2, *,
         J[n1:, :q.size] = J2 @ D
         return J
 
+    par = parse(parametrisation)
     with np.errstate(all="ignore"):
-        res = _lm(fun, jac, q0, scale, max_nfev or MAX_NFEV)
+        if par.is_default:
+            res = _lm(fun, jac, q0, scale, max_nfev or MAX_NFEV)
+        else:
+            red = joint_reduced(par, q0, baseline_mm is not None, cam1.width_px, sigma_px)
+            res = least_squares_lm(lambda z: red.residuals(red.full(z), fun(red.full(z))),
+                                   red.start(), lambda z: red.jacobian(jac(red.full(z))[:, :-1]),
+                                   x_scale=scale[red.free], max_nfev=max_nfev or MAX_NFEV,
+                                   **LM_TOL)
+            res.x, res.fun = red.full(res.x), res.fun[:n]
     _check_result(res, "joint stereo refinement (Eq. 15)")
     pp2, _ = _cam2_vector(res.x, baseline_mm)
     c1 = _camera_from_vector(cam1, res.x[:8], "Eq. 15", X1, Y1)

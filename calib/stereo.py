@@ -35,6 +35,8 @@ from .init_linear import init_camera
 from .lens_models import lens_model
 from .model import DEFAULT_WIDTH_PX, PARAM_NAMES, CameraParams, camera_coords, project
 from .observations import validate_observations
+from .parametrisation import covariance as param_covariance
+from .parametrisation import parse as parse_parametrisation
 from .refine import refine_camera, refine_stereo, relative_pose, residual_jacobian
 from .triangulate import triangulate
 
@@ -243,7 +245,7 @@ def _check_lens_on_calibrated_range(cam: CameraParams, X, Y) -> None:
 
 
 def calibrate_arrays(per_camera: dict, sigma_px=None,
-                     width_px: int = DEFAULT_WIDTH_PX) -> StereoModel:
+                     width_px: int = DEFAULT_WIDTH_PX, parametrisation=None) -> StereoModel:
     """The paper's calibration (Eq. 10–15) on already validated arrays.
 
     Parameters
@@ -253,30 +255,37 @@ def calibrate_arrays(per_camera: dict, sigma_px=None,
         :func:`calib.observations.validate_observations`.
     sigma_px : float or (float, float), optional
         Known pixel noise; default: estimated from the residuals.
+    parametrisation : str or calib.parametrisation.Parametrisation, optional
+        Default ``"eq14"`` (the paper's); see :mod:`calib.parametrisation`.
 
     Raises
     ------
     ConvergenceError, DistortionNotInvertibleError, DegenerateDataError
     """
+    par = parse_parametrisation(parametrisation)
+    given = (None, None) if sigma_px is None else unc.per_camera(sigma_px, "sigma_px")
     fits = {}
     for cid in (1, 2):
         X, Y, u = per_camera[cid]
         cam0 = init_camera(cid, X, Y, u, width_px=width_px)
-        fits[cid] = refine_camera(cam0, X, Y, u)
-    joint = refine_stereo(fits[1].camera, fits[2].camera, per_camera[1], per_camera[2])
-    given = (None, None) if sigma_px is None else unc.per_camera(sigma_px, "sigma_px")
+        fits[cid] = refine_camera(cam0, X, Y, u, parametrisation=par, sigma_px=given[cid - 1])
+    joint = refine_stereo(fits[1].camera, fits[2].camera, per_camera[1], per_camera[2],
+                          parametrisation=par,
+                          sigma_px=(fits[1].prior_sigma_px, fits[2].prior_sigma_px))
     covs, sigmas, rms = [], [], []
     for cam, s in zip(joint.cameras, given):
         X, Y, u = per_camera[cam.id]
         _check_lens_on_calibrated_range(cam, X, Y)
         r, J = residual_jacobian(cam.to_vector(), cam.sign, X, Y, u)
-        C, s_used = unc.parameter_covariance(J, r, sigma_px=s)
+        C, s_used = param_covariance(par, J, r, sigma_px=s, width_px=width_px)
         covs.append(C)
         sigmas.append(s_used)
         rms.append(float(np.sqrt(np.mean(r * r))))
     info = {f"camera{cid}": {"nfev": f.nfev, "njev": f.njev, "status": f.status}
             for cid, f in fits.items()}
     info["joint"] = {"nfev": joint.nfev, "njev": joint.njev, "status": joint.status}
+    if not par.is_default:      # absent for Eq. 14, so that default model files are unchanged
+        info["parametrisation"] = par.to_dict()
     return StereoModel(method="wang2022", cameras=joint.cameras,
                        lens_coeffs=tuple(lens.eq7_coeffs(c.k) for c in joint.cameras),
                        covariance=tuple(covs), sigma_px=tuple(sigmas), rms_px=tuple(rms),
@@ -301,7 +310,7 @@ def calibrate_ma2014(observations, per_camera, sigma_px=None,
 
 def calibrate(observations, method: str = "wang2022", sigma_px=None,
               width_px: int = DEFAULT_WIDTH_PX, *, correct_bias: bool = False, rig=None,
-              targets=None) -> StereoModel:
+              targets=None, parametrisation=None) -> StereoModel:
     """Calibrate a stereo line-scan rig from target observations.
 
     Parameters
@@ -321,6 +330,9 @@ def calibrate(observations, method: str = "wang2022", sigma_px=None,
         :func:`calib.bias_correction.calibrate_corrected`; ``rig`` is a
         :class:`calib.lasers.Illumination` (or a path for
         :func:`calib.lasers.read_illumination`), ``targets`` every rod of each placement.
+    parametrisation : str or calib.parametrisation.Parametrisation, optional
+        wang2022's unknowns and priors: ``"eq14"`` (default, the paper's),
+        ``"fix_k0"``, ``"u0_prior[:SIGMA_PX]"`` (:mod:`calib.parametrisation`).
 
     Returns
     -------
@@ -337,6 +349,9 @@ def calibrate(observations, method: str = "wang2022", sigma_px=None,
     """
     if method not in METHODS:
         raise InputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    par = parse_parametrisation(parametrisation)
+    if method != "wang2022" and not par.is_default:
+        raise InputError(f"parametrisation {par.label()!r} applies to method wang2022 only")
     if correct_bias:
         from .bias_correction import calibrate_corrected
         from .lasers import read_illumination
@@ -344,12 +359,14 @@ def calibrate(observations, method: str = "wang2022", sigma_px=None,
             rig, "__fspath__") else rig
 
         def fit(obs):
-            return calibrate(obs, method=method, sigma_px=sigma_px, width_px=width_px)
+            return calibrate(obs, method=method, sigma_px=sigma_px, width_px=width_px,
+                             parametrisation=par)
         return calibrate_corrected(observations, ill, fit, targets=targets)
     per_camera = validate_observations(observations, width_px=width_px)
     if method == "ma2014":   # it validates the table itself, with its own point count check
         return calibrate_ma2014(observations, per_camera, sigma_px=sigma_px, width_px=width_px)
-    return calibrate_arrays(per_camera, sigma_px=sigma_px, width_px=width_px)
+    return calibrate_arrays(per_camera, sigma_px=sigma_px, width_px=width_px,
+                            parametrisation=par)
 
 
 __all__ = ["METHODS", "PARAM_NAMES", "StereoModel", "calibrate", "calibrate_arrays",
