@@ -24,6 +24,7 @@ CALIBRATE_EPILOG = """examples:
   linescan calibrate obs.csv --out model.json --correct-bias --rig scenes/default.toml
   linescan calibrate obs.csv --out m.json --correct-bias --rig render/rig.json --method ma2014
   linescan calibrate obs.csv --out m.json --correct-bias --rig r.toml --targets targets.csv
+  linescan calibrate obs.csv --out m.json --parametrisation u0_prior:20
 
 OBS.csv has a header line and the columns camera (1 or 2), X_w, Y_w (mm) and
 u (px, as observed; pixel i is centred at u = i), plus optional translation, rod.
@@ -48,10 +49,12 @@ def _write_text_atomic(text: str, path) -> None:
 
 def cmd_calibrate(args) -> int:
     from .modelfile import save_model
+    from .parametrisation import parse
     from .stereo import calibrate
+    par = parse(args.parametrisation)        # a bad name fails before the CSV is read
     df = read_observations_csv(args.obs)
     validate_observations(df, source=str(args.obs))  # CSV line numbers in messages
-    model = calibrate(df, method=args.method, sigma_px=args.sigma_px,
+    model = calibrate(df, method=args.method, sigma_px=args.sigma_px, parametrisation=par,
                       **_bias_options(args))
     save_model(model, args.out)
     print(model.summary())
@@ -145,6 +148,10 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--targets", metavar="TARGETS.csv", default=None,
                    help="every rod of each placement (translation, rod, X_w, Y_w), so rods "
                         "left out of OBS.csv still shade the others")
+    p.add_argument("--parametrisation", metavar="NAME", default="eq14",
+                   help="wang2022's unknowns: eq14 (default, the paper's), fix_k0 (k0 = 0), "
+                        "u0_prior[:SIGMA_PX] (u0 ~ N(sensor centre, SIGMA^2), default 20 px); "
+                        "calib/parametrisation.py, docs/method.md")
     p.set_defaults(func=cmd_calibrate)
 
     m = subparsers.add_parser(

@@ -18,7 +18,8 @@ Layout (version 1)::
                   "lens_coeffs": [c0, ..., c5]          (methods other than Eq. 7 only),
                   "covariance": {"order": [...], "units": [...], "matrix": [[...]]} | null},
                  {"id": 2, ...}],
-     "fit_info": {...},
+     "fit_info": {...},                 (+ "parametrisation": {"name", "u0_sigma_px"}
+                                         when not Eq. 14: calib.parametrisation)
      "stereo_pose": {"phi_deg": ..., "T_mm": [...]}     (informative; ignored on load)}
 
 Floats are written with Python's shortest round-trip repr, so reading gives the
@@ -50,6 +51,7 @@ from .fileio import write_atomic
 from .frozen import thaw
 from .lens_models import LENS_MODELS, lens_model
 from .model import DEFAULT_WIDTH_PX, FIELD_NAMES, PARAM_NAMES, PARAM_UNITS, CameraParams
+from .parametrisation import from_dict
 from .stereo import StereoModel
 
 FORMAT_NAME = "linescan-stereo-model"
@@ -268,6 +270,11 @@ def load_model(path):
     fit_info = d.get("fit_info") or {}
     if not isinstance(fit_info, dict):
         raise ModelFileError(f"{path}: fit_info must be an object")
+    if "parametrisation" in fit_info:   # absent: Eq. 14 (files before it, and the default)
+        try:
+            from_dict(fit_info["parametrisation"])
+        except InputError as exc:
+            raise ModelFileError(f"{path}: fit_info.parametrisation: {exc}") from None
     try:
         return StereoModel(
             method=method, cameras=tuple(p[0] for p in parsed), lens_coeffs=tuple(lens),

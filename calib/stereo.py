@@ -220,6 +220,9 @@ class StereoModel:
         lines.append(f"{'points':<11}{self.n_points[0]:>28d}{self.n_points[1]:>28d}")
         phi, T = self.stereo_pose()
         lines.append(f"stereo pose (Eq. 15): phi = {phi:.4f} deg, T = ({T[0]:.4f}, {T[1]:.4f}) mm")
+        if "parametrisation" in self.fit_info:
+            lines.append(f"parametrisation: {self.fit_info['parametrisation']['name']} "
+                         "(calib.parametrisation)")
         if self.covariance[0] is None:
             lines.append("(no parameter covariance for this model)")
         else:
