@@ -180,3 +180,14 @@ def test_cli_parametrisation(tmp_path, capsys):
     assert "parametrisation: fix_k0" in capsys.readouterr().out
     m = load_model(out)
     assert of_model(m) == parse("fix_k0") and m.cameras[1].k0 == 0.0
+
+
+def test_study_dry_run(tmp_path):
+    """The experiment script end to end on 3 analytic trials (the report's layout)."""
+    from experiments import parametrisation as study
+    out = tmp_path / "p.md"
+    assert study.main(["--trials", "3", "--out", str(out)]) == 0
+    text = out.read_text()
+    for name in study.OPTIONS:
+        assert f"| analytic | {name} | 3 | 0 |" in text
+    assert "analytic_noise-free" in text and "Parameter spread" in text
