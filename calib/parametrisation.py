@@ -18,6 +18,10 @@ x̃² term with α and u0 mimics the 1-D homography of that rotation;
 ``"fix_k0"``
     k0 held at 0 (7 unknowns per camera): it removes the x̃² term that trades
     against the rotation. Biased where the true k0 is not 0.
+``"centre"``
+    The projection centre ``(X_w, Y_w)`` mm instead of ``(tx, tz)`` among the
+    unknowns (camera 1's in the joint fit, camera 2 following by φ, T): a
+    bijection, so the same optimum, and a rotation about the centre moves θ alone.
 ``"u0_prior[:SIGMA]"``
     One extra residual per camera, ``(σ_px / SIGMA) (u0 − c)`` with ``c =
     (width_px − 1)/2`` the sensor centre (``docs/conventions.md``) and σ_px the
@@ -43,13 +47,13 @@ from .errors import InputError
 from .model import N_PARAMS
 
 #: The parametrisations :func:`parse` knows, default first.
-NAMES = ("eq14", "fix_k0", "u0_prior")
+NAMES = ("eq14", "fix_k0", "u0_prior", "centre")
 DEFAULT = "eq14"
 #: Default prior σ on u0, px: Table 1's principal points lie 7 and 12.5 px from the
 #: sensor centre; 20 px is a loose prior that does not contradict them.
 DEFAULT_U0_SIGMA_PX = 20.0
-#: Index of u0 and k0 in PARAM_NAMES order.
-U0, K0 = 1, 5
+#: Index of u0, θ, tx and k0 in PARAM_NAMES order.
+U0, THETA, TX, K0 = 1, 2, 3, 5
 
 
 @dataclass(frozen=True)
@@ -103,6 +107,11 @@ class Parametrisation:
             raise InputError(f"a u0 prior needs the pixel noise sigma > 0, got {sigma_px}")
         return [(U0, 0.5 * (width_px - 1), sigma_px / self.u0_sigma_px)]
 
+    def reduced(self, q0, width_px: int, sigma_px: float, sign: int) -> Reduced:
+        """The :class:`Reduced` problem of one camera (``q0`` its (8,) start, PARAM_NAMES)."""
+        return Reduced(q0, self.fixed(), self.priors(width_px, sigma_px),
+                       centre_sign=sign if self.name == "centre" else None)
+
     def label(self) -> str:
         """The name as :func:`parse` reads it (``"u0_prior:20"``)."""
         return f"u0_prior:{self.u0_sigma_px:g}" if self.has_prior else self.name
@@ -143,8 +152,19 @@ def of_model(model) -> Parametrisation:
     return Parametrisation() if d is None else from_dict(d)
 
 
+def _pose_matrix(theta, g):
+    """A of ``docs/conventions.md`` (``(X_c, Z_c) = A (X_w, Y_w) + t``) and dA/dθ."""
+    s, c = math.sin(theta), math.cos(theta)
+    return np.array([[-s, c], [g * c, g * s]]), np.array([[-c, -s], [-g * s, g * c]])
+
+
 class Reduced:
     """A least-squares problem on a subset of a full vector's unknowns, plus prior rows.
+
+    The unknowns ``z`` are the free entries of ``v``, which is the full vector ``q``
+    except that with ``centre_sign`` entries 3, 4 hold the projection centre ``C``
+    (mm, world) instead of ``t = (tx, tz)`` (entries 2–4 of camera 1: θ, t):
+    ``t = −A(θ) C`` (Eq. 2 at the centre, where X_c = Z_c = 0).
 
     Parameters
     ----------
@@ -154,10 +174,16 @@ class Reduced:
         ``{index: value}`` of entries held.
     priors : list of (int, float, float)
         ``(index, centre, weight)``: residual rows ``weight·(q[index] − centre)``.
+    centre_sign : int, optional
+        Sign g of Eq. 2 of the camera whose centre replaces ``t`` (None: no change).
     """
 
-    def __init__(self, q0, fixed: dict, priors: list):
+    def __init__(self, q0, fixed: dict, priors: list, centre_sign=None):
         self.template = np.array(q0, dtype=float)
+        self.g = centre_sign
+        if self.g is not None:
+            A, _ = _pose_matrix(self.template[THETA], self.g)
+            self.template[TX:TX + 2] = -np.linalg.solve(A, self.template[TX:TX + 2])
         for i, v in fixed.items():
             self.template[i] = v
         self.free = np.array([i not in fixed for i in range(self.template.size)])
@@ -170,16 +196,29 @@ class Reduced:
         return self.template[self.free]
 
     def full(self, z) -> np.ndarray:
+        """The full vector ``q`` (t, not C) of the unknowns ``z``."""
         q = self.template.copy()
         q[self.free] = z
+        if self.g is not None:
+            A, _ = _pose_matrix(q[THETA], self.g)
+            q[TX:TX + 2] = -A @ q[TX:TX + 2]
         return q
 
     def residuals(self, q, r) -> np.ndarray:
         """Data residuals ``r`` (m,) and the prior rows, shape (m + n_priors,)."""
         return np.concatenate([r, [w * (q[i] - c) for i, c, w, _ in self.priors]])
 
-    def jacobian(self, J) -> np.ndarray:
-        """∂/∂z of :meth:`residuals`, from the full ``J`` (m, n): (m + n_priors, n_free)."""
+    def jacobian(self, J, z=None) -> np.ndarray:
+        """∂/∂z of :meth:`residuals` at ``z`` (needed with a centre), from the full
+        ``J = ∂r/∂q`` (m, n): shape (m + n_priors, n_free)."""
+        if self.g is not None:          # chain rule through t = −A(θ) C
+            v = self.template.copy()
+            v[self.free] = z
+            A, dA = _pose_matrix(v[THETA], self.g)
+            J = J.copy()
+            J_t = J[:, TX:TX + 2].copy()
+            J[:, THETA] += J_t @ (-dA @ v[TX:TX + 2])
+            J[:, TX:TX + 2] = J_t @ -A
         Jz = np.zeros((J.shape[0] + len(self.priors), int(self.free.sum())))
         Jz[:J.shape[0]] = J[:, self.free]
         for k, (_, _, w, col) in enumerate(self.priors):
@@ -206,7 +245,7 @@ def covariance(par: Parametrisation, J, r, sigma_px=None, width_px: int = 2048):
         posterior ``σ² (JᵀJ + w² e eᵀ)⁻¹``.
     sigma_px : float
     """
-    if par.is_default:
+    if not par.fixed() and not par.has_prior:      # Eq. 14, or a bijection of its unknowns
         return unc.parameter_covariance(J, r, sigma_px=sigma_px)
     red = Reduced(np.zeros(N_PARAMS), par.fixed(), [])
     n_free = int(red.free.sum())
@@ -241,4 +280,4 @@ def joint_reduced(par: Parametrisation, q0, fixed_baseline: bool, width_px: int,
         for cid, s in ((1, sigma_px[0]), (2, sigma_px[1])):
             for i, c, w in par.priors(width_px, max(float(s), 1e-12)):
                 priors.append((i if cid == 1 else cam2[i], c, w))
-    return Reduced(q0, fixed, priors)
+    return Reduced(q0, fixed, priors, centre_sign=1 if par.name == "centre" else None)

@@ -30,7 +30,7 @@ from .errors import ConvergenceError, InputError
 from .frozen import readonly
 from .lm import least_squares_lm
 from .model import N_PARAMS, CameraParams, camera_coords
-from .parametrisation import Parametrisation, Reduced, joint_reduced, parse
+from .parametrisation import Parametrisation, joint_reduced, parse
 
 #: Typical size of each parameter (PARAM_NAMES order), the solver's ``x_scale``.
 X_SCALE = np.array([100.0, 10.0, 0.01, 10.0, 10.0, 0.01, 0.01, 0.01])
@@ -213,8 +213,7 @@ def _refine_camera_reduced(cam0, X_w, Y_w, u_px, par: Parametrisation, max_nfev,
         sigma_px = float(np.sqrt(first.residuals_px @ first.residuals_px / (n - N_PARAMS)))
         p0 = first.camera.to_vector()
     # floor: with exact data the prior's weight is immaterial, but must stay > 0
-    priors = par.priors(cam0.width_px, max(sigma_px, 1e-12)) if par.has_prior else []
-    red = Reduced(p0, par.fixed(), priors)
+    red = par.reduced(p0, cam0.width_px, max(sigma_px or 0.0, 1e-12), g)
     fg = float(g)
 
     def fun(z):
@@ -226,7 +225,7 @@ def _refine_camera_reduced(cam0, X_w, Y_w, u_px, par: Parametrisation, max_nfev,
     def jac(z):
         J = np.empty((n, N_PARAMS))
         _jacobian(red.full(z), fg, X, Y, J)
-        return red.jacobian(J)
+        return red.jacobian(J, z)
 
     with np.errstate(all="ignore"):
         res = least_squares_lm(fun, red.start(), jac, x_scale=X_SCALE[red.free],
@@ -382,7 +381,7 @@ def refine_stereo(cam1: CameraParams, cam2: CameraParams, obs1, obs2, *,
         else:
             red = joint_reduced(par, q0, baseline_mm is not None, cam1.width_px, sigma_px)
             res = least_squares_lm(lambda z: red.residuals(red.full(z), fun(red.full(z))),
-                                   red.start(), lambda z: red.jacobian(jac(red.full(z))[:, :-1]),
+                                   red.start(), lambda z: red.jacobian(jac(red.full(z))[:, :-1], z),
                                    x_scale=scale[red.free], max_nfev=max_nfev or MAX_NFEV,
                                    **LM_TOL)
             res.x, res.fun = red.full(res.x), res.fun[:n]

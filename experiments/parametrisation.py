@@ -37,14 +37,14 @@ from tqdm import tqdm
 from calib.errors import LinescanError
 from calib.fileio import write_atomic
 from calib.model import FIELD_NAMES
-from calib.parametrisation import Reduced, parse
+from calib.parametrisation import parse
 from calib.refine import residual_jacobian
 from calib.stereo import calibrate
 
 from . import metrics, protocol, trial
 
 #: Options compared, Eq. 14 (the paper's, the default) first.
-OPTIONS = ("eq14", "fix_k0", "u0_prior:5", "u0_prior:20", "u0_prior:50")
+OPTIONS = ("eq14", "fix_k0", "u0_prior:5", "u0_prior:20", "u0_prior:50", "centre")
 #: ``linescan reproduce``'s seed, so that rendered trials reuse its cached renders.
 DEFAULT_SEED = 20220621
 #: Parameters shown in the report's spread tables (the rest are in the CSV).
@@ -115,8 +115,8 @@ def conditioning(cameras=protocol.DEFAULT_CAMERAS, options=OPTIONS,
         for cam in cameras:
             p = cam.to_vector()
             _, J = residual_jacobian(p, cam.sign, X, Y, np.zeros(X.size))
-            red = Reduced(p, par.fixed(), par.priors(cam.width_px, sigma_px))
-            Jz = red.jacobian(J)
+            red = par.reduced(p, cam.width_px, sigma_px, cam.sign)
+            Jz = red.jacobian(J, red.start())
             s = np.linalg.svd(Jz / np.linalg.norm(Jz, axis=0), compute_uv=False)
             rows.append({"option": name, "camera": cam.id, "cond_JtJ": (s[0] / s[-1]) ** 2})
     return pd.DataFrame(rows)

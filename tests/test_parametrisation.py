@@ -12,7 +12,6 @@ from calib.model import TABLE1
 from calib.parametrisation import (
     DEFAULT_U0_SIGMA_PX,
     Parametrisation,
-    Reduced,
     joint_reduced,
     of_model,
     parse,
@@ -40,21 +39,21 @@ def test_parse_names_and_errors():
             parse(bad)
 
 
-@pytest.mark.parametrize("name", ["fix_k0", "u0_prior:7"])
+@pytest.mark.parametrize("name", ["fix_k0", "u0_prior:7", "centre"])
 def test_reduced_jacobian_matches_finite_differences(name):
     par = parse(name)
     cam = TABLE1[1]
     X, Y = PTS["X_w"].to_numpy(float), PTS["Y_w"].to_numpy(float)
     u = synthetic.observe(TABLE1, PTS, 0.43, np.random.default_rng(1))
     u = u[u["camera"] == 2]["u"].to_numpy()
-    red = Reduced(cam.to_vector() + 1e-3, par.fixed(), par.priors(2048, 0.43))
+    red = par.reduced(cam.to_vector() + 1e-3, 2048, 0.43, cam.sign)
 
     def f(z):
         p = red.full(z)
         return red.residuals(p, residual_jacobian(p, cam.sign, X, Y, u, want_jac=False)[0])
 
     z = red.start()
-    Jz = red.jacobian(residual_jacobian(red.full(z), cam.sign, X, Y, u)[1])
+    Jz = red.jacobian(residual_jacobian(red.full(z), cam.sign, X, Y, u)[1], z)
     assert Jz.shape == (X.size + len(par.priors(2048, 0.43)), z.size)
     step = 1e-6 * np.maximum(np.abs(z), 1e-2)
     for j in range(z.size):
@@ -96,6 +95,21 @@ def test_u0_prior_recovers_truth_at_sensor_centre_exactly():
         for est, t in zip(model.cameras, truth):
             assert np.allclose(est.to_vector(), t.to_vector(), rtol=1e-10, atol=1e-9)
         assert of_model(model).u0_sigma_px == 5.0
+
+
+def test_centre_round_trip_and_exact_recovery():
+    """The centre replaces t without changing the camera; the optimum is Eq. 14's."""
+    for cam in TABLE1:
+        red = parse("centre").reduced(cam.to_vector(), 2048, 0.43, cam.sign)
+        assert np.allclose(red.start()[3:5], cam.center_w_mm, rtol=1e-12)
+        assert np.allclose(red.full(red.start()), cam.to_vector(), rtol=1e-12, atol=1e-12)
+    model = calibrate(_obs(TABLE1), parametrisation="centre")
+    for est, t in zip(model.cameras, TABLE1):
+        assert np.allclose(est.to_vector(), t.to_vector(), rtol=1e-10, atol=1e-9)
+    noisy = _obs(TABLE1, 0.43, 7)
+    a, b = calibrate(noisy), calibrate(noisy, parametrisation="centre")
+    for ca, cb in zip(a.cameras, b.cameras):      # same minimum, to the solver's tolerance
+        assert np.allclose(ca.to_vector(), cb.to_vector(), rtol=1e-6, atol=1e-6)
 
 
 def test_default_is_eq14_and_records_nothing():
