@@ -150,7 +150,8 @@ def add_parsers(subparsers) -> None:
                         "left out of OBS.csv still shade the others")
     p.add_argument("--parametrisation", metavar="NAME", default="eq14",
                    help="wang2022's unknowns: eq14 (default, the paper's), fix_k0 (k0 = 0), "
-                        "u0_prior[:SIGMA_PX] (u0 ~ N(sensor centre, SIGMA^2), default 20 px); "
+                        "u0_prior[:SIGMA_PX] (u0 ~ N(sensor centre, SIGMA^2), default 20 px), "
+                        "centre (projection centre instead of tx, tz); "
                         "calib/parametrisation.py, docs/method.md")
     p.set_defaults(func=cmd_calibrate)
 

@@ -6,6 +6,7 @@ SYNOPSIS::
     from calib.parametrisation import parse, of_model
     model = calib.calibrate(obs, parametrisation="fix_k0")       # k0 = 0 held, 7 unknowns
     model = calib.calibrate(obs, parametrisation="u0_prior:20")  # + prior u0 ~ N(centre, 20²)
+    model = calib.calibrate(obs, parametrisation="centre")       # C instead of (tx, tz)
     of_model(model)                       # Parametrisation('fix_k0', None), from fit_info
 
 Why: the weakest direction of Eq. 14's normal matrix is a rotation of the camera

@@ -335,7 +335,7 @@ def calibrate(observations, method: str = "wang2022", sigma_px=None,
         :func:`calib.lasers.read_illumination`), ``targets`` every rod of each placement.
     parametrisation : str or calib.parametrisation.Parametrisation, optional
         wang2022's unknowns and priors: ``"eq14"`` (default, the paper's),
-        ``"fix_k0"``, ``"u0_prior[:SIGMA_PX]"`` (:mod:`calib.parametrisation`).
+        ``"fix_k0"``, ``"u0_prior[:SIGMA_PX]"``, ``"centre"`` (:mod:`calib.parametrisation`).
 
     Returns
     -------
