@@ -1,4 +1,4 @@
-"""Parametrisations of the per-camera fit: Eq. 14 as published, or with k0 fixed or a u0 prior.
+"""Parametrisations of the fits: Eq. 14 as published, k0 fixed, a u0 prior, or the centre.
 
 SYNOPSIS::
 
@@ -18,7 +18,8 @@ x̃² term with α and u0 mimics the 1-D homography of that rotation;
     The paper's 8 unknowns ``alpha_px, u0_px, theta_rad, tx_mm, tz_mm, k0, k1, k2``.
 ``"fix_k0"``
     k0 held at 0 (7 unknowns per camera): it removes the x̃² term that trades
-    against the rotation. Biased where the true k0 is not 0.
+    against the rotation. Biased where the true k0 is not 0. It is what wins in
+    ``reports/parametrisation.md`` (analytic and rendered data).
 ``"centre"``
     The projection centre ``(X_w, Y_w)`` mm instead of ``(tx, tz)`` among the
     unknowns (camera 1's in the joint fit, camera 2 following by φ, T): a
