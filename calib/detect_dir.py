@@ -22,8 +22,8 @@ import pandas as pd
 
 from .errors import ImageError, InputError
 from .line_image import load_line_image
-from .model import CameraParams, camera_coords, project
-from .rod_matching import detect_image, occluded_rods
+from .model import CameraParams
+from .rod_matching import detect_rods
 
 _IMAGE_RE = re.compile(r"^cam(\d+)_t(\d+)\.(png|tif|tiff)$", re.IGNORECASE)
 
@@ -81,8 +81,13 @@ def read_rig_cameras(path) -> dict[int, CameraParams]:
     return {int(c.id): c for c in load_cameras(path)}
 
 
-def _manifest_saturation(directory: Path) -> float | None:
-    # the renderer records the ADC bit depth of its sensor; a 12-bit image sits in a 16-bit PNG
+def manifest_saturation(directory) -> float | None:
+    """Clipping level (DN) from ``directory/manifest.json``'s sensor bit depth, or None.
+
+    The renderer records the ADC bit depth of its sensor; a 12-bit image sits in a 16-bit
+    PNG, so the file's sample type alone would give 65535.
+    """
+    directory = Path(directory)
     try:
         doc = json.loads((directory / "manifest.json").read_text())
     except (OSError, ValueError):
@@ -109,7 +114,7 @@ def detect_directory(directory, *, estimator: str = "centroid",
     Parameters
     ----------
     directory : str or Path
-        Layout of ``linescan render`` (see the team brief / ``docs/detection.md``).
+        Layout of ``linescan render`` (``docs/detection.md``).
     estimator : {"centroid", "gaussian", "parabola"}
     orientation : dict {camera id: +1 or -1}, optional
         Rod order along each camera's line (see :func:`calib.rod_matching.match_rods`);
@@ -119,10 +124,9 @@ def detect_directory(directory, *, estimator: str = "centroid",
         Clipping level in DN; default from ``manifest.json``'s sensor bit depth, else the
         file's sample type.
     rod_diameter_mm : float
-        With ``rig.json``: predicts occlusions, and maxima closer than the largest
-        apparent rod diameter (and than 0.8 × the smallest predicted spacing) are
-        grouped into one spot (``group_px`` of :func:`calib.detect.detect_line`, unless
-        given).
+        With ``rig.json``: predicts occlusions and groups maxima into one spot per rod
+        (:func:`calib.rod_matching.detect_rods`, the per-image function every caller
+        shares).
     keep_flagged : bool
         Also output saturated and ambiguous rods (default: report them, leave them out).
 
@@ -168,7 +172,7 @@ def detect_directory(directory, *, estimator: str = "centroid",
             if (k, t) not in images:
                 raise InputError(f"{directory}: missing image cam{k}_t{t:02d}.png "
                                  f"(translation {t} is in targets.csv)")
-    level = saturation_level if saturation_level is not None else _manifest_saturation(directory)
+    level = saturation_level if saturation_level is not None else manifest_saturation(directory)
     obs, report = [], []
     for k in cam_ids:
         cam = cams.get(k)
@@ -179,25 +183,12 @@ def detect_directory(directory, *, estimator: str = "centroid",
             Y = np.full(n_rods, np.nan)
             X[tg["rod"]], Y[tg["rod"]] = tg["X_w"], tg["Y_w"]
             img = load_line_image(images[(k, t)], level)
-            pred = occ = None
-            if cam is not None:
-                if img.pixels.shape[1] != cam.width_px:
-                    raise ImageError(f"{images[(k, t)]}: {img.pixels.shape[1]} px wide, but "
-                                     f"rig.json gives camera {k} {cam.width_px} px")
-                pred = project(cam, X, Y)                # NaN behind the camera
-                _, Z_c = camera_coords(cam, X, Y)
-                occ = occluded_rods(cam, X, Y, rod_diameter_mm)
-            kw = dict(detect_kw)
-            if cam is not None and "group_px" not in kw:
-                # humps closer than a rod's apparent diameter belong to one rod
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    diam = cam.alpha_px * rod_diameter_mm / Z_c
-                diam = diam[np.isfinite(diam) & (diam > 0)]
-                gaps = np.diff(np.sort(pred[np.isfinite(pred)]))
-                kw["group_px"] = min(float(diam.max()) if diam.size else 0.0,
-                                     0.8 * float(gaps.min()) if gaps.size else np.inf)
-            res = detect_image(img, n_rods, predicted_u=pred, estimator=estimator,
-                               orientation=(orientation or {}).get(k, 1), occluded=occ, **kw)
+            if cam is not None and img.pixels.shape[1] != cam.width_px:
+                raise ImageError(f"{images[(k, t)]}: {img.pixels.shape[1]} px wide, but "
+                                 f"rig.json gives camera {k} {cam.width_px} px")
+            res = detect_rods(img, cam, X, Y, rod_diameter_mm=rod_diameter_mm,
+                              estimator=estimator, orientation=(orientation or {}).get(k, 1),
+                              **detect_kw)
             name = images[(k, t)].name
             for extra in ("extra_peaks", "unidentified_peaks"):
                 if res.attrs.get(extra):

@@ -2,7 +2,8 @@
 
 SYNOPSIS::
 
-    from calib.rod_matching import detect_image, match_rods, occluded_rods
+    from calib.rod_matching import detect_image, detect_rods, match_rods, occluded_rods
+    rods = detect_rods("out/render/cam1_t00.png", cam, X_w_mm, Y_w_mm)  # the detection path
     occ = occluded_rods(cam, X_w_mm, Y_w_mm, rod_diameter_mm=10.0)   # (n_rods,) bool
     rods = detect_image("out/render/cam1_t00.png", n_rods=8, predicted_u=u_pred_px,
                         occluded=occ)                               # one row per rod
@@ -24,7 +25,7 @@ import pandas as pd
 from .detect import detect_line
 from .errors import InputError
 from .line_image import LineImage, load_line_image
-from .model import CameraParams
+from .model import CameraParams, camera_coords, project
 
 ROD_COLUMNS = ("rod", "found", "u_px", "u_pred_px", "amplitude", "width_px", "saturated",
                "ambiguous", "reason")
@@ -186,15 +187,108 @@ def detect_image(path_or_array, n_rods: int, *, predicted_u=None, orientation: i
                       min_separation_px=detect_kw.get("min_separation_px", 6.0))
 
 
-def occluded_rods(cam: CameraParams, X_w, Y_w, rod_diameter_mm: float) -> np.ndarray:
-    """Rods whose silhouette, seen from ``cam``, overlaps that of a nearer rod, shape (N,)."""
+def silhouette_clearance_rad(center_w_mm, X_w, Y_w, rod_diameter_mm: float):
+    """Clear angle between the silhouettes of every pair of rods seen from a camera centre.
+
+    Parameters
+    ----------
+    center_w_mm : array-like, shape (2,) or (3,)
+        Camera centre ``(X_w, Y_w[, Z_w])``, mm (only X_w, Y_w are used: rods are vertical).
+    X_w, Y_w : array-like, shape (N,)
+        Rod axes on the map, mm.
+    rod_diameter_mm : float
+
+    Returns
+    -------
+    clearance_rad : ndarray, shape (N, N)
+        Angle between rod axes i and j minus both angular half-widths ``asin(r / L)``;
+        negative where the silhouettes overlap (diagonal: ``-2 asin(r / L_i)``).
+    distance_mm : ndarray, shape (N,)
+        Horizontal distance ``L`` of each rod axis from the camera centre.
+    """
     X_w, Y_w = np.asarray(X_w, float), np.asarray(Y_w, float)
-    C = cam.center_w_mm
+    C = np.asarray(center_w_mm, float)
     d = np.stack([X_w - C[0], Y_w - C[1]], axis=1)
     L = np.linalg.norm(d, axis=1)
     ang = np.arctan2(d[:, 1], d[:, 0])
-    rad = np.arcsin(np.clip(0.5 * rod_diameter_mm / L, 0, 1))
+    half = np.arcsin(np.clip(0.5 * rod_diameter_mm / L, 0, 1))
     sep = np.abs((ang[:, None] - ang[None, :] + np.pi) % (2 * np.pi) - np.pi)
-    hit = (sep < rad[:, None] + rad[None, :]) & (L[None, :] < L[:, None])
+    return sep - half[:, None] - half[None, :], L
+
+
+def occluded_rods(cam: CameraParams, X_w, Y_w, rod_diameter_mm: float) -> np.ndarray:
+    """Rods whose silhouette, seen from ``cam``, overlaps that of a nearer rod, shape (N,)."""
+    clear, L = silhouette_clearance_rad(cam.center_w_mm, X_w, Y_w, rod_diameter_mm)
+    hit = (clear < 0) & (L[None, :] < L[:, None])
     return hit.any(axis=1)
 
+
+def group_px_for(cam: CameraParams, X_w, Y_w, rod_diameter_mm: float) -> float:
+    """``group_px`` of :func:`calib.detect.detect_line` for one image of rods at (X_w, Y_w).
+
+    Maxima closer than the largest predicted apparent rod diameter ``alpha d / Z_c``
+    (and than 0.8 × the smallest predicted spacing) belong to one rod, e.g. the two
+    humps of a rod lit by two lasers (``docs/detection.md``). px; 0 when no rod is in
+    front of the camera.
+    """
+    pred = project(cam, X_w, Y_w)
+    _, Z_c = camera_coords(cam, X_w, Y_w)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        diam = cam.alpha_px * rod_diameter_mm / Z_c
+    diam = diam[np.isfinite(diam) & (diam > 0)]
+    gaps = np.diff(np.sort(pred[np.isfinite(pred)]))
+    return min(float(diam.max()) if diam.size else 0.0,
+               0.8 * float(gaps.min()) if gaps.size else np.inf)
+
+
+def detect_rods(image, cam: CameraParams | None, X_w, Y_w, *, rod_diameter_mm: float = 10.0,
+                estimator: str = "centroid", orientation: int = +1,
+                saturation_level: float | None = None, **detect_kw) -> pd.DataFrame:
+    """Per-rod centres of one image of rods at known map positions: THE detection path.
+
+    ``linescan detect`` (:func:`calib.detect_dir.detect_directory`), the experiments
+    (:mod:`experiments.rendered`) and the regression suite all call this, so that the
+    same image gives the same ``u`` everywhere.
+
+    Parameters
+    ----------
+    image : str, Path, ndarray (rows, W) or (W,), or LineImage
+        DN.
+    cam : CameraParams or None
+        Nominal camera. With it: predicted positions (:func:`calib.model.project`),
+        occlusions (:func:`occluded_rods`) and ``group_px`` (:func:`group_px_for`, unless
+        given in ``detect_kw``). Without it: rods by order and ``orientation`` alone.
+    X_w, Y_w : array-like, shape (n_rods,)
+        Map positions of rods 0 … n_rods−1, mm (NaN for an index not on the target).
+    rod_diameter_mm : float
+    estimator, saturation_level, **detect_kw :
+        See :func:`calib.detect.detect_line`.
+    orientation : {+1, -1}
+        Rod order without ``cam`` (see :func:`match_rods`).
+
+    Returns
+    -------
+    DataFrame
+        As :func:`match_rods`.
+    """
+    X_w, Y_w = np.asarray(X_w, float), np.asarray(Y_w, float)
+    pred = occ = None
+    kw = dict(detect_kw)
+    if cam is not None:
+        pred = project(cam, X_w, Y_w)                    # NaN behind the camera
+        occ = occluded_rods(cam, X_w, Y_w, rod_diameter_mm)
+        kw.setdefault("group_px", group_px_for(cam, X_w, Y_w, rod_diameter_mm))
+    return detect_image(image, len(X_w), predicted_u=pred, estimator=estimator,
+                        orientation=orientation, saturation_level=saturation_level,
+                        occluded=occ, **kw)
+
+
+def usable_u(rods: pd.DataFrame, keep_flagged: bool = False) -> np.ndarray:
+    """``u_px`` per rod of :func:`detect_rods`, NaN where not found (or, unless
+    ``keep_flagged``, saturated or ambiguous): the rods that become observations."""
+    u = rods["u_px"].to_numpy(float).copy()
+    bad = ~rods["found"].to_numpy(bool)
+    if not keep_flagged:
+        bad |= rods["saturated"].to_numpy(bool) | rods["ambiguous"].to_numpy(bool)
+    u[bad] = np.nan
+    return u

@@ -12,16 +12,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+from matplotlib.figure import Figure  # OO API: no pyplot, no global backend switch
+import numpy as np
+from matplotlib.patches import Ellipse
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.patches import Ellipse  # noqa: E402
+from calib.model import project
 
-from calib.model import project  # noqa: E402
-
-from . import protocol  # noqa: E402
+from . import protocol
 
 
 def model_error_grid(model, true_cameras, nx: int = 41, ny: int = 33):
@@ -68,7 +65,8 @@ def error_map(models: dict, true_cameras, points, path, title: str = "",
     their predicted 1σ (from ``StereoModel.point_covariance``).
     """
     methods = [m for m in protocol.METHODS if m in models]
-    fig, axes = plt.subplots(1, len(methods), figsize=(6.2 * len(methods), 5.0), squeeze=False)
+    fig = Figure(figsize=(6.2 * len(methods), 5.0))
+    axes = fig.subplots(1, len(methods), squeeze=False)
     grids = {m: model_error_grid(models[m], true_cameras) for m in methods}
     vmax = max(float(np.nanmax(g[2])) for g in grids.values()) or 1.0
     for ax, m in zip(axes[0], methods):
@@ -99,7 +97,6 @@ def error_map(models: dict, true_cameras, points, path, title: str = "",
                  f"red: predicted 1σ ×{arrow_scale_mm:g}", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return Path(path)
 
 
@@ -113,7 +110,8 @@ def line_profiles(profiles: list, path, title: str = ""):
         "u_detected": (R,), "u_true": (R,)}``.
     path : path-like
     """
-    fig, axes = plt.subplots(len(profiles), 1, figsize=(11, 2.6 * len(profiles)), squeeze=False)
+    fig = Figure(figsize=(11, 2.6 * len(profiles)))
+    axes = fig.subplots(len(profiles), 1, squeeze=False)
     for ax, p in zip(axes[:, 0], profiles):
         prof = np.asarray(p["profile"], float)
         ax.plot(np.arange(len(prof)), prof, lw=0.7, color="k")
@@ -133,5 +131,4 @@ def line_profiles(profiles: list, path, title: str = ""):
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return Path(path)

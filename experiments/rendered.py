@@ -14,9 +14,10 @@ then ``linescan detect``):
    special locations (ma2014) and one rod at each of Table 2's 21 points;
 2. sensor noise (:func:`sim.noise.apply_sensor`) drawn from the trial's own
    ``sensor`` stream, so trials differ in their sensor noise;
-3. rod centres by :func:`calib.rod_matching.detect_image` with the rig's nominal
-   cameras for the predicted order and occlusions, as ``detect_directory`` does;
-   saturated or ambiguous rods are left out, as there.
+3. rod centres by :func:`calib.rod_matching.detect_rods`, the per-image function of
+   ``linescan detect`` (``detect_directory``), with the rig's nominal cameras for the
+   predicted order, occlusions and hump grouping; saturated or ambiguous rods are left
+   out, as there. Only the PNG round trip is skipped, which is lossless (uint16).
 
 In sweeps the renderer's Monte Carlo seed is one per config (``render`` stream
 of trial 0, point 0), not per trial, so that the cache serves every trial of
@@ -24,8 +25,8 @@ the same geometry; their spread over trials is then the sensor noise's alone.
 ``linescan reproduce`` draws it per trial (``vary_render_seed``), so its spread
 also holds what changes between renderings (Monte Carlo noise, and through it
 which rods the detector flags and drops) — the larger part (docs/findings.md).
-Renders use a fixed Dr.Jit thread count (:data:`RENDER_THREADS`), so that cache
-keys and bits do not depend on how many workers run.
+Dr.Jit's thread count is an explicit argument (``threads``), set once per worker
+process by :func:`set_render_threads`; it is not part of the render-cache key.
 """
 
 from __future__ import annotations
@@ -37,10 +38,6 @@ import pandas as pd
 
 from . import protocol, seeds
 from .trial import TrialData, detection_rms
-
-#: Dr.Jit threads per process for renders in experiments (cache keys include it).
-RENDER_THREADS = 1
-
 
 def load_rig(path=None, overrides=None):
     """The rig (``scenes/default.toml`` + optional file + overrides)."""
@@ -57,34 +54,43 @@ def render_seed_for(seed: int, point: int, trial: int, vary_render_seed: bool = 
     return seeds.int_seed(seed, 0, 0, "render")
 
 
-def _set_threads() -> None:
+def set_render_threads(threads: int | None) -> None:
+    """Set Dr.Jit's render threads for this process (worker), once, before its renders.
+
+    ``None`` leaves Dr.Jit's own choice (one per core). A worker process that shares the
+    cores with others (a sweep's dask workers) asks for 1. Renders do not depend on it
+    bitwise for our scenes (``docs/rendering.md``), so the render-cache key does not
+    hold it. CUDA variants ignore it (the GPU schedules itself).
+    """
+    if threads is None:
+        return
+    threads = int(threads)
+    if threads < 1:
+        from calib.errors import InputError
+        raise InputError(f"render threads must be >= 1, got {threads}")
     from sim.mitsuba_env import configure_llvm_path
 
     configure_llvm_path()
     import drjit as dr
 
-    if dr.thread_count() != RENDER_THREADS:
-        dr.set_thread_count(RENDER_THREADS)
+    if dr.thread_count() != threads:
+        dr.set_thread_count(threads)
 
 
-def _detect(rig, cam, image, X, Y):
-    """Detected u per rod of one image (NaN where missing, saturated or ambiguous)."""
-    from calib.model import camera_coords, project
-    from calib.rod_matching import detect_image, occluded_rods
+def detect_u(rig, cam, image, X, Y):
+    """Detected u per rod of one image (NaN where missing, saturated or ambiguous).
 
-    pred = project(cam, X, Y)
-    _, Z_c = camera_coords(cam, X, Y)
-    pred[~(Z_c > 0)] = np.nan
-    occ = occluded_rods(cam, X, Y, rig.target.rod_diameter_mm) if len(X) > 1 else None
+    The per-image function of ``linescan detect`` (:func:`calib.rod_matching.detect_rods`)
+    with the rig's nominal camera and rod diameter, and the saturation level that
+    ``detect_directory`` reads from a render's ``manifest.json``.
+    """
+    from calib.rod_matching import detect_rods, usable_u
+
     with warnings.catch_warnings():      # scipy's notes on flat noise peaks, per image
         warnings.filterwarnings("ignore", message="some peaks have a")
-        res = detect_image(image, len(X), predicted_u=pred, occluded=occ,
-                           saturation_level=float(rig.sensor.max_dn))
-    u = res["u_px"].to_numpy(float).copy()
-    bad = ~res["found"].to_numpy(bool) | res["saturated"].to_numpy(bool) \
-        | res["ambiguous"].to_numpy(bool)
-    u[bad] = np.nan
-    return u
+        res = detect_rods(image, cam, X, Y, rod_diameter_mm=rig.target.rod_diameter_mm,
+                          saturation_level=float(rig.sensor.max_dn))
+    return usable_u(res)
 
 
 def _observe_sets(rig, sets, render_seed, spp, rng, keep_profiles):
@@ -101,7 +107,7 @@ def _observe_sets(rig, sets, render_seed, spp, rng, keep_profiles):
         lines = render_lines(rig, [xy for _, xy in sets], cam.id, spp=spp, seed=render_seed)
         for (t, xy), line in zip(sets, lines):
             img = apply_sensor(line, rig.sensor, rng)
-            u = _detect(rig, cam, img, xy[:, 0], xy[:, 1])
+            u = detect_u(rig, cam, img, xy[:, 0], xy[:, 1])
             missing += int(np.isnan(u).sum())
             for r in range(len(xy)):
                 rows.append((cam.id, t, r, xy[r, 0], xy[r, 1], u[r]))
@@ -119,7 +125,7 @@ def _sets(positions: pd.DataFrame):
 
 def rendered_data(rig, spp: int | None, seed: int, point: int, trial: int,
                   points_mm=protocol.TEST_POINTS_MM, keep_profiles: bool = False,
-                  vary_render_seed: bool = False) -> TrialData:
+                  vary_render_seed: bool = False, threads: int | None = None) -> TrialData:
     """One rendered trial: both calibration protocols and the test points, detected.
 
     Parameters
@@ -139,6 +145,8 @@ def rendered_data(rig, spp: int | None, seed: int, point: int, trial: int,
         this point and trial) instead of once per run: slower (no cache reuse
         between trials), but the spread over trials then includes everything
         that changes from one rendering of the rig to the next.
+    threads : int, optional
+        Dr.Jit render threads (:func:`set_render_threads`); None keeps the current count.
 
     Returns
     -------
@@ -150,7 +158,7 @@ def rendered_data(rig, spp: int | None, seed: int, point: int, trial: int,
     """
     from sim.truth import ground_truth
 
-    _set_threads()
+    set_render_threads(threads)
     render_seed = render_seed_for(seed, point, trial, vary_render_seed)
     rng = seeds.rng(seed, point, trial, "sensor")
     obs, profiles, miss = {}, [], 0

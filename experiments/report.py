@@ -19,19 +19,16 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import matplotlib
+from matplotlib.figure import Figure  # OO API: no pyplot, no global backend switch
+import numpy as np
+import pandas as pd
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
+from calib import synthetic
+from calib.errors import InputError
 
-from calib import synthetic  # noqa: E402
-from calib.errors import InputError  # noqa: E402
-
-from . import protocol  # noqa: E402
-from .sweep import load_results  # noqa: E402
-from .tables import to_markdown  # noqa: E402
+from . import protocol
+from .sweep import load_results
+from .tables import to_markdown
 
 _STYLE = {("wang2022", "rendered"): dict(color="tab:blue", ls="-", marker="o"),
           ("ma2014", "rendered"): dict(color="tab:orange", ls="-", marker="s"),
@@ -82,7 +79,8 @@ def _fmt_table(agg: pd.DataFrame, params: dict) -> pd.DataFrame:
 def plot(agg: pd.DataFrame, sweeps: list, title: str, path) -> Path:
     """RMS against the swept value, both methods and data, CRLB and the paper's point."""
     paper = synthetic.TABLE2_PAPER_SUMMARY.set_index(["method", "stat"])
-    fig, axes = plt.subplots(len(sweeps), 2, figsize=(11, 3.6 * len(sweeps)), squeeze=False)
+    fig = Figure(figsize=(11, 3.6 * len(sweeps)))
+    axes = fig.subplots(len(sweeps), 2, squeeze=False)
     for row, sw in zip(axes, sweeps):
         a = agg[agg["sweep"] == sw["name"]]
         use_det = sw.get("x_axis") == "detection_rms_px"
@@ -113,7 +111,6 @@ def plot(agg: pd.DataFrame, sweeps: list, title: str, path) -> Path:
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return Path(path)
 
 

@@ -206,17 +206,58 @@ def rod_axes(rig, X_w, Y_w=None) -> tuple[np.ndarray, np.ndarray]:
 
 def rod_transforms(rig, X_w, Y_w=None) -> np.ndarray:
     """Rigid transforms (N, 4, 4) taking the local rod (a cylinder centred at the origin
-    along ``+Z``, :func:`sim.truth.rod_mesh_local`) to each rod's pose: ``+Z`` rotated onto
-    the axis (``trimesh.geometry.align_vectors``), the middle at ``foot + axis · h / 2``
-    (:func:`rod_axes`, ``h = rod_height_mm``)."""
-    import trimesh
-
+    along ``+Z``, :func:`rod_mesh_local`) to each rod's pose: ``+Z`` rotated onto the axis
+    (:func:`align_z`), the middle at ``foot + axis · h / 2`` (:func:`rod_axes`,
+    ``h = rod_height_mm``)."""
     foot, axis = rod_axes(rig, X_w, Y_w)
-    T = np.empty((len(foot), 4, 4))
+    T = np.tile(np.eye(4), (len(foot), 1, 1))
     for i, (f, a) in enumerate(zip(foot, axis)):
-        T[i] = trimesh.geometry.align_vectors([0.0, 0.0, 1.0], a)
+        T[i, :3, :3] = align_z(a)
         T[i, :3, 3] = f + a * (0.5 * rig.target.rod_height_mm)
     return T
+
+
+def align_z(axis) -> np.ndarray:
+    """Smallest rotation (3, 3) taking ``+Z`` onto the unit vector ``axis`` (identity for +Z)."""
+    a = np.asarray(axis, dtype=float)
+    a = a / np.linalg.norm(a)
+    c = float(np.clip(a @ E_Z, -1.0, 1.0))
+    k = np.cross(E_Z, a)
+    if np.linalg.norm(k) < 1e-15:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    return axis_rotation(k, math.acos(c))
+
+
+def rod_mesh_local(diameter_mm: float, height_mm: float, segments: int):
+    """One rod in its own frame, the mesh both the renderer and the truth use.
+
+    A closed prism of ``segments`` side faces (outward normals) approximating a cylinder
+    of ``diameter_mm``, centred at the origin along ``+Z``, ``height_mm`` long; ring
+    vertices at angles ``2π i / segments`` (as ``trimesh.creation.cylinder``).
+
+    Returns
+    -------
+    vertices : ndarray, shape (2 + 2 segments, 3), mm
+        Bottom centre, top centre, bottom ring, top ring.
+    faces : ndarray of int, shape (4 segments, 3)
+    """
+    n = int(segments)
+    if n < 3:
+        raise RigError(f"rod_segments must be >= 3, got {segments}")
+    ang = 2.0 * np.pi * np.arange(n) / n
+    r, h = 0.5 * float(diameter_mm), 0.5 * float(height_mm)
+    ring = np.stack([r * np.cos(ang), r * np.sin(ang)], axis=1)
+    V = np.concatenate([[[0.0, 0.0, -h], [0.0, 0.0, h]],
+                        np.column_stack([ring, np.full(n, -h)]),
+                        np.column_stack([ring, np.full(n, h)])])
+    i = np.arange(n)
+    j = (i + 1) % n
+    b_i, b_j, t_i, t_j = 2 + i, 2 + j, 2 + n + i, 2 + n + j
+    F = np.concatenate([np.column_stack([np.zeros(n, int), b_j, b_i]),     # bottom cap, -Z
+                        np.column_stack([np.ones(n, int), t_i, t_j]),      # top cap, +Z
+                        np.column_stack([b_i, b_j, t_j]),                  # sides, outward
+                        np.column_stack([b_i, t_j, t_i])])
+    return V, F
 
 
 class LaserSheet(NamedTuple):

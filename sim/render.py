@@ -15,7 +15,8 @@ kept for the process: moving rods recompiles nothing); sensor noise from
 :func:`sim.noise.apply_sensor`. Every render goes through :class:`sim.cache.RenderCache`.
 Seeds: the Mitsuba seed of an image and the generator of its sensor noise are
 derived from ``(seed, camera, image index)`` by :func:`derive_seed`, so any image
-can be re-rendered alone and gives the same bits (same spp, variant, thread count).
+can be re-rendered alone and gives the same bits (same spp and variant; the Dr.Jit
+thread count does not change them, see ``docs/rendering.md``).
 The directory layout is that of ``docs/rendering.md``.
 """
 
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +36,10 @@ from .cache import RenderCache, code_version
 from .mitsuba_env import mitsuba, thread_count, versions
 from .scene import RigScene
 
-_scenes: dict = {}
+#: Loaded scenes kept per process (least recently used dropped first): a sweep over
+#: rig geometry loads a new scene per point, and each holds its kernels and buffers.
+SCENE_CACHE_SIZE = 4
+_scenes: OrderedDict = OrderedDict()
 #: Sensor fields that do not change the radiance (only the noise model), left out of cache keys.
 _NOISE_ONLY = ("rows", "bit_depth", "exposure", "gain_dn_per_e", "full_well_e", "read_noise_e",
                "dark_offset_dn", "spp", "seed")
@@ -48,13 +53,18 @@ def derive_seed(seed: int, *parts) -> int:
 
 def get_scene(rig, *, max_rods=None, rod_shape="mesh", integrator="direct", variant=None,
               plate="auto") -> RigScene:
-    """A :class:`RigScene` for these settings, built once per process and reused."""
+    """A :class:`RigScene` for these settings, built once and reused while it is among the
+    :data:`SCENE_CACHE_SIZE` most recently used."""
     mi = mitsuba(variant)
     n = int(max_rods if max_rods is not None else rig.target.rods)
     key = (rig.content_hash(), n, rod_shape, integrator, mi.variant(), str(plate))
-    if key not in _scenes:
+    if key in _scenes:
+        _scenes.move_to_end(key)
+    else:
         _scenes[key] = RigScene(rig, max_rods=n, rod_shape=rod_shape, integrator=integrator,
                                 variant=mi.variant(), plate=plate)
+        while len(_scenes) > SCENE_CACHE_SIZE:
+            _scenes.popitem(last=False)
     return _scenes[key]
 
 
@@ -136,8 +146,9 @@ def render_cameras(rig, positions, camera_ids=(1, 2), spp: int | None = None,
     n_rods = max([len(xy) for _, xy in sets] + [int(max_rods or rig.target.rods)])
     cache = RenderCache() if cache is None else cache
     mi = mitsuba(variant)
+    # no thread count in the key: renders are bitwise the same for any count (test_render.py)
     base = {"rig": radiance_key_parts(rig), "spp": spp, "variant": mi.variant(),
-            "threads": thread_count(), "rod_shape": rod_shape, "integrator": integrator,
+            "rod_shape": rod_shape, "integrator": integrator,
             "max_rods": n_rods, "plate": str(plate)}
     lines: dict[int, list] = {cid: [] for cid in camera_ids}
     for index, xy in sets:

@@ -12,8 +12,8 @@ What is in the scene and why (``docs/rendering.md``):
 
 * **Cameras** ``cam1``, ``cam2``: :mod:`sim.sensor` plugins posed by
   :func:`sim.geometry.camera_pose_3d` (misalignment tilts included).
-* **Rods**: one trimesh cylinder (``rod_segments`` facets, foot at the origin,
-  along ``+Z``) in a ``shapegroup``, drawn by ``max_rods`` ``instance`` shapes whose
+* **Rods**: one mesh cylinder (:func:`sim.geometry.rod_mesh_local`, ``rod_segments``
+  facets, centred at the origin along ``+Z``) in a ``shapegroup``, drawn by ``max_rods`` ``instance`` shapes whose
   ``to_world`` matrices are set through ``mi.traverse`` — moving the target
   reloads and recompiles nothing. ``rod_shape="cylinder"`` uses Mitsuba's
   analytic cylinder instead (it self-shadows in float32; kept for the test
@@ -58,16 +58,6 @@ def _matrix(R=None, t=None) -> np.ndarray:
     return m
 
 
-def rod_trimesh(diameter_mm: float, height_mm: float, segments: int):
-    """Closed trimesh cylinder centred at the origin along +Z, mm: the rod before
-    :func:`rod_transforms` (together they give exactly :func:`sim.truth.rod_meshes`)."""
-    import trimesh
-    if segments < 3:
-        raise RenderError(f"rod_segments must be >= 3, got {segments}")
-    return trimesh.creation.cylinder(radius=diameter_mm / 2.0, height=height_mm,
-                                     sections=segments)
-
-
 def rod_transforms(rig, X_w_mm, Y_w_mm) -> np.ndarray:
     """``to_world`` matrices (N, 4, 4) of rods standing at map positions (N,), mm:
     :func:`sim.geometry.rod_transforms`, the very transforms :func:`sim.truth.rod_meshes`
@@ -79,15 +69,17 @@ def rod_transforms(rig, X_w_mm, Y_w_mm) -> np.ndarray:
 plate_to_world = geometry.plate_to_world
 
 
-def _mitsuba_mesh(mi, name, tm, bsdf: dict):
-    import drjit as dr
+def _mitsuba_mesh(mi, name, vertices, faces, bsdf: dict):
     props = mi.Properties()
     props["bsdf"] = mi.load_dict(bsdf)
-    mesh = mi.Mesh(name, len(tm.vertices), len(tm.faces), props=props,
+    mesh = mi.Mesh(name, len(vertices), len(faces), props=props,
                    has_vertex_normals=False, has_vertex_texcoords=False)
     p = mi.traverse(mesh)
-    p["vertex_positions"] = dr.ravel(mi.Point3f(np.asarray(tm.vertices, dtype=np.float32).T))
-    p["faces"] = dr.ravel(mi.Vector3u(np.asarray(tm.faces, dtype=np.uint32).T))
+    # flat buffers of the parameter's own type: mi.Float / mi.UInt32 in JIT variants, a
+    # dynamic array in scalar ones (where mi.Point3f(ndarray) would be one point)
+    p["vertex_positions"] = type(p["vertex_positions"])(
+        np.ascontiguousarray(vertices, dtype=np.float32).ravel())
+    p["faces"] = type(p["faces"])(np.ascontiguousarray(faces, dtype=np.uint32).ravel())
     p.update()
     return mesh
 
@@ -250,8 +242,9 @@ class RigScene:
         self._park_z_mm = rig.plate.z_mm - rig.plate.thickness_mm - tgt.rod_height_mm - 100.0
         bsdf = {"type": "diffuse", "reflectance": {"type": "rgb", "value": tgt.rod_reflectance}}
         if rod_shape == "mesh":
-            rod = _mitsuba_mesh(mi, "rod", rod_trimesh(tgt.rod_diameter_mm, tgt.rod_height_mm,
-                                                       tgt.rod_segments), bsdf)
+            V, F = geometry.rod_mesh_local(tgt.rod_diameter_mm, tgt.rod_height_mm,
+                                           tgt.rod_segments)
+            rod = _mitsuba_mesh(mi, "rod", V, F, bsdf)
         else:
             rod = {"type": "cylinder", "p0": [0.0, 0.0, 0.0], "p1": [0.0, 0.0, tgt.rod_height_mm],
                    "radius": tgt.rod_diameter_mm / 2.0, "bsdf": bsdf}

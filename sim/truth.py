@@ -43,12 +43,12 @@ REASONS = ("ok", "behind", "off_sensor", "rod_span", "occluded", "unlit")
 
 
 def rod_mesh_local(target) -> trimesh.Trimesh:
-    """One rod in its own frame: a closed cylinder of ``target.rod_segments`` facets and
-    diameter ``rod_diameter_mm``, centred at the origin along ``+Z``, ``rod_height_mm``
-    long (``trimesh.creation.cylinder``)."""
-    return trimesh.creation.cylinder(radius=0.5 * target.rod_diameter_mm,
-                                     height=target.rod_height_mm,
-                                     sections=target.rod_segments)
+    """One rod in its own frame as a trimesh: :func:`sim.geometry.rod_mesh_local` of the
+    target's ``rod_diameter_mm``, ``rod_height_mm`` and ``rod_segments`` (the renderer's
+    very mesh)."""
+    V, F = geo.rod_mesh_local(target.rod_diameter_mm, target.rod_height_mm,
+                              target.rod_segments)
+    return trimesh.Trimesh(V, F, process=False)
 
 
 def rod_meshes(rig, translation_positions: pd.DataFrame) -> list[trimesh.Trimesh]:

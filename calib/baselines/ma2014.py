@@ -32,7 +32,6 @@ Units and frames: ``docs/conventions.md``.
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass
 
@@ -351,18 +350,18 @@ def min_clearance_deg(points_df: pd.DataFrame, cameras=TABLE1, rod_diameter_mm=1
     list of (float, (int, int))
         Per camera, the clearance and the pair of row indices attaining it.
     """
+    from calib.rod_matching import silhouette_clearance_rad
+
     P = points_df[["X_w", "Y_w"]].to_numpy(float)
     out = []
+    iu = np.triu_indices(len(P), 1)
     for cam in cameras:
-        D = P - cam.center_w_mm
-        dist = np.hypot(D[:, 0], D[:, 1])
-        ang = np.arctan2(D[:, 1], D[:, 0])
-        half = np.arcsin(np.minimum(1.0, 0.5 * rod_diameter_mm / dist))
-        best = (math.inf, (-1, -1))
-        for i, j in itertools.combinations(range(len(P)), 2):
-            sep = abs(math.remainder(ang[i] - ang[j], 2 * math.pi)) - half[i] - half[j]
-            best = min(best, (math.degrees(sep), (i, j)))
-        out.append(best)
+        clear, _ = silhouette_clearance_rad(cam.center_w_mm, P[:, 0], P[:, 1], rod_diameter_mm)
+        if not iu[0].size:
+            out.append((math.inf, (-1, -1)))
+            continue
+        best = int(np.argmin(clear[iu]))
+        out.append((math.degrees(float(clear[iu][best])), (int(iu[0][best]), int(iu[1][best]))))
     return out
 
 

@@ -6,42 +6,52 @@ Layout of ``tests/regression/data/``::
                       (``linescan render`` of the 8-rod target, n = 7)
     calib_ma2014/     the same for one rod at each of ma2014's 15 special locations
     test_points/      camK_pNN.png, points.csv, truth.csv (one rod at each Table 2 point)
-    metadata.json     settings, recorded values, trial-to-trial spread, tolerances
+    metadata.json     render settings and the spread of the scores over render seeds
+    expected.json     the exact output of :func:`score` on the committed images
 
-:func:`score` is what the test and ``regenerate`` both run.
+:func:`score` is deterministic (no renderer, no random numbers): the committed images
+through the per-image detection of ``linescan detect``
+(:func:`calib.rod_matching.detect_rods`), both calibrations and the measurement of the
+test points. ``expected.json`` pins its output to ~1e-9 relative; ``metadata.json``'s
+spread over seeds is only for the separate statistical test.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 DATA = Path(__file__).resolve().parent / "data"
+EXPECTED = DATA / "expected.json"
 
-#: Scored quantities (per method) held to the recorded values.
+#: Scored quantities (per method).
 METRICS = ("rms_px_cam1", "rms_px_cam2", "rms_x_mm", "rms_y_mm", "max_abs_dx_mm",
            "max_abs_dy_mm", "err_cam1_alpha_px", "err_cam1_u0_px", "err_cam2_alpha_px",
            "err_cam2_u0_px")
 
 
-def _test_pixels(d: Path, cameras: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    from calib.model import project
-    from calib.rod_matching import detect_image
+def rod_diameter_mm(d: Path) -> float:
+    """The rendered rod diameter from a folder's ``manifest.json`` (mm)."""
+    return float(json.loads((d / "manifest.json").read_text())["rig"]["target"]["rod_diameter_mm"])
+
+
+def detect_test_points(d: Path, cameras: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Test points (M, 2) mm and their detected u in cameras 1 and 2 (M,), px (NaN: none)."""
+    from calib.detect_dir import manifest_saturation
+    from calib.rod_matching import detect_rods, usable_u
 
     pts = pd.read_csv(d / "points.csv").sort_values("point")
     P = pts[["X_w", "Y_w"]].to_numpy(float)
+    diam, level = rod_diameter_mm(d), manifest_saturation(d)
     u = {}
     for k in (1, 2):
-        pred = project(cameras[k], P[:, 0], P[:, 1])
-        vals = []
-        for i, p in enumerate(pts["point"]):
-            res = detect_image(d / f"cam{k}_p{int(p):02d}.png", 1, predicted_u=pred[i:i + 1])
-            r = res.iloc[0]
-            vals.append(r["u_px"] if r["found"] and not (r["saturated"] or r["ambiguous"])
-                        else np.nan)
-        u[k] = np.asarray(vals, float)
+        u[k] = np.array([usable_u(detect_rods(d / f"cam{k}_p{int(p):02d}.png", cameras[k],
+                                              P[i:i + 1, 0], P[i:i + 1, 1],
+                                              rod_diameter_mm=diam, saturation_level=level))[0]
+                         for i, p in enumerate(pts["point"])])
     return P, u[1], u[2]
 
 
@@ -51,8 +61,10 @@ def score(data_dir=DATA) -> dict:
     Returns
     -------
     dict
-        ``{"detection": {"rms_px": ..., "n_obs": ...}, "wang2022": {metric: value}, "ma2014":
-        {...}}`` with :data:`METRICS` per method (mm, px).
+        ``{"detection": {"rms_px", "n_obs"}, "u_px": {"wang2022": [...], "ma2014": [...],
+        "test_cam1": [...], "test_cam2": [...]}, "wang2022": {metric: value, "sigma_px": [...]},
+        "ma2014": {...}}`` with :data:`METRICS` per method (mm, px) and every
+        detected u (NaN written as None), so that a change anywhere shows.
     """
     from calib.detect_dir import detect_directory, read_rig_cameras
     from calib.stereo import calibrate
@@ -61,12 +73,14 @@ def score(data_dir=DATA) -> dict:
     d = Path(data_dir)
     cams = read_rig_cameras(d / "calib_wang2022" / "rig.json")
     true = (cams[1], cams[2])
-    P, u1, u2 = _test_pixels(d / "test_points", cams)
-    out = {}
+    P, u1, u2 = detect_test_points(d / "test_points", cams)
+    out = {"u_px": {"test_cam1": _listed(u1), "test_cam2": _listed(u2)}}
     for method in ("wang2022", "ma2014"):
-        obs, _ = detect_directory(d / f"calib_{method}")
+        cdir = d / f"calib_{method}"
+        obs, _ = detect_directory(cdir, rod_diameter_mm=rod_diameter_mm(cdir))
+        out["u_px"][method] = _listed(obs["u"].to_numpy(float))
         if method == "wang2022":
-            truth = pd.read_csv(d / "calib_wang2022" / "truth.csv")
+            truth = pd.read_csv(cdir / "truth.csv")
             m = obs.merge(truth, on=["camera", "translation", "rod"])
             out["detection"] = {"rms_px": float(np.sqrt(np.mean((m["u"] - m["u_true"]) ** 2))),
                                 "n_obs": int(len(obs))}
@@ -74,4 +88,9 @@ def score(data_dir=DATA) -> dict:
         pts = metrics.measure_points(model, u1, u2, P, tuple(model.sigma_px))
         row = metrics.summarise(model, pts, true)
         out[method] = {k: float(row[k]) for k in METRICS}
+        out[method]["sigma_px"] = [float(s) for s in model.sigma_px]
     return out
+
+
+def _listed(a) -> list:
+    return [None if not np.isfinite(v) else float(v) for v in np.asarray(a, float)]

@@ -1,13 +1,15 @@
-"""Regenerate the regression data set: ``python -m tests.regression.regenerate`` (``make
+"""Regenerate the regression values: ``python -m tests.regression.regenerate`` (``make
 regen-regression``).
 
-It renders the data set (:mod:`tests.regression.dataset` describes the layout) for
-``K`` seeds. Seed 0's images are stored; every seed is scored (detect → calibrate
-both methods → measure Table 2's points) and ``metadata.json`` records seed 0's
-values, the standard deviation over all ``K`` seeds of each value, and the
-tolerance the test uses, ``TOL_SIGMAS × sd`` (4 sd: a change that moves a result
-by more than four times what re-rendering with another seed moves it is a
-regression; unchanged code reproduces the stored values to rounding).
+Default: score the committed images (:func:`tests.regression.dataset.score`, deterministic)
+and write ``expected.json``, the values ``test_regression.py`` holds the code to
+exactly. Run it after a change that is meant to move the results, and say why in the
+commit.
+
+``--render`` (slow, minutes): re-render the data set (:mod:`tests.regression.dataset`
+describes the layout) for ``K`` seeds first. Seed 0's images are stored; every seed is
+scored and ``metadata.json`` records each value over all ``K`` seeds, from which the
+statistical test takes its mean and spread (``TOL_SIGMAS`` sd).
 
 Settings: the default rig, except ``sensor.rows = ROWS`` (16 rows per frame instead
 of the paper's 300, so that the committed PNGs stay small — this makes the detection
@@ -26,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tests.regression.dataset import DATA, METRICS, score
+from tests.regression.dataset import DATA, EXPECTED, METRICS, score
 
 ROWS = 16
 SPP = 64
@@ -71,23 +73,41 @@ def regenerate(dest: Path = DATA, seeds=SEEDS) -> dict:
             vals = np.array([s[group][k] for s in scores], float)
             sd = float(np.std(vals, ddof=1))
             rec[group][k] = {"value": float(vals[0]), "sd_over_seeds": sd,
-                             "tolerance": TOL_SIGMAS * sd, "all_seeds": vals.tolist()}
+                             "all_seeds": vals.tolist()}
     meta = {"generator": "python -m tests.regression.regenerate", "seeds": list(seeds),
             "stored_seed": seeds[0], "rows": ROWS, "spp": SPP, "tol_sigmas": TOL_SIGMAS,
             "n_obs_wang2022": scores[0]["detection"]["n_obs"], "recorded": rec,
             "seconds": round(time.perf_counter() - t0, 1)}
-    (dest / "metadata.json").write_text(json.dumps(meta, indent=1) + "\n")
+    from calib.fileio import write_atomic
+    write_atomic(dest / "metadata.json", json.dumps(meta, indent=1) + "\n")
     return meta
+
+
+def write_expected(data_dir: Path = DATA) -> Path:
+    """Score the committed images of ``data_dir`` and write its ``expected.json``."""
+    from calib.fileio import write_atomic
+
+    got = score(data_dir)
+    path = Path(data_dir) / EXPECTED.name
+    write_atomic(path, json.dumps({"generator": "python -m tests.regression.regenerate",
+                                   "score": got}, indent=1, allow_nan=False) + "\n")
+    return path
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tests.regression.regenerate",
                                  description=__doc__.splitlines()[0])
-    ap.add_argument("--dest", default=str(DATA), help=f"output folder (default {DATA})")
+    ap.add_argument("--dest", default=str(DATA), help=f"data folder (default {DATA})")
+    ap.add_argument("--render", action="store_true",
+                    help="re-render the images for every seed first (slow) and rewrite "
+                         "metadata.json's spread over seeds")
     args = ap.parse_args(argv)
-    meta = regenerate(Path(args.dest))
-    size = sum(f.stat().st_size for f in Path(args.dest).rglob("*") if f.is_file())
-    print(f"wrote {args.dest} ({size / 1e6:.2f} MB) in {meta['seconds']} s")
+    if args.render:
+        meta = regenerate(Path(args.dest))
+        size = sum(f.stat().st_size for f in Path(args.dest).rglob("*") if f.is_file())
+        print(f"rendered {args.dest} ({size / 1e6:.2f} MB) in {meta['seconds']} s")
+    path = write_expected(Path(args.dest))
+    print(f"wrote {path}")
     return 0
 
 

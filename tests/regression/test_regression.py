@@ -1,24 +1,46 @@
 """Regression suite on committed rendered data: detect, calibrate, measure, compare.
 
-The data and the recorded values come from ``python -m tests.regression.regenerate``;
-each tolerance is ``tol_sigmas`` (4) times the standard deviation of that value over
-re-renders with other seeds, recorded in ``data/metadata.json`` — not picked to pass.
+Two kinds of test (``tests/regression/dataset.py`` describes the data):
+
+* **exact**: :func:`score` on the committed images is deterministic, so every detected
+  u and every score must equal ``expected.json`` to ``REL`` (1e-9 relative). A change
+  meant to move them regenerates it (``make regen-regression``) and says why.
+* **statistical**: the same scores must be a plausible draw from the spread over render
+  seeds recorded in ``metadata.json`` (``python -m tests.regression.regenerate --render``):
+  a Student-t prediction interval from the other seeds, Bonferroni-corrected over
+  all scores tested.
 """
 
 import json
+import math
 
+import numpy as np
 import pytest
 
-from tests.regression.dataset import DATA, METRICS, score
+from tests.regression.dataset import DATA, EXPECTED, METRICS, score
 
 META = DATA / "metadata.json"
+#: Relative tolerance of the exact comparison (float64 round-off across BLAS builds).
+REL = 1e-9
+#: Family-wise false-alarm rate of the statistical test.
+ALPHA = 0.01
+U_KEYS = ("wang2022", "ma2014", "test_cam1", "test_cam2")
+
+
+def _load(path):
+    # the data set is committed: its absence is a failure, not a skip
+    assert path.is_file(), f"{path} missing: run make regen-regression"
+    return json.loads(path.read_text())
 
 
 @pytest.fixture(scope="module")
 def meta():
-    # the data set is committed: its absence is a failure, not a skip
-    assert META.is_file(), f"{META} missing: run python -m tests.regression.regenerate"
-    return json.loads(META.read_text())
+    return _load(META)
+
+
+@pytest.fixture(scope="module")
+def expected():
+    return _load(EXPECTED)["score"]
 
 
 @pytest.fixture(scope="module")
@@ -31,22 +53,48 @@ def test_data_set_is_small():
     assert size < 5e6
 
 
+def _same(a, b):
+    if a is None or b is None:
+        return a is None and b is None
+    return math.isclose(a, b, rel_tol=REL, abs_tol=1e-12)
+
+
+@pytest.mark.parametrize("key", U_KEYS)
+def test_detected_u_exact(scored, expected, key):
+    got, want = scored["u_px"][key], expected["u_px"][key]
+    assert len(got) == len(want)
+    bad = [i for i, (a, b) in enumerate(zip(got, want)) if not _same(a, b)]
+    assert not bad, f"{len(bad)} u differ, first at {bad[0]}: {got[bad[0]]} vs {want[bad[0]]}"
+
+
 @pytest.mark.parametrize("method", ["wang2022", "ma2014"])
-@pytest.mark.parametrize("metric", METRICS)
-def test_results_hold_recorded_values(scored, meta, method, metric):
-    rec = meta["recorded"][method][metric]
-    assert rec["sd_over_seeds"] > 0          # a tolerance of 0 would mean the spread was lost
-    assert scored[method][metric] == pytest.approx(rec["value"], abs=rec["tolerance"])
+@pytest.mark.parametrize("metric", METRICS + ("sigma_px",))
+def test_scores_exact(scored, expected, method, metric):
+    got, want = np.atleast_1d(scored[method][metric]), np.atleast_1d(expected[method][metric])
+    assert all(_same(float(a), float(b)) for a, b in zip(got, want)), (got, want)
 
 
-def test_detection_holds_recorded_value(scored, meta):
-    rec = meta["recorded"]["detection"]["rms_px"]
-    assert scored["detection"]["rms_px"] == pytest.approx(rec["value"], abs=rec["tolerance"])
-    assert scored["detection"]["n_obs"] == meta["n_obs_wang2022"]
+def test_detection_exact(scored, expected):
+    assert scored["detection"]["n_obs"] == expected["detection"]["n_obs"]
+    assert _same(scored["detection"]["rms_px"], expected["detection"]["rms_px"])
 
 
-def test_tolerances_are_four_sigma(meta):
-    for group in ("wang2022", "ma2014", "detection"):
-        for rec in meta["recorded"][group].values():
-            assert rec["tolerance"] == pytest.approx(meta["tol_sigmas"] * rec["sd_over_seeds"])
-            assert len(rec["all_seeds"]) == len(meta["seeds"]) >= 5
+def _cases():
+    return ([("detection", "rms_px")]
+            + [(m, k) for m in ("wang2022", "ma2014") for k in METRICS])
+
+
+@pytest.mark.parametrize("group,metric", _cases())
+def test_scores_within_spread_over_seeds(scored, meta, group, metric):
+    from scipy import stats
+
+    rec = meta["recorded"][group][metric]
+    others = np.array(rec["all_seeds"][1:], float)      # seed 0 is the committed one
+    n = others.size
+    assert n >= 4, "too few seeds recorded for a spread"
+    sd = float(np.std(others, ddof=1))
+    assert sd > 0
+    q = stats.t.ppf(1.0 - ALPHA / (2 * len(_cases())), n - 1) * math.sqrt(1.0 + 1.0 / n)
+    value = scored[group][metric]
+    assert abs(value - others.mean()) <= q * sd, (
+        f"{group}.{metric} = {value:.6g}, seeds {others.mean():.6g} ± {sd:.3g} (limit {q:.2f} sd)")
