@@ -463,3 +463,34 @@ def test_detect_directory_bad_input(defect, tmp_path):
     with pytest.raises(LinescanError) as exc:
         detect_directory(d)
     assert "\n" not in str(exc.value)
+
+
+# -- one detection path ------------------------------------------------------------------------
+
+
+def test_experiments_and_linescan_detect_give_identical_u():
+    """experiments.rendered (in memory) and detect_directory (``linescan detect``) run the
+    same per-image function: on the committed regression images they give the same u,
+    bit for bit, rod for rod (group_px, occlusions and the saturation level included)."""
+    from experiments.rendered import detect_u
+    from sim.rig import load_rig
+    from tests.regression.dataset import DATA
+
+    d = DATA / "calib_wang2022"
+    rig = load_rig(overrides={"sensor.rows": 16})
+    obs, _ = detect_directory(d)
+    targets = read_targets(d / "targets.csv")
+    n_compared = 0
+    for cam in rig.cameras:
+        for t, g in targets.groupby("translation"):
+            g = g.sort_values("rod")
+            img = cv2.imread(str(d / f"cam{cam.id}_t{int(t):02d}.png"), cv2.IMREAD_UNCHANGED)
+            u = detect_u(rig, cam, img, g["X_w"].to_numpy(), g["Y_w"].to_numpy())
+            o = obs[(obs["camera"] == cam.id) & (obs["translation"] == t)].set_index("rod")
+            for rod, v in zip(g["rod"], u):
+                if rod in o.index:
+                    assert v == o.at[rod, "u"]
+                    n_compared += 1
+                else:
+                    assert np.isnan(v)
+    assert n_compared == len(obs) > 50
