@@ -34,14 +34,29 @@ DEFAULT_TRIALS = 10
 DEFAULT_SPP = None
 
 
+#: Packages of the renderer; without one of them ``data="auto"`` falls back to analytic.
+RENDERER_PACKAGES = ("mitsuba", "drjit")
+
+
+def missing_renderer() -> str | None:
+    """The renderer package that is not installed (``mitsuba`` or ``drjit``), or None.
+
+    Only a missing package counts: a renderer that is installed but broken raises its
+    own error when used, rather than silently turning a run into analytic data. (Without a
+    usable libLLVM, :func:`sim.mitsuba_env.choose_variant` falls back to ``scalar_rgb``
+    with a warning; that still renders.)
+    """
+    import importlib.util
+
+    for name in RENDERER_PACKAGES:
+        if importlib.util.find_spec(name) is None:
+            return name
+    return None
+
+
 def rendered_available() -> bool:
-    """True when the rendering chain (``sim.render``) and the detector can be imported."""
-    try:
-        import calib.detect  # noqa: F401
-        import sim.render  # noqa: F401
-    except Exception:  # noqa: BLE001 - any import failure means "not available"
-        return False
-    return True
+    """True when the renderer's packages are installed (:func:`missing_renderer`)."""
+    return missing_renderer() is None
 
 
 def _spread(rows: pd.DataFrame) -> pd.DataFrame:
@@ -92,9 +107,11 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
     if int(trials) < 1:
         raise InputError(f"--trials must be >= 1, got {trials}")
     if data == "auto":
-        data = "rendered" if rendered_available() else "analytic"
-        if data == "analytic":
-            print("linescan reproduce: renderer not available; using analytic observations")
+        missing = missing_renderer()
+        data = "rendered" if missing is None else "analytic"
+        if missing is not None:
+            print(f"linescan reproduce: the renderer is not installed (no module "
+                  f"{missing!r}); using analytic observations", flush=True)
     if data not in ("rendered", "analytic"):
         raise InputError(f"--data must be rendered or analytic, got {data!r}")
     t0 = time.perf_counter()
@@ -199,4 +216,4 @@ def summary_lines(result: dict) -> list[str]:
     return lines
 
 
-__all__ = ["run", "summary_lines", "rendered_available", "DEFAULT_SEED", "DEFAULT_TRIALS"]
+__all__ = ["run", "summary_lines", "rendered_available", "missing_renderer", "DEFAULT_SEED", "DEFAULT_TRIALS"]

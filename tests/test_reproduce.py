@@ -95,3 +95,26 @@ def test_verdict_names_winner_and_spread():
     assert v[1].startswith("Y: ma2014 wins") and "0% of trials" in v[1]
     m = s[(s["axis"] == "X") & (s["method"] == "ma2014")].iloc[0]
     assert m["diff_ma_minus_wang_mm"] == pytest.approx(np.mean([0.4, 0.2, 0.45]))
+
+
+def test_auto_falls_back_to_analytic_only_without_the_renderer(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(reproduce, "RENDERER_PACKAGES", ("no_such_renderer_package",))
+    assert reproduce.missing_renderer() == "no_such_renderer_package"
+    result = reproduce.run(tmp_path, data="auto", trials=1, seed=5, progress=False)
+    assert result["data"] == "analytic"
+    assert "renderer is not installed (no module 'no_such_renderer_package')" in \
+        capsys.readouterr().out
+
+
+def test_auto_does_not_hide_a_renderer_failure(tmp_path, monkeypatch):
+    """An installed renderer that fails raises; the run does not quietly become analytic."""
+    from calib.errors import RenderError
+    from experiments import rendered
+
+    def broken(*args, **kwargs):
+        raise RenderError("Mitsuba could not load the rig scene: boom")
+
+    monkeypatch.setattr(reproduce, "missing_renderer", lambda: None)
+    monkeypatch.setattr(rendered, "rendered_data", broken)
+    with pytest.raises(RenderError, match="boom"):
+        reproduce.run(tmp_path, data="auto", trials=1, seed=5, progress=False)
