@@ -19,6 +19,9 @@ Per pixel and row, independently:
 Unsaturated and unclipped, ``E[DN] = dark + g λ`` and
 ``Var[DN] = g² (λ + σ_read²) + 1/12`` (the last term: rounding, uniform on one DN).
 Every row is drawn independently, so rows are repeated exposures of the same line.
+Shot noise is drawn only for pixels with light (``λ > 0``; Poisson(0) is 0) and the
+arithmetic is float32: a 300-row frame of a mostly dark line then costs a few ms
+(``benchmarks/bench_render.py``) instead of ~25 ms.
 """
 
 from __future__ import annotations
@@ -67,15 +70,26 @@ def apply_sensor(radiance_line, sensor, rng: np.random.Generator) -> np.ndarray:
         DN in ``0 .. 2**bit_depth − 1``.
     """
     lam = mean_electrons(radiance_line, sensor)
-    if lam.ndim == 1:
-        lam = np.broadcast_to(lam, (sensor.rows, lam.size))
-    e = rng.poisson(lam).astype(float)
-    np.minimum(e, sensor.full_well_e, out=e)
+    rows = sensor.rows if lam.ndim == 1 else lam.shape[0]
+    shape = (rows, lam.shape[-1])
+    g = sensor.gain_dn_per_e
+    # float32 is exact enough here (DN < 2**16, steps of ~1e-3 DN) and halves the cost
     if sensor.read_noise_e > 0:
-        e += rng.normal(0.0, sensor.read_noise_e, e.shape)
-    x = sensor.dark_offset_dn + sensor.gain_dn_per_e * e
-    dn = np.clip(np.floor(x + 0.5), 0, 2 ** sensor.bit_depth - 1)
-    return dn.astype(np.uint16)
+        x = rng.standard_normal(shape, dtype=np.float32)
+        x *= np.float32(g * sensor.read_noise_e)
+        x += np.float32(sensor.dark_offset_dn + 0.5)
+    else:
+        x = np.full(shape, sensor.dark_offset_dn + 0.5, dtype=np.float32)
+    # shot noise only where light falls: Poisson(0) is 0, and most of a line is dark
+    lit = np.flatnonzero(lam.reshape(-1, shape[1]).max(axis=0) > 0)
+    if lit.size:
+        lam_lit = lam[..., lit] if lam.ndim == 2 else np.broadcast_to(lam[lit], (rows, lit.size))
+        e = rng.poisson(lam_lit).astype(np.float32)
+        np.minimum(e, np.float32(sensor.full_well_e), out=e)
+        x[:, lit] += np.float32(g) * e
+    np.floor(x, out=x)
+    np.clip(x, 0, 2 ** sensor.bit_depth - 1, out=x)
+    return x.astype(np.uint16)
 
 
 def expected_mean_var(radiance, sensor) -> tuple[np.ndarray, np.ndarray]:

@@ -19,8 +19,8 @@ position and ``u_true == calib.model.project``. ``visible`` needs, in this order
 2. ``off_sensor``: ``u_true`` lies on the sensor, ``[-0.5, width_px - 0.5]``;
 3. ``rod_span``: the cut lies on the rod, between the plate and the rod top;
 4. ``occluded``: the ray from the projection centre to the point hits no other rod
-   (trimesh ray test against the rod meshes of the same translation; the rod's own
-   surface is hit first and ignored);
+   (segment test against the rod prisms of the same translation, :class:`RodPrisms`;
+   the rod's own surface is ignored);
 5. ``unlit``: some laser reaches the rod where the camera looks: the point is in that
    laser's fan, the ray from the laser to the point hits no other rod, and the lit
    band overlaps the seen band along the rod axis (see :func:`lit_by`).
@@ -32,26 +32,25 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
-import trimesh
-
 from . import geometry as geo
 
-__all__ = ["ground_truth", "rod_meshes", "rod_mesh_local", "lit_by", "REASONS"]
+__all__ = ["ground_truth", "rod_meshes", "rod_mesh_local", "lit_by", "RodPrisms", "REASONS"]
 
 #: Values of the ``reason`` column, in the order they are tested.
 REASONS = ("ok", "behind", "off_sensor", "rod_span", "occluded", "unlit")
 
 
-def rod_mesh_local(target) -> trimesh.Trimesh:
+def rod_mesh_local(target):
     """One rod in its own frame as a trimesh: :func:`sim.geometry.rod_mesh_local` of the
     target's ``rod_diameter_mm``, ``rod_height_mm`` and ``rod_segments`` (the renderer's
     very mesh)."""
     V, F = geo.rod_mesh_local(target.rod_diameter_mm, target.rod_height_mm,
                               target.rod_segments)
+    import trimesh      # only here and in rod_meshes: the ray tests need no trimesh
     return trimesh.Trimesh(V, F, process=False)
 
 
-def rod_meshes(rig, translation_positions: pd.DataFrame) -> list[trimesh.Trimesh]:
+def rod_meshes(rig, translation_positions: pd.DataFrame) -> list:
     """Triangle meshes of the rods of one placement, world frame, mm.
 
     :func:`rod_mesh_local` placed by :func:`sim.geometry.rod_transforms` (misalignment
@@ -71,19 +70,32 @@ def rod_meshes(rig, translation_positions: pd.DataFrame) -> list[trimesh.Trimesh
             for T in geo.rod_transforms(rig, translation_positions)]
 
 
-class _RodScene:
-    """The rods of one placement as one mesh, for ray tests (built once, reused)."""
+class RodPrisms:
+    """The rods of one placement as convex prisms (the very mesh of
+    :func:`sim.geometry.rod_mesh_local`), for segment tests in numpy.
 
-    def __init__(self, meshes, foot, axis, radius_mm):
-        n_faces = np.array([len(m.faces) for m in meshes])
-        self.face_rod = np.repeat(np.arange(len(meshes)), n_faces)
-        self.mesh = trimesh.util.concatenate(meshes)
-        self.foot, self.axis, self.radius = foot, axis, radius_mm
+    Each rod is the intersection of half-spaces in its own frame: ``segments`` side faces
+    at the apothem ``r cos(π / segments)`` and the two caps, so a segment is clipped
+    against them (Cyrus–Beck) instead of being traced through triangles.
+    """
+
+    def __init__(self, rig, X_w, Y_w=None):
+        tg = rig.target
+        n = int(tg.rod_segments)
+        self.T = geo.rod_transforms(rig, X_w, Y_w)                       # (M, 4, 4)
+        self.foot, self.axis = geo.rod_axes(rig, X_w, Y_w)
+        self.radius = 0.5 * tg.rod_diameter_mm
+        mid = 2.0 * np.pi * (np.arange(n) + 0.5) / n
+        self.normals = np.concatenate([np.column_stack([np.cos(mid), np.sin(mid),
+                                                        np.zeros(n)]),
+                                       [[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]]])  # (n + 2, 3)
+        self.offsets = np.concatenate([np.full(n, self.radius * np.cos(np.pi / n)),
+                                       [0.5 * tg.rod_height_mm] * 2])
 
     def _near(self, owner, origins, d, length):
         """Conservative pre-filter: does a segment pass within a radius of another rod's
-        (infinite) axis? The meshes are inscribed in those cylinders, so a ray that misses
-        them all cannot hit a mesh; only the rest go to trimesh."""
+        (infinite) axis? The prisms are inscribed in those cylinders, so a segment that
+        misses them all cannot hit a rod; only the rest are clipped."""
         w = origins[:, None, :] - self.foot[None, :, :]          # (N, M, 3)
         e = self.axis[None, :, :]
         de = np.einsum("nk,mk->nm", d, self.axis)
@@ -95,25 +107,35 @@ class _RodScene:
         r = q - np.einsum("nmk,nmk->nm", q, e)[..., None] * e
         near = np.linalg.norm(r, axis=-1) <= self.radius * (1.0 + 1e-9) + 1e-9
         near[np.arange(len(owner)), owner] = False
-        return near.any(axis=1)
+        return near
 
     def blocked(self, owner: np.ndarray, origins: np.ndarray, targets: np.ndarray) -> np.ndarray:
-        """Whether the segment from each origin (N, 3) to its target (N, 3) hits a rod other
-        than ``owner[i]`` (index in the placement) before reaching the target."""
+        """Whether the segment from each origin (N, 3) to its target (N, 3) meets a rod other
+        than ``owner[i]`` (index in the placement) before reaching the target: its surface
+        at a distance in ``[0, length)``."""
         out = np.zeros(len(origins), dtype=bool)
+        if not len(origins):
+            return out
         d = targets - origins
         length = np.linalg.norm(d, axis=1)
         d = d / length[:, None]
-        cand = np.flatnonzero(self._near(owner, origins, d, length)) if len(origins) else []
-        if not len(cand):
-            return out
-        locs, i_ray, i_tri = self.mesh.ray.intersects_location(origins[cand], d[cand],
-                                                               multiple_hits=True)
-        if len(i_ray):
-            ray = cand[i_ray]
-            dist = np.linalg.norm(locs - origins[ray], axis=1)
-            hit = (self.face_rod[i_tri] != owner[ray]) & (dist < length[ray])
-            out[np.unique(ray[hit])] = True
+        near = self._near(owner, origins, d, length)
+        for i, m in zip(*np.nonzero(near)):
+            R, t = self.T[m, :3, :3], self.T[m, :3, 3]
+            o_l, d_l = R.T @ (origins[i] - t), R.T @ d[i]            # rod frame
+            num = self.offsets - self.normals @ o_l                 # > 0: inside that plane
+            den = self.normals @ d_l
+            with np.errstate(divide="ignore", invalid="ignore"):
+                s = num / den
+            if np.any((den == 0) & (num < 0)):                      # parallel and outside
+                continue
+            t_in = np.max(s[den < 0], initial=-np.inf)
+            t_out = np.min(s[den > 0], initial=np.inf)
+            if t_in > t_out:
+                continue
+            hits = [v for v in (t_in, t_out) if 0.0 <= v < length[i]]
+            if hits:
+                out[i] = True
         return out
 
 
@@ -174,8 +196,7 @@ def ground_truth(rig, positions_df: pd.DataFrame | None = None) -> pd.DataFrame:
     # One ray query per placement: sight lines of both cameras, then laser rays to lit points.
     for j in np.unique(tr):
         idx = np.flatnonzero(tr == j)
-        scene = _RodScene(rod_meshes(rig, pos.iloc[idx]), foot[idx], axis[idx],
-                          0.5 * rig.target.rod_diameter_mm)
+        scene = RodPrisms(rig, pos.iloc[idx])
         rays = []                                   # (owner, origin, target, where to write)
         for c, (centre, P, lit, _, _, _) in enumerate(per_cam):
             rays.append((np.arange(len(idx)), np.broadcast_to(centre, (len(idx), 3)), P[idx],

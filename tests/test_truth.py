@@ -141,3 +141,33 @@ def test_rod_meshes_are_the_local_mesh_times_the_transforms():
         v = local.vertices @ T[:3, :3].T + T[:3, 3]
         np.testing.assert_allclose(m.vertices, v, rtol=0, atol=1e-12)
         np.testing.assert_array_equal(m.faces, local.faces)
+
+
+def test_prism_segment_test_matches_trimesh_rays(rng):
+    """RodPrisms (numpy clipping, used by ground_truth) agrees with trimesh's ray casts on
+    the same meshes, for segments aimed at and around tilted, closely spaced rods."""
+    import trimesh
+
+    from sim.truth import RodPrisms
+
+    rig = RIG.with_overrides({"misalignment": {"rod_tilt_deg": 2.0, "plate_tilt_deg": 1.0},
+                              "target": {"spacing_mm": 14.0}})
+    pos = rig.target.positions().query("translation == 2").reset_index(drop=True)
+    prisms = RodPrisms(rig, pos)
+    meshes = rod_meshes(rig, pos)
+    n = 400
+    owner = rng.integers(0, len(pos), n)
+    origins = rng.uniform([-900, -900, 0], [900, 900, 120], (n, 3))
+    targets = prisms.foot[owner] + prisms.axis[owner] * rng.uniform(5, 95, (n, 1))
+    got = prisms.blocked(owner, origins, targets)
+    d = targets - origins
+    length = np.linalg.norm(d, axis=1)
+    want = np.zeros(n, bool)
+    for m, mesh in enumerate(meshes):
+        locs, i_ray, _ = mesh.ray.intersects_location(origins, d / length[:, None],
+                                                      multiple_hits=True)
+        dist = np.linalg.norm(locs - origins[i_ray], axis=1)
+        keep = (owner[i_ray] != m) & (dist < length[i_ray])
+        want[np.unique(i_ray[keep])] = True
+    assert 0.1 * n < want.sum() < 0.9 * n            # the segments probe both outcomes
+    np.testing.assert_array_equal(got, want)
