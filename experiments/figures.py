@@ -12,8 +12,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from matplotlib.figure import Figure  # OO API: no pyplot, no global backend switch
 import numpy as np
+from matplotlib.figure import Figure  # OO API: no pyplot, no global backend switch
 from matplotlib.patches import Ellipse
 
 from calib.model import project

@@ -39,6 +39,7 @@ import pandas as pd
 from . import protocol, seeds
 from .trial import TrialData, detection_rms
 
+
 def load_rig(path=None, overrides=None):
     """The rig (``scenes/default.toml`` + optional file + overrides)."""
     from sim.rig import load_rig as _load

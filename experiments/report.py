@@ -19,9 +19,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from matplotlib.figure import Figure  # OO API: no pyplot, no global backend switch
 import numpy as np
 import pandas as pd
+from matplotlib.figure import Figure  # OO API: no pyplot, no global backend switch
 
 from calib import synthetic
 from calib.errors import InputError

@@ -216,4 +216,5 @@ def summary_lines(result: dict) -> list[str]:
     return lines
 
 
-__all__ = ["run", "summary_lines", "rendered_available", "missing_renderer", "DEFAULT_SEED", "DEFAULT_TRIALS"]
+__all__ = ["run", "summary_lines", "rendered_available", "missing_renderer", "DEFAULT_SEED",
+           "DEFAULT_TRIALS"]

@@ -13,11 +13,11 @@ What is in the scene and why (``docs/rendering.md``):
 * **Cameras** ``cam1``, ``cam2``: :mod:`sim.sensor` plugins posed by
   :func:`sim.geometry.camera_pose_3d` (misalignment tilts included).
 * **Rods**: one mesh cylinder (:func:`sim.geometry.rod_mesh_local`, ``rod_segments``
-  facets, centred at the origin along ``+Z``) in a ``shapegroup``, drawn by ``max_rods`` ``instance`` shapes whose
-  ``to_world`` matrices are set through ``mi.traverse`` — moving the target
-  reloads and recompiles nothing. ``rod_shape="cylinder"`` uses Mitsuba's
-  analytic cylinder instead (it self-shadows in float32; kept for the test
-  that shows it). Unused instances are parked under the plate.
+  facets, centred at the origin along ``+Z``) in a ``shapegroup``, drawn by
+  ``max_rods`` ``instance`` shapes whose ``to_world`` matrices are set through
+  ``mi.traverse`` — moving the target reloads and recompiles nothing.
+  ``rod_shape="cylinder"`` uses Mitsuba's analytic cylinder instead (it self-shadows
+  in float32; kept for the test that shows it). Unused instances are parked under the plate.
 * **Lasers**: ``projector`` emitters whose irradiance texture has three rows
   (dark, bright, dark, nearest-neighbour lookup), so the sheet is centred on
   the projector's axis plane; the texel pitch equals the sheet's angular
@@ -47,6 +47,17 @@ INTEGRATORS = ("direct", "path")
 MAP_LIFT_MM = 0.05
 #: Texture rows of a laser sheet: odd, the bright one in the middle.
 SHEET_ROWS = 3
+#: GGX roughness of the iron plate's ``roughconductor``. Not measured: a ground or
+#: sand-blasted steel surface, between Mitsuba's "smooth" (alpha 0.01-0.1) and "rough"
+#: (~0.3) examples (Mitsuba 3 plugin docs, roughconductor; Walter et al. 2007). It matters
+#: only where the plate reaches a camera or a sheet (``plate_matters``) and with the
+#: ``path`` integrator; on the default rig the plate is left out of the scene.
+PLATE_ROUGHNESS_ALPHA = 0.2
+#: How far below the plate's underside unused rod instances are parked, mm: a full rod
+#: height under it (the rod's top stays below the plate) plus this margin, so a parked
+#: rod is behind the plate for every camera and outside every sheet. Any margin > 0 does;
+#: a small one keeps the scene bounds (and the BVH) tight.
+PARK_MARGIN_MM = 100.0
 
 
 def _matrix(R=None, t=None) -> np.ndarray:
@@ -149,7 +160,7 @@ def plate_entries(mi, plate, plate_to_world: np.ndarray) -> dict:
     return {
         "plate": {"type": "cube",
                   "to_world": mi.ScalarTransform4f((plate_to_world @ box).tolist()),
-                  "bsdf": {"type": "roughconductor", "alpha": 0.2,
+                  "bsdf": {"type": "roughconductor", "alpha": PLATE_ROUGHNESS_ALPHA,
                            "eta": {"type": "rgb", "value": list(plate.eta)},
                            "k": {"type": "rgb", "value": list(plate.k)}}},
         "map": {"type": "rectangle",
@@ -239,7 +250,8 @@ class RigScene:
         if self.max_rods < 1:
             raise RenderError(f"max_rods must be >= 1, got {self.max_rods}")
         tgt = rig.target
-        self._park_z_mm = rig.plate.z_mm - rig.plate.thickness_mm - tgt.rod_height_mm - 100.0
+        self._park_z_mm = (rig.plate.z_mm - rig.plate.thickness_mm - tgt.rod_height_mm
+                           - PARK_MARGIN_MM)
         bsdf = {"type": "diffuse", "reflectance": {"type": "rgb", "value": tgt.rod_reflectance}}
         if rod_shape == "mesh":
             V, F = geometry.rod_mesh_local(tgt.rod_diameter_mm, tgt.rod_height_mm,

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+
 from . import geometry as geo
 
 __all__ = ["ground_truth", "rod_meshes", "rod_mesh_local", "lit_by", "RodPrisms", "REASONS"]
@@ -46,7 +47,7 @@ def rod_mesh_local(target):
     very mesh)."""
     V, F = geo.rod_mesh_local(target.rod_diameter_mm, target.rod_height_mm,
                               target.rod_segments)
-    import trimesh      # only here and in rod_meshes: the ray tests need no trimesh
+    import trimesh  # only here and in rod_meshes: the ray tests need no trimesh
     return trimesh.Trimesh(V, F, process=False)
 
 

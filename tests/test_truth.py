@@ -146,8 +146,6 @@ def test_rod_meshes_are_the_local_mesh_times_the_transforms():
 def test_prism_segment_test_matches_trimesh_rays(rng):
     """RodPrisms (numpy clipping, used by ground_truth) agrees with trimesh's ray casts on
     the same meshes, for segments aimed at and around tilted, closely spaced rods."""
-    import trimesh
-
     from sim.truth import RodPrisms
 
     rig = RIG.with_overrides({"misalignment": {"rod_tilt_deg": 2.0, "plate_tilt_deg": 1.0},
