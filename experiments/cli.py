@@ -28,7 +28,8 @@ def _reproduce(args) -> int:
     trials = reproduce.DEFAULT_TRIALS if args.trials is None else args.trials
     seed = reproduce.DEFAULT_SEED if args.seed is None else args.seed
     result = reproduce.run(args.reports, data=args.data, trials=trials, spp=args.spp,
-                           seed=seed, rig_path=args.rig, progress=not args.quiet)
+                           seed=seed, rig_path=args.rig, progress=not args.quiet,
+                           workers=args.workers)
     print("\n".join(reproduce.summary_lines(result)))
     return 0
 
@@ -66,6 +67,9 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--spp", type=int, default=None, help="samples per pixel (rendered)")
     p.add_argument("--seed", type=int, default=None, help="seed (default: 20220621)")
     p.add_argument("--rig", default=None, help="rig TOML overriding the default (rendered)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="processes for rendered trials (default: one per core; 1: in this "
+                   "process); the results do not depend on it")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_reproduce)
 

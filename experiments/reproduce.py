@@ -76,9 +76,50 @@ def _spread(rows: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(out, columns=["method", "camera", "parameter", "sd_over_trials"])
 
 
+def rendered_trial(rig_path, spp, seed: int, t: int, threads: int | None = None):
+    """Trial ``t``'s rendered data (:func:`experiments.rendered.rendered_data`, render seed
+    per trial, profiles kept): what each worker of :func:`run` computes."""
+    from . import rendered
+
+    return rendered.rendered_data(rendered.load_rig(rig_path), spp=spp, seed=seed, point=0, trial=t,
+                                  keep_profiles=True, vary_render_seed=True, threads=threads)
+
+
+def _init_worker(threads: int) -> None:
+    # once per worker process: its share of the cores for Dr.Jit
+    from . import rendered
+    rendered.set_render_threads(threads)
+
+
+def _rendered_trials(rig_path, spp, seed, trials: int, workers: int):
+    """Rendered trial data in trial order: in this process (``workers == 1``, Dr.Jit on
+    every core) or in ``workers`` processes with one Dr.Jit thread each (all the
+    rendering-side Python — noise, detection — then runs in parallel too)."""
+    if workers <= 1:
+        for t in range(trials):
+            yield rendered_trial(rig_path, spp, seed, t)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    # spawn: Dr.Jit's thread pool does not survive a fork
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=_init_worker, initargs=(1,)) as ex:
+        futures = [ex.submit(rendered_trial, rig_path, spp, seed, t) for t in range(trials)]
+        for fut in futures:
+            yield fut.result()
+
+
+def default_workers(trials: int) -> int:
+    """Worker processes for rendered trials: one per core, at most one per trial."""
+    import os
+
+    return max(1, min(int(trials), os.cpu_count() or 1))
+
+
 def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
         spp: int | None = DEFAULT_SPP, seed: int = DEFAULT_SEED, rig_path=None,
-        progress: bool = True) -> dict:
+        progress: bool = True, workers: int | None = None) -> dict:
     """Run the reproduction and write the reports.
 
     Parameters
@@ -96,6 +137,10 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
     seed : int
     rig_path : path-like, optional
         A rig TOML overriding the default rig (rendered data only).
+    workers : int, optional
+        Processes for rendered trials (default :func:`default_workers`: one per core);
+        1 runs them here. The results do not depend on it: each trial's data depends on
+        its seeds only, and renders are bitwise the same for any Dr.Jit thread count.
 
     Returns
     -------
@@ -117,27 +162,24 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
     t0 = time.perf_counter()
     out = Path(reports_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if workers is not None and int(workers) < 1:
+        raise InputError(f"--workers must be >= 1, got {workers}")
     if data == "rendered":
         from . import rendered
 
-        rig = rendered.load_rig(rig_path)
-        cameras = rig.cameras
-
-        def make(t):
-            return rendered.rendered_data(rig, spp=spp, seed=seed, point=0, trial=t,
-                                          keep_profiles=True, vary_render_seed=True)
+        cameras = rendered.load_rig(rig_path).cameras      # checks the rig file up front
+        n_workers = default_workers(trials) if workers is None else int(workers)
+        datas = _rendered_trials(rig_path, spp, seed, int(trials), n_workers)
     else:
         if rig_path is not None:
             raise InputError("--rig applies to rendered data only")
         cameras = protocol.DEFAULT_CAMERAS
-
-        def make(t):
-            return trial.analytic_data(cameras, protocol.SIGMA_PX, seed, 0, t)
+        datas = (trial.analytic_data(cameras, protocol.SIGMA_PX, seed, 0, t)
+                 for t in range(int(trials)))
 
     all_rows, first = [], None
-    for t in tqdm(range(int(trials)), desc=f"reproduce ({data})", unit="trial",
-                  disable=not progress):
-        d = make(t)
+    for t, d in enumerate(tqdm(datas, total=int(trials), desc=f"reproduce ({data})",
+                               unit="trial", disable=not progress)):
         rows, points, models = trial.evaluate(d, cameras)
         all_rows += [{"trial": t, **r} for r in rows]
         if first is None and len(models) == len(protocol.METHODS):
