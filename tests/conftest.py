@@ -18,3 +18,12 @@ settings.load_profile("ci")
 def rng():
     """A seeded generator: every stochastic test is repeatable."""
     return np.random.default_rng(20220621)
+
+
+@pytest.fixture(scope="session")
+def render_variant():
+    """The Mitsuba variant render tests run on: ``$LINESCAN_TEST_VARIANT`` if set (e.g.
+    ``scalar_rgb``, ``cuda_ad_rgb``), else the one :func:`sim.mitsuba_env.choose_variant`
+    picks on this machine. Tests compare against it instead of assuming ``llvm_ad_rgb``."""
+    from sim.mitsuba_env import choose_variant
+    return choose_variant(os.environ.get("LINESCAN_TEST_VARIANT") or None)

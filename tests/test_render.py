@@ -27,9 +27,9 @@ PY = sys.executable
 
 
 @pytest.fixture(scope="module")
-def mi():
+def mi(render_variant):
     from sim.mitsuba_env import mitsuba
-    return mitsuba()
+    return mitsuba(render_variant)
 
 
 @pytest.fixture(scope="module")
@@ -262,7 +262,7 @@ def test_render_lines_uses_the_cache(rig, tmp_path):
 
 
 # -- data set, points and CLI ---------------------------------------------------------------
-def test_cli_render_writes_the_directory_layout(rig, tmp_path, monkeypatch):
+def test_cli_render_writes_the_directory_layout(mi, rig, tmp_path, monkeypatch):
     import cv2
 
     from calib.cli import main
@@ -285,7 +285,7 @@ def test_cli_render_writes_the_directory_layout(rig, tmp_path, monkeypatch):
     assert list(targets.columns) == ["translation", "rod", "X_w", "Y_w"]
     assert load_cameras(out / "rig.json") == rig.cameras
     man = json.loads((out / "manifest.json").read_text())
-    assert man["spp"] == 4 and man["seed"] == 9 and man["variant"] == "llvm_ad_rgb"
+    assert man["spp"] == 4 and man["seed"] == 9 and man["variant"] == mi.variant()
     assert man["rig"]["target"]["translations"] == 2
     for k in ("mitsuba", "drjit", "numpy"):
         assert man["versions"][k]
