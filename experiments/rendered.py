@@ -78,6 +78,17 @@ def set_render_threads(threads: int | None) -> None:
         dr.set_thread_count(threads)
 
 
+def worker_threads() -> int | None:
+    """Render threads for this process: 1 inside a dask worker (a sweep runs one worker
+    process per core), else None (Dr.Jit's default, every core)."""
+    try:
+        from distributed import get_worker
+        get_worker()
+    except (ImportError, ValueError):
+        return None
+    return 1
+
+
 def detect_u(rig, cam, image, X, Y):
     """Detected u per rod of one image (NaN where missing, saturated or ambiguous).
 

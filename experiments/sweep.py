@@ -89,7 +89,7 @@ def run_chunk(spec: dict, point: cfgmod.SweepPoint, trials) -> pd.DataFrame:
 
             try:
                 d = rendered.rendered_data(rig, spp=spec["spp"], seed=seed, point=point.index,
-                                           trial=t)
+                                           trial=t, threads=rendered.worker_threads())
             except LinescanError as exc:         # recorded per row, like a failed calibration
                 rr = [{"method": m, "data": "rendered", "status": type(exc).__name__,
                        "detail": str(exc)} for m in protocol.METHODS]

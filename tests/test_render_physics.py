@@ -23,6 +23,23 @@ from sim.truth import ground_truth
 pytestmark = pytest.mark.render
 OFF = RenderCache(enabled=False)
 
+#: The figures docs/rendering.md ("Findings") quotes, measured by these tests with their
+#: fixed seeds. Each test holds its figure to a band of a few times the Monte Carlo noise
+#: of that figure (centroid of one rod at 1024 spp: ~0.03 px; rms over 112-224 rods moves
+#: by well under 0.01 px between seeds), so the band catches a change of the renderer or
+#: the detector, not only a gross failure.
+DOCUMENTED = {
+    "1mm_rms_px": (0.047, 0.02), "1mm_max_px": (0.12, 0.08),
+    "10mm_mean_px": (-0.148, 0.03), "10mm_rms_px": (0.328, 0.03), "10mm_max_px": (1.046, 0.1),
+    "cylinder_median_ratio": (0.48, 0.05),
+    "distortion_max_px": (0.034, 0.016),     # upper limit 0.05 px: MC noise at 16384 spp
+}
+
+
+def _near_documented(name, value):
+    doc, tol = DOCUMENTED[name]
+    assert abs(value - doc) <= tol, f"{name} = {value:.4f}, documented {doc} ± {tol}"
+
 
 def _detect_vs_truth(rig, spp, seed, translations, rod_shape="mesh"):
     """Detected centroid minus u_true for every visible rod, both cameras (DataFrame)."""
@@ -54,17 +71,26 @@ def test_detection_bias_1mm_rods_is_below_0_1_px():
     print(f"\n1 mm rods, 1024 spp: bias mean {mean:+.4f} px, rms {rms:.4f} px, max {worst:.4f} px")
     assert len(df) == 2 * 7 * 8
     assert abs(mean) < 0.1 and rms < 0.1
+    _near_documented("1mm_rms_px", rms)
+    _near_documented("1mm_max_px", worst)
 
 
-def test_detection_bias_10mm_rods_is_near_1_px_and_reported():
+@pytest.fixture(scope="module")
+def default_mesh_1024():
+    """Detected minus true u on the default rig at 1024 spp (shared by two tests)."""
+    return _detect_vs_truth(load_rig(), spp=1024, seed=4, translations=7)
+
+
+def test_detection_bias_10mm_rods_is_near_1_px_and_reported(default_mesh_1024):
     """The lit arcs of a 10 mm rod are off its axis: the centroid is biased by up to ~1 px."""
-    rig = load_rig()
-    df = _detect_vs_truth(rig, spp=1024, seed=4, translations=7)
+    df = default_mesh_1024
     mean, rms, worst = _summary(df)
     print(f"\n10 mm rods, 1024 spp: bias mean {mean:+.4f} px, rms {rms:.4f} px, "
           f"max {worst:.4f} px")
     # 1 mm rods at the same spp stay below 0.1 px rms: this is geometry, not noise
-    assert 0.2 < rms < 0.6 and 0.5 < worst < 1.5
+    _near_documented("10mm_mean_px", mean)
+    _near_documented("10mm_rms_px", rms)
+    _near_documented("10mm_max_px", worst)
 
 
 # -- distortion ------------------------------------------------------------------------------
@@ -91,6 +117,7 @@ def _distortion_detections(k):
     return df
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("k", [(0.05, -0.3, 0.3),
                                pytest.param((0.05, 0.0, 0.0), marks=pytest.mark.slow),
                                pytest.param((0.0, 0.0, 0.3), marks=pytest.mark.slow)])
@@ -104,22 +131,25 @@ def test_distortion_shifts_detections_by_the_analytic_amount(undistorted_detecti
           f"analytic: rms {np.sqrt(np.mean(err ** 2)):.4f}, max {np.abs(err).max():.4f} px")
     assert np.abs(shift_model).max() > 1.0            # the distortion is strong
     assert np.all(np.abs(err) < 0.05)
+    if k == (0.05, -0.3, 0.3):
+        _near_documented("distortion_max_px", np.abs(err).max())
 
 
 # -- analytic cylinder vs mesh rods -------------------------------------------------------
-def test_analytic_cylinder_self_shadows_mesh_rods_do_not():
+@pytest.mark.slow
+def test_analytic_cylinder_self_shadows_mesh_rods_do_not(default_mesh_1024):
     """Mitsuba's float32 ``cylinder`` puts hit points ~0.05 mm inside the rod at 1.45 m, so
     shadow rays hit the rod itself: it loses much of its lit intensity and its centroid
     moves. The mesh rod (256 facets) matches the analytic expectation."""
-    rig = load_rig()
-    mesh = _detect_vs_truth(rig, spp=1024, seed=4, translations=7)
-    cyl = _detect_vs_truth(rig, spp=1024, seed=4, translations=7, rod_shape="cylinder")
+    mesh = default_mesh_1024
+    cyl = _detect_vs_truth(load_rig(), spp=1024, seed=4, translations=7, rod_shape="cylinder")
     ratio = cyl.amplitude.to_numpy() / mesh.amplitude.to_numpy()
     dd = cyl.du_px.to_numpy() - mesh.du_px.to_numpy()
     print(f"\ncylinder / mesh peak amplitude: median {np.median(ratio):.3f}, min "
           f"{ratio.min():.3f}; centroid moved by up to {np.abs(dd).max():.3f} px "
           f"(rms {np.sqrt(np.mean(dd ** 2)):.3f})")
     assert np.median(ratio) < 0.75
+    _near_documented("cylinder_median_ratio", float(np.median(ratio)))
     # the same profile comparison that the mesh rod passes: the cylinder fails it badly
     rig1 = load_rig(overrides={"lasers": [{"id": 2, "power": 0.0}]})
     E = expected_profile(rig1, 1, 0.0, 0.0)
@@ -218,9 +248,7 @@ def _renders(rig, point, camera_id, seeds, spp):
 
 def _write_failure_images(folder, name, rendered, expected, z):
     import cv2
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
     folder.mkdir(parents=True, exist_ok=True)
     scale = 65535.0 / max(rendered.max(), expected.max(), 1e-12)
     cv2.imwrite(str(folder / f"{name}_renders.png"),
@@ -229,7 +257,8 @@ def _write_failure_images(folder, name, rendered, expected, z):
                 np.clip(np.tile(expected, (8, 1)) * scale, 0, 65535).astype(np.uint16))
     lit = np.flatnonzero((expected > 0) | (rendered.mean(0) > 0))
     sl = slice(max(lit.min() - 5, 0), lit.max() + 6) if lit.size else slice(None)
-    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    fig = Figure(figsize=(8, 6))
+    ax = fig.subplots(2, 1, sharex=True)
     x = np.arange(len(expected))[sl]
     ax[0].plot(x, rendered.mean(0)[sl], ".-", label="rendered mean")
     ax[0].plot(x, expected[sl], "-", label="expected")
@@ -238,7 +267,6 @@ def _write_failure_images(folder, name, rendered, expected, z):
     ax[1].set_ylabel("Z / t")
     ax[1].set_xlabel("u (px)")
     fig.savefig(folder / f"{name}_profile.png", dpi=100)
-    plt.close(fig)
     return folder
 
 
