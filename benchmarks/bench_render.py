@@ -8,7 +8,11 @@ Run: ``.venv/bin/python benchmarks/bench_render.py`` (``make bench``). Prints, s
    ``render_cameras`` (rods moved through ``mi.traverse``, cache off) vs a bare loop of
    ``params.update`` + ``mi.render`` (target overhead <= 1.15x);
 3. a whole ``linescan render --no-cache`` process for the 14 lines vs a bare Mitsuba
-   script doing the same renders (target <= 2x).
+   script doing the same renders (target <= 1.5x, issue 10);
+4. the sensor noise model on one 300-row frame: :func:`sim.noise.apply_sensor` vs the
+   previous implementation (Poisson on every pixel, float64), kept here as the baseline.
+
+``--only 1,4`` runs a subset.
 
 Medians of repeated runs; the machine's other load makes single runs noisy.
 """
@@ -116,21 +120,58 @@ def bench_process() -> None:
           f"{b:.2f} s, ratio {c / b:.2f}")
 
 
-def main() -> None:
+def apply_sensor_reference(radiance_line, sensor, rng):
+    """The noise model before issue 10 (Poisson on every pixel, float64): the baseline."""
+    lam = sensor.exposure * np.asarray(radiance_line, dtype=float)
+    if lam.ndim == 1:
+        lam = np.broadcast_to(lam, (sensor.rows, lam.size))
+    e = rng.poisson(lam).astype(float)
+    np.minimum(e, sensor.full_well_e, out=e)
+    if sensor.read_noise_e > 0:
+        e += rng.normal(0.0, sensor.read_noise_e, e.shape)
+    x = sensor.dark_offset_dn + sensor.gain_dn_per_e * e
+    return np.clip(np.floor(x + 0.5), 0, 2 ** sensor.bit_depth - 1).astype(np.uint16)
+
+
+def bench_noise(rig, sc) -> None:
+    from sim.noise import apply_sensor
+    line = sc.render_line(1, rig.sensor.spp, 1)
+    rng = np.random.default_rng(0)
+    ours, ref = _median_times(lambda: apply_sensor(line, rig.sensor, rng),
+                              lambda: apply_sensor_reference(line, rig.sensor, rng), 30)
+    a = apply_sensor(line, rig.sensor, np.random.default_rng(1)).astype(float)
+    b = apply_sensor_reference(line, rig.sensor, np.random.default_rng(1)).astype(float)
+    print(f"4. noise model, {rig.sensor.rows} x {line.size} frame ({np.mean(line > 0):.0%} of "
+          f"pixels lit): ours {ours * 1e3:.2f} ms, previous {ref * 1e3:.2f} ms, ratio "
+          f"{ours / ref:.3f}; frame means {a.mean():.3f} vs {b.mean():.3f} DN")
+
+
+def main(argv=None) -> None:
+    import argparse
+
     from sim.mitsuba_env import mitsuba, thread_count, versions
     from sim.render import get_scene
     from sim.rig import load_rig
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", default="1,2,3,4", help="sections to run, e.g. 3,4")
+    only = set(ap.parse_args(argv).only.split(","))
     mi = mitsuba()
     rig = load_rig()
     v = versions()
     print(f"variant {mi.variant()}, {thread_count()} threads, mitsuba {v['mitsuba']}, "
-          f"drjit {v['drjit']}, LLVM {v['llvm']}")
+          f"drjit {v['drjit']}, LLVM {v['llvm']}, {os.cpu_count()} cores, load average "
+          f"{os.getloadavg()[0]:.1f}")
     sc = get_scene(rig)
     p = rig.target.positions().query("translation == 0")
     sc.place_rods(p.X_w, p.Y_w)
-    bench_lines(sc, mi)
-    bench_dataset(rig, mi)
-    bench_process()
+    if "1" in only:
+        bench_lines(sc, mi)
+    if "2" in only:
+        bench_dataset(rig, mi)
+    if "3" in only:
+        bench_process()
+    if "4" in only:
+        bench_noise(rig, sc)
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ BENCHMARKS = {
     "calibrate": "bench_calibrate.py",   # issue 2, item 11: full calibration vs plain least_squares
     "measure": "bench_measure.py",       # issue 2, item 11: 1e6 pairs vs a numpy copy pass
     "render": "bench_render.py",         # issue 3, item 6: lines and data set vs bare mi.render
+    "reproduce": "bench_reproduce.py",   # issue 10: reproduce cold/warm, serial vs parallel
 }
 
 
