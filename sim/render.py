@@ -68,6 +68,11 @@ def get_scene(rig, *, max_rods=None, rod_shape="mesh", integrator="direct", vari
     return _scenes[key]
 
 
+def cached_scene_count() -> int:
+    """How many loaded scenes :func:`get_scene` keeps now (at most :data:`SCENE_CACHE_SIZE`)."""
+    return len(_scenes)
+
+
 def radiance_key_parts(rig) -> dict:
     """The parts of the resolved rig that affect the radiance (not the noise model)."""
     d = rig.to_dict()

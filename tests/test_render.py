@@ -165,6 +165,16 @@ def test_sensor_rejects_bad_film(mi):
         mi.load_dict(d)
 
 
+def test_scene_cache_is_bounded(mi, rig, monkeypatch):
+    from sim import render
+    monkeypatch.setattr(render, "SCENE_CACHE_SIZE", 2)
+    rigs = [rig.with_overrides({"target.rod_reflectance": v}) for v in (0.51, 0.52, 0.53)]
+    scenes = [render.get_scene(r) for r in rigs]
+    assert render.cached_scene_count() == 2
+    assert render.get_scene(rigs[2]) is scenes[2]          # the most recent ones are kept
+    assert render.get_scene(rigs[0]) is not scenes[0]      # the oldest was dropped
+
+
 # -- determinism and recompilation ---------------------------------------------------------
 def test_same_seed_same_bits_other_seed_other_bits(rig, tmp_path):
     from sim.render import render_lines
