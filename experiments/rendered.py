@@ -6,8 +6,8 @@ SYNOPSIS::
     rig = rendered.load_rig()
     data = rendered.rendered_data(rig, spp=64, seed=1, point=0, trial=0)   # a TrialData
 
-Per trial, in memory (no PNG round trip; the same steps as ``linescan render``
-then ``linescan detect``):
+Per trial, in memory (the functions ``linescan render`` and ``linescan detect`` call
+per image, without the lossless PNG round trip):
 
 1. radiance lines from :func:`sim.render.render_lines` (cached on disk) of the
    n translations of the 8-rod target (wang2022), one rod at each of the 15
