@@ -73,7 +73,8 @@ def test_parse_orientation():
             parse_orientation(bad)
 
 
-@pytest.mark.parametrize("name", ["cam1_t00.png", "cam1_t00.tif"])
+@pytest.mark.parametrize("name", ["cam1_t00.png",
+                                  pytest.param("cam1_t00.tif", marks=pytest.mark.slow)])
 def test_cli_truncated_image_one_line_on_real_stderr(name, tmp_path):
     # a subprocess, so that anything libpng / libtiff wrote to file descriptor 2 would show
     d = tmp_path / "d"

@@ -171,7 +171,7 @@ CASES = [("gaussian", "centroid"), ("gaussian", "gaussian"), ("gaussian", "parab
          ("tophat", "centroid"), ("tophat", "gaussian"), ("lit_arc", "centroid")]
 
 
-@pytest.mark.parametrize("rows", [300, 1])
+@pytest.mark.parametrize("rows", [pytest.param(300, marks=pytest.mark.slow), 1])
 @pytest.mark.parametrize(("shape", "estimator"), CASES)
 def test_noisy_estimators_unbiased_with_predicted_spread(shape, estimator, rows, rng):
     """Error = deterministic pixel-locking part (noise-free, same phase) + noise part.

@@ -97,6 +97,7 @@ def test_more_trials_later_extends(small_cfg, tmp_path):
     assert_same_results(sweep.load_results(tmp_path / "a"), sweep.load_results(tmp_path / "b"))
 
 
+@pytest.mark.slow
 def test_resume_after_sigkill(small_cfg, tmp_path):
     """A real process killed mid-sweep; restarted, it completes to the same result."""
     out = tmp_path / "killed"
@@ -122,6 +123,7 @@ def test_resume_after_sigkill(small_cfg, tmp_path):
     assert n_done <= 6
 
 
+@pytest.mark.slow
 def test_deterministic_across_worker_counts_dask(small_cfg, tmp_path):
     """Same seed and arguments: the same rows in-process and on 2 dask workers."""
     a = sweep.load_results(_run(small_cfg, tmp_path / "w0", trials=2)["out"])

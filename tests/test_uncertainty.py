@@ -208,6 +208,7 @@ def _ma2014_mc(sigma, refine, trials=TRIALS, seed=2014):
     return np.array(err), pred
 
 
+@pytest.mark.slow
 def test_ma2014_prediction_matches_least_squares_spread_in_linear_regime():
     # At σ = 0.01 px the 7-parameter model is linear over the spread, so the LS
     # optimum's errors must have the predicted covariance: per point and axis the
@@ -220,6 +221,7 @@ def test_ma2014_prediction_matches_least_squares_spread_in_linear_regime():
     assert abs(np.sqrt(np.mean(err**2 / pred**2)) - 1) < 0.10
 
 
+@pytest.mark.slow
 def test_ma2014_prediction_is_not_optimistic_for_the_protocol():
     # calibrate(method="ma2014") at σ = 0.43 px: 5 plain alternations, which barely
     # move along the x̃² ↔ projective valley (docs/ma2014.md), on a model that is
