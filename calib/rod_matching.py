@@ -97,9 +97,12 @@ def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u=None, orientation: 
     if orientation not in (1, -1):
         raise InputError(f"orientation must be +1 or -1, got {orientation!r}")
     pk = peaks.sort_values("u_px", ignore_index=True)
-    out = pd.DataFrame({"rod": np.arange(n_rods), "found": False, "u_px": np.nan,
-                        "u_pred_px": np.nan, "amplitude": np.nan, "width_px": np.nan,
-                        "saturated": False, "ambiguous": False, "reason": "not_found"})
+    # columns as numpy arrays, one DataFrame at the end (per-cell pandas writes dominated)
+    col = {"found": np.zeros(n_rods, bool), "u_px": np.full(n_rods, np.nan),
+           "u_pred_px": np.full(n_rods, np.nan), "amplitude": np.full(n_rods, np.nan),
+           "width_px": np.full(n_rods, np.nan), "saturated": np.zeros(n_rods, bool),
+           "ambiguous": np.zeros(n_rods, bool)}
+    reason = np.full(n_rods, "not_found", dtype=object)
     occ = np.zeros(n_rods, bool) if occluded is None else np.asarray(occluded, bool)
     shift = 0.0
     if predicted_u is None:
@@ -107,21 +110,21 @@ def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u=None, orientation: 
             pk = pk.loc[np.sort(np.argsort(pk["prominence"].to_numpy())[::-1][:n_rods])]
             pk = pk.reset_index(drop=True)
         if len(pk) < n_rods:               # which rods are missing cannot be told from order
-            out["reason"] = "unidentified"
-            out.attrs.update(extra_peaks=0, shift_px=0.0, unidentified_peaks=len(pk))
-            return out
+            reason[:] = "unidentified"
+            return _rod_table(col, reason, dict(extra_peaks=0, shift_px=0.0,
+                                                unidentified_peaks=len(pk)))
         pairs = [(i, i if orientation == 1 else n_rods - 1 - i) for i in range(n_rods)]
         extra = len(peaks) - n_rods
     else:
         pred = np.asarray(predicted_u, dtype=float)
         if pred.shape != (n_rods,):
             raise InputError(f"predicted_u must have {n_rods} entries, got shape {pred.shape}")
-        out["u_pred_px"] = pred
+        col["u_pred_px"] = pred.copy()
         inside = np.isfinite(pred)
         if width_px is not None:
             inside &= (pred >= -0.5) & (pred <= width_px - 0.5)
-        out.loc[~inside, "reason"] = "outside_field"
-        out.loc[inside & occ, "reason"] = "occluded"
+        reason[~inside] = "outside_field"
+        reason[inside & occ] = "occluded"
         rods = np.flatnonzero(inside)
         rods = rods[np.argsort(pred[rods])]
         qu, pu = pred[rods], pk["u_px"].to_numpy()
@@ -139,23 +142,28 @@ def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u=None, orientation: 
                 shift = float(np.median([pu[i] - qu[j] for i, j in pairs]))
         pairs = [(i, int(rods[j])) for i, j in pairs]
         extra = len(pk) - len(pairs)
-    for i, rod in pairs:
-        row = pk.loc[i]
-        out.loc[rod, ["found", "u_px", "amplitude", "width_px", "saturated", "ambiguous",
-                      "reason"]] = [True, row["u_px"], row["amplitude"], row["width_px"],
-                                    bool(row["saturated"]), bool(row["ambiguous"]), ""]
+    if pairs:
+        i_pk, i_rod = (np.array(v) for v in zip(*pairs))
+        col["found"][i_rod] = True
+        for c in ("u_px", "amplitude", "width_px"):
+            col[c][i_rod] = pk[c].to_numpy(float)[i_pk]
+        for c in ("saturated", "ambiguous"):
+            col[c][i_rod] = pk[c].to_numpy(bool)[i_pk]
+        reason[i_rod] = ""
     if predicted_u is not None:
         # a found rod whose predicted neighbour is close, missing or not, may be merged with it
-        pred = out["u_pred_px"].to_numpy()
-        for rod in range(n_rods):
-            if not out.at[rod, "found"]:
-                continue
+        pred = col["u_pred_px"]
+        for rod in np.flatnonzero(col["found"]):
             close = np.abs(pred - pred[rod]) < max(min_separation_px, 1.0)
             close[rod] = False
             if close.any() or occ[rod]:
-                out.at[rod, "ambiguous"] = True
-    out = out.astype({"found": bool, "saturated": bool, "ambiguous": bool})
-    out.attrs.update(extra_peaks=int(max(extra, 0)), shift_px=shift)
+                col["ambiguous"][rod] = True
+    return _rod_table(col, reason, dict(extra_peaks=int(max(extra, 0)), shift_px=shift))
+
+
+def _rod_table(col: dict, reason, attrs: dict) -> pd.DataFrame:
+    out = pd.DataFrame({"rod": np.arange(len(reason)), **col, "reason": reason})
+    out.attrs.update(attrs)
     return out
 
 
