@@ -100,11 +100,20 @@ def _rendered_trials(rig_path, spp, seed, trials: int, workers: int):
             yield rendered_trial(rig_path, spp, seed, t)
         return
     import multiprocessing
+    import sys
     from concurrent.futures import ProcessPoolExecutor
 
-    # spawn: Dr.Jit's thread pool does not survive a fork
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=_init_worker, initargs=(1,)) as ex:
+    # fork (workers inherit the imports: seconds saved per worker) only while this process
+    # has not started Dr.Jit, whose thread pool does not survive a fork; else spawn
+    fork_ok = "drjit" not in sys.modules and "fork" in multiprocessing.get_all_start_methods()
+    ctx = multiprocessing.get_context("fork" if fork_ok else "spawn")
+    if fork_ok:                # what every worker needs, imported once here (no Dr.Jit yet)
+        import calib.rod_matching  # noqa: F401
+        import calib.stereo  # noqa: F401
+        import sim.render  # noqa: F401
+        import sim.truth  # noqa: F401
+    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
+                             initargs=(1,)) as ex:
         futures = [ex.submit(rendered_trial, rig_path, spp, seed, t) for t in range(trials)]
         for fut in futures:
             yield fut.result()
