@@ -20,6 +20,7 @@ BENCHMARKS = {
     "plan": "bench_plan.py",             # issue 8: plan 7 translations x 8 rods <= 30 s
     "render": "bench_render.py",         # issue 3, item 6: lines and data set vs bare mi.render
     "rod_bias": "bench_rod_bias.py",     # issue 7: rod-centre model and corrected calibration
+    "reproduce": "bench_reproduce.py",   # issue 10: reproduce cold/warm, serial vs parallel
 }
 
 

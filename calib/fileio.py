@@ -18,7 +18,7 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["write_atomic", "umask_mode"]
+__all__ = ["write_atomic", "save_figure", "umask_mode"]
 
 
 def umask_mode(base: int = 0o666) -> int:
@@ -66,3 +66,16 @@ def write_atomic(path, data: str | bytes) -> Path:
             raise OSError(exc.errno, exc.strerror, str(path)) from None
         raise
     return path
+
+
+def save_figure(fig, path, dpi: int = 110) -> Path:
+    """Write a matplotlib figure to ``path`` as PNG, atomically (:func:`write_atomic`).
+
+    ``fig`` may be a ``matplotlib.figure.Figure`` made without pyplot (no global
+    backend is selected); a pyplot figure works too and is left open.
+    """
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    return write_atomic(path, buf.getvalue())

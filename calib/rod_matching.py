@@ -2,7 +2,8 @@
 
 SYNOPSIS::
 
-    from calib.rod_matching import detect_image, match_rods, occluded_rods
+    from calib.rod_matching import detect_image, detect_rods, match_rods, occluded_rods
+    rods = detect_rods("out/render/cam1_t00.png", cam, X_w_mm, Y_w_mm)  # the detection path
     occ = occluded_rods(cam, X_w_mm, Y_w_mm, rod_diameter_mm=10.0)   # (n_rods,) bool
     rods = detect_image("out/render/cam1_t00.png", n_rods=8, predicted_u=u_pred_px,
                         occluded=occ)                               # one row per rod
@@ -24,7 +25,7 @@ import pandas as pd
 from .detect import detect_line
 from .errors import InputError
 from .line_image import LineImage, load_line_image
-from .model import CameraParams
+from .model import CameraParams, camera_coords, project
 
 ROD_COLUMNS = ("rod", "found", "u_px", "u_pred_px", "amplitude", "width_px", "saturated",
                "ambiguous", "reason")
@@ -96,9 +97,12 @@ def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u=None, orientation: 
     if orientation not in (1, -1):
         raise InputError(f"orientation must be +1 or -1, got {orientation!r}")
     pk = peaks.sort_values("u_px", ignore_index=True)
-    out = pd.DataFrame({"rod": np.arange(n_rods), "found": False, "u_px": np.nan,
-                        "u_pred_px": np.nan, "amplitude": np.nan, "width_px": np.nan,
-                        "saturated": False, "ambiguous": False, "reason": "not_found"})
+    # columns as numpy arrays, one DataFrame at the end (per-cell pandas writes dominated)
+    col = {"found": np.zeros(n_rods, bool), "u_px": np.full(n_rods, np.nan),
+           "u_pred_px": np.full(n_rods, np.nan), "amplitude": np.full(n_rods, np.nan),
+           "width_px": np.full(n_rods, np.nan), "saturated": np.zeros(n_rods, bool),
+           "ambiguous": np.zeros(n_rods, bool)}
+    reason = np.full(n_rods, "not_found", dtype=object)
     occ = np.zeros(n_rods, bool) if occluded is None else np.asarray(occluded, bool)
     shift = 0.0
     if predicted_u is None:
@@ -106,21 +110,21 @@ def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u=None, orientation: 
             pk = pk.loc[np.sort(np.argsort(pk["prominence"].to_numpy())[::-1][:n_rods])]
             pk = pk.reset_index(drop=True)
         if len(pk) < n_rods:               # which rods are missing cannot be told from order
-            out["reason"] = "unidentified"
-            out.attrs.update(extra_peaks=0, shift_px=0.0, unidentified_peaks=len(pk))
-            return out
+            reason[:] = "unidentified"
+            return _rod_table(col, reason, dict(extra_peaks=0, shift_px=0.0,
+                                                unidentified_peaks=len(pk)))
         pairs = [(i, i if orientation == 1 else n_rods - 1 - i) for i in range(n_rods)]
         extra = len(peaks) - n_rods
     else:
         pred = np.asarray(predicted_u, dtype=float)
         if pred.shape != (n_rods,):
             raise InputError(f"predicted_u must have {n_rods} entries, got shape {pred.shape}")
-        out["u_pred_px"] = pred
+        col["u_pred_px"] = pred.copy()
         inside = np.isfinite(pred)
         if width_px is not None:
             inside &= (pred >= -0.5) & (pred <= width_px - 0.5)
-        out.loc[~inside, "reason"] = "outside_field"
-        out.loc[inside & occ, "reason"] = "occluded"
+        reason[~inside] = "outside_field"
+        reason[inside & occ] = "occluded"
         rods = np.flatnonzero(inside)
         rods = rods[np.argsort(pred[rods])]
         qu, pu = pred[rods], pk["u_px"].to_numpy()
@@ -138,23 +142,28 @@ def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u=None, orientation: 
                 shift = float(np.median([pu[i] - qu[j] for i, j in pairs]))
         pairs = [(i, int(rods[j])) for i, j in pairs]
         extra = len(pk) - len(pairs)
-    for i, rod in pairs:
-        row = pk.loc[i]
-        out.loc[rod, ["found", "u_px", "amplitude", "width_px", "saturated", "ambiguous",
-                      "reason"]] = [True, row["u_px"], row["amplitude"], row["width_px"],
-                                    bool(row["saturated"]), bool(row["ambiguous"]), ""]
+    if pairs:
+        i_pk, i_rod = (np.array(v) for v in zip(*pairs))
+        col["found"][i_rod] = True
+        for c in ("u_px", "amplitude", "width_px"):
+            col[c][i_rod] = pk[c].to_numpy(float)[i_pk]
+        for c in ("saturated", "ambiguous"):
+            col[c][i_rod] = pk[c].to_numpy(bool)[i_pk]
+        reason[i_rod] = ""
     if predicted_u is not None:
         # a found rod whose predicted neighbour is close, missing or not, may be merged with it
-        pred = out["u_pred_px"].to_numpy()
-        for rod in range(n_rods):
-            if not out.at[rod, "found"]:
-                continue
+        pred = col["u_pred_px"]
+        for rod in np.flatnonzero(col["found"]):
             close = np.abs(pred - pred[rod]) < max(min_separation_px, 1.0)
             close[rod] = False
             if close.any() or occ[rod]:
-                out.at[rod, "ambiguous"] = True
-    out = out.astype({"found": bool, "saturated": bool, "ambiguous": bool})
-    out.attrs.update(extra_peaks=int(max(extra, 0)), shift_px=shift)
+                col["ambiguous"][rod] = True
+    return _rod_table(col, reason, dict(extra_peaks=int(max(extra, 0)), shift_px=shift))
+
+
+def _rod_table(col: dict, reason, attrs: dict) -> pd.DataFrame:
+    out = pd.DataFrame({"rod": np.arange(len(reason)), **col, "reason": reason})
+    out.attrs.update(attrs)
     return out
 
 
@@ -186,15 +195,108 @@ def detect_image(path_or_array, n_rods: int, *, predicted_u=None, orientation: i
                       min_separation_px=detect_kw.get("min_separation_px", 6.0))
 
 
-def occluded_rods(cam: CameraParams, X_w, Y_w, rod_diameter_mm: float) -> np.ndarray:
-    """Rods whose silhouette, seen from ``cam``, overlaps that of a nearer rod, shape (N,)."""
+def silhouette_clearance_rad(center_w_mm, X_w, Y_w, rod_diameter_mm: float):
+    """Clear angle between the silhouettes of every pair of rods seen from a camera centre.
+
+    Parameters
+    ----------
+    center_w_mm : array-like, shape (2,) or (3,)
+        Camera centre ``(X_w, Y_w[, Z_w])``, mm (only X_w, Y_w are used: rods are vertical).
+    X_w, Y_w : array-like, shape (N,)
+        Rod axes on the map, mm.
+    rod_diameter_mm : float
+
+    Returns
+    -------
+    clearance_rad : ndarray, shape (N, N)
+        Angle between rod axes i and j minus both angular half-widths ``asin(r / L)``;
+        negative where the silhouettes overlap (diagonal: ``-2 asin(r / L_i)``).
+    distance_mm : ndarray, shape (N,)
+        Horizontal distance ``L`` of each rod axis from the camera centre.
+    """
     X_w, Y_w = np.asarray(X_w, float), np.asarray(Y_w, float)
-    C = cam.center_w_mm
+    C = np.asarray(center_w_mm, float)
     d = np.stack([X_w - C[0], Y_w - C[1]], axis=1)
     L = np.linalg.norm(d, axis=1)
     ang = np.arctan2(d[:, 1], d[:, 0])
-    rad = np.arcsin(np.clip(0.5 * rod_diameter_mm / L, 0, 1))
+    half = np.arcsin(np.clip(0.5 * rod_diameter_mm / L, 0, 1))
     sep = np.abs((ang[:, None] - ang[None, :] + np.pi) % (2 * np.pi) - np.pi)
-    hit = (sep < rad[:, None] + rad[None, :]) & (L[None, :] < L[:, None])
+    return sep - half[:, None] - half[None, :], L
+
+
+def occluded_rods(cam: CameraParams, X_w, Y_w, rod_diameter_mm: float) -> np.ndarray:
+    """Rods whose silhouette, seen from ``cam``, overlaps that of a nearer rod, shape (N,)."""
+    clear, L = silhouette_clearance_rad(cam.center_w_mm, X_w, Y_w, rod_diameter_mm)
+    hit = (clear < 0) & (L[None, :] < L[:, None])
     return hit.any(axis=1)
 
+
+def group_px_for(cam: CameraParams, X_w, Y_w, rod_diameter_mm: float) -> float:
+    """``group_px`` of :func:`calib.detect.detect_line` for one image of rods at (X_w, Y_w).
+
+    Maxima closer than the largest predicted apparent rod diameter ``alpha d / Z_c``
+    (and than 0.8 × the smallest predicted spacing) belong to one rod, e.g. the two
+    humps of a rod lit by two lasers (``docs/detection.md``). px; 0 when no rod is in
+    front of the camera.
+    """
+    pred = project(cam, X_w, Y_w)
+    _, Z_c = camera_coords(cam, X_w, Y_w)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        diam = cam.alpha_px * rod_diameter_mm / Z_c
+    diam = diam[np.isfinite(diam) & (diam > 0)]
+    gaps = np.diff(np.sort(pred[np.isfinite(pred)]))
+    return min(float(diam.max()) if diam.size else 0.0,
+               0.8 * float(gaps.min()) if gaps.size else np.inf)
+
+
+def detect_rods(image, cam: CameraParams | None, X_w, Y_w, *, rod_diameter_mm: float = 10.0,
+                estimator: str = "centroid", orientation: int = +1,
+                saturation_level: float | None = None, **detect_kw) -> pd.DataFrame:
+    """Per-rod centres of one image of rods at known map positions: THE detection path.
+
+    ``linescan detect`` (:func:`calib.detect_dir.detect_directory`), the experiments
+    (:mod:`experiments.rendered`) and the regression suite all call this, so that the
+    same image gives the same ``u`` everywhere.
+
+    Parameters
+    ----------
+    image : str, Path, ndarray (rows, W) or (W,), or LineImage
+        DN.
+    cam : CameraParams or None
+        Nominal camera. With it: predicted positions (:func:`calib.model.project`),
+        occlusions (:func:`occluded_rods`) and ``group_px`` (:func:`group_px_for`, unless
+        given in ``detect_kw``). Without it: rods by order and ``orientation`` alone.
+    X_w, Y_w : array-like, shape (n_rods,)
+        Map positions of rods 0 … n_rods−1, mm (NaN for an index not on the target).
+    rod_diameter_mm : float
+    estimator, saturation_level, **detect_kw :
+        See :func:`calib.detect.detect_line`.
+    orientation : {+1, -1}
+        Rod order without ``cam`` (see :func:`match_rods`).
+
+    Returns
+    -------
+    DataFrame
+        As :func:`match_rods`.
+    """
+    X_w, Y_w = np.asarray(X_w, float), np.asarray(Y_w, float)
+    pred = occ = None
+    kw = dict(detect_kw)
+    if cam is not None:
+        pred = project(cam, X_w, Y_w)                    # NaN behind the camera
+        occ = occluded_rods(cam, X_w, Y_w, rod_diameter_mm)
+        kw.setdefault("group_px", group_px_for(cam, X_w, Y_w, rod_diameter_mm))
+    return detect_image(image, len(X_w), predicted_u=pred, estimator=estimator,
+                        orientation=orientation, saturation_level=saturation_level,
+                        occluded=occ, **kw)
+
+
+def usable_u(rods: pd.DataFrame, keep_flagged: bool = False) -> np.ndarray:
+    """``u_px`` per rod of :func:`detect_rods`, NaN where not found (or, unless
+    ``keep_flagged``, saturated or ambiguous): the rods that become observations."""
+    u = rods["u_px"].to_numpy(float).copy()
+    bad = ~rods["found"].to_numpy(bool)
+    if not keep_flagged:
+        bad |= rods["saturated"].to_numpy(bool) | rods["ambiguous"].to_numpy(bool)
+    u[bad] = np.nan
+    return u

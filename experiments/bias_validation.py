@@ -153,15 +153,17 @@ def figure(df: pd.DataFrame, path) -> None:
     """Per rig: model vs rendered bias (top) and model - rendered (bottom), every rod,
     coloured by its row Y_w; open markers are rods the detector flags."""
     import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib import cm, colors
+    from matplotlib.figure import Figure
+
+    from calib.fileio import save_figure
 
     rigs = list(dict.fromkeys(df["rig"]))
-    fig, axes = plt.subplots(2, len(rigs), figsize=(4.6 * len(rigs), 8.2), squeeze=False,
-                             constrained_layout=True, height_ratios=[3, 2])
+    fig = Figure(figsize=(4.6 * len(rigs), 8.2), layout="constrained")
+    axes = fig.subplots(2, len(rigs), squeeze=False, height_ratios=[3, 2])
     ok = df[df["found"] & np.isfinite(df["predicted_px"])]
     y0, y1 = ok["Y_w"].min(), ok["Y_w"].max()
-    cmap = plt.get_cmap("viridis")
+    cmap = matplotlib.colormaps["viridis"]
     for col, r in enumerate(rigs):
         g = ok[ok["rig"] == r]
         top, bot = axes[0][col], axes[1][col]
@@ -191,10 +193,9 @@ def figure(df: pd.DataFrame, path) -> None:
         for ax in (top, bot):
             ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=7, loc="upper left")
-    sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(y0, y1))
+    sm = cm.ScalarMappable(cmap=cmap, norm=colors.Normalize(y0, y1))
     fig.colorbar(sm, ax=axes[:, -1].tolist(), label="row Y_w (mm)", shrink=0.6)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path, dpi=100)
 
 
 def main(argv=None) -> int:

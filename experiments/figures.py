@@ -10,28 +10,16 @@ Units and frames: ``docs/conventions.md``.
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure  # OO API: no pyplot, no global backend switch
+from matplotlib.patches import Ellipse
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.patches import Ellipse  # noqa: E402
+from calib.fileio import save_figure
+from calib.model import project
 
-from calib.fileio import write_atomic  # noqa: E402
-from calib.model import project  # noqa: E402
-
-from . import protocol  # noqa: E402
-
-
-def _save(fig, path) -> None:
-    """PNG of ``fig`` written atomically (calib.fileio.write_atomic), then closed."""
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    write_atomic(path, buf.getvalue())
+from . import protocol
 
 
 def model_error_grid(model, true_cameras, nx: int = 41, ny: int = 33):
@@ -78,7 +66,8 @@ def error_map(models: dict, true_cameras, points, path, title: str = "",
     their predicted 1σ (from ``StereoModel.point_covariance``).
     """
     methods = [m for m in protocol.METHODS if m in models]
-    fig, axes = plt.subplots(1, len(methods), figsize=(6.2 * len(methods), 5.0), squeeze=False)
+    fig = Figure(figsize=(6.2 * len(methods), 5.0))
+    axes = fig.subplots(1, len(methods), squeeze=False)
     grids = {m: model_error_grid(models[m], true_cameras) for m in methods}
     vmax = max(float(np.nanmax(g[2])) for g in grids.values()) or 1.0
     for ax, m in zip(axes[0], methods):
@@ -108,7 +97,7 @@ def error_map(models: dict, true_cameras, points, path, title: str = "",
     fig.suptitle(f"{title}\narrows: test-point errors ×{arrow_scale_mm:g}; "
                  f"red: predicted 1σ ×{arrow_scale_mm:g}", fontsize=9)
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path, dpi=110)
     return Path(path)
 
 
@@ -122,7 +111,8 @@ def line_profiles(profiles: list, path, title: str = ""):
         "u_detected": (R,), "u_true": (R,)}``.
     path : path-like
     """
-    fig, axes = plt.subplots(len(profiles), 1, figsize=(11, 2.6 * len(profiles)), squeeze=False)
+    fig = Figure(figsize=(11, 2.6 * len(profiles)))
+    axes = fig.subplots(len(profiles), 1, squeeze=False)
     for ax, p in zip(axes[:, 0], profiles):
         prof = np.asarray(p["profile"], float)
         ax.plot(np.arange(len(prof)), prof, lw=0.7, color="k")
@@ -141,5 +131,5 @@ def line_profiles(profiles: list, path, title: str = ""):
         ax.legend(loc="upper right", fontsize=8)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path, dpi=110)
     return Path(path)

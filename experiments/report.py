@@ -16,23 +16,19 @@ the covariance propagated to the 21 points) and the paper's operating point
 
 from __future__ import annotations
 
-import io
 import json
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure  # OO API: no pyplot, no global backend switch
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
+from calib import synthetic
+from calib.fileio import save_figure, write_atomic
 
-from calib import synthetic  # noqa: E402
-from calib.fileio import write_atomic  # noqa: E402
-
-from . import protocol  # noqa: E402
-from .sweep import load_results, read_manifest  # noqa: E402
-from .tables import to_markdown  # noqa: E402
+from . import protocol
+from .sweep import load_results, read_manifest
+from .tables import to_markdown
 
 _STYLE = {("wang2022", "rendered"): dict(color="tab:blue", ls="-", marker="o"),
           ("ma2014", "rendered"): dict(color="tab:orange", ls="-", marker="s"),
@@ -83,7 +79,8 @@ def _fmt_table(agg: pd.DataFrame, params: dict) -> pd.DataFrame:
 def plot(agg: pd.DataFrame, sweeps: list, title: str, path) -> Path:
     """RMS against the swept value, both methods and data, CRLB and the paper's point."""
     paper = synthetic.TABLE2_PAPER_SUMMARY.set_index(["method", "stat"])
-    fig, axes = plt.subplots(len(sweeps), 2, figsize=(11, 3.6 * len(sweeps)), squeeze=False)
+    fig = Figure(figsize=(11, 3.6 * len(sweeps)))
+    axes = fig.subplots(len(sweeps), 2, squeeze=False)
     for row, sw in zip(axes, sweeps):
         a = agg[agg["sweep"] == sw["name"]]
         use_det = sw.get("x_axis") == "detection_rms_px"
@@ -113,10 +110,7 @@ def plot(agg: pd.DataFrame, sweeps: list, title: str, path) -> Path:
         row[0].legend(fontsize=7, loc="best")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    write_atomic(path, buf.getvalue())
+    save_figure(fig, path, dpi=100)
     return Path(path)
 
 

@@ -36,14 +36,29 @@ DEFAULT_TRIALS = 10
 DEFAULT_SPP = None
 
 
+#: Packages of the renderer; without one of them ``data="auto"`` falls back to analytic.
+RENDERER_PACKAGES = ("mitsuba", "drjit")
+
+
+def missing_renderer() -> str | None:
+    """The renderer package that is not installed (``mitsuba`` or ``drjit``), or None.
+
+    Only a missing package counts: a renderer that is installed but broken raises its
+    own error when used, rather than silently turning a run into analytic data. (Without a
+    usable libLLVM, :func:`sim.mitsuba_env.choose_variant` falls back to ``scalar_rgb``
+    with a warning; that still renders.)
+    """
+    import importlib.util
+
+    for name in RENDERER_PACKAGES:
+        if importlib.util.find_spec(name) is None:
+            return name
+    return None
+
+
 def rendered_available() -> bool:
-    """True when the rendering chain (``sim.render``) and the detector can be imported."""
-    try:
-        import calib.detect  # noqa: F401
-        import sim.render  # noqa: F401
-    except Exception:  # noqa: BLE001 - any import failure means "not available"
-        return False
-    return True
+    """True when the renderer's packages are installed (:func:`missing_renderer`)."""
+    return missing_renderer() is None
 
 
 def _spread(rows: pd.DataFrame) -> pd.DataFrame:
@@ -63,9 +78,59 @@ def _spread(rows: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(out, columns=["method", "camera", "parameter", "sd_over_trials"])
 
 
+def rendered_trial(rig_path, spp, seed: int, t: int, threads: int | None = None):
+    """Trial ``t``'s rendered data (:func:`experiments.rendered.rendered_data`, render seed
+    per trial, profiles kept): what each worker of :func:`run` computes."""
+    from . import rendered
+
+    return rendered.rendered_data(rendered.load_rig(rig_path), spp=spp, seed=seed, point=0, trial=t,
+                                  keep_profiles=True, vary_render_seed=True, threads=threads)
+
+
+def _init_worker(threads: int) -> None:
+    # once per worker process: its share of the cores for Dr.Jit
+    from . import rendered
+    rendered.set_render_threads(threads)
+
+
+def _rendered_trials(rig_path, spp, seed, trials: int, workers: int):
+    """Rendered trial data in trial order: in this process (``workers == 1``, Dr.Jit on
+    every core) or in ``workers`` processes with one Dr.Jit thread each (all the
+    rendering-side Python — noise, detection — then runs in parallel too)."""
+    if workers <= 1:
+        for t in range(trials):
+            yield rendered_trial(rig_path, spp, seed, t)
+        return
+    import multiprocessing
+    import sys
+    from concurrent.futures import ProcessPoolExecutor
+
+    # fork (workers inherit the imports: seconds saved per worker) only while this process
+    # has not started Dr.Jit, whose thread pool does not survive a fork; else spawn
+    fork_ok = "drjit" not in sys.modules and "fork" in multiprocessing.get_all_start_methods()
+    ctx = multiprocessing.get_context("fork" if fork_ok else "spawn")
+    if fork_ok:                # what every worker needs, imported once here (no Dr.Jit yet)
+        import calib.rod_matching  # noqa: F401
+        import calib.stereo  # noqa: F401
+        import sim.render  # noqa: F401
+        import sim.truth  # noqa: F401
+    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
+                             initargs=(1,)) as ex:
+        futures = [ex.submit(rendered_trial, rig_path, spp, seed, t) for t in range(trials)]
+        for fut in futures:
+            yield fut.result()
+
+
+def default_workers(trials: int) -> int:
+    """Worker processes for rendered trials: one per core, at most one per trial."""
+    import os
+
+    return max(1, min(int(trials), os.cpu_count() or 1))
+
+
 def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
         spp: int | None = DEFAULT_SPP, seed: int = DEFAULT_SEED, rig_path=None,
-        progress: bool = True) -> dict:
+        progress: bool = True, workers: int | None = None) -> dict:
     """Run the reproduction and write the reports.
 
     Parameters
@@ -83,6 +148,10 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
     seed : int
     rig_path : path-like, optional
         A rig TOML overriding the default rig (rendered data only).
+    workers : int, optional
+        Processes for rendered trials (default :func:`default_workers`: one per core);
+        1 runs them here. The results do not depend on it: each trial's data depends on
+        its seeds only, and renders are bitwise the same for any Dr.Jit thread count.
 
     Returns
     -------
@@ -98,9 +167,11 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
     if spp is not None and int(spp) < 1:
         raise InputError(f"--spp must be >= 1, got {spp}")
     if data == "auto":
-        data = "rendered" if rendered_available() else "analytic"
-        if data == "analytic":
-            print("linescan reproduce: renderer not available; using analytic observations")
+        missing = missing_renderer()
+        data = "rendered" if missing is None else "analytic"
+        if missing is not None:
+            print(f"linescan reproduce: the renderer is not installed (no module "
+                  f"{missing!r}); using analytic observations", flush=True)
     if data not in ("rendered", "analytic"):
         raise InputError(f"--data must be rendered or analytic, got {data!r}")
     t0 = time.perf_counter()
@@ -108,25 +179,22 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
         raise InputError("--rig applies to rendered data only")
     out = Path(reports_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if workers is not None and int(workers) < 1:
+        raise InputError(f"--workers must be >= 1, got {workers}")
     if data == "rendered":
         from . import rendered
 
-        rig = rendered.load_rig(rig_path)
-        cameras = rig.cameras
-
-        def make(t):
-            return rendered.rendered_data(rig, spp=spp, seed=seed, point=0, trial=t,
-                                          keep_profiles=True, vary_render_seed=True)
+        cameras = rendered.load_rig(rig_path).cameras      # checks the rig file up front
+        n_workers = default_workers(trials) if workers is None else int(workers)
+        datas = _rendered_trials(rig_path, spp, seed, int(trials), n_workers)
     else:
         cameras = protocol.DEFAULT_CAMERAS
-
-        def make(t):
-            return trial.analytic_data(cameras, protocol.SIGMA_PX, seed, 0, t)
+        datas = (trial.analytic_data(cameras, protocol.SIGMA_PX, seed, 0, t)
+                 for t in range(int(trials)))
 
     all_rows, first = [], None
-    for t in tqdm(range(int(trials)), desc=f"reproduce ({data})", unit="trial",
-                  disable=not progress):
-        d = make(t)
+    for t, d in enumerate(tqdm(datas, total=int(trials), desc=f"reproduce ({data})",
+                               unit="trial", disable=not progress)):
         rows, points, models = trial.evaluate(d, cameras)
         all_rows += [{"trial": t, **r} for r in rows]
         if first is None and len(models) == len(protocol.METHODS):
@@ -205,4 +273,5 @@ def summary_lines(result: dict) -> list[str]:
     return lines
 
 
-__all__ = ["run", "summary_lines", "rendered_available", "DEFAULT_SEED", "DEFAULT_TRIALS"]
+__all__ = ["run", "summary_lines", "rendered_available", "missing_renderer", "DEFAULT_SEED",
+           "DEFAULT_TRIALS"]

@@ -12,12 +12,12 @@ What is in the scene and why (``docs/rendering.md``):
 
 * **Cameras** ``cam1``, ``cam2``: :mod:`sim.sensor` plugins posed by
   :func:`sim.geometry.camera_pose_3d` (misalignment tilts included).
-* **Rods**: one trimesh cylinder (``rod_segments`` facets, foot at the origin,
-  along ``+Z``) in a ``shapegroup``, drawn by ``max_rods`` ``instance`` shapes whose
-  ``to_world`` matrices are set through ``mi.traverse`` — moving the target
-  reloads and recompiles nothing. ``rod_shape="cylinder"`` uses Mitsuba's
-  analytic cylinder instead (it self-shadows in float32; kept for the test
-  that shows it). Unused instances are parked under the plate.
+* **Rods**: one mesh cylinder (:func:`sim.geometry.rod_mesh_local`, ``rod_segments``
+  facets, centred at the origin along ``+Z``) in a ``shapegroup``, drawn by
+  ``max_rods`` ``instance`` shapes whose ``to_world`` matrices are set through
+  ``mi.traverse`` — moving the target reloads and recompiles nothing.
+  ``rod_shape="cylinder"`` uses Mitsuba's analytic cylinder instead (it self-shadows
+  in float32; kept for the test that shows it). Unused instances are parked under the plate.
 * **Lasers**: ``projector`` emitters whose irradiance texture has three rows
   (dark, bright, dark, nearest-neighbour lookup), so the sheet is centred on
   the projector's axis plane; the texel pitch equals the sheet's angular
@@ -47,6 +47,17 @@ INTEGRATORS = ("direct", "path")
 MAP_LIFT_MM = 0.05
 #: Texture rows of a laser sheet: odd, the bright one in the middle.
 SHEET_ROWS = 3
+#: GGX roughness of the iron plate's ``roughconductor``. Not measured: a ground or
+#: sand-blasted steel surface, between Mitsuba's "smooth" (alpha 0.01-0.1) and "rough"
+#: (~0.3) examples (Mitsuba 3 plugin docs, roughconductor; Walter et al. 2007). It matters
+#: only where the plate reaches a camera or a sheet (``plate_matters``) and with the
+#: ``path`` integrator; on the default rig the plate is left out of the scene.
+PLATE_ROUGHNESS_ALPHA = 0.2
+#: How far below the plate's underside unused rod instances are parked, mm: a full rod
+#: height under it (the rod's top stays below the plate) plus this margin, so a parked
+#: rod is behind the plate for every camera and outside every sheet. Any margin > 0 does;
+#: a small one keeps the scene bounds (and the BVH) tight.
+PARK_MARGIN_MM = 100.0
 
 
 def _matrix(R=None, t=None) -> np.ndarray:
@@ -56,16 +67,6 @@ def _matrix(R=None, t=None) -> np.ndarray:
     if t is not None:
         m[:3, 3] = t
     return m
-
-
-def rod_trimesh(diameter_mm: float, height_mm: float, segments: int):
-    """Closed trimesh cylinder centred at the origin along +Z, mm: the rod before
-    :func:`rod_transforms` (together they give exactly :func:`sim.truth.rod_meshes`)."""
-    import trimesh
-    if segments < 3:
-        raise RenderError(f"rod_segments must be >= 3, got {segments}")
-    return trimesh.creation.cylinder(radius=diameter_mm / 2.0, height=height_mm,
-                                     sections=segments)
 
 
 def rod_transforms(rig, X_w_mm, Y_w_mm) -> np.ndarray:
@@ -79,15 +80,17 @@ def rod_transforms(rig, X_w_mm, Y_w_mm) -> np.ndarray:
 plate_to_world = geometry.plate_to_world
 
 
-def _mitsuba_mesh(mi, name, tm, bsdf: dict):
-    import drjit as dr
+def _mitsuba_mesh(mi, name, vertices, faces, bsdf: dict):
     props = mi.Properties()
     props["bsdf"] = mi.load_dict(bsdf)
-    mesh = mi.Mesh(name, len(tm.vertices), len(tm.faces), props=props,
+    mesh = mi.Mesh(name, len(vertices), len(faces), props=props,
                    has_vertex_normals=False, has_vertex_texcoords=False)
     p = mi.traverse(mesh)
-    p["vertex_positions"] = dr.ravel(mi.Point3f(np.asarray(tm.vertices, dtype=np.float32).T))
-    p["faces"] = dr.ravel(mi.Vector3u(np.asarray(tm.faces, dtype=np.uint32).T))
+    # flat buffers of the parameter's own type: mi.Float / mi.UInt32 in JIT variants, a
+    # dynamic array in scalar ones (where mi.Point3f(ndarray) would be one point)
+    p["vertex_positions"] = type(p["vertex_positions"])(
+        np.ascontiguousarray(vertices, dtype=np.float32).ravel())
+    p["faces"] = type(p["faces"])(np.ascontiguousarray(faces, dtype=np.uint32).ravel())
     p.update()
     return mesh
 
@@ -157,7 +160,7 @@ def plate_entries(mi, plate, plate_to_world: np.ndarray) -> dict:
     return {
         "plate": {"type": "cube",
                   "to_world": mi.ScalarTransform4f((plate_to_world @ box).tolist()),
-                  "bsdf": {"type": "roughconductor", "alpha": 0.2,
+                  "bsdf": {"type": "roughconductor", "alpha": PLATE_ROUGHNESS_ALPHA,
                            "eta": {"type": "rgb", "value": list(plate.eta)},
                            "k": {"type": "rgb", "value": list(plate.k)}}},
         "map": {"type": "rectangle",
@@ -247,11 +250,13 @@ class RigScene:
         if self.max_rods < 1:
             raise RenderError(f"max_rods must be >= 1, got {self.max_rods}")
         tgt = rig.target
-        self._park_z_mm = rig.plate.z_mm - rig.plate.thickness_mm - tgt.rod_height_mm - 100.0
+        self._park_z_mm = (rig.plate.z_mm - rig.plate.thickness_mm - tgt.rod_height_mm
+                           - PARK_MARGIN_MM)
         bsdf = {"type": "diffuse", "reflectance": {"type": "rgb", "value": tgt.rod_reflectance}}
         if rod_shape == "mesh":
-            rod = _mitsuba_mesh(mi, "rod", rod_trimesh(tgt.rod_diameter_mm, tgt.rod_height_mm,
-                                                       tgt.rod_segments), bsdf)
+            V, F = geometry.rod_mesh_local(tgt.rod_diameter_mm, tgt.rod_height_mm,
+                                           tgt.rod_segments)
+            rod = _mitsuba_mesh(mi, "rod", V, F, bsdf)
         else:
             rod = {"type": "cylinder", "p0": [0.0, 0.0, 0.0], "p1": [0.0, 0.0, tgt.rod_height_mm],
                    "radius": tgt.rod_diameter_mm / 2.0, "bsdf": bsdf}

@@ -27,9 +27,9 @@ PY = sys.executable
 
 
 @pytest.fixture(scope="module")
-def mi():
+def mi(render_variant):
     from sim.mitsuba_env import mitsuba
-    return mitsuba()
+    return mitsuba(render_variant)
 
 
 @pytest.fixture(scope="module")
@@ -165,6 +165,16 @@ def test_sensor_rejects_bad_film(mi):
         mi.load_dict(d)
 
 
+def test_scene_cache_is_bounded(mi, rig, monkeypatch):
+    from sim import render
+    monkeypatch.setattr(render, "SCENE_CACHE_SIZE", 2)
+    rigs = [rig.with_overrides({"target.rod_reflectance": v}) for v in (0.51, 0.52, 0.53)]
+    scenes = [render.get_scene(r) for r in rigs]
+    assert render.cached_scene_count() == 2
+    assert render.get_scene(rigs[2]) is scenes[2]          # the most recent ones are kept
+    assert render.get_scene(rigs[0]) is not scenes[0]      # the oldest was dropped
+
+
 # -- determinism and recompilation ---------------------------------------------------------
 def test_same_seed_same_bits_other_seed_other_bits(rig, tmp_path):
     from sim.render import render_lines
@@ -262,7 +272,7 @@ def test_render_lines_uses_the_cache(rig, tmp_path):
 
 
 # -- data set, points and CLI ---------------------------------------------------------------
-def test_cli_render_writes_the_directory_layout(rig, tmp_path, monkeypatch):
+def test_cli_render_writes_the_directory_layout(mi, rig, tmp_path, monkeypatch):
     import cv2
 
     from calib.modelfile import load_cameras
@@ -285,7 +295,7 @@ def test_cli_render_writes_the_directory_layout(rig, tmp_path, monkeypatch):
     assert list(targets.columns) == ["translation", "rod", "X_w", "Y_w"]
     assert load_cameras(out / "rig.json") == rig.cameras
     man = json.loads((out / "manifest.json").read_text())
-    assert man["spp"] == 4 and man["seed"] == 9 and man["variant"] == "llvm_ad_rgb"
+    assert man["spp"] == 4 and man["seed"] == 9 and man["variant"] == mi.variant()
     assert man["rig"]["target"]["translations"] == 2
     for k in ("mitsuba", "drjit", "numpy"):
         assert man["versions"][k]
