@@ -87,8 +87,11 @@ def _csv(df) -> str:
 def cmd_plan(args) -> int:
     from .errors import InputError
     from .plan import PlanResult, plan_layout, read_rig, rig_placement, score_layout
+    if not args.bias_bound_px > 0:
+        raise InputError(f"--bias-bound-px must be > 0, got {args.bias_bound_px}")
     rig = read_rig(args.rig, translations=args.translations)
-    kw = dict(sigma_px=args.sigma_px, gap_px=args.gap_px)
+    kw = dict(sigma_px=args.sigma_px, gap_px=args.gap_px, bias_limit_px=args.bias_bound_px,
+              bias_fn=None if args.no_bias else "model")
     if args.score:
         sc = score_layout(rig, rig_placement(rig), **kw)
         print(sc.rods.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
@@ -117,6 +120,10 @@ def _write(out, rig, res, scores, titles):
     print("wrote " + ", ".join(str(p) for p in files))
 
 
+#: calib.plan.BIAS_BOUND_PX, repeated so that ``--help`` does not import numpy.
+BIAS_BOUND_PX = 0.1
+
+
 def add_parsers(subparsers) -> None:
     """Register ``plan`` with the ``linescan`` parser."""
     p = subparsers.add_parser(
@@ -132,6 +139,12 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--score", action="store_true", help="score the rig's own placement")
     p.add_argument("--gap-px", type=float, default=15.0, metavar="G",
                    help="least distance between two rods' images, px (default 15)")
+    p.add_argument("--bias-bound-px", type=float, default=BIAS_BOUND_PX, metavar="B",
+                   help="largest predicted lit-arc shadow bias per rod, px (default "
+                        f"{BIAS_BOUND_PX:g}: twice the 0.05 px Monte Carlo floor of a detected "
+                        "centre at 256 spp)")
+    p.add_argument("--no-bias", action="store_true",
+                   help="count no bias (gap and occlusion constraints only)")
     p.add_argument("--sigma-px", type=float, default=0.43, metavar="S",
                    help="pixel noise of the calibration observations, px (default 0.43)")
     p.add_argument("--seed", type=int, default=0, help="seed of the search (default 0)")

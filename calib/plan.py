@@ -15,16 +15,21 @@ It is scored on the approximate cameras of the rig:
 
 * **Constraints, per rod**: within its translation, its image is at least
   ``gap_px`` from every other rod's in both cameras; no nearer rod hides it
-  (:func:`calib.rod_matching.occluded_rods`); its predicted detected-centre bias
-  (the lit-arc shadow) is below ``bias_limit_px`` where a ``bias_fn`` is given.
+  (:func:`calib.rod_matching.occluded_rods`); the neighbour part of its predicted
+  detected-centre bias (the lit-arc shadow, :mod:`calib.layout_bias` over
+  :mod:`calib.rod_bias`, with the rig's lasers and rod diameter) is at most
+  ``bias_limit_px`` in both cameras.
 * **Objective**: the predicted 1σ of points measured over the field (an
   ``nx × ny`` grid) from the calibration's propagated covariance: the
   Cramér–Rao bound ``C_k = σ² (JᵀJ)⁻¹`` of each camera on the layout's points
   (Eq. 14) propagated by ``calib.uncertainty.point_covariance`` (calibration
   part, ``sigma_px = 0`` on the measured pair). Minimised: mean plus worst of
   ``σ_P = √((σ_X² + σ_Y²) / 2)`` over the grid, plus ``bias_weight`` times the
-  RMS predicted bias (px) of the layout's rods, plus a penalty per violated
-  constraint.
+  RMS predicted shadow bias (px) of the layout's rods (the systematic error of the
+  calibration points that no lens term absorbs), plus a penalty per violated
+  constraint. The search (:func:`plan_layout`) evaluates the shadow bias from a
+  table over rod 0's position (:class:`calib.layout_bias.ShadowTable`); every
+  reported score uses the model itself.
 
 Frames and units: ``docs/conventions.md``; rig file keys: ``docs/rig.md``.
 """
@@ -42,6 +47,8 @@ from scipy.optimize import differential_evolution
 
 from . import uncertainty as unc
 from .errors import DegenerateDataError, RigError
+from .lasers import Illumination, illumination_from_rig_dict
+from .layout_bias import ShadowTable, row_bias
 from .model import CameraParams, jacobian_params, project
 from .rod_matching import occluded_rods
 
@@ -50,6 +57,15 @@ DEFAULT_RIG = Path(__file__).resolve().parents[1] / "scenes" / "default.toml"
 _CAM_KEYS = ("id", "alpha_px", "u0_px", "theta_deg", "tx_mm", "tz_mm", "k0", "k1", "k2",
              "width_px")
 _PENALTY = 10.0       # objective added per violating rod, + as much per unit gap shortfall
+#: Default bound on a rod's predicted shadow bias, px. Twice the Monte Carlo floor of
+#: a detected centre (0.05 px RMS at 256 spp, docs/rendering.md): a shadow bias below it
+#: hides in the detection's own scatter, one above it is a systematic error that shows
+#: through. On the default rig it rules out the band of rows the far laser grazes
+#: (Y_w <~ -370 mm for the 10 mm rods) while leaving the rest of the field open.
+BIAS_BOUND_PX = 0.1
+#: Margin of the search's bias bound for the interpolation error of the ShadowTable, px
+#: (measured <~ 0.013 px on the default rig, tests/test_plan.py).
+TABLE_TOL_PX = 0.03
 
 
 @dataclass(frozen=True)
@@ -59,7 +75,9 @@ class PlanRig:
     ``cameras`` (CameraParams, CameraParams); ``lasers``: tuple of dicts as in
     the rig file (``position_mm``, ``aim_mm``, …); ``rods``; ``spacing_mm``;
     ``rod_diameter_mm``; ``translations``; ``placement``: ``"zigzag"`` or an
-    (n, 2) tuple of rod 0's (X_w, Y_w), mm; ``field_mm`` ((X_min, X_max), (Y_min, Y_max)).
+    (n, 2) tuple of rod 0's (X_w, Y_w), mm; ``field_mm`` ((X_min, X_max), (Y_min, Y_max));
+    ``illumination``: the :class:`calib.lasers.Illumination` of the same rig file
+    (lasers, rod diameter, PSF) that the bias model needs.
     """
 
     cameras: tuple
@@ -70,6 +88,7 @@ class PlanRig:
     translations: int
     placement: object
     field_mm: tuple
+    illumination: Illumination | None = None
 
 
 def _load(path) -> dict:
@@ -109,6 +128,9 @@ def read_rig(path=None, translations: int | None = None) -> PlanRig:
             raise RigError(f"{path}: unknown key(s) in [target]: {', '.join(unknown)}; known: "
                            f"{', '.join(d['target'])}")
         d["target"] = {**d["target"], **user.get("target", {})}
+        for key in ("sensor", "misalignment", "plate"):     # what the bias model reads
+            if isinstance(user.get(key), dict):
+                d[key] = {**d.get(key, {}), **user[key]}
     t = d["target"]
     try:
         cams = tuple(CameraParams(**{k: c[k] for k in _CAM_KEYS if k in c})
@@ -146,9 +168,10 @@ def read_rig(path=None, translations: int | None = None) -> PlanRig:
                        f"cannot hold a target of {rods} rods {spacing:g} mm apart")
     if len(cams) != 2 or [c.id for c in cams] != [1, 2]:
         raise RigError("rig: need cameras with ids 1 and 2")
+    ill = illumination_from_rig_dict(d, str(path or DEFAULT_RIG))
     return PlanRig(cameras=cams, lasers=tuple(d.get("lasers", [])), rods=rods, spacing_mm=spacing,
                    rod_diameter_mm=diameter, translations=n, placement=placement,
-                   field_mm=(fx, fy))
+                   field_mm=(fx, fy), illumination=ill)
 
 
 def zigzag_placement(rig: PlanRig, n: int | None = None) -> np.ndarray:
@@ -213,18 +236,21 @@ class LayoutScore:
 
     def summary(self) -> dict:
         s = self.sigma
+        shadow = self.rods[["shadow_cam1_px", "shadow_cam2_px"]].to_numpy()
         return {"mean_sigma_X_mm": float(s.sigma_X.mean()),
                 "max_sigma_X_mm": float(s.sigma_X.max()),
                 "mean_sigma_Y_mm": float(s.sigma_Y.mean()),
                 "max_sigma_Y_mm": float(s.sigma_Y.max()),
                 "min_gap_px": float(self.rods.min_gap_px.min()),
+                "max_abs_shadow_px": float(np.nanmax(np.abs(shadow))),
+                "rms_shadow_px": float(np.sqrt(np.nanmean(shadow**2))),
                 "occluded_rods": int(self.rods.occluded.sum()),
                 "violations": int((~self.rods.ok).sum()), "objective": self.objective}
 
 
 def score_layout(rig: PlanRig, placement, *, sigma_px: float = 0.43, gap_px: float = 15.0,
-                 bias_fn=None, bias_limit_px: float = 0.1, bias_weight: float = 1.0,
-                 grid=(11, 9), with_tables: bool = True) -> LayoutScore:
+                 bias_fn="model", bias_limit_px: float = BIAS_BOUND_PX, bias_weight: float = 1.0,
+                 bias_table=None, grid=(11, 9), with_tables: bool = True) -> LayoutScore:
     """Constraints per rod and the predicted field uncertainty of a layout.
 
     Parameters
@@ -236,15 +262,19 @@ def score_layout(rig: PlanRig, placement, *, sigma_px: float = 0.43, gap_px: flo
         Pixel noise of the calibration observations, px (σ scales with it).
     gap_px : float
         Least distance between two rods' images of one translation, px.
-    bias_fn : callable, optional
-        ``bias_fn(cameras, lasers, rod_diameter_mm, X_w (rods,), Y_w (rods,)) ->
-        ndarray (2, rods)``: predicted detected-centre bias of each rod of one
-        translation in each camera, px. TODO: ``calib.rod_bias`` (being
-        written) provides this predictor; until then no bias is counted.
+    bias_fn : "model", callable or None
+        ``"model"`` (default): :func:`calib.layout_bias.row_bias` with
+        ``rig.illumination``; the shadow (neighbour) part is constrained and
+        counted, the total is reported. A callable ``bias_fn(cameras, lasers,
+        rod_diameter_mm, X_w (rods,), Y_w (rods,)) -> ndarray (2, rods)`` (px) is
+        taken as the shadow bias of one translation. None: no bias counted.
     bias_limit_px : float
-        Largest accepted |bias| per rod, px.
+        Largest accepted |shadow bias| per rod in either camera, px
+        (:data:`BIAS_BOUND_PX`).
     bias_weight : float
-        Weight of the RMS predicted bias (px) in the objective (mm per px).
+        Weight of the RMS shadow bias (px) in the objective (mm per px).
+    bias_table : ShadowTable, optional
+        Used instead of ``bias_fn`` for the shadow bias (the search); total not computed.
     grid : (int, int)
         Field points for σ.
     """
@@ -264,13 +294,26 @@ def score_layout(rig: PlanRig, placement, *, sigma_px: float = 0.43, gap_px: flo
         for j in range(n):
             occ[k, j * m:(j + 1) * m] = occluded_rods(cam, X[j * m:(j + 1) * m],
                                                      Y[j * m:(j + 1) * m], rig.rod_diameter_mm)
-    if bias_fn is not None:
+    total = np.full((2, n * m), np.nan)
+    if bias_table is not None:
+        bias = bias_table.rows(P)
+    elif isinstance(bias_fn, str):
+        if bias_fn != "model":
+            raise ValueError(f"bias_fn must be 'model', a callable or None, got {bias_fn!r}")
+        if rig.illumination is None:
+            raise RigError("rig: the bias model needs the rig's [[lasers]]")
+        for j in range(n):
+            sl = slice(j * m, (j + 1) * m)
+            total[:, sl], bias[:, sl] = row_bias(rig.cameras, rig.illumination, X[sl], Y[sl])
+    elif bias_fn is not None:
         for j in range(n):
             sl = slice(j * m, (j + 1) * m)
             bias[:, sl] = np.asarray(bias_fn(rig.cameras, rig.lasers, rig.rod_diameter_mm,
                                              X[sl], Y[sl]), dtype=float).reshape(2, m)
+        total = bias.copy()
     min_gap = gap.min(axis=0)
-    ok = (min_gap >= gap_px) & ~occ.any(axis=0) & (np.abs(bias).max(axis=0) <= bias_limit_px)
+    with np.errstate(invalid="ignore"):      # NaN: the model finds no spot, a violation
+        ok = (min_gap >= gap_px) & ~occ.any(axis=0) & (np.abs(bias).max(axis=0) <= bias_limit_px)
     gx, gy = field_points(rig, *grid)
     try:
         with np.errstate(invalid="ignore"):
@@ -283,7 +326,7 @@ def score_layout(rig: PlanRig, placement, *, sigma_px: float = 0.43, gap_px: flo
         sX = sY = np.full(gx.shape, np.inf)
         obj = 1e6
     shortfall = np.clip(1.0 - min_gap / gap_px, 0.0, 1.0) if gap_px > 0 else 0.0 * min_gap
-    obj += bias_weight * float(np.sqrt(np.mean(bias**2))) + _PENALTY * float(
+    obj += bias_weight * float(np.sqrt(np.mean(np.nan_to_num(bias)**2))) + _PENALTY * float(
         np.sum(~ok) + np.sum(shortfall))
     rods = sigma = None
     if with_tables:
@@ -291,8 +334,9 @@ def score_layout(rig: PlanRig, placement, *, sigma_px: float = 0.43, gap_px: flo
         rods = pd.DataFrame({**{c: pts[c] for c in pts.columns},
                              "gap_cam1_px": gap[0], "gap_cam2_px": gap[1], "min_gap_px": min_gap,
                              "occluded_cam1": occ[0], "occluded_cam2": occ[1],
-                             "occluded": occ.any(axis=0), "bias_cam1_px": bias[0],
-                             "bias_cam2_px": bias[1], "ok": ok})
+                             "occluded": occ.any(axis=0), "bias_cam1_px": total[0],
+                             "bias_cam2_px": total[1], "shadow_cam1_px": bias[0],
+                             "shadow_cam2_px": bias[1], "ok": ok})
         sigma = pd.DataFrame({"X_w": gx, "Y_w": gy, "sigma_X": sX, "sigma_Y": sY})
     return LayoutScore(placement=P, rods=rods, sigma=sigma, objective=obj,
                        feasible=bool(ok.all()) and math.isfinite(obj))
@@ -320,7 +364,10 @@ def plan_layout(rig: PlanRig, n_translations: int | None = None, *, seed: int = 
     The unknowns are rod 0's (X_w, Y_w) of each translation, bounded so the
     whole target lies in the field; the zigzag is one member of the initial
     population, so the plan is never worse than it by the objective.
-    ``score_kw`` go to :func:`score_layout`.
+    ``score_kw`` go to :func:`score_layout`. With the default bias model the
+    search reads the shadow bias from a :class:`calib.layout_bias.ShadowTable`
+    (built once, ~3 s on the default rig; interpolation error <~ 0.02 px there)
+    and the returned scores use the model itself.
 
     Raises
     ------
@@ -335,9 +382,16 @@ def plan_layout(rig: PlanRig, n_translations: int | None = None, *, seed: int = 
     x_max = x_hi - (rig.rods - 1) * rig.spacing_mm
     bounds = [(x_lo, x_max), (y_lo, y_hi)] * n
     zz = zigzag_placement(rig, n)
+    search_kw = dict(score_kw)
+    if score_kw.get("bias_fn", "model") == "model" and "bias_table" not in score_kw:
+        search_kw["bias_table"] = ShadowTable(rig.cameras, rig.illumination, rig.rods,
+                                              rig.spacing_mm, (x_lo, x_max), (y_lo, y_hi))
+        # the table is within TABLE_TOL_PX of the model: search inside the bound by as much
+        lim = score_kw.get("bias_limit_px", BIAS_BOUND_PX)
+        search_kw["bias_limit_px"] = max(lim - TABLE_TOL_PX, 0.5 * lim)
 
     def f(v):
-        return score_layout(rig, v, with_tables=False, **score_kw).objective
+        return score_layout(rig, v, with_tables=False, **search_kw).objective
 
     rng = np.random.default_rng(seed)
     lo, hi = np.array(bounds).T
@@ -347,14 +401,17 @@ def plan_layout(rig: PlanRig, n_translations: int | None = None, *, seed: int = 
                                  polish=False, updating="immediate")
     best = score_layout(rig, res.x.reshape(n, 2), **score_kw)
     if not best.feasible:
-        bad = best.rods[~best.rods.ok]
+        r = best.rods
+        gap_bad = int((r.min_gap_px < score_kw.get("gap_px", 15.0)).sum())
         raise RigError(f"no layout of {n} translations of {rig.rods} rods satisfies the "
-                       f"constraints in this field ({len(bad)} rods violate them; least gap "
-                       f"{best.rods.min_gap_px.min():.3g} px): the rods cannot fit the gap")
+                       f"constraints in this field ({int((~r.ok).sum())} rods violate them: "
+                       f"{gap_bad} closer than the gap (least {r.min_gap_px.min():.3g} px), "
+                       f"{int(r.occluded.sum())} hidden, the rest over the bias bound)"
+                       + (": the rods cannot fit the gap" if gap_bad else ""))
     return PlanResult(placement=best.placement, score=best,
                       zigzag=score_layout(rig, zz, **score_kw), nfev=int(res.nfev))
 
 
-__all__ = ["DEFAULT_RIG", "LayoutScore", "PlanResult", "PlanRig", "field_points", "layout_points",
+__all__ = ["BIAS_BOUND_PX", "DEFAULT_RIG", "LayoutScore", "PlanResult", "PlanRig", "field_points", "layout_points",
            "plan_layout", "predicted_sigma", "read_rig", "rig_placement", "score_layout",
            "zigzag_placement"]

@@ -17,6 +17,8 @@ from calib.plan import (
     score_layout,
     zigzag_placement,
 )
+from calib.layout_bias import ShadowTable, may_shadow, row_bias
+from calib.rod_bias import predict_image
 from calib.rod_matching import occluded_rods
 
 RIG = read_rig()
@@ -39,7 +41,7 @@ def test_gap_and_occlusion_are_reported_per_rod():
     np.testing.assert_allclose(r.gap_cam1_px[:8], gaps.min(axis=1), rtol=1e-12)
     assert 11.0 < r.min_gap_px.min() < 11.2
     assert set(r.translation[~r.ok]) == {0} and not sc.feasible
-    assert score_layout(RIG, zigzag_placement(RIG), gap_px=10.0).feasible
+    assert score_layout(RIG, zigzag_placement(RIG), gap_px=10.0, bias_fn=None).feasible
     # rods 12 mm apart along a camera's line of sight hide one another
     crowded = dataclasses.replace(RIG, spacing_mm=12.0)
     c = RIG.cameras[0].center_w_mm
@@ -59,12 +61,64 @@ def test_injected_bias_model_is_a_constraint_and_a_cost():
         assert len(cameras) == 2 and len(lasers) == 2 and rod_diameter_mm == 10.0
         return np.stack([np.where(X_w > 250, 0.3, 0.01)] * 2)
 
-    plain = score_layout(RIG, zigzag_placement(RIG), gap_px=10.0)
+    plain = score_layout(RIG, zigzag_placement(RIG), gap_px=10.0, bias_fn=None)
     biased = score_layout(RIG, zigzag_placement(RIG), gap_px=10.0, bias_fn=bias_fn,
                           bias_limit_px=0.1)
     assert calls == [8] * 7
     np.testing.assert_array_equal(biased.rods.ok, plain.rods.ok & (biased.rods.X_w <= 250))
     assert biased.objective > plain.objective
+
+
+def test_zigzag_score_reports_the_grazed_rows_shadow_bias():
+    """The far laser grazes the zigzag's Y_w = -400 row: its neighbours shadow the lit arcs
+    (issue 7: up to about -1 px); no other row is shadowed."""
+    sc = score_layout(RIG, zigzag_placement(RIG), gap_px=10.0)
+    r = sc.rods
+    row0 = r.translation == 0
+    sh = r[["shadow_cam1_px", "shadow_cam2_px"]].to_numpy()
+    assert -1.3 < sh[row0].min() < -0.9 and sh[row0].max() <= 0.0
+    assert np.abs(sh[~row0]).max() == 0.0          # the screen clears every other row
+    assert not r.ok[row0].all() and r.ok[~row0].all() and not sc.feasible
+    assert sc.summary()["max_abs_shadow_px"] == pytest.approx(np.abs(sh).max())
+    # shadow = the model with the neighbours minus the same rod alone (calib.rod_bias)
+    ill = RIG.illumination
+    X, Y = r.X_w[row0].to_numpy(), r.Y_w[row0].to_numpy()
+    for k, cam in enumerate(RIG.cameras):
+        full = predict_image(cam, X, Y, ill).bias_px
+        alone = np.array([predict_image(cam, X[i:i + 1], Y[i:i + 1], ill).bias_px[0]
+                          for i in range(8)])
+        np.testing.assert_allclose(r[f"bias_cam{k + 1}_px"][row0], full, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(sh[row0, k], full - alone, rtol=0, atol=1e-12)
+    # rods the screen clears are not shadowed by the model either (a necessary condition)
+    X, Y = r.X_w[r.translation == 1].to_numpy(), r.Y_w[r.translation == 1].to_numpy()
+    assert not may_shadow(RIG.cameras, ill, X, Y).any()
+    full = predict_image(RIG.cameras[1], X, Y, ill).bias_px
+    alone = [predict_image(RIG.cameras[1], X[i:i + 1], Y[i:i + 1], ill).bias_px[0]
+             for i in range(8)]
+    np.testing.assert_allclose(full, alone, rtol=0, atol=1e-9)
+
+
+def test_a_row_grazed_by_the_far_laser_is_flagged_by_the_bias_bound():
+    P = np.array([[-500.0, -395.0], [-200.0, -250.0], [-500.0, 100.0], [-200.0, 400.0]])
+    sc = score_layout(RIG, P, gap_px=0.0)
+    r = sc.rods
+    worst = np.abs(r[["shadow_cam1_px", "shadow_cam2_px"]].to_numpy()).max(axis=1)
+    np.testing.assert_array_equal(r.ok, worst <= 0.1)
+    assert (~r.ok).sum() >= 4 and set(r.translation[~r.ok]) == {0}
+    loose = score_layout(RIG, P, gap_px=0.0, bias_limit_px=2.0)
+    assert loose.feasible and loose.objective < sc.objective
+
+
+def test_shadow_table_interpolates_the_model():
+    xr, yr = (-500.0, -400.0), (-400.0, -350.0)
+    t = ShadowTable(RIG.cameras, RIG.illumination, RIG.rods, RIG.spacing_mm, xr, yr)
+    rng = np.random.default_rng(1)
+    P = np.column_stack([rng.uniform(*xr, 6), rng.uniform(*yr, 6)])
+    exact = np.concatenate([row_bias(RIG.cameras, RIG.illumination, x + np.arange(8) * 100.0,
+                                     np.full(8, y))[1] for x, y in P], axis=1)
+    err = np.abs(t.rows(P) - exact)
+    assert err.max() < 0.03 and np.abs(exact).max() > 0.3     # measured max ~0.013 px
+    np.testing.assert_allclose(t(*P[2]), exact[:, 16:24], rtol=0, atol=0.03)
 
 
 def test_plan_is_deterministic_feasible_and_no_worse_than_the_zigzag():
@@ -108,6 +162,7 @@ def test_cli_writes_a_placement_block_a_rig_file_takes(tmp_path, capsys):
     ("[target]\nplacment = \"zigzag\"\n", [], "unknown key(s) in [target]: placment"),
     ("[target]\nfield_x_mm = [-300.0, 300.0]\n", [], "impossible field"),
     ("", ["--translations", "1"], "at least 2 translations"),
+    ("", ["--bias-bound-px", "0"], "--bias-bound-px must be > 0"),
     ("[target]\nfield_y_mm = [-10.0, 10.0]\n", ["--translations", "2", "--gap-px", "400"],
      "cannot fit the gap"),
 ])
