@@ -19,6 +19,7 @@ EPILOG = """examples:
   linescan crossval obs.csv --out out/crossval
   linescan crossval obs.csv --method ma2014 --folds 3 --out out/crossval
   linescan crossval obs.csv --sigma-px 0.43 --out out/crossval
+  linescan crossval obs.csv --correct-bias --rig render/rig.json --out out/crossval
 
 OBS.csv is the observations table of 'linescan calibrate' with a translation
 column. The translations are split into K folds, each fold is calibrated alone,
@@ -68,8 +69,19 @@ def cmd_crossval(args) -> int:
     validate_observations(df, source=str(args.obs))
     if args.folds < 2:
         raise InputError(f"--folds must be >= 2, got {args.folds}")
+    bias_kw = {}
+    if args.correct_bias:
+        from .detect_dir import read_targets
+        from .lasers import read_illumination
+        if not args.rig:
+            raise InputError("--correct-bias needs the lasers: give --rig RIG (a rig TOML or "
+                             "a render folder's rig.json)")
+        bias_kw = {"correct_bias": True, "rig": read_illumination(args.rig),
+                   "targets": read_targets(args.targets) if args.targets else None}
+    elif args.rig or args.targets:
+        raise InputError("--rig and --targets are only used with --correct-bias")
     res = crossval(df, method=args.method, folds=args.folds, sigma_px=args.sigma_px,
-                   grid=tuple(args.grid))
+                   grid=tuple(args.grid), **bias_kw)
     buf = io.StringIO()
     res.points.to_csv(buf, index=False)
     png = map_png(res)
@@ -78,7 +90,8 @@ def cmd_crossval(args) -> int:
     write_atomic(out / "crossval_points.csv", buf.getvalue())
     write_atomic(out / "crossval_map.png", png)
     write_atomic(out / "crossval.json", json.dumps(res.to_dict(), indent=2) + "\n")
-    print(f"crossval ({res.method}, {res.folds} folds by translation): chi2 = {res.chi2:.2f}, "
+    print(f"crossval ({res.method}{', bias corrected' if res.correct_bias else ''}, "
+          f"{res.folds} folds by translation): chi2 = {res.chi2:.2f}, "
           f"dof = {res.dof}, p = {res.p_value:.3g} ({res.test} test) -> "
           f"{'consistent with noise' if res.consistent else 'INCONSISTENT: systematic error'}")
     print(f"wrote {out / 'crossval.json'}, crossval_points.csv, crossval_map.png")
@@ -99,6 +112,13 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--folds", type=int, default=2, metavar="K", help="number of folds (default 2)")
     p.add_argument("--sigma-px", type=float, default=None, metavar="S",
                    help="known pixel noise (default: pooled from the folds' residuals, F test)")
+    p.add_argument("--correct-bias", action="store_true",
+                   help="calibrate every fold with the detection-bias correction "
+                        "(calib.bias_correction); needs --rig")
+    p.add_argument("--rig", metavar="RIG", default=None,
+                   help="rig TOML or a render folder's rig.json: lasers, rod diameter, PSF")
+    p.add_argument("--targets", metavar="TARGETS.csv", default=None,
+                   help="every rod of each placement (translation, rod, X_w, Y_w)")
     p.add_argument("--grid", type=int, nargs=2, default=(11, 9), metavar=("NX", "NY"),
                    help="field points compared (default 11 9)")
     p.set_defaults(func=cmd_crossval)

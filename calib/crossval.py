@@ -7,6 +7,7 @@ SYNOPSIS::
     res.consistent, res.chi2, res.dof, res.p_value    # the verdict
     res.points                                        # per field point: dX, dY, sigma, chi2
     res.to_dict()                                     # what DIR/crossval.json holds
+    crossval(obs_df, correct_bias=True, rig="scenes/default.toml", targets=targets_df)
 
 The observations are split by translation into K folds (:func:`split_by_translation`)
 and each fold is calibrated alone (:func:`calib.stereo.calibrate`). A grid of
@@ -214,12 +215,14 @@ class CrossvalResult:
     points: pd.DataFrame
     models: tuple
     fold_points: tuple = ()
+    correct_bias: bool = False
 
     def to_dict(self) -> dict:
         """The contents of ``crossval.json``."""
         return {"consistent": self.consistent, "chi2": self.chi2, "dof": self.dof,
                 "p_value": self.p_value, "alpha": ALPHA, "test": self.test,
-                "method": self.method, "folds": self.folds, "sigma_px": list(self.sigma_px),
+                "method": self.method, "correct_bias": self.correct_bias,
+                "folds": self.folds, "sigma_px": list(self.sigma_px),
                 "translations_per_fold": [list(t) for t in self.translations],
                 "n_points": int(len(self.points) // max(self.folds - 1, 1)),
                 "max_point_chi2": float(self.points["chi2_point"].max())}
@@ -232,10 +235,10 @@ def _factor(C):
     return d[:, None] * V * np.sqrt(np.clip(w, 0.0, None))
 
 
-def _calibrate_fold(df, what, method, sigma_px):
+def _calibrate_fold(df, what, method, sigma_px, bias_kw):
     from .stereo import calibrate
     try:
-        return calibrate(df, method=method, sigma_px=sigma_px)
+        return calibrate(df, method=method, sigma_px=sigma_px, **bias_kw)
     except (DegenerateDataError, ConvergenceError) as exc:
         raise type(exc)(f"{what}: {exc}") from None
     except LinescanError as exc:
@@ -243,7 +246,8 @@ def _calibrate_fold(df, what, method, sigma_px):
 
 
 def crossval(observations: pd.DataFrame, method: str = "wang2022", folds: int = 2,
-             sigma_px=None, grid=(11, 9)) -> CrossvalResult:
+             sigma_px=None, grid=(11, 9), *, correct_bias: bool = False, rig=None,
+             targets=None) -> CrossvalResult:
     """Calibrate K folds and test their measured field against the predicted noise.
 
     Parameters
@@ -257,6 +261,14 @@ def crossval(observations: pd.DataFrame, method: str = "wang2022", folds: int = 
         Known pixel noise; default σ̂ per camera pooled over the folds' residuals.
     grid : (int, int)
         Field points ``nx × ny`` over the region all folds calibrated (:func:`field_grid`).
+    correct_bias, rig, targets :
+        As :func:`calib.stereo.calibrate`: every calibration (all data and each fold)
+        removes the predicted detection bias of thick rods (Heikkilä's loop,
+        :mod:`calib.bias_correction`); ``rig`` an Illumination or a rig path,
+        ``targets`` every rod of each placement. The compared pixel pairs are axis
+        projections (the corrected model of all data), so no correction applies to them.
+        The σ̂ pooled from the corrected residuals holds the detection noise and what
+        bias the model leaves; the covariance assumes it i.i.d.
 
     Returns
     -------
@@ -277,9 +289,11 @@ def crossval(observations: pd.DataFrame, method: str = "wang2022", folds: int = 
             raise InputError(f"sigma_px must be finite and > 0 (one value or one per camera), "
                              f"got {sigma_px!r}")
     parts = split_by_translation(observations, folds)
-    ref = _calibrate_fold(observations, "all data", method, 1.0)
+    bias_kw = {"correct_bias": True, "rig": rig, "targets": targets} if correct_bias else {}
+    ref = _calibrate_fold(observations, "all data", method, 1.0, bias_kw)
     s_fit = 1.0 if sigma_px is None else sigma_px
-    models = [_calibrate_fold(p, f"fold {f + 1}", method, s_fit) for f, p in enumerate(parts)]
+    models = [_calibrate_fold(p, f"fold {f + 1}", method, s_fit, bias_kw)
+              for f, p in enumerate(parts)]
     m = [len(models[0].covariance_names)] * 2
     if any(len(md.covariance_names) != m[0] for md in models):
         raise InputError("the folds' models have different numbers of parameters")
@@ -325,6 +339,7 @@ def crossval(observations: pd.DataFrame, method: str = "wang2022", folds: int = 
     trans = tuple(tuple(int(t) for t in np.unique(p_["translation"])) for p_ in parts)
     return CrossvalResult(consistent=bool(p >= ALPHA), chi2=chi2, dof=dof, p_value=p,
                           test="chi2" if nu is None else "F", method=method, folds=folds,
+                          correct_bias=bool(correct_bias),
                           sigma_px=tuple(float(s) for s in sig), translations=trans,
                           points=pd.concat(rows, ignore_index=True),
                           models=tuple([ref, *models]),
