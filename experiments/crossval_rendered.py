@@ -37,12 +37,17 @@ from experiments.cli_main import main as linescan
 ARMS = ("uncorrected 10 mm", "corrected 10 mm", "thin uncorrected")
 
 
+class VerbFailed(RuntimeError):
+    """A linescan verb exited non-zero; the message is its one-line error."""
+
+
 def _run(argv) -> None:
-    out = io.StringIO()
-    with contextlib.redirect_stdout(out):
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         rc = linescan(argv)
     if rc != 0:
-        raise RuntimeError(f"linescan {' '.join(argv)} exited {rc}: {out.getvalue()[-500:]}")
+        raise VerbFailed(err.getvalue().strip().splitlines()[-1] if err.getvalue().strip()
+                         else f"linescan {' '.join(argv)} exited {rc}")
 
 
 def render_and_detect(folder: Path, seed: int, rig=None, translations: int = 7) -> Path:
@@ -58,12 +63,16 @@ def render_and_detect(folder: Path, seed: int, rig=None, translations: int = 7) 
 
 
 def crossval_verdict(obs: Path, out: Path, folder: Path, correct: bool) -> dict:
-    """``linescan crossval`` on one table; returns its crossval.json."""
+    """``linescan crossval`` on one table; returns its crossval.json, or ``{"error": msg}``
+    where the verb refuses (exit 2, e.g. a fold's fit does not converge)."""
     args = ["crossval", str(obs), "--out", str(out)]
     if correct:
         args += ["--correct-bias", "--rig", str(folder / "rig.json"),
                  "--targets", str(folder / "targets.csv")]
-    _run(args)
+    try:
+        _run(args)
+    except VerbFailed as exc:
+        return {"error": str(exc)}
     return json.loads((out / "crossval.json").read_text())
 
 
@@ -89,20 +98,24 @@ def report(results: dict, thin_mm, argv) -> str:
              "Monte Carlo and sensor noise, both drawn from the render seed.", ""]
     if thin_mm is not None:
         lines += [f"Thin rods: the default rig with `[target] rod_diameter_mm = {thin_mm:g}`.", ""]
-    lines += ["| arm | seeds | flagged inconsistent | median χ²/dof | median σ̂ cam1, cam2 (px) |",
-              "|---|---|---|---|---|"]
+    lines += ["| arm | seeds | flagged inconsistent | no verdict (crossval exit 2) | "
+              "median χ²/dof | median σ̂ cam1, cam2 (px) |", "|---|---|---|---|---|---|"]
     for arm in ARMS:
-        rs = [r for rows in results.values() for a, r in rows if a == arm]
+        every = [r for rows in results.values() for a, r in rows if a == arm]
+        rs = [r for r in every if "error" not in r]
         if not rs:
             continue
         med = sorted(r["chi2"] / r["dof"] for r in rs)[len(rs) // 2]
         s1 = sorted(r["sigma_px"][0] for r in rs)[len(rs) // 2]
         s2 = sorted(r["sigma_px"][1] for r in rs)[len(rs) // 2]
-        lines.append(f"| {arm} | {len(rs)} | {sum(not r['consistent'] for r in rs)} | "
-                     f"{med:.3g} | {s1:.3g}, {s2:.3g} |")
+        lines.append(f"| {arm} | {len(every)} | {sum(not r['consistent'] for r in rs)} | "
+                     f"{len(every) - len(rs)} | {med:.3g} | {s1:.3g}, {s2:.3g} |")
     lines += ["", "| seed | arm | consistent | χ² | dof | p | σ̂ (px) |", "|---|---|---|---|---|---|---|"]
     for seed, rows in sorted(results.items()):
         for arm, r in rows:
+            if "error" in r:
+                lines.append(f"| {seed} | {arm} | no verdict: {r['error']} | | | | |")
+                continue
             lines.append(f"| {seed} | {arm} | {r['consistent']} | {r['chi2']:.1f} | {r['dof']} | "
                          f"{r['p_value']:.3g} | {r['sigma_px'][0]:.3g}, {r['sigma_px'][1]:.3g} |")
     return "\n".join(lines) + "\n"

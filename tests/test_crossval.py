@@ -6,9 +6,12 @@ import numpy as np
 import pytest
 
 from calib import synthetic
+from calib.bias_correction import observation_bias
 from calib.cli import main
 from calib.crossval import crossval, difference_test, split_by_translation
 from calib.errors import InputError
+from calib.lasers import read_illumination
+from calib.plan import DEFAULT_RIG
 
 CAMS = synthetic.table1_rig()
 PTS = synthetic.target_points(7)
@@ -101,3 +104,39 @@ def test_small_half_and_missing_translation_are_input_errors():
         crossval(obs[obs.translation < 3])
     with pytest.raises(InputError, match="'translation' column"):
         crossval(obs.drop(columns="translation"))
+
+
+def test_modelled_rod_bias_is_flagged_and_the_corrected_folds_are_consistent():
+    """Analytic 10 mm rods: the detection bias of calib.rod_bias (neighbour shadowing of the
+    lit arcs included, RMS 0.33 px) added to i.i.d. 0.05 px noise (the Monte Carlo floor).
+    Uncorrected, the folds disagree; with ``correct_bias`` each fold removes the bias and
+    the difference is noise again (nominal false alarm 5 %: P(>= 3 of 10) ~ 1 %).
+    Measured on 5 trials: uncorrected χ² 79–99 (dof 16), corrected 7–25."""
+    ill = read_illumination(DEFAULT_RIG)
+    truth = {c.id: c for c in CAMS}
+    bias = observation_bias(truth, _obs(0, 0.0), ill)
+    flagged = corrected_flagged = 0
+    for t in range(10):
+        obs = _obs([9, t], 0.05)
+        obs = obs.assign(u=obs.u + bias)
+        flagged += not crossval(obs).consistent
+        res = crossval(obs, correct_bias=True, rig=ill)
+        corrected_flagged += not res.consistent
+        assert res.correct_bias and res.to_dict()["correct_bias"]
+    assert flagged >= 9 and corrected_flagged <= 2
+
+
+def test_cli_correct_bias_needs_the_rig(tmp_path, capsys):
+    _obs(5).to_csv(tmp_path / "obs.csv", index=False)
+    out = tmp_path / "cv"
+    for args, what in ((["--correct-bias"], "--correct-bias needs the lasers"),
+                       (["--rig", str(DEFAULT_RIG)], "only used with --correct-bias")):
+        assert main(["crossval", str(tmp_path / "obs.csv"), "--out", str(out), *args]) == 2
+        err = capsys.readouterr().err
+        assert what in err and len(err.strip().splitlines()) == 1
+        assert not out.exists()
+    args = ["crossval", str(tmp_path / "obs.csv"), "--out", str(out), "--correct-bias",
+            "--rig", str(DEFAULT_RIG)]
+    assert main(args) == 0
+    assert json.loads((out / "crossval.json").read_text())["correct_bias"] is True
+    assert "bias corrected" in capsys.readouterr().out
