@@ -104,8 +104,9 @@ class ShadowTable:
     +X_w, ``spacing_mm`` apart), so its shadow bias is a function of two numbers. It is
     computed exactly at the nodes of a grid (steps :data:`TABLE_STEP_MM`) where
     :func:`may_shadow` flags a rod (elsewhere it is 0 without the model) and
-    interpolated bilinearly in between (clamped outside the bounds). The planner searches with the table and scores
-    its final layout, and the zigzag, with :func:`row_bias` itself.
+    interpolated bilinearly in between (clamped outside the bounds). The planner
+    searches with the table and scores its final layout, and the zigzag, with
+    :func:`row_bias` itself.
 
     Parameters
     ----------

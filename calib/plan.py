@@ -412,6 +412,7 @@ def plan_layout(rig: PlanRig, n_translations: int | None = None, *, seed: int = 
                       zigzag=score_layout(rig, zz, **score_kw), nfev=int(res.nfev))
 
 
-__all__ = ["BIAS_BOUND_PX", "DEFAULT_RIG", "LayoutScore", "PlanResult", "PlanRig", "field_points", "layout_points",
+__all__ = ["BIAS_BOUND_PX", "DEFAULT_RIG", "LayoutScore", "PlanResult", "PlanRig", "TABLE_TOL_PX",
+           "field_points", "layout_points",
            "plan_layout", "predicted_sigma", "read_rig", "rig_placement", "score_layout",
            "zigzag_placement"]

@@ -110,7 +110,8 @@ def report(results: dict, thin_mm, argv) -> str:
         s2 = sorted(r["sigma_px"][1] for r in rs)[len(rs) // 2]
         lines.append(f"| {arm} | {len(every)} | {sum(not r['consistent'] for r in rs)} | "
                      f"{len(every) - len(rs)} | {med:.3g} | {s1:.3g}, {s2:.3g} |")
-    lines += ["", "| seed | arm | consistent | χ² | dof | p | σ̂ (px) |", "|---|---|---|---|---|---|---|"]
+    lines += ["", "| seed | arm | consistent | χ² | dof | p | σ̂ (px) |",
+              "|---|---|---|---|---|---|---|"]
     for seed, rows in sorted(results.items()):
         for arm, r in rows:
             if "error" in r:

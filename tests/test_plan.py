@@ -8,6 +8,7 @@ import pytest
 import calib
 from calib import synthetic
 from calib.cli import main
+from calib.layout_bias import ShadowTable, may_shadow, row_bias
 from calib.model import TABLE1, project
 from calib.plan import (
     layout_points,
@@ -17,7 +18,6 @@ from calib.plan import (
     score_layout,
     zigzag_placement,
 )
-from calib.layout_bias import ShadowTable, may_shadow, row_bias
 from calib.rod_bias import predict_image
 from calib.rod_matching import occluded_rods
 
