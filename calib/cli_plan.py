@@ -25,14 +25,16 @@ PLAN_compare.csv (planned vs zigzag) and PLAN_rods.csv (constraints per rod).
 """
 
 
-def plan_toml(result, rig) -> str:
-    """The placement block for a rig file."""
+def plan_toml(result, rig, constraints: str = "") -> str:
+    """The placement block for a rig file; ``constraints`` names what it was planned under."""
     s = result.score.summary()
     pairs = ",\n    ".join(f"[{x:.1f}, {y:.1f}]" for x, y in result.placement)
     return (f"# linescan plan: {len(result.placement)} translations of {rig.rods} rods; predicted "
             f"calibration sigma over the field: mean X {s['mean_sigma_X_mm']:.3g} mm, "
             f"worst X {s['max_sigma_X_mm']:.3g} mm, mean Y {s['mean_sigma_Y_mm']:.3g} mm, "
-            f"worst Y {s['max_sigma_Y_mm']:.3g} mm\n"
+            f"worst Y {s['max_sigma_Y_mm']:.3g} mm; max shadow bias "
+            f"{s['max_abs_shadow_px']:.3g} px\n"
+            + (f"# planned with {constraints}\n" if constraints else "") +
             f"[target]\ntranslations = {len(result.placement)}\n"
             f"placement = [\n    {pairs},\n]  # rod 0's [X_w, Y_w] per translation, mm\n")
 
@@ -98,20 +100,26 @@ def cmd_plan(args) -> int:
         print(", ".join(f"{k} = {v:.4g}" for k, v in sc.summary().items()))
         if args.out:
             res = PlanResult(placement=sc.placement, score=sc, zigzag=sc, nfev=0)
-            _write(args.out, rig, res, [sc], ["rig's placement"])
+            _write(args.out, rig, res, [sc], ["rig's placement"], _constraints(args))
         return 0
     if not args.out:
         raise InputError("--out PLAN.toml is needed (or --score)")
     res = plan_layout(rig, seed=args.seed, **kw)
     print(res.comparison().to_string(index=False, float_format=lambda v: f"{v:.4g}"))
-    _write(args.out, rig, res, [res.score, res.zigzag], ["planned", "zigzag"])
+    _write(args.out, rig, res, [res.score, res.zigzag], ["planned", "zigzag"], _constraints(args))
     return 0
 
 
-def _write(out, rig, res, scores, titles):
+def _constraints(args) -> str:
+    bias = "no bias" if args.no_bias else f"--bias-bound-px {args.bias_bound_px:g}"
+    return f"--gap-px {args.gap_px:g}, {bias}, --sigma-px {args.sigma_px:g} (linescan plan)"
+
+
+def _write(out, rig, res, scores, titles, constraints=""):
     out = Path(out)
     stem = out.with_suffix("")
-    files = {out: plan_toml(res, rig), Path(f"{stem}.png"): plan_png(rig, scores, titles),
+    files = {out: plan_toml(res, rig, constraints),
+             Path(f"{stem}.png"): plan_png(rig, scores, titles),
              Path(f"{stem}_compare.csv"): _csv(res.comparison()),
              Path(f"{stem}_rods.csv"): _csv(res.score.rods)}
     out.parent.mkdir(parents=True, exist_ok=True)
