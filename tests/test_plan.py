@@ -11,10 +11,12 @@ from calib.cli import main
 from calib.layout_bias import ShadowTable, may_shadow, row_bias
 from calib.model import TABLE1, project
 from calib.plan import (
+    DEFAULT_RIG,
     layout_points,
     plan_layout,
     predicted_sigma,
     read_rig,
+    rig_placement,
     score_layout,
     zigzag_placement,
 )
@@ -204,3 +206,25 @@ def test_predicted_sigma_matches_the_observed_spread():
         err.append(np.column_stack([X - tp[:, 0], Y - tp[:, 1]]))
     ratio = np.sqrt(np.mean(np.square(err), axis=0)) / np.column_stack([sX, sY])
     assert np.all(np.abs(ratio - 1) < 0.10), ratio
+
+
+PLANNED_TOML = DEFAULT_RIG.parent / "planned.toml"
+
+
+def test_planned_rig_file_is_feasible_and_unshadowed():
+    """scenes/planned.toml: a [target] block only; every rod >= 10 px apart, unhidden,
+    shadow bias <= 0.1 px, while the zigzag's grazed row reaches ~ -1.1 px."""
+    rig = read_rig(PLANNED_TOML)
+    assert rig.translations == 7 and len(rig.placement) == 7 and rig.cameras == RIG.cameras
+    sc = score_layout(rig, rig_placement(rig), gap_px=10.0)
+    zz = score_layout(RIG, zigzag_placement(RIG), gap_px=10.0)
+    assert sc.feasible and sc.summary()["max_abs_shadow_px"] < 0.1
+    assert zz.summary()["max_abs_shadow_px"] > 1.0
+
+
+@pytest.mark.slow
+def test_planned_rig_file_is_what_linescan_plan_writes(tmp_path):
+    """Deterministic (seed 0): regenerating it gives the committed placement exactly."""
+    out = tmp_path / "PLAN.toml"
+    assert main(["plan", "--gap-px", "10", "--out", str(out)]) == 0
+    assert read_rig(out).placement == read_rig(PLANNED_TOML).placement
