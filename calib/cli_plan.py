@@ -25,14 +25,16 @@ PLAN_compare.csv (planned vs zigzag) and PLAN_rods.csv (constraints per rod).
 """
 
 
-def plan_toml(result, rig) -> str:
-    """The placement block for a rig file."""
+def plan_toml(result, rig, constraints: str = "") -> str:
+    """The placement block for a rig file; ``constraints`` names what it was planned under."""
     s = result.score.summary()
     pairs = ",\n    ".join(f"[{x:.1f}, {y:.1f}]" for x, y in result.placement)
     return (f"# linescan plan: {len(result.placement)} translations of {rig.rods} rods; predicted "
             f"calibration sigma over the field: mean X {s['mean_sigma_X_mm']:.3g} mm, "
             f"worst X {s['max_sigma_X_mm']:.3g} mm, mean Y {s['mean_sigma_Y_mm']:.3g} mm, "
-            f"worst Y {s['max_sigma_Y_mm']:.3g} mm\n"
+            f"worst Y {s['max_sigma_Y_mm']:.3g} mm; max shadow bias "
+            f"{s['max_abs_shadow_px']:.3g} px\n"
+            + (f"# planned with {constraints}\n" if constraints else "") +
             f"[target]\ntranslations = {len(result.placement)}\n"
             f"placement = [\n    {pairs},\n]  # rod 0's [X_w, Y_w] per translation, mm\n")
 
@@ -87,34 +89,47 @@ def _csv(df) -> str:
 def cmd_plan(args) -> int:
     from .errors import InputError
     from .plan import PlanResult, plan_layout, read_rig, rig_placement, score_layout
+    if not args.bias_bound_px > 0:
+        raise InputError(f"--bias-bound-px must be > 0, got {args.bias_bound_px}")
     rig = read_rig(args.rig, translations=args.translations)
-    kw = dict(sigma_px=args.sigma_px, gap_px=args.gap_px)
+    kw = dict(sigma_px=args.sigma_px, gap_px=args.gap_px, bias_limit_px=args.bias_bound_px,
+              bias_fn=None if args.no_bias else "model")
     if args.score:
         sc = score_layout(rig, rig_placement(rig), **kw)
         print(sc.rods.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
         print(", ".join(f"{k} = {v:.4g}" for k, v in sc.summary().items()))
         if args.out:
             res = PlanResult(placement=sc.placement, score=sc, zigzag=sc, nfev=0)
-            _write(args.out, rig, res, [sc], ["rig's placement"])
+            _write(args.out, rig, res, [sc], ["rig's placement"], _constraints(args))
         return 0
     if not args.out:
         raise InputError("--out PLAN.toml is needed (or --score)")
     res = plan_layout(rig, seed=args.seed, **kw)
     print(res.comparison().to_string(index=False, float_format=lambda v: f"{v:.4g}"))
-    _write(args.out, rig, res, [res.score, res.zigzag], ["planned", "zigzag"])
+    _write(args.out, rig, res, [res.score, res.zigzag], ["planned", "zigzag"], _constraints(args))
     return 0
 
 
-def _write(out, rig, res, scores, titles):
+def _constraints(args) -> str:
+    bias = "no bias" if args.no_bias else f"--bias-bound-px {args.bias_bound_px:g}"
+    return f"--gap-px {args.gap_px:g}, {bias}, --sigma-px {args.sigma_px:g} (linescan plan)"
+
+
+def _write(out, rig, res, scores, titles, constraints=""):
     out = Path(out)
     stem = out.with_suffix("")
-    files = {out: plan_toml(res, rig), Path(f"{stem}.png"): plan_png(rig, scores, titles),
+    files = {out: plan_toml(res, rig, constraints),
+             Path(f"{stem}.png"): plan_png(rig, scores, titles),
              Path(f"{stem}_compare.csv"): _csv(res.comparison()),
              Path(f"{stem}_rods.csv"): _csv(res.score.rods)}
     out.parent.mkdir(parents=True, exist_ok=True)
     for path, data in files.items():
         write_atomic(path, data)
     print("wrote " + ", ".join(str(p) for p in files))
+
+
+#: calib.plan.BIAS_BOUND_PX, repeated so that ``--help`` does not import numpy.
+BIAS_BOUND_PX = 0.1
 
 
 def add_parsers(subparsers) -> None:
@@ -132,6 +147,12 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--score", action="store_true", help="score the rig's own placement")
     p.add_argument("--gap-px", type=float, default=15.0, metavar="G",
                    help="least distance between two rods' images, px (default 15)")
+    p.add_argument("--bias-bound-px", type=float, default=BIAS_BOUND_PX, metavar="B",
+                   help="largest predicted lit-arc shadow bias per rod, px (default "
+                        f"{BIAS_BOUND_PX:g}: twice the 0.05 px Monte Carlo floor of a detected "
+                        "centre at 256 spp)")
+    p.add_argument("--no-bias", action="store_true",
+                   help="count no bias (gap and occlusion constraints only)")
     p.add_argument("--sigma-px", type=float, default=0.43, metavar="S",
                    help="pixel noise of the calibration observations, px (default 0.43)")
     p.add_argument("--seed", type=int, default=0, help="seed of the search (default 0)")
