@@ -281,6 +281,9 @@ def _merge(base, user, where: str):
             if key not in base:
                 raise RigError(f"rig: unknown key {name!r}")
             out[key] = _merge(base[key], value, name)
+        if where == "target" and isinstance(user.get("placement"), list) \
+                and "translations" not in user:
+            out["translations"] = len(user["placement"])   # a list alone: all of it
         return out
     if where in ("cameras", "lasers"):
         return _merge_by_id(base, user, where)
@@ -366,17 +369,21 @@ def _target(d: dict) -> Target:
         raise RigError(f"rig: target.rod_diameter_mm ({diam}) must be < spacing_mm ({spacing}): "
                        "rods would overlap")
     placement = d["placement"]
+    translations = _num(d, "translations", w, integer=True, lo=1)
     if isinstance(placement, str):
         if placement != "zigzag":
             raise RigError(f"rig: target.placement must be 'zigzag' or a list of [x0_mm, y0_mm], "
                            f"got {placement!r}")
-        translations = _num(d, "translations", w, integer=True, lo=1)
     else:
         if not isinstance(placement, list) or not placement:
             raise RigError("rig: target.placement must be 'zigzag' or a non-empty list of "
                            "[x0_mm, y0_mm]")
         placement = tuple(_vec({"placement": p}, "placement", w, 2) for p in placement)
-        translations = len(placement)      # an explicit list defines the translations
+        if translations > len(placement):    # the first `translations` placements are used
+            raise RigError(f"rig: target.translations = {translations}, but target.placement "
+                           f"lists only {len(placement)}; give {translations} placements, or "
+                           "set placement = \"zigzag\" (scenes/zigzag.toml)")
+        placement = placement[:translations]
     fx = _vec(d, "field_x_mm", w, 2)
     fy = _vec(d, "field_y_mm", w, 2)
     if not (fx[0] < fx[1] and fy[0] < fy[1]):

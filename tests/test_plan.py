@@ -24,10 +24,12 @@ from calib.rod_bias import predict_image
 from calib.rod_matching import occluded_rods
 
 RIG = read_rig()
+ZIGZAG_TOML = DEFAULT_RIG.parent / "zigzag.toml"
 
 
 def test_default_rig_and_zigzag_match_the_synthetic_target():
-    assert RIG.cameras == TABLE1 and RIG.translations == 7 and RIG.placement == "zigzag"
+    assert RIG.cameras == TABLE1 and RIG.translations == 7
+    assert read_rig(ZIGZAG_TOML).placement == "zigzag"
     ours = layout_points(RIG, zigzag_placement(RIG))
     theirs = synthetic.target_points(7)
     cols = ["X_w", "Y_w"]
@@ -208,23 +210,20 @@ def test_predicted_sigma_matches_the_observed_spread():
     assert np.all(np.abs(ratio - 1) < 0.10), ratio
 
 
-PLANNED_TOML = DEFAULT_RIG.parent / "planned.toml"
-
-
-def test_planned_rig_file_is_feasible_and_unshadowed():
-    """scenes/planned.toml: a [target] block only; every rod >= 10 px apart, unhidden,
-    shadow bias <= 0.1 px, while the zigzag's grazed row reaches ~ -1.1 px."""
-    rig = read_rig(PLANNED_TOML)
-    assert rig.translations == 7 and len(rig.placement) == 7 and rig.cameras == RIG.cameras
-    sc = score_layout(rig, rig_placement(rig), gap_px=10.0)
-    zz = score_layout(RIG, zigzag_placement(RIG), gap_px=10.0)
-    assert sc.feasible and sc.summary()["max_abs_shadow_px"] < 0.1
+def test_default_rig_layout_is_feasible_and_less_shadowed():
+    """The default rig's planned layout: every rod >= 10 px apart, unhidden, shadow bias
+    <= 0.5 px (the bound it was planned with), while the zigzag's grazed row reaches ~ -1.1 px."""
+    assert RIG.translations == 7 and len(RIG.placement) == 7
+    sc = score_layout(RIG, rig_placement(RIG), gap_px=10.0, bias_limit_px=0.5)
+    zz = score_layout(RIG, zigzag_placement(RIG), gap_px=10.0, bias_limit_px=0.5)
+    assert sc.feasible and sc.summary()["max_abs_shadow_px"] < 0.5
     assert zz.summary()["max_abs_shadow_px"] > 1.0
+    assert read_rig(ZIGZAG_TOML).placement == "zigzag"
 
 
 @pytest.mark.slow
-def test_planned_rig_file_is_what_linescan_plan_writes(tmp_path):
-    """Deterministic (seed 0): regenerating it gives the committed placement exactly."""
+def test_default_layout_is_what_linescan_plan_writes(tmp_path):
+    """Deterministic (seed 0): regenerating it gives the default rig's placement exactly."""
     out = tmp_path / "PLAN.toml"
-    assert main(["plan", "--gap-px", "10", "--out", str(out)]) == 0
-    assert read_rig(out).placement == read_rig(PLANNED_TOML).placement
+    assert main(["plan", "--gap-px", "10", "--bias-bound-px", "0.5", "--out", str(out)]) == 0
+    assert read_rig(out).placement == RIG.placement

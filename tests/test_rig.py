@@ -36,8 +36,9 @@ def test_default_is_the_paper():
     t = rig.target
     assert (t.rods, t.spacing_mm, t.rod_diameter_mm, t.rod_height_mm) == (8, 100.0, 10.0, 100.0)
     assert t.translations == 7 and t.rod_segments >= 256
-    pd.testing.assert_frame_equal(t.positions(), target_points())
     assert len(t.positions()) == 56
+    zig = load_rig(ROOT / "scenes" / "zigzag.toml").target   # the earlier default layout
+    pd.testing.assert_frame_equal(zig.positions(), target_points())
     assert rig.sensor.rows == 300 and rig.sensor.bit_depth == 12
     assert rig.misalignment.is_zero
     assert [las.thickness_mm for las in rig.lasers] == [1.0, 1.0]
