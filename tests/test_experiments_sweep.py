@@ -43,6 +43,7 @@ values = [7, 9]
 analytic_sigma_px = 0.05
 [sweep.set]
 "target.translations" = "$x"
+"target.placement" = "zigzag"
 """
 
 

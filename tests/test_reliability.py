@@ -169,6 +169,7 @@ values = [7, 9]
 analytic_sigma_px = 0.05
 [sweep.set]
 "target.translations" = "$x"
+"target.placement" = "zigzag"
 """
 
 
