@@ -32,7 +32,7 @@ def _render(out, *args, env_extra=None, drop_llvm_path=False):
     if drop_llvm_path:
         env.pop("DRJIT_LIBLLVM_PATH", None)
     env.update(env_extra or {})
-    r = subprocess.run([sys.executable, "-c", "import sys; from calib.cli import main; "
+    r = subprocess.run([sys.executable, "-c", "import sys; from experiments.cli_main import main; "
                         "sys.exit(main(sys.argv[1:]))", "render", "--no-cache", "--quiet",
                         "--translations", "1", "--out", str(out), *args],
                        capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
