@@ -1,4 +1,4 @@
-"""The rig as data: cameras, target, plate, lasers, sensor, misalignment (issue 3, item 1).
+"""The rig as data: cameras, target, plate, lasers, sensor, misalignment.
 
 SYNOPSIS::
 
@@ -10,21 +10,18 @@ SYNOPSIS::
     pts = rig.target.positions()                       # DataFrame(translation, rod, X_w, Y_w)
     rig.to_dict(); rig.content_hash()
 
-A user file (or ``overrides`` dict) is deep-merged over ``scenes/default.toml``:
-tables merge key by key, ``[[cameras]]`` and ``[[lasers]]`` merge element-wise by
-``id`` (lasers without ``id`` by position), other arrays are replaced whole.
+A user file (or ``overrides`` dict) is deep-merged over ``scenes/default.toml``
+(merge rules and the generic value checks: :mod:`sim.rig_toml`); this module holds
+the rig's value objects and one validating builder per section.
 Every key, its default and its source: ``docs/rig.md``. Units and frames:
 ``docs/conventions.md``.
 """
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import hashlib
 import json
-import math
-import tomllib
 from dataclasses import dataclass, fields
 from importlib import resources
 from pathlib import Path
@@ -35,6 +32,8 @@ import pandas as pd
 from calib.distortion import check_invertible
 from calib.errors import LinescanError, RigError
 from calib.model import CameraParams
+
+from .rig_toml import check_keys, expand_dotted, merge, number, read_toml, vector
 
 __all__ = ["Rig", "Target", "Plate", "PlateMap", "Laser", "Sensor", "Misalignment",
            "load_rig", "rig_from_dict", "default_rig_dict", "DEFAULT_RIG_PATH"]
@@ -200,7 +199,7 @@ class Rig:
 
     def with_overrides(self, overrides: dict) -> Rig:
         """A new, validated rig with ``overrides`` (same structure as a rig file) merged in."""
-        return rig_from_dict(_merge(self.to_dict(), _expand_dotted(overrides), ""))
+        return rig_from_dict(merge(self.to_dict(), expand_dotted(overrides), ""))
 
     def replace(self, **sections) -> Rig:
         """A new, validated rig with whole sections replaced, e.g. ``replace(sensor=s)``.
@@ -214,20 +213,10 @@ class Rig:
         return rig_from_dict(new.to_dict())
 
 
-# -- loading and merging -----------------------------------------------------------------------
+# -- loading -----------------------------------------------------------------------------------
 def default_rig_dict() -> dict:
     """The default rig file parsed as a dict (a fresh copy)."""
-    return _read_toml(DEFAULT_RIG_PATH)
-
-
-def _read_toml(path) -> dict:
-    try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except OSError as exc:
-        raise RigError(f"rig file {str(path)!r}: cannot read: {exc.strerror or exc}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise RigError(f"rig file {str(path)!r}: malformed TOML: {exc}") from None
+    return read_toml(DEFAULT_RIG_PATH)
 
 
 def load_rig(path=None, overrides: dict | None = None) -> Rig:
@@ -249,105 +238,19 @@ def load_rig(path=None, overrides: dict | None = None) -> Rig:
     """
     d = default_rig_dict()
     if path is not None:
-        d = _merge(d, _read_toml(path), "")
+        d = merge(d, read_toml(path), "")
     if overrides:
-        d = _merge(d, _expand_dotted(overrides), "")
+        d = merge(d, expand_dotted(overrides), "")
     return rig_from_dict(d)
 
 
-def _expand_dotted(overrides: dict) -> dict:
-    if not isinstance(overrides, dict):
-        raise RigError(f"rig overrides must be a dict, got {type(overrides).__name__}")
-    out: dict = {}
-    for key, value in overrides.items():
-        parts = str(key).split(".")
-        node = out
-        for p in parts[:-1]:
-            node = node.setdefault(p, {})
-            if not isinstance(node, dict):
-                raise RigError(f"rig overrides: key {key!r} conflicts with another override")
-        node[parts[-1]] = copy.deepcopy(value)
-    return out
-
-
-def _merge(base, user, where: str):
-    """Deep-merge ``user`` over ``base``; unknown keys and wrong shapes raise RigError."""
-    if isinstance(base, dict):
-        if not isinstance(user, dict):
-            raise RigError(f"rig: {where or 'rig'} must be a table, got {user!r}")
-        out = dict(base)
-        for key, value in user.items():
-            name = f"{where}.{key}" if where else str(key)
-            if key not in base:
-                raise RigError(f"rig: unknown key {name!r}")
-            out[key] = _merge(base[key], value, name)
-        return out
-    if where in ("cameras", "lasers"):
-        return _merge_by_id(base, user, where)
-    return copy.deepcopy(user)         # scalars and arrays are replaced whole; checked later
-
-
-def _merge_by_id(base: list, user, where: str) -> list:
-    if not isinstance(user, list) or not all(isinstance(e, dict) for e in user):
-        raise RigError(f"rig: {where} must be an array of tables ([[{where}]])")
-    out = [dict(e) for e in base]
-    ids = [e["id"] for e in base]
-    for pos, elem in enumerate(user):
-        if "id" in elem:
-            if elem["id"] not in ids:
-                raise RigError(f"rig: {where}.id = {elem['id']!r} is not one of {ids}")
-            i = ids.index(elem["id"])
-        elif where == "lasers" and pos < len(out):
-            i = pos
-        else:
-            raise RigError(f"rig: every [[{where}]] entry needs an id (entry {pos + 1})")
-        out[i] = _merge(base[i], elem, f"{where}[{ids[i]}]")
-    return out
-
-
-# -- validation ----------------------------------------------------------------------------------
-def _num(d: dict, key: str, where: str, *, integer=False, lo=None, hi=None,
-         lo_open=False, hi_open=False) -> float | int:
-    v = d[key]
-    name = f"{where}.{key}"
-    if isinstance(v, bool) or not isinstance(v, int | float):
-        raise RigError(f"rig: {name} must be {'an integer' if integer else 'a number'}, got {v!r}")
-    if integer and not isinstance(v, int):
-        raise RigError(f"rig: {name} must be an integer, got {v!r}")
-    if not math.isfinite(v):
-        raise RigError(f"rig: {name} must be finite, got {v!r}")
-    if lo is not None and (v <= lo if lo_open else v < lo):
-        raise RigError(f"rig: {name} must be {'>' if lo_open else '>='} {lo}, got {v!r}")
-    if hi is not None and (v >= hi if hi_open else v > hi):
-        raise RigError(f"rig: {name} must be {'<' if hi_open else '<='} {hi}, got {v!r}")
-    return int(v) if integer else float(v)
-
-
-def _vec(d: dict, key: str, where: str, n: int, **limits) -> tuple:
-    v = d[key]
-    name = f"{where}.{key}"
-    if not isinstance(v, list | tuple) or len(v) != n:
-        raise RigError(f"rig: {name} must be an array of {n} numbers, got {v!r}")
-    return tuple(_num({key: e}, key, where, **limits) for e in v)
-
-
-def _check_keys(d, expected, where: str):
-    if not isinstance(d, dict):
-        raise RigError(f"rig: {where} must be a table")
-    missing = [k for k in expected if k not in d]
-    unknown = [k for k in d if k not in expected]
-    if unknown:
-        raise RigError(f"rig: unknown key {where}.{unknown[0]!r}")
-    if missing:
-        raise RigError(f"rig: missing key {where}.{missing[0]}")
-
-
+# -- validation: one builder per section (generic checks: sim.rig_toml) ---------------------
 def _camera(d: dict) -> CameraParams:
     names = [f.name for f in fields(CameraParams)]
     where = f"cameras[{d.get('id')}]"
-    _check_keys(d, names, where)
+    check_keys(d, names, where)
     for n in names:
-        _num(d, n, where, integer=n in ("id", "width_px"))
+        number(d, n, where, integer=n in ("id", "width_px"))
     try:
         cam = CameraParams(**d)
         check_invertible(cam.k, *cam.xd_range())
@@ -358,10 +261,10 @@ def _camera(d: dict) -> CameraParams:
 
 def _target(d: dict) -> Target:
     w = "target"
-    _check_keys(d, [f.name for f in fields(Target)], w)
-    rods = _num(d, "rods", w, integer=True, lo=1)
-    spacing = _num(d, "spacing_mm", w, lo=0, lo_open=True)
-    diam = _num(d, "rod_diameter_mm", w, lo=0, lo_open=True)
+    check_keys(d, [f.name for f in fields(Target)], w)
+    rods = number(d, "rods", w, integer=True, lo=1)
+    spacing = number(d, "spacing_mm", w, lo=0, lo_open=True)
+    diam = number(d, "rod_diameter_mm", w, lo=0, lo_open=True)
     if rods > 1 and diam >= spacing:
         raise RigError(f"rig: target.rod_diameter_mm ({diam}) must be < spacing_mm ({spacing}): "
                        "rods would overlap")
@@ -370,94 +273,94 @@ def _target(d: dict) -> Target:
         if placement != "zigzag":
             raise RigError(f"rig: target.placement must be 'zigzag' or a list of [x0_mm, y0_mm], "
                            f"got {placement!r}")
-        translations = _num(d, "translations", w, integer=True, lo=1)
+        translations = number(d, "translations", w, integer=True, lo=1)
     else:
         if not isinstance(placement, list) or not placement:
             raise RigError("rig: target.placement must be 'zigzag' or a non-empty list of "
                            "[x0_mm, y0_mm]")
-        placement = tuple(_vec({"placement": p}, "placement", w, 2) for p in placement)
+        placement = tuple(vector({"placement": p}, "placement", w, 2) for p in placement)
         translations = len(placement)      # an explicit list defines the translations
-    fx = _vec(d, "field_x_mm", w, 2)
-    fy = _vec(d, "field_y_mm", w, 2)
+    fx = vector(d, "field_x_mm", w, 2)
+    fy = vector(d, "field_y_mm", w, 2)
     if not (fx[0] < fx[1] and fy[0] < fy[1]):
         raise RigError(f"rig: target.field_x_mm/field_y_mm must be increasing, got {fx}, {fy}")
     return Target(rods=rods, spacing_mm=spacing, rod_diameter_mm=diam,
-                  rod_height_mm=_num(d, "rod_height_mm", w, lo=0, lo_open=True),
-                  rod_segments=_num(d, "rod_segments", w, integer=True, lo=3),
-                  rod_reflectance=_num(d, "rod_reflectance", w, lo=0, hi=1),
+                  rod_height_mm=number(d, "rod_height_mm", w, lo=0, lo_open=True),
+                  rod_segments=number(d, "rod_segments", w, integer=True, lo=3),
+                  rod_reflectance=number(d, "rod_reflectance", w, lo=0, hi=1),
                   translations=translations, placement=placement, field_x_mm=fx, field_y_mm=fy)
 
 
 def _plate(d: dict) -> Plate:
     w = "plate"
-    _check_keys(d, [f.name for f in fields(Plate)], w)
+    check_keys(d, [f.name for f in fields(Plate)], w)
     m = d["map"]
-    _check_keys(m, [f.name for f in fields(PlateMap)], "plate.map")
-    pitch = _num(m, "pitch_mm", "plate.map", lo=0, lo_open=True)
-    pmap = PlateMap(reflectance=_num(m, "reflectance", "plate.map", lo=0, hi=1),
-                    line_reflectance=_num(m, "line_reflectance", "plate.map", lo=0, hi=1),
+    check_keys(m, [f.name for f in fields(PlateMap)], "plate.map")
+    pitch = number(m, "pitch_mm", "plate.map", lo=0, lo_open=True)
+    pmap = PlateMap(reflectance=number(m, "reflectance", "plate.map", lo=0, hi=1),
+                    line_reflectance=number(m, "line_reflectance", "plate.map", lo=0, hi=1),
                     pitch_mm=pitch,
-                    line_width_mm=_num(m, "line_width_mm", "plate.map", lo=0, hi=pitch,
+                    line_width_mm=number(m, "line_width_mm", "plate.map", lo=0, hi=pitch,
                                        hi_open=True),
-                    size_mm=_vec(m, "size_mm", "plate.map", 2, lo=0, lo_open=True))
-    return Plate(z_mm=_num(d, "z_mm", w, hi=0, hi_open=True),
-                 size_mm=_vec(d, "size_mm", w, 2, lo=0, lo_open=True),
-                 thickness_mm=_num(d, "thickness_mm", w, lo=0, lo_open=True),
-                 center_mm=_vec(d, "center_mm", w, 2),
-                 eta=_vec(d, "eta", w, 3, lo=0, lo_open=True),
-                 k=_vec(d, "k", w, 3, lo=0), map=pmap)
+                    size_mm=vector(m, "size_mm", "plate.map", 2, lo=0, lo_open=True))
+    return Plate(z_mm=number(d, "z_mm", w, hi=0, hi_open=True),
+                 size_mm=vector(d, "size_mm", w, 2, lo=0, lo_open=True),
+                 thickness_mm=number(d, "thickness_mm", w, lo=0, lo_open=True),
+                 center_mm=vector(d, "center_mm", w, 2),
+                 eta=vector(d, "eta", w, 3, lo=0, lo_open=True),
+                 k=vector(d, "k", w, 3, lo=0), map=pmap)
 
 
 def _laser(d: dict, mis: Misalignment, index: int) -> Laser:
     w = f"lasers[{d.get('id')}]"
-    _check_keys(d, ["id", "position_mm", "aim_mm", "fan_deg", "thickness_mm", "wavelength_nm",
+    check_keys(d, ["id", "position_mm", "aim_mm", "fan_deg", "thickness_mm", "wavelength_nm",
                     "power"], w)
-    lid = _num(d, "id", w, integer=True)
-    pos = _vec(d, "position_mm", w, 3)
-    aim = _vec(d, "aim_mm", w, 3)
+    lid = number(d, "id", w, integer=True)
+    pos = vector(d, "position_mm", w, 3)
+    aim = vector(d, "aim_mm", w, 3)
     if np.allclose(pos, aim):
         raise RigError(f"rig: {w}.aim_mm must differ from position_mm")
     return Laser(id=lid, position_mm=pos, aim_mm=aim,
-                 fan_deg=_num(d, "fan_deg", w, lo=0, hi=180, lo_open=True, hi_open=True),
-                 thickness_mm=_num(d, "thickness_mm", w, lo=0, lo_open=True),
-                 wavelength_nm=_num(d, "wavelength_nm", w, lo=0, lo_open=True),
-                 power=_num(d, "power", w, lo=0),
+                 fan_deg=number(d, "fan_deg", w, lo=0, hi=180, lo_open=True, hi_open=True),
+                 thickness_mm=number(d, "thickness_mm", w, lo=0, lo_open=True),
+                 wavelength_nm=number(d, "wavelength_nm", w, lo=0, lo_open=True),
+                 power=number(d, "power", w, lo=0),
                  offset_mm=mis.laser_offset_mm[index], tilt_deg=mis.laser_tilt_deg[index])
 
 
 def _sensor(d: dict) -> Sensor:
     w = "sensor"
-    _check_keys(d, [f.name for f in fields(Sensor)], w)
-    bits = _num(d, "bit_depth", w, integer=True, lo=1, hi=16)
-    return Sensor(rows=_num(d, "rows", w, integer=True, lo=1), bit_depth=bits,
-                  exposure=_num(d, "exposure", w, lo=0),
-                  gain_dn_per_e=_num(d, "gain_dn_per_e", w, lo=0, lo_open=True),
-                  full_well_e=_num(d, "full_well_e", w, lo=0, lo_open=True),
-                  read_noise_e=_num(d, "read_noise_e", w, lo=0),
-                  dark_offset_dn=_num(d, "dark_offset_dn", w, lo=0, hi=2 ** bits - 1),
-                  psf_sigma_px=_num(d, "psf_sigma_px", w, lo=0),
-                  spp=_num(d, "spp", w, integer=True, lo=1),
-                  seed=_num(d, "seed", w, integer=True, lo=0))
+    check_keys(d, [f.name for f in fields(Sensor)], w)
+    bits = number(d, "bit_depth", w, integer=True, lo=1, hi=16)
+    return Sensor(rows=number(d, "rows", w, integer=True, lo=1), bit_depth=bits,
+                  exposure=number(d, "exposure", w, lo=0),
+                  gain_dn_per_e=number(d, "gain_dn_per_e", w, lo=0, lo_open=True),
+                  full_well_e=number(d, "full_well_e", w, lo=0, lo_open=True),
+                  read_noise_e=number(d, "read_noise_e", w, lo=0),
+                  dark_offset_dn=number(d, "dark_offset_dn", w, lo=0, hi=2 ** bits - 1),
+                  psf_sigma_px=number(d, "psf_sigma_px", w, lo=0),
+                  spp=number(d, "spp", w, integer=True, lo=1),
+                  seed=number(d, "seed", w, integer=True, lo=0))
 
 
 def _misalignment(d: dict, n_lasers: int) -> Misalignment:
     w = "misalignment"
-    _check_keys(d, [f.name for f in fields(Misalignment)], w)
+    check_keys(d, [f.name for f in fields(Misalignment)], w)
     ang = {"lo": -90, "hi": 90, "lo_open": True, "hi_open": True}
     return Misalignment(
-        camera_tilt_pixel_axis_deg=_vec(d, "camera_tilt_pixel_axis_deg", w, 2, **ang),
-        camera_tilt_optical_axis_deg=_vec(d, "camera_tilt_optical_axis_deg", w, 2, **ang),
-        laser_offset_mm=_vec(d, "laser_offset_mm", w, n_lasers),
-        laser_tilt_deg=_vec(d, "laser_tilt_deg", w, n_lasers, **ang),
-        rod_tilt_deg=_num(d, "rod_tilt_deg", w, **ang),
-        rod_tilt_azimuth_deg=_num(d, "rod_tilt_azimuth_deg", w),
-        plate_tilt_deg=_num(d, "plate_tilt_deg", w, **ang),
-        plate_tilt_azimuth_deg=_num(d, "plate_tilt_azimuth_deg", w))
+        camera_tilt_pixel_axis_deg=vector(d, "camera_tilt_pixel_axis_deg", w, 2, **ang),
+        camera_tilt_optical_axis_deg=vector(d, "camera_tilt_optical_axis_deg", w, 2, **ang),
+        laser_offset_mm=vector(d, "laser_offset_mm", w, n_lasers),
+        laser_tilt_deg=vector(d, "laser_tilt_deg", w, n_lasers, **ang),
+        rod_tilt_deg=number(d, "rod_tilt_deg", w, **ang),
+        rod_tilt_azimuth_deg=number(d, "rod_tilt_azimuth_deg", w),
+        plate_tilt_deg=number(d, "plate_tilt_deg", w, **ang),
+        plate_tilt_azimuth_deg=number(d, "plate_tilt_azimuth_deg", w))
 
 
 def rig_from_dict(d: dict) -> Rig:
     """Validate a fully merged rig dict (the structure of ``to_dict``) and build the Rig."""
-    _check_keys(d, [f.name for f in fields(Rig)], "rig")
+    check_keys(d, [f.name for f in fields(Rig)], "rig")
     cams = d["cameras"]
     if not isinstance(cams, list) or not all(isinstance(c, dict) for c in cams) \
             or sorted(str(c.get("id")) for c in cams) != ["1", "2"]:

@@ -190,3 +190,13 @@ def test_camera_lookup():
     assert rig.camera(2) is rig.cameras[1]
     with pytest.raises(RigError, match="no camera with id 3"):
         rig.camera(3)
+
+
+#: ``content_hash`` of the default rig: render-cache keys and manifests depend on it, so a
+#: refactor of ``sim.rig`` must leave it alone. Changing ``scenes/default.toml`` on purpose
+#: changes it (and invalidates every cached render): then update it here.
+DEFAULT_RIG_HASH = "bfc2e1473a545feefe5f187fe0af368ed1cd0d1a5eb7b0056c5ba89baaaf26cd"
+
+
+def test_default_rig_hash_is_pinned():
+    assert load_rig().content_hash() == DEFAULT_RIG_HASH
