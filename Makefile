@@ -2,6 +2,7 @@
 SHELL := /bin/bash
 PY    := .venv/bin/python
 STAMP := .venv/.installed
+# Same path as sim/mitsuba_env.py:LLVM_LIBRARY (tests/test_house.py checks they agree).
 LLVM  := /usr/lib/x86_64-linux-gnu/libLLVM.so.19.1
 export DRJIT_LIBLLVM_PATH ?= $(LLVM)
 

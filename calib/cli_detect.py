@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from .defaults import DEFAULT_ROD_DIAMETER_MM
 from .errors import InputError
 from .fileio import write_atomic
 
@@ -111,8 +112,8 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--saturation-level", type=float, metavar="DN",
                    help="sensor clipping level (default: manifest.json's bit depth, else the "
                         "file's: 255 or 65535)")
-    p.add_argument("--rod-diameter-mm", type=float, default=10.0,
-                   help="rod diameter, only to predict occlusions (default: 10)")
+    p.add_argument("--rod-diameter-mm", type=float, default=DEFAULT_ROD_DIAMETER_MM,
+                   help="rod diameter, only to predict occlusions (default: %(default)g)")
     p.add_argument("--keep-flagged", action="store_true",
                    help="also write saturated and ambiguous rods")
     p.set_defaults(func=run_detect)

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from .defaults import DEFAULT_ROD_DIAMETER_MM
 from .errors import ImageError, InputError
 from .line_image import load_line_image
 from .model import CameraParams
@@ -115,7 +116,8 @@ def manifest_saturation(directory) -> float | None:
 
 def detect_directory(directory, *, estimator: str = "centroid",
                      orientation: dict[int, int] | None = None,
-                     saturation_level: float | None = None, rod_diameter_mm: float = 10.0,
+                     saturation_level: float | None = None,
+                     rod_diameter_mm: float = DEFAULT_ROD_DIAMETER_MM,
                      keep_flagged: bool = False, **detect_kw):
     """Observations from a directory of line images ``camK_tNN.png`` and ``targets.csv``.
 

@@ -27,11 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .defaults import DEFAULT_PSF_SIGMA_PX
 from .errors import InputError
 
 ESTIMATORS = ("centroid", "gaussian", "parabola")
-#: PSF of the default rig (scenes/default.toml, [sensor] psf_sigma_px), px.
-DEFAULT_PSF_SIGMA_PX = 0.8
 
 
 def _num(d: dict, key: str, where: str, default=None) -> float:

@@ -20,10 +20,8 @@ from typing import NamedTuple
 import numpy as np
 
 from . import distortion, lens
+from .defaults import DEFAULT_WIDTH_PX
 from .errors import InputError
-
-#: Sensor width of the paper's cameras (and the default everywhere), px.
-DEFAULT_WIDTH_PX = 2048
 
 
 class Param(NamedTuple):

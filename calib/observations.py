@@ -20,6 +20,7 @@ import difflib
 import numpy as np
 import pandas as pd
 
+from .defaults import DEFAULT_WIDTH_PX
 from .errors import DegenerateDataError, InputError
 from .init_linear import check_not_collinear
 from .model import N_PARAMS
@@ -72,7 +73,7 @@ def _numeric(df: pd.DataFrame, col: str, source: str | None) -> np.ndarray:
     return a
 
 
-def validate_observations(df, *, width_px: int | None = 2048,
+def validate_observations(df, *, width_px: int | None = DEFAULT_WIDTH_PX,
                           source: str | None = None) -> dict[int, tuple]:
     """Check an observations table and split it per camera.
 

@@ -45,6 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import uncertainty as unc
+from .defaults import DEFAULT_WIDTH_PX
 from .errors import InputError
 from .model import N_PARAMS
 
@@ -228,7 +229,7 @@ class Reduced:
         return Jz
 
 
-def covariance(par: Parametrisation, J, r, sigma_px=None, width_px: int = 2048):
+def covariance(par: Parametrisation, J, r, sigma_px=None, width_px: int = DEFAULT_WIDTH_PX):
     """Parameter covariance of one camera under ``par`` (Eq. 14's, generalised).
 
     Parameters

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from .defaults import DEFAULT_ROD_DIAMETER_MM
 from .detect import detect_line
 from .errors import InputError
 from .line_image import LineImage, load_line_image
@@ -249,8 +250,8 @@ def group_px_for(cam: CameraParams, X_w, Y_w, rod_diameter_mm: float) -> float:
                0.8 * float(gaps.min()) if gaps.size else np.inf)
 
 
-def detect_rods(image, cam: CameraParams | None, X_w, Y_w, *, rod_diameter_mm: float = 10.0,
-                estimator: str = "centroid", orientation: int = +1,
+def detect_rods(image, cam: CameraParams | None, X_w, Y_w, *,
+                rod_diameter_mm: float = DEFAULT_ROD_DIAMETER_MM, estimator: str = "centroid", orientation: int = +1,
                 saturation_level: float | None = None, **detect_kw) -> pd.DataFrame:
     """Per-rod centres of one image of rods at known map positions: THE detection path.
 

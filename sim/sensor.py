@@ -31,6 +31,7 @@ import math
 
 import numpy as np
 
+from calib.defaults import DEFAULT_PSF_SIGMA_PX
 from calib.errors import RenderError
 
 from .mitsuba_env import mitsuba
@@ -117,7 +118,7 @@ def _build_class(mi, dr):
                             k=(props.get("k0", 0.0), props.get("k1", 0.0),
                                props.get("k2", 0.0)),
                             R=m[:3, :3], t=m[:3, 3],
-                            psf_sigma_px=props.get("psf_sigma_px", 0.8))
+                            psf_sigma_px=props.get("psf_sigma_px", DEFAULT_PSF_SIGMA_PX))
 
         def set_camera(self, alpha_px, u0_px, k, R, t, psf_sigma_px):
             """Replace every camera number (opaque: no recompilation)."""
@@ -174,7 +175,7 @@ def register(mi=None):
     return _classes[variant]
 
 
-def sensor_dict(cam, R, t, psf_sigma_px: float = 0.8) -> dict:
+def sensor_dict(cam, R, t, psf_sigma_px: float = DEFAULT_PSF_SIGMA_PX) -> dict:
     """``mi.load_dict`` entry of one line-scan camera.
 
     Parameters

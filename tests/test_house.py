@@ -150,3 +150,11 @@ def test_no_test_imports_another_test_module():
            for m, p in tests.items() for t, _, line in imports(m, p, tests)
            if t.split(".")[-1].startswith("test_") and t != m]
     assert not bad, "tests importing test modules (use tests/helpers.py):\n" + "\n".join(bad)
+
+
+def test_makefile_llvm_path_is_the_python_one():
+    """The Makefile installs and exports the libLLVM that ``sim.mitsuba_env`` loads."""
+    from sim.mitsuba_env import LLVM_LIBRARY
+    lines = [ln for ln in (ROOT / "Makefile").read_text(encoding="utf-8").splitlines()
+             if ln.replace(" ", "").startswith("LLVM:=")]
+    assert [ln.split(":=", 1)[1].strip() for ln in lines] == [LLVM_LIBRARY]

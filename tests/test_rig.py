@@ -200,3 +200,12 @@ DEFAULT_RIG_HASH = "bfc2e1473a545feefe5f187fe0af368ed1cd0d1a5eb7b0056c5ba89baaaf
 
 def test_default_rig_hash_is_pinned():
     assert load_rig().content_hash() == DEFAULT_RIG_HASH
+
+
+def test_code_defaults_are_the_default_rigs():
+    """``calib.defaults`` (API and CLI defaults) holds the default rig file's values."""
+    from calib import defaults
+    rig = load_rig()
+    assert {c.width_px for c in rig.cameras} == {defaults.DEFAULT_WIDTH_PX}
+    assert rig.sensor.psf_sigma_px == defaults.DEFAULT_PSF_SIGMA_PX
+    assert rig.target.rod_diameter_mm == defaults.DEFAULT_ROD_DIAMETER_MM

@@ -39,6 +39,7 @@ import numpy as np
 import pandas as pd
 
 from .. import lens
+from ..defaults import DEFAULT_ROD_DIAMETER_MM
 from ..errors import ConvergenceError, DegenerateDataError, InputError, LinescanError, RigError
 from ..init_linear import init_camera
 from ..model import (
@@ -357,7 +358,8 @@ def special_locations(field_mm=((-500.0, 500.0), (-400.0, 400.0))) -> pd.DataFra
     return pd.DataFrame({"translation": np.arange(15), "rod": 0, "X_w": X, "Y_w": Y})
 
 
-def min_clearance_deg(points_df: pd.DataFrame, cameras=TABLE1, rod_diameter_mm=10.0):
+def min_clearance_deg(points_df: pd.DataFrame, cameras=TABLE1,
+                      rod_diameter_mm=DEFAULT_ROD_DIAMETER_MM):
     """Smallest clear angle between two rods' silhouettes, per camera, degrees.
 
     For each camera centre and each pair of rods: the angle between the two rod
@@ -384,7 +386,7 @@ def min_clearance_deg(points_df: pd.DataFrame, cameras=TABLE1, rod_diameter_mm=1
     return out
 
 
-def check_no_occlusion(points_df, cameras=TABLE1, rod_diameter_mm=10.0,
+def check_no_occlusion(points_df, cameras=TABLE1, rod_diameter_mm=DEFAULT_ROD_DIAMETER_MM,
                        margin_deg=CLEARANCE_MARGIN_DEG):
     """Raise :class:`RigError` if, from some camera, two rods are closer than ``margin_deg``."""
     for cam, (clear, (i, j)) in zip(cameras, min_clearance_deg(points_df, cameras,
