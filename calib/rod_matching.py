@@ -251,7 +251,8 @@ def group_px_for(cam: CameraParams, X_w, Y_w, rod_diameter_mm: float) -> float:
 
 
 def detect_rods(image, cam: CameraParams | None, X_w, Y_w, *,
-                rod_diameter_mm: float = DEFAULT_ROD_DIAMETER_MM, estimator: str = "centroid", orientation: int = +1,
+                rod_diameter_mm: float = DEFAULT_ROD_DIAMETER_MM, estimator: str = "centroid",
+                orientation: int = +1,
                 saturation_level: float | None = None, **detect_kw) -> pd.DataFrame:
     """Per-rod centres of one image of rods at known map positions: THE detection path.
 
