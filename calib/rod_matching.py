@@ -5,7 +5,7 @@ SYNOPSIS::
     from calib.rod_matching import detect_image, detect_rods, match_rods, occluded_rods
     rods = detect_rods("out/render/cam1_t00.png", cam, X_w_mm, Y_w_mm)  # the detection path
     occ = occluded_rods(cam, X_w_mm, Y_w_mm, rod_diameter_mm=10.0)   # (n_rods,) bool
-    rods = detect_image("out/render/cam1_t00.png", n_rods=8, predicted_u=u_pred_px,
+    rods = detect_image("out/render/cam1_t00.png", n_rods=8, predicted_u_px=u_pred_px,
                         occluded=occ)                               # one row per rod
     rods = match_rods(peaks, n_rods=8, orientation=-1)               # order only
 
@@ -58,7 +58,7 @@ def _align(pu, qu, gate, shift):
     return pairs[::-1]
 
 
-def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u=None, orientation: int = +1, *,
+def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u_px=None, orientation: int = +1, *,
                width_px: int | None = None, occluded=None, max_offset_px: float | None = None,
                min_separation_px: float = 6.0) -> pd.DataFrame:
     """Assign detected peaks to rods by their order along the line.
@@ -69,7 +69,7 @@ def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u=None, orientation: 
         Output of :func:`calib.detect.detect_line`.
     n_rods : int
         Rods on the target, indexed 0 … n_rods−1.
-    predicted_u : array-like, shape (n_rods,), optional
+    predicted_u_px : array-like, shape (n_rods,), optional
         Predicted ``u`` of each rod from a nominal model, px (NaN: behind the camera).
         They set the orientation and say which rods are missing when fewer peaks than
         rods are found (order-preserving alignment with gaps, refined for a common shift).
@@ -106,7 +106,7 @@ def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u=None, orientation: 
     reason = np.full(n_rods, "not_found", dtype=object)
     occ = np.zeros(n_rods, bool) if occluded is None else np.asarray(occluded, bool)
     shift = 0.0
-    if predicted_u is None:
+    if predicted_u_px is None:
         if len(pk) > n_rods:
             pk = pk.loc[np.sort(np.argsort(pk["prominence"].to_numpy())[::-1][:n_rods])]
             pk = pk.reset_index(drop=True)
@@ -117,9 +117,9 @@ def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u=None, orientation: 
         pairs = [(i, i if orientation == 1 else n_rods - 1 - i) for i in range(n_rods)]
         extra = len(peaks) - n_rods
     else:
-        pred = np.asarray(predicted_u, dtype=float)
+        pred = np.asarray(predicted_u_px, dtype=float)
         if pred.shape != (n_rods,):
-            raise InputError(f"predicted_u must have {n_rods} entries, got shape {pred.shape}")
+            raise InputError(f"predicted_u_px must have {n_rods} entries, got shape {pred.shape}")
         col["u_pred_px"] = pred.copy()
         inside = np.isfinite(pred)
         if width_px is not None:
@@ -151,7 +151,7 @@ def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u=None, orientation: 
         for c in ("saturated", "ambiguous"):
             col[c][i_rod] = pk[c].to_numpy(bool)[i_pk]
         reason[i_rod] = ""
-    if predicted_u is not None:
+    if predicted_u_px is not None:
         # a found rod whose predicted neighbour is close, missing or not, may be merged with it
         pred = col["u_pred_px"]
         for rod in np.flatnonzero(col["found"]):
@@ -168,7 +168,7 @@ def _rod_table(col: dict, reason, attrs: dict) -> pd.DataFrame:
     return out
 
 
-def detect_image(path_or_array, n_rods: int, *, predicted_u=None, orientation: int = +1,
+def detect_image(path_or_array, n_rods: int, *, predicted_u_px=None, orientation: int = +1,
                  estimator: str = "centroid", saturation_level: float | None = None,
                  occluded=None, **detect_kw) -> pd.DataFrame:
     """Per-rod centres of one line image: :func:`~calib.detect.detect_line` then :func:`match_rods`.
@@ -177,7 +177,7 @@ def detect_image(path_or_array, n_rods: int, *, predicted_u=None, orientation: i
     ----------
     path_or_array : str, Path, ndarray (rows, W) or (W,), or LineImage
     n_rods : int
-    predicted_u, orientation, occluded :
+    predicted_u_px, orientation, occluded :
         See :func:`match_rods`.
     estimator, saturation_level, **detect_kw :
         See :func:`calib.detect.detect_line`.
@@ -192,7 +192,7 @@ def detect_image(path_or_array, n_rods: int, *, predicted_u=None, orientation: i
         img = load_line_image(img, saturation_level)
     width = (img.pixels if isinstance(img, LineImage) else np.asarray(img)).shape[-1]
     peaks = detect_line(img, None, estimator, saturation_level=saturation_level, **detect_kw)
-    return match_rods(peaks, n_rods, predicted_u, orientation, width_px=width, occluded=occluded,
+    return match_rods(peaks, n_rods, predicted_u_px, orientation, width_px=width, occluded=occluded,
                       min_separation_px=detect_kw.get("min_separation_px", 6.0))
 
 
@@ -288,7 +288,7 @@ def detect_rods(image, cam: CameraParams | None, X_w, Y_w, *,
         pred = project(cam, X_w, Y_w)                    # NaN behind the camera
         occ = occluded_rods(cam, X_w, Y_w, rod_diameter_mm)
         kw.setdefault("group_px", group_px_for(cam, X_w, Y_w, rod_diameter_mm))
-    return detect_image(image, len(X_w), predicted_u=pred, estimator=estimator,
+    return detect_image(image, len(X_w), predicted_u_px=pred, estimator=estimator,
                         orientation=orientation, saturation_level=saturation_level,
                         occluded=occ, **kw)
 

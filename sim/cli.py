@@ -39,7 +39,7 @@ def cmd_render(args) -> int:
     with render_folder(args.out, overwrite=args.overwrite) as staging:
         from .render import render_dataset  # after the folder checks: they need no Mitsuba
         cache = RenderCache(args.cache_dir, enabled=not args.no_cache)
-        render_dataset(rig, staging, translations=args.translations, spp=args.spp,
+        render_dataset(rig, staging, n_translations=args.translations, spp=args.spp,
                        seed=args.seed, progress=not args.quiet, variant=args.variant,
                        cache=cache, integrator=args.integrator)
     if not args.quiet:

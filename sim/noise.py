@@ -109,7 +109,10 @@ def expected_mean_var(radiance, sensor) -> tuple[np.ndarray, np.ndarray]:
 
 
 def saturation_dn(sensor) -> float:
-    """Mean DN of a saturated pixel: the full well or the ADC top, whichever is lower."""
+    """Mean DN of a saturated pixel: the full well or the ADC top, whichever is lower.
+
+    Not the ADC top itself (``Sensor.max_dn``, the manifest's ``max_dn``), which is the
+    level detection treats as clipped (``saturation_level``)."""
     return min(sensor.dark_offset_dn + sensor.gain_dn_per_e * sensor.full_well_e,
                float(2 ** sensor.bit_depth - 1))
 

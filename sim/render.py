@@ -209,15 +209,15 @@ def _manifest(rig, *, spp, seed, cache, integrator, rod_shape, extra) -> dict:
             "threads": thread_count(), "integrator": integrator, "rod_shape": rod_shape,
             "code_version": code_version(), "versions": versions(),
             "cache": {"dir": str(cache.root), "enabled": cache.enabled},
-            "saturation_dn": rig.sensor.max_dn, **extra}
+            "max_dn": rig.sensor.max_dn, **extra}
 
 
-def _resolve_translations(rig, translations):
-    if translations is None:
+def _resolve_translations(rig, n_translations):
+    if n_translations is None:
         return rig
-    n = int(translations)
+    n = int(n_translations)
     if n < 1:
-        raise RigError(f"translations must be >= 1, got {translations}")
+        raise RigError(f"translations must be >= 1, got {n_translations}")
     if rig.target.placement == "zigzag":
         return rig.with_overrides({"target": {"translations": n}})
     if n > len(rig.target.placement):
@@ -227,7 +227,7 @@ def _resolve_translations(rig, translations):
                                                         rig.target.placement[:n]]}})
 
 
-def render_dataset(rig, out_dir, translations: int | None = None, spp: int | None = None,
+def render_dataset(rig, out_dir, n_translations: int | None = None, spp: int | None = None,
                    seed: int | None = None, progress: bool = True, *, variant=None,
                    cache: RenderCache | None = None, integrator="direct") -> Path:
     """Render a calibration data set into ``out_dir`` (layout: ``docs/rendering.md``).
@@ -240,8 +240,9 @@ def render_dataset(rig, out_dir, translations: int | None = None, spp: int | Non
     ----------
     rig : sim.rig.Rig
     out_dir : str or Path
-    translations : int, optional
-        Number of target placements (default ``rig.target.translations``).
+    n_translations : int, optional
+        Number of target placements (default ``rig.target.translations``, the rig
+        file's name for the same count; CLI ``--translations``).
     spp, seed : int, optional
         Default ``rig.sensor.spp`` / ``rig.sensor.seed``.
     progress : bool
@@ -254,7 +255,7 @@ def render_dataset(rig, out_dir, translations: int | None = None, spp: int | Non
     from calib.modelfile import cameras_to_json
 
     from .truth import ground_truth
-    rig = _resolve_translations(rig, translations)
+    rig = _resolve_translations(rig, n_translations)
     spp = int(rig.sensor.spp if spp is None else spp)
     seed = int(rig.sensor.seed if seed is None else seed)
     cache = RenderCache() if cache is None else cache

@@ -242,7 +242,7 @@ def test_missing_rods_identified_from_predictions(missing, rng):
     shift = 1.7                                       # a nominal model a little off
     true_u = pred + shift + rng.normal(0, 0.3, 8)
     keep = [r for r in range(8) if r not in missing]
-    res = detect_image(rod_image(true_u[keep], rng=rng), 8, predicted_u=pred)
+    res = detect_image(rod_image(true_u[keep], rng=rng), 8, predicted_u_px=pred)
     assert res["found"].tolist() == [r in keep for r in range(8)]
     assert (res.loc[missing, "reason"] == "not_found").all()
     np.testing.assert_allclose(res.loc[keep, "u_px"], true_u[keep], atol=0.1)
@@ -253,7 +253,7 @@ def test_outside_field_and_extra_peak(rng):
     pred = table1_prediction(1)
     pred[7] = 2300.0                                  # beyond the sensor
     u = list(pred[:7]) + [1700.0]                     # a stray reflection instead
-    res = detect_image(rod_image(u, rng=rng), 8, predicted_u=pred)
+    res = detect_image(rod_image(u, rng=rng), 8, predicted_u_px=pred)
     assert res["found"].tolist() == [True] * 7 + [False]
     assert res["reason"][7] == "outside_field"
     assert res.attrs["extra_peaks"] == 1
@@ -275,7 +275,7 @@ def test_orientation_without_predictions():
 def test_merged_rods_with_predictions_flagged():
     pred = table1_prediction(1)
     pred[4] = pred[3] + 3.0                           # two rods nearly in line
-    res = detect_image(rod_image(np.delete(pred, 4)), 8, predicted_u=pred)
+    res = detect_image(rod_image(np.delete(pred, 4)), 8, predicted_u_px=pred)
     assert res["found"].sum() == 7
     assert res.loc[res["found"] & (res["rod"].isin([3, 4])), "ambiguous"].all()
 
@@ -286,7 +286,7 @@ def test_alignment_finds_any_missing_subset(missing, shift, flip):
     keep = [r for r in range(8) if r not in missing]
     peaks = pd.DataFrame({"u_px": pred[keep] + shift, "amplitude": 1.0, "width_px": 3.0,
                           "prominence": 1.0, "saturated": False, "ambiguous": False})
-    res = match_rods(peaks, 8, predicted_u=pred)
+    res = match_rods(peaks, 8, predicted_u_px=pred)
     assert res["found"].tolist() == [r in keep for r in range(8)]
 
 

@@ -41,9 +41,9 @@ def _near_documented(name, value):
     assert abs(value - doc) <= tol, f"{name} = {value:.4f}, documented {doc} ± {tol}"
 
 
-def _detect_vs_truth(rig, spp, seed, translations, rod_shape="mesh"):
+def _detect_vs_truth(rig, spp, seed, n_translations, rod_shape="mesh"):
     """Detected centroid minus u_true for every visible rod, both cameras (DataFrame)."""
-    pos = rig.target.positions().query(f"translation < {translations}")
+    pos = rig.target.positions().query(f"translation < {n_translations}")
     truth = ground_truth(rig, pos)
     rows = []
     for cid in (1, 2):
@@ -66,7 +66,7 @@ def _summary(df):
 # -- detection against truth -----------------------------------------------------------------
 def test_detection_bias_1mm_rods_is_below_0_1_px():
     rig = load_rig(overrides={"target.rod_diameter_mm": 1.0})
-    df = _detect_vs_truth(rig, spp=1024, seed=4, translations=7)
+    df = _detect_vs_truth(rig, spp=1024, seed=4, n_translations=7)
     mean, rms, worst = _summary(df)
     print(f"\n1 mm rods, 1024 spp: bias mean {mean:+.4f} px, rms {rms:.4f} px, max {worst:.4f} px")
     assert len(df) == 2 * 7 * 8
@@ -78,7 +78,7 @@ def test_detection_bias_1mm_rods_is_below_0_1_px():
 @pytest.fixture(scope="module")
 def default_mesh_1024():
     """Detected minus true u on the default rig at 1024 spp (shared by two tests)."""
-    return _detect_vs_truth(load_rig(), spp=1024, seed=4, translations=7)
+    return _detect_vs_truth(load_rig(), spp=1024, seed=4, n_translations=7)
 
 
 def test_detection_bias_10mm_rods_is_near_1_px_and_reported(default_mesh_1024):
@@ -109,7 +109,7 @@ def _distortion_detections(k):
     rig = _with_k(k)
     # 16384 spp: the centroid's Monte Carlo noise is ~0.014 px rms on a 1 mm rod (measured;
     # 0.047 at 1024, 0.023 at 4096), well inside the 0.05 px tolerance
-    df = _detect_vs_truth(rig, spp=16384, seed=8, translations=1)
+    df = _detect_vs_truth(rig, spp=16384, seed=8, n_translations=1)
     pos = rig.target.positions().query("translation < 1")
     df["u_model"] = [float(project(rig.camera(r.camera), pos.X_w.iloc[r.rod],
                                    pos.Y_w.iloc[r.rod])) for r in df.itertuples()]
@@ -142,7 +142,7 @@ def test_analytic_cylinder_self_shadows_mesh_rods_do_not(default_mesh_1024):
     shadow rays hit the rod itself: it loses much of its lit intensity and its centroid
     moves. The mesh rod (256 facets) matches the analytic expectation."""
     mesh = default_mesh_1024
-    cyl = _detect_vs_truth(load_rig(), spp=1024, seed=4, translations=7, rod_shape="cylinder")
+    cyl = _detect_vs_truth(load_rig(), spp=1024, seed=4, n_translations=7, rod_shape="cylinder")
     ratio = cyl.amplitude.to_numpy() / mesh.amplitude.to_numpy()
     dd = cyl.du_px.to_numpy() - mesh.du_px.to_numpy()
     print(f"\ncylinder / mesh peak amplitude: median {np.median(ratio):.3f}, min "
@@ -175,12 +175,13 @@ def test_laser_sheets_moved_out_of_the_viewing_plane_make_the_rods_vanish():
         line = render_lines(rig, pos, cid, 64, 1, cache=OFF)[0]
         assert np.all(line == 0.0)
         img = noisy_image(rig, line, 1, cid, 0)
-        rods = detect_image(img, n_rods=8, predicted_u=project(rig.camera(cid), pos.X_w, pos.Y_w))
+        rods = detect_image(img, n_rods=8,
+                            predicted_u_px=project(rig.camera(cid), pos.X_w, pos.Y_w))
         assert not rods.found.any()
     # the same rig with the sheets in place: every rod is found
     ok = load_rig()
     img = noisy_image(ok, render_lines(ok, pos, 1, 64, 1, cache=OFF)[0], 1, 1, 0)
-    rods = detect_image(img, n_rods=8, predicted_u=project(ok.camera(1), pos.X_w, pos.Y_w))
+    rods = detect_image(img, n_rods=8, predicted_u_px=project(ok.camera(1), pos.X_w, pos.Y_w))
     assert rods.found.all()
 
 
