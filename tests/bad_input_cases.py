@@ -1,4 +1,4 @@
-"""The bad-input table of issue 10 item 8: one row per class of bad input or fault.
+"""The bad-input table: one row per class of bad input or fault.
 
 Each :class:`Case` is a ``linescan`` command line run against fixture files the row
 builds in its own empty folder, with what must come out of it. The harness is
@@ -18,9 +18,9 @@ builds in its own empty folder, with what must come out of it. The harness is
   ``umask_out`` names an output whose mode must honour the umask.
 
 Paths in ``argv`` are written ``{d}/name``: ``{d}`` is the row's folder (also the
-working directory of the command). ``issue`` names the item of issue 10 whose fix the
-row checks (such rows fail on code without that fix; ``"new"``: a fault found by this
-table that the issue does not list). Rows run in-process unless ``mode="subprocess"``
+working directory of the command). ``rule`` names the reliability rule of
+:data:`RULES` the row checks (such rows failed before that rule was enforced).
+Rows run in-process unless ``mode="subprocess"``
 (hangs that spawn processes, signals, process-wide state such as the Mitsuba variant).
 
 To add a class: append a ``Case`` to :data:`CASES`; build its files with the helpers
@@ -39,6 +39,18 @@ import numpy as np
 
 Builder = Callable[[Path], None]
 
+#: The reliability rules a row's ``rule`` may name.
+RULES = {
+    "no-overwrite": "an output never overwrites an input (compared as files, not strings)",
+    "scalar-variant": "the scalar Mitsuba variant renders",
+    "one-owner": "a sweep folder has one owner at a time; a resume only adds trials",
+    "corrupt-file": "corrupt files are detected, not trusted",
+    "argument": "impossible arguments are refused before anything runs",
+    "render-folder": "render refuses a folder that is not its own earlier output",
+    "message": "messages name the user's things (path, line, value)",
+    "other": "a fault found while building this table",
+}
+
 
 @dataclass(frozen=True)
 class Case:
@@ -50,7 +62,7 @@ class Case:
     mode: str = "inproc"            # "inproc": calib.cli.main(argv); "subprocess": linescan
     timeout: float = 60.0
     render: bool = False            # renders (pytest mark ``render``)
-    issue: str | None = None        # item of issue 10 this row checks
+    rule: str | None = None         # key of RULES this row checks
     allow_new: tuple[str, ...] = ()  # globs (relative to {d}) a refused command may create
     may_change: tuple[str, ...] = ()  # globs of fixture files an accepted command may rewrite
     umask_out: str | None = None    # exit 0 rows: this output must honour the umask
@@ -361,7 +373,7 @@ CASES: list[Case] = [
     Case("calibrate: missing CSV", ("calibrate", *OBS), phrase=r"no such file.*obs\.csv"),
     Case("calibrate: empty CSV", ("calibrate", *OBS), (text("obs.csv", ""),), phrase="empty"),
     Case("calibrate: header-only CSV", ("calibrate", *OBS),
-         (text("obs.csv", "camera,X_w,Y_w,u\n"),), phrase=r"obs\.csv", issue="10.7"),
+         (text("obs.csv", "camera,X_w,Y_w,u\n"),), phrase=r"obs\.csv", rule="message"),
     Case("calibrate: malformed CSV", ("calibrate", *OBS),
          (text("obs.csv", 'camera,X_w,Y_w,u\n1,2,3,4\n1,2,"3\n'),), phrase="malformed CSV"),
     Case("calibrate: binary file", ("calibrate", *OBS),
@@ -383,7 +395,7 @@ CASES: list[Case] = [
          (obs(edit=lambda df: df.rename(columns={"X_w": "x_w"})),), phrase="did you mean"),
     Case("calibrate: two u columns", ("calibrate", *OBS), (_two_u_columns,),
          phrase=r"\bu\b.*(duplicate|twice|more than once)|(duplicate|twice|more than once).*\bu\b",
-         issue="10.7"),
+         rule="message"),
     Case("calibrate: non-numeric value", ("calibrate", *OBS), (obs(edit=_set(3, "u", "abc")),),
          phrase=r"obs\.csv line 5"),
     Case("calibrate: NaN", ("calibrate", *OBS), (obs(edit=_set(5, "Y_w", np.nan)),),
@@ -391,7 +403,7 @@ CASES: list[Case] = [
     Case("calibrate: inf", ("calibrate", *OBS), (obs(edit=_set(7, "X_w", np.inf)),),
          phrase="non-finite"),
     Case("calibrate: coordinate 1e308", ("calibrate", *OBS), (obs(edit=_set(4, "X_w", 1e308)),),
-         phrase="coordinate out of range", issue="10.7"),
+         phrase="coordinate out of range", rule="message"),
     Case("calibrate: camera id 3", ("calibrate", *OBS), (obs(edit=_set(2, "camera", 3)),),
          phrase="camera id must be 1 or 2"),
     Case("calibrate: camera id 1.5", ("calibrate", *OBS), (obs(edit=_set(2, "camera", 1.5)),),
@@ -414,7 +426,7 @@ CASES: list[Case] = [
          (obs(edit=lambda df: df.drop(index=[3]).reset_index(drop=True)),), exit=0,
          phrase="RMS"),
     Case("calibrate: fractional translation number", ("calibrate", *OBS),
-         (obs(edit=_set(3, "translation", 1.5)),), phrase="translation", issue="10.7"),
+         (obs(edit=_set(3, "translation", 1.5)),), phrase="translation", rule="message"),
     Case("calibrate: distortion not invertible", ("calibrate", *OBS),
          (_noninvertible_obs,), phrase="not invertible"),
     Case("calibrate: --sigma-px negative", ("calibrate", *OBS, "--sigma-px", "-1"), (obs(),),
@@ -428,22 +440,24 @@ CASES: list[Case] = [
     Case("calibrate: --out missing", ("calibrate", "{d}/obs.csv"), (obs(),), phrase="--out"),
     Case("calibrate: --out folder does not exist",
          ("calibrate", "{d}/obs.csv", "--out", "{d}/nowhere/model.json"), (obs(),),
-         phrase=r"{d}/nowhere/model\.json", issue="10.7"),
+         phrase=r"{d}/nowhere/model\.json", rule="message"),
     Case("calibrate: --out is a folder", ("calibrate", "{d}/obs.csv", "--out", "{d}/m"),
-         (obs(), folder("m")), phrase=r"{d}/m\b", issue="10.7"),
+         (obs(), folder("m")), phrase=r"{d}/m\b", rule="message"),
     Case("calibrate: --out = the CSV", ("calibrate", "{d}/obs.csv", "--out", "{d}/obs.csv"),
-         (obs(),), phrase=r"obs\.csv", issue="10.1"),
+         (obs(),), phrase=r"obs\.csv", rule="no-overwrite"),
     Case("calibrate: --out = the CSV by another spelling",
          ("calibrate", "{d}/obs.csv", "--out", "{d}/sub/../obs.csv"), (obs(), folder("sub")),
-         phrase=r"obs\.csv", issue="10.1"),
+         phrase=r"obs\.csv", rule="no-overwrite"),
     Case("calibrate: --out = a symlink to the CSV",
          ("calibrate", "{d}/obs.csv", "--out", "{d}/link.csv"),
-         (obs(), symlink("link.csv", "obs.csv")), phrase=r"obs\.csv|link\.csv", issue="10.1"),
+         (obs(), symlink("link.csv", "obs.csv")), phrase=r"obs\.csv|link\.csv",
+         rule="no-overwrite"),
     Case("calibrate: --out = a hard link to the CSV",
          ("calibrate", "{d}/obs.csv", "--out", "{d}/hard.csv"),
-         (obs(), hardlink("hard.csv", "obs.csv")), phrase=r"obs\.csv|hard\.csv", issue="10.1"),
+         (obs(), hardlink("hard.csv", "obs.csv")), phrase=r"obs\.csv|hard\.csv",
+         rule="no-overwrite"),
     Case("calibrate: output honours the umask", ("calibrate", *OBS), (obs(),), exit=0,
-         phrase="wrote", umask_out="model.json", issue="10.7"),
+         phrase="wrote", umask_out="model.json", rule="message"),
 
     # ---- measure: the model file
     Case("measure: missing model", MEASURE, (pairs(),), phrase=r"model\.json"),
@@ -465,7 +479,7 @@ CASES: list[Case] = [
          (model(edit=_model_set("format", {"name": "something-else", "version": 1})), pairs()),
          phrase="something-else|format"),
     Case("measure: model method 'foo'", MEASURE, (model(edit=_model_set("method", "foo")), pairs()),
-         phrase="unknown method 'foo'", issue="10.7"),
+         phrase="unknown method 'foo'", rule="message"),
     Case("measure: model parameter NaN", MEASURE,
          (model(edit=_cam_set(0, "alpha_px", float("nan"))), pairs()),
          phrase="alpha_px|NaN|non-finite"),
@@ -483,39 +497,39 @@ CASES: list[Case] = [
     # ---- measure: the pairs file
     Case("measure: missing pairs", MEASURE, (model(),), phrase=r"pairs\.csv"),
     Case("measure: header-only pairs", MEASURE, (model(), pairs("u1,u2\n")),
-         phrase=r"pairs\.csv", issue="10.7"),
+         phrase=r"pairs\.csv", rule="message"),
     Case("measure: empty pairs file", MEASURE, (model(), pairs("")), phrase=r"pairs\.csv"),
     Case("measure: pairs missing u2", MEASURE, (model(), pairs("u1,v2\n1000,1000\n")),
          phrase="missing column"),
     Case("measure: pairs non-numeric", MEASURE, (model(), pairs("u1,u2\n1000,1000\n1000,abc\n")),
          phrase=r"pairs\.csv line 3"),
     Case("measure: pairs NaN", MEASURE, (model(), pairs("u1,u2\n1000,1000\nnan,1000\n")),
-         phrase=r"pairs\.csv.*line 3", issue="10.7"),
+         phrase=r"pairs\.csv.*line 3", rule="message"),
     Case("measure: pair off the sensor", MEASURE, (model(), pairs("u1,u2\n1000,1000\n5000,1000\n")),
-         phrase=r"pairs\.csv.*line 3", issue="10.7"),
+         phrase=r"pairs\.csv.*line 3", rule="message"),
     Case("measure: pair 1e308", MEASURE, (model(), pairs("u1,u2\n1e308,1000\n")),
-         phrase=r"pairs\.csv.*line 2", issue="10.7"),
+         phrase=r"pairs\.csv.*line 2", rule="message"),
     Case("measure: pairs already have X_w", MEASURE, (model(), pairs("u1,u2,X_w\n1000,1000,3\n")),
          phrase="already has output column"),
     Case("measure: two u1 columns", MEASURE, (model(), pairs("u1,u2,u1\n1000,1000,900\n")),
          phrase=r"u1.*(duplicate|twice|more than once)|(duplicate|twice|more than once).*u1",
-         issue="10.7"),
+         rule="message"),
     Case("measure: --invalid bogus", (*MEASURE, "--invalid", "bogus"), (model(), pairs()),
          phrase="invalid choice"),
     Case("measure: --sigma-px negative", (*MEASURE, "--sigma-px", "-1"), (model(), pairs()),
          phrase="sigma"),
     Case("measure: --out folder does not exist",
          ("measure", "{d}/model.json", "{d}/pairs.csv", "--out", "{d}/nowhere/p.csv"),
-         (model(), pairs()), phrase=r"{d}/nowhere/p\.csv", issue="10.7"),
+         (model(), pairs()), phrase=r"{d}/nowhere/p\.csv", rule="message"),
     Case("measure: --out is a folder",
          ("measure", "{d}/model.json", "{d}/pairs.csv", "--out", "{d}/p"),
-         (model(), pairs(), folder("p")), phrase=r"{d}/p\b", issue="10.7"),
+         (model(), pairs(), folder("p")), phrase=r"{d}/p\b", rule="message"),
     Case("measure: --out = the model", ("measure", "{d}/model.json", "{d}/pairs.csv", "--out",
                                         "{d}/model.json"), (model(), pairs()),
-         phrase=r"model\.json", issue="10.1"),
+         phrase=r"model\.json", rule="no-overwrite"),
     Case("measure: --out = the pairs", ("measure", "{d}/model.json", "{d}/pairs.csv", "--out",
                                         "{d}/./pairs.csv"), (model(), pairs()),
-         phrase=r"pairs\.csv", issue="10.1"),
+         phrase=r"pairs\.csv", rule="no-overwrite"),
 
     # ---- detect: the image folder
     Case("detect: no such folder", DETECT, phrase="no such directory"),
@@ -581,30 +595,30 @@ CASES: list[Case] = [
     Case("detect: --saturation-level nan", (*DETECT, "--saturation-level", "nan"), (detect_dir(),),
          phrase="saturation"),
     Case("detect: --rod-diameter-mm -10", (*DETECT, "--rod-diameter-mm", "-10"), (detect_dir(),),
-         phrase="rod.diameter", issue="new"),
+         phrase="rod.diameter", rule="other"),
     Case("detect: --out folder does not exist",
          ("detect", "{d}/d", "--out", "{d}/nowhere/obs.csv"), (detect_dir(),),
          phrase="does not exist"),
     Case("detect: --out is a folder", ("detect", "{d}/d", "--out", "{d}/o"),
-         (detect_dir(), folder("o")), phrase=r"{d}/o\b", issue="10.7"),
+         (detect_dir(), folder("o")), phrase=r"{d}/o\b", rule="message"),
     Case("detect: saturated image", DETECT,
          (detect_dir(mutate=_write_png("cam1_t00.png", _flat_sat)),), exit=0,
-         phrase=r"cam1_t00\.png[^\n]*saturated", allow_new=("obs.csv",), issue="10.7"),
+         phrase=r"cam1_t00\.png[^\n]*saturated", allow_new=("obs.csv",), rule="message"),
     Case("detect: all images saturated", DETECT,
          (detect_dir(mutate=lambda f: [_write_png(p.name, _flat_sat)(f)
                                        for p in f.glob("cam*.png")]),),
-         phrase="saturated", issue="10.7"),
+         phrase="saturated", rule="message"),
     Case("detect: corrupt manifest.json", DETECT,
          (detect_dir(mutate=_put("manifest.json", "{corrupt")),), phrase=r"manifest\.json",
-         issue="10.4"),
+         rule="corrupt-file"),
     Case("detect: --out = targets.csv", ("detect", "{d}/d", "--out", "{d}/d/targets.csv"),
-         (detect_dir(),), phrase=r"targets\.csv", issue="10.1"),
+         (detect_dir(),), phrase=r"targets\.csv", rule="no-overwrite"),
     Case("detect: --out = an image", ("detect", "{d}/d", "--out", "{d}/d/cam1_t00.png"),
-         (detect_dir(),), phrase=r"cam1_t00\.png", issue="10.1"),
+         (detect_dir(),), phrase=r"cam1_t00\.png", rule="no-overwrite"),
     Case("detect: --out = --report", (*DETECT, "--report", "{d}/obs.csv"), (detect_dir(),),
-         phrase=r"obs\.csv|--report", issue="10.1"),
+         phrase=r"obs\.csv|--report", rule="no-overwrite"),
     Case("detect: --report = targets.csv", (*DETECT, "--report", "{d}/d/targets.csv"),
-         (detect_dir(),), phrase=r"targets\.csv", issue="10.1"),
+         (detect_dir(),), phrase=r"targets\.csv", rule="no-overwrite"),
 
     # ---- render: rig files and parameters (refused before any rendering)
     Case("render: --rig missing", ("render", "--rig", "{d}/rig.toml", "--out", "{d}/out"),
@@ -640,18 +654,19 @@ CASES: list[Case] = [
          (text("out", "a file\n"),), phrase="out"),
     Case("render: --variant bogus",
          ("render", *RENDER_FAST, "--variant", "bogus", "--out", "{d}/out"),
-         phrase="bogus", issue="new"),
+         phrase="bogus", rule="other"),
     Case("render: non-empty foreign --out folder",
          ("render", *RENDER_FAST, "--out", "{d}/out"), (text("out/notes.txt", "mine\n"),),
-         phrase="--overwrite", render=True, issue="10.6"),
+         phrase="--overwrite", render=True, rule="render-folder"),
     Case("render: --variant scalar_rgb (the documented fallback)",
          ("render", *RENDER_FAST, "--rig", "{d}/rig.toml", "--variant", "scalar_rgb",
           "--out", "{d}/out"), (text("rig.toml", TINY_RIG),), exit=0, render=True,
-         check=_rendered(1), issue="10.2", mode="subprocess"),  # the variant is process-wide
+         check=_rendered(1), rule="scalar-variant",
+         mode="subprocess"),  # the variant is process-wide
     Case("render: re-render with fewer translations",
          ("render", *RENDER_FAST, "--rig", "{d}/rig.toml", "--out", "{d}/out"),
          (text("rig.toml", TINY_RIG), _prior_render(2)), exit=0, render=True,
-         check=_rendered(1), may_change=("out/*",), issue="10.6"),
+         check=_rendered(1), may_change=("out/*",), rule="render-folder"),
 
     # ---- sweep: configs and arguments
     Case("sweep: config missing", SWEEP, phrase="cannot read"),
@@ -673,40 +688,41 @@ CASES: list[Case] = [
          (sweep_cfg(SWEEP_OK.replace("trials = 1", "trials = 0")),), phrase="trials"),
     Case("sweep: config \"$y\" typo", SWEEP,
          (sweep_cfg(_SWEEP_SET.format(param="n", values="[7, 9]", key="target.translations",
-                                      value='"$y"')),), phrase=r"\$y", issue="10.5"),
+                                      value='"$y"')),), phrase=r"\$y", rule="argument"),
     Case("sweep: bad rig value at the 2nd point", SWEEP,
          (sweep_cfg(_SWEEP_SET.format(param="rods", values="[8, 0]", key="target.rods",
-                                      value='"$x"')),), phrase="target.rods", issue="10.5"),
+                                      value='"$x"')),), phrase="target.rods", rule="argument"),
     Case("sweep: unknown rig key in [sweep.set]", SWEEP,
          (sweep_cfg(_SWEEP_SET.format(param="n", values="[1]", key="sensor.nonsense",
-                                      value='"$x"')),), phrase="nonsense", issue="10.5"),
+                                      value='"$x"')),), phrase="nonsense", rule="argument"),
     Case("sweep: unknown rig key in [rig]", SWEEP,
          (sweep_cfg(_SWEEP_RIG.format(rig='"sensor.nonsense" = 1')),), phrase="nonsense",
-         issue="10.5"),
+         rule="argument"),
     Case("sweep: --trials 0", (*SWEEP, "--trials", "0"), (sweep_cfg(),), phrase="--trials",
-         issue="10.5"),
+         rule="argument"),
     Case("sweep: --trials -3", (*SWEEP, "--trials", "-3"), (sweep_cfg(),), phrase="--trials"),
     Case("sweep: --trials abc", (*SWEEP, "--trials", "abc"), (sweep_cfg(),), phrase="--trials"),
-    Case("sweep: --spp 0", (*SWEEP, "--spp", "0"), (sweep_cfg(),), phrase="--spp", issue="10.5"),
+    Case("sweep: --spp 0", (*SWEEP, "--spp", "0"), (sweep_cfg(),), phrase="--spp", rule="argument"),
     Case("sweep: --spp -4", (*SWEEP, "--spp", "-4"), (sweep_cfg(),), phrase="--spp",
-         issue="10.5"),
+         rule="argument"),
     Case("sweep: --data bogus", (*SWEEP, "--data", "bogus"), (sweep_cfg(),),
          phrase="invalid choice"),
     Case("sweep: --workers -1", ("sweep", "{d}/cfg.toml", "--out", "{d}/sw", "--data", "analytic",
                                  "--workers", "-1", "--quiet"), (sweep_cfg(),),
-         phrase="--workers", mode="subprocess", timeout=20, issue="10.5"),
+         phrase="--workers", mode="subprocess", timeout=20, rule="argument"),
     Case("sweep: --scheduler notaurl", ("sweep", "{d}/cfg.toml", "--out", "{d}/sw", "--data",
                                         "analytic", "--scheduler", "notaurl", "--quiet"),
-         (sweep_cfg(),), phrase="notaurl", mode="subprocess", timeout=20, issue="10.5"),
+         (sweep_cfg(),), phrase="notaurl", mode="subprocess", timeout=20, rule="argument"),
     Case("sweep: --out is a file", ("sweep", "{d}/cfg.toml", "--out", "{d}/cfg.toml", "--data",
                                     "analytic", "--workers", "0", "--quiet"), (sweep_cfg(),),
          phrase=r"cfg\.toml"),
     Case("sweep: corrupt sweep.json in --out", SWEEP,
-         (sweep_cfg(), text("sw/sweep.json", "{corrupt")), phrase=r"sweep\.json", issue="10.4"),
+         (sweep_cfg(), text("sw/sweep.json", "{corrupt")), phrase=r"sweep\.json",
+         rule="corrupt-file"),
 
     Case("sweep: config NaN value", SWEEP,
          (sweep_cfg(SWEEP_OK.replace("values = [0.1]", "values = [nan]")),), phrase="values|nan",
-         issue="10.5"),
+         rule="argument"),
     Case("sweep: config negative analytic_sigma_px", SWEEP,
          (sweep_cfg(SWEEP_OK.replace('analytic_sigma_px = "$x"', "analytic_sigma_px = -1")),),
          phrase="analytic_sigma_px"),
@@ -717,13 +733,13 @@ CASES: list[Case] = [
          (prior_sweep(), sweep_cfg(SWEEP_OK.replace("seed = 1", "seed = 2"))),
          phrase="different settings"),
     Case("sweep: resume with fewer --trials", (*SWEEP, "--trials", "1"), (prior_sweep(),),
-         phrase="trials", issue="10.3"),
+         phrase="trials", rule="one-owner"),
     Case("sweep: resume adding trials", (*SWEEP, "--trials", "3"), (prior_sweep(),), exit=0,
          phrase="sweep t", check=sweep_complete(3), may_change=("sw/sweep.json",)),
     Case("sweep: resume over a truncated part", (*SWEEP, "--trials", "2"),
          (prior_sweep(mutate=_corrupt_first_part),), exit=0, phrase="sweep t",
          check=sweep_complete(2), may_change=("sw/sweep.json", "sw/results.parquet/*"),
-         issue="10.4"),
+         rule="corrupt-file"),
     Case("sweep: SIGINT mid-run", ("sweep", "{d}/cfg.toml", "--out", "{d}/sw", "--data",
                                    "analytic", "--workers", "0", "--trials", "400", "--quiet"),
          (sweep_cfg(),), exit=130, phrase="interrupted", mode="subprocess", timeout=20,
@@ -731,7 +747,7 @@ CASES: list[Case] = [
 
     # ---- report
     Case("report: corrupt result part", ("report", "{d}/sw", "--reports", "{d}/rep"),
-         (prior_sweep(mutate=_corrupt_first_part),), phrase="part|parquet", issue="10.4"),
+         (prior_sweep(mutate=_corrupt_first_part),), phrase="part|parquet", rule="corrupt-file"),
     Case("report: --reports is a file", ("report", "{d}/sw", "--reports", "{d}/rep"),
          (prior_sweep(), text("rep", "a file\n")), phrase="rep"),
     Case("report: not a sweep folder", ("report", "{d}/x", "--reports", "{d}/rep"), (folder("x"),),
@@ -739,21 +755,21 @@ CASES: list[Case] = [
     Case("report: no such folder", ("report", "{d}/x", "--reports", "{d}/rep"),
          phrase="not a sweep folder|no such"),
     Case("report: corrupt sweep.json", ("report", "{d}/sw", "--reports", "{d}/rep"),
-         (text("sw/sweep.json", "{corrupt"),), phrase=r"sweep\.json", issue="10.4"),
+         (text("sw/sweep.json", "{corrupt"),), phrase=r"sweep\.json", rule="corrupt-file"),
     Case("report: sweep.json without results", ("report", "{d}/sw", "--reports", "{d}/rep"),
          (text("sw/sweep.json", json.dumps({"identity": {"name": "t"}})),),
          phrase=r"no results|sweep\.json.*identity"),
 
     # ---- reproduce
-    Case("reproduce: --seed -5", (*REPRO, "--seed", "-5"), phrase="--seed", issue="10.5"),
+    Case("reproduce: --seed -5", (*REPRO, "--seed", "-5"), phrase="--seed", rule="argument"),
     Case("reproduce: --trials 0", ("reproduce", "--reports", "{d}/rep", "--data", "analytic",
                                    "--trials", "0", "--quiet"), phrase="--trials"),
     Case("reproduce: --trials abc", ("reproduce", "--trials", "abc"), phrase="--trials"),
-    Case("reproduce: --spp 0", (*REPRO, "--spp", "0"), phrase="--spp", issue="10.5"),
+    Case("reproduce: --spp 0", (*REPRO, "--spp", "0"), phrase="--spp", rule="argument"),
     Case("reproduce: --seed abc", ("reproduce", "--seed", "abc"), phrase="--seed"),
     Case("reproduce: --data bogus", ("reproduce", "--data", "bogus"), phrase="invalid choice"),
     Case("reproduce: --rig with analytic data", (*REPRO, "--rig", "{d}/rig.toml"),
-         (text("rig.toml", "[sensor]\nrows = 8\n"),), phrase="--rig", issue="new"),
+         (text("rig.toml", "[sensor]\nrows = 8\n"),), phrase="--rig", rule="other"),
     Case("reproduce: --reports is a file", ("reproduce", "--reports", "{d}/rep", "--data",
                                             "analytic", "--trials", "1", "--quiet"),
          (text("rep", "a file\n"),), phrase="rep"),

@@ -1,4 +1,4 @@
-"""Every bad input of issue #2 item 9: the API's exception and message, the CLI's exit 2."""
+"""Bad input through the API: the specific exception and its message; the CLI's exit 2."""
 
 import numpy as np
 import pandas as pd

@@ -1,4 +1,4 @@
-"""Issue 10 item 8: every row of ``tests/bad_input_cases.py`` through the ``linescan`` CLI.
+"""Every row of ``tests/bad_input_cases.py`` through the ``linescan`` CLI.
 
 For each row: exit status as expected; for exit 2, stderr exactly one line
 ``linescan <verb>: error: ...`` containing the row's phrase; no traceback; no hang;
@@ -30,7 +30,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.bad_input_cases import CASES, Case
+from tests.bad_input_cases import CASES, RULES, Case
 
 LINESCAN = Path(sys.executable).with_name("linescan")
 
@@ -173,8 +173,8 @@ def summary_lines() -> list[str]:
     key = (f"  (quote: classes tried {len(_RESULTS)}, clean errors {counts['clean error']}, "
            f"tracebacks {counts['traceback']}, silent accepts {counts['silent accept']}, "
            f"hangs {counts['hang']}, inputs destroyed {counts['input destroyed']})")
-    bad = [f"  FAIL [{o}] {cid}{f' (issue {iss})' if iss else ''}: {detail}"
-           for cid, (o, detail, iss) in _RESULTS.items()
+    bad = [f"  FAIL [{o}] {cid}{f' ({rule})' if rule else ''}: {detail}"
+           for cid, (o, detail, rule) in _RESULTS.items()
            if o not in ("clean error", "accepted as expected")]
     return [head, key, *bad]
 
@@ -183,14 +183,14 @@ class _SummaryPlugin:
     def pytest_terminal_summary(self, terminalreporter):
         if not _RESULTS:
             return
-        terminalreporter.section("bad-input table (issue 10 item 8)")
+        terminalreporter.section("bad-input table")
         for line in summary_lines():
             terminalreporter.write_line(line)
         path = os.environ.get("BAD_INPUT_SUMMARY")
         if path:
             Path(path).write_text(json.dumps(
-                {cid: {"outcome": o, "detail": det, "issue": iss}
-                 for cid, (o, det, iss) in _RESULTS.items()}, indent=1) + "\n")
+                {cid: {"outcome": o, "detail": det, "rule": rule}
+                 for cid, (o, det, rule) in _RESULTS.items()}, indent=1) + "\n")
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -217,7 +217,7 @@ def test_bad_input(case: Case, tmp_path, capsys, monkeypatch):
         for build in case.files:
             build(d)
     except Exception as exc:
-        _RESULTS[case.id] = ("fixture error", f"{type(exc).__name__}: {exc}", case.issue)
+        _RESULTS[case.id] = ("fixture error", f"{type(exc).__name__}: {exc}", case.rule)
         raise
     argv = [a.format(d=d) for a in case.argv]
     before = _snapshot(d)
@@ -231,7 +231,7 @@ def test_bad_input(case: Case, tmp_path, capsys, monkeypatch):
         run = _run_inproc(case, argv, capsys)
     after = _snapshot(d)
     outcome, detail = _judge(case, run, before, after, d)
-    _RESULTS[case.id] = (outcome, detail, case.issue)
+    _RESULTS[case.id] = (outcome, detail, case.rule)
     expected = "clean error" if case.exit == 2 else "accepted as expected"
     assert outcome == expected, f"{outcome}: {detail}\nstdout: {run.out[-2000:]}\n" \
                                 f"stderr: {run.err[-3000:]}"
@@ -245,6 +245,7 @@ def test_table_is_well_formed():
         assert c.exit == 0 or c.phrase, f"{c.id}: a refused row needs a phrase"
         re.compile(c.phrase)
         assert all("{" not in a.replace("{d}", "") for a in c.argv), c.id
+        assert c.rule is None or c.rule in RULES, f"{c.id}: unknown rule {c.rule!r}"
 
 
 def test_harness_tells_the_outcomes_apart(tmp_path, capsys, monkeypatch):

@@ -47,14 +47,14 @@ def test_degenerate_target_has_a_far_larger_condition_number():
     full = _report(synthetic.FIELD_MM, 100.0)
     thin = _report(((-500.0, 500.0), (-20.0, 20.0)), 100.0)    # rows 40 mm apart in Y
     patch = _report(((-100.0, 100.0), (-50.0, 50.0)), 25.0)    # a small patch of the field
-    assert 1e5 < full.condition < 1e8                           # the issue's ~3e6 on Table 1
+    assert 1e5 < full.condition < 1e8                           # ~3e6 on Table 1 (docs/method.md)
     assert thin.condition > 100 * full.condition
     assert patch.condition > 1e6 * full.condition
     assert len(patch.poorly_determined) == 8 > len(full.poorly_determined)
 
 
 def test_table1_rig_names_the_rotation_about_the_centre():
-    """The issue's known answer: u0, θ, tx and k0 move together; α and tz are determined."""
+    """docs/method.md: u0, θ, tx and k0 move together; α and tz are determined."""
     rep = _report(synthetic.FIELD_MM, 100.0)
     assert set(rep.poorly_determined) == {"u0_px", "theta_rad", "tx_mm", "k0"}
     w = dict(zip(PARAM_NAMES, rep.weakest[0]))

@@ -28,7 +28,7 @@ def _mode(p) -> int:
     return stat.S_IMODE(os.stat(p).st_mode)
 
 
-# -- one writer (issue 9 item 4; issue 10 item 7: the umask) ------------------------------
+# -- one writer; outputs honour the umask --------------------------------------------------
 
 def test_cli_outputs_honour_the_umask(tmp_path, umask_022):
     model = tmp_path / "model.json"
@@ -62,7 +62,7 @@ def test_no_private_writer_left():
         assert ".write_text(" not in text, f
 
 
-# -- the entry point (issue 9 item 7) ------------------------------------------------------
+# -- the entry point -----------------------------------------------------------------------
 
 def _run(code: str):
     return subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
@@ -106,7 +106,7 @@ def test_entry_point_is_the_top_floor():
     assert 'linescan = "experiments.cli_main:main"' in text
 
 
-# -- an output never overwrites an input (issue 10 item 1) ------------------------------
+# -- an output never overwrites an input ---------------------------------------------------
 
 def _obs_csv(path):
     synthetic.observe(TABLE1, synthetic.target_points(7)).to_csv(path, index=False)
@@ -156,7 +156,7 @@ def test_detect_out_is_an_input(tmp_path, capsys):
     assert not (tmp_path / "obs.csv").exists()
 
 
-# -- arguments (issue 10 item 5) -----------------------------------------------------------
+# -- arguments -----------------------------------------------------------------------------
 
 SMALL = """
 name = "small"
@@ -254,7 +254,7 @@ def test_bad_override_at_a_later_point_fails_before_anything_runs(tmp_path, caps
     assert not (tmp_path / "out").exists()
 
 
-# -- one owner per sweep folder; resumes only add trials (issue 10 item 3) -----------------
+# -- one owner per sweep folder; resumes only add trials -----------------------------------
 
 def _sweep(cfg, out, **kw):
     from experiments import sweep
@@ -310,7 +310,7 @@ def test_duplicated_parts_are_not_averaged_twice(small_cfg, tmp_path):
     assert set(agg["n_trials"]) == {2}
 
 
-# -- corrupt files are detected (issue 10 item 4) ------------------------------------------
+# -- corrupt files are detected ------------------------------------------------------------
 
 def test_truncated_part_is_detected_and_recomputed(small_cfg, tmp_path, capsys):
     from experiments import sweep
@@ -354,7 +354,7 @@ def test_corrupt_sweep_json_is_one_line(small_cfg, tmp_path, capsys, text):
     assert (out / "sweep.json").read_text() == text
 
 
-# -- messages name the user's things (issue 10 item 7) -------------------------------------
+# -- messages name the user's things -------------------------------------------------------
 
 def _obs_variant(tmp_path, name, edit):
     df = synthetic.observe(TABLE1, synthetic.target_points(7))
@@ -421,7 +421,7 @@ def test_write_error_names_the_users_path(tmp_path, capsys):
     assert ".tmp" not in err
 
 
-# -- render protects its folder (issue 10 item 6) ------------------------------------------
+# -- render protects its folder ------------------------------------------------------------
 
 def test_render_refuses_a_folder_of_other_files(tmp_path, capsys):
     out = tmp_path / "mine"

@@ -183,7 +183,7 @@ def test_model_matches_a_rendered_placement_of_the_shadowed_row():
     # The row nearest the lasers (translation 0, Y_w = -400), where neighbour shadowing
     # drives the bias to ~1 px. At 4096 spp the Monte Carlo noise of one rendered centre is
     # ~0.0125 px (0.05 px at 256 spp, / sqrt(16)), so 16 rods give an RMS near that and a
-    # max below ~4 sigma; the bounds are the targets (0.03 px RMS, 0.1 px max).
+    # max below ~4 sigma; the bounds are our targets for the model (0.03 px RMS, 0.1 px max).
     from calib.rod_bias import detect_profile
     from sim.render import render_cameras
     from sim.rig import load_rig

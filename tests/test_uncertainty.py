@@ -84,7 +84,7 @@ def test_measured_spread_matches_prediction(monte_carlo, kind):
     # Per point and axis the sample RMS of ~200 errors has a relative std of
     # 1/sqrt(2·200) = 5 %: 4σ = 20 %. Pooled over the 42 (correlated) values the
     # statistic rests on ≥ 16 independent directions per trial (std ≤ 1.3 %), so the
-    # issue's 10 % leaves room for the model's non-linearity at σ = 0.43 px, which
+    # 10 % bound leaves room for the model's non-linearity at σ = 0.43 px, which
     # makes the spread a few % smaller than the linear prediction (docs/method.md).
     ratio = np.sqrt((err**2).mean(axis=0)) / pred
     assert np.all(np.abs(ratio - 1) < 0.20), ratio
