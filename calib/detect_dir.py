@@ -25,6 +25,7 @@ from .defaults import DEFAULT_ROD_DIAMETER_MM
 from .errors import ImageError, InputError
 from .line_image import load_line_image
 from .model import CameraParams
+from .observations import numeric_column
 from .rod_matching import detect_rods
 
 #: Percentage of an image's pixels at the clipping level from which a rod not found in it
@@ -58,12 +59,7 @@ def read_targets(path) -> pd.DataFrame:
     if df.empty:
         raise InputError(f"{path}: no target positions")
     for c in need:
-        v = pd.to_numeric(df[c], errors="coerce")
-        bad = ~np.isfinite(v.to_numpy(dtype=float))
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise InputError(f"{path} line {i + 2}: column {c!r} must be a finite number, "
-                             f"got {df[c].iloc[i]!r}")
+        v = pd.Series(numeric_column(df, c, str(path)))
         if c in ("translation", "rod"):
             if ((v % 1) != 0).any() or (v < 0).any():
                 i = int(np.flatnonzero(((v % 1) != 0) | (v < 0))[0])

@@ -53,7 +53,9 @@ def _check_columns(df: pd.DataFrame) -> None:
                      f"required: {', '.join(REQUIRED_COLUMNS)}; found: {', '.join(cols)}")
 
 
-def _numeric(df: pd.DataFrame, col: str, source: str | None) -> np.ndarray:
+def numeric_column(df: pd.DataFrame, col: str, source: str | None) -> np.ndarray:
+    """Column ``col`` as finite float64, shape (n,); else InputError naming the first bad row
+    (``source``: the CSV's name, rows are then given as 1-based file lines)."""
     s = df[col]
     if s.dtype == bool:
         raise InputError(f"column {col!r} must be numeric, got booleans")
@@ -109,10 +111,10 @@ def validate_observations(df, *, width_px: int | None = DEFAULT_WIDTH_PX,
         raise InputError("observations table is empty" if source is None else
                          f"{source}: observations table is empty (a header line, no data rows)")
     _check_columns(df)
-    cam = _numeric(df, "camera", source)
-    X = _numeric(df, "X_w", source)
-    Y = _numeric(df, "Y_w", source)
-    u = _numeric(df, "u", source)
+    cam = numeric_column(df, "camera", source)
+    X = numeric_column(df, "X_w", source)
+    Y = numeric_column(df, "Y_w", source)
+    u = numeric_column(df, "u", source)
     for name, a in (("X_w", X), ("Y_w", Y)):
         far = np.abs(a) > MAX_ABS_MM
         if far.any():
@@ -121,7 +123,7 @@ def validate_observations(df, *, width_px: int | None = DEFAULT_WIDTH_PX,
                              f"±{MAX_ABS_MM:g} mm) at {_where(i, source)}")
     for name in OPTIONAL_COLUMNS:
         if name in df.columns:
-            a = _numeric(df, name, source)
+            a = numeric_column(df, name, source)
             frac = (a != np.round(a)) | (a < 0)
             if frac.any():
                 i = int(np.flatnonzero(frac)[0])

@@ -50,7 +50,7 @@ from .detect import detect_line, estimate_centre
 from .errors import InputError
 from .lasers import Illumination
 from .model import CameraParams, camera_coords, jacobian_world, project
-from .rod_matching import match_rods, occluded_rods
+from .rod_matching import group_px_for, match_rods, occluded_rods
 
 #: Surface samples per rod over its visible arc (midpoint rule in the surface angle).
 N_ARC = 64
@@ -219,25 +219,10 @@ def predict_profile(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int =
     return lo, np.bincount(flat, vals.ravel(), minlength=n * size).reshape(n, size)
 
 
-def group_px(cam: CameraParams, X_w, Y_w, rod_diameter_mm: float) -> float:
-    """The detector's ``group_px`` for an image, as ``calib.detect_dir.detect_directory``
-    sets it from predicted positions: the largest apparent rod diameter, at most 0.8 × the
-    smallest predicted spacing."""
-    X_w, Y_w = np.asarray(X_w, float), np.asarray(Y_w, float)
-    pred = project(cam, X_w, Y_w)
-    _, Z_c = camera_coords(cam, X_w, Y_w)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        diam = cam.alpha_px * rod_diameter_mm / Z_c
-    diam = diam[np.isfinite(diam) & (diam > 0)]
-    gaps = np.diff(np.sort(pred[np.isfinite(pred)]))
-    return min(float(diam.max()) if diam.size else 0.0,
-               0.8 * float(gaps.min()) if gaps.size else np.inf)
-
-
 def detect_profile(cam: CameraParams, line, X_w, Y_w, rod_diameter_mm: float,
                    estimator: str = "centroid", offset_px: int = 0):
     """Per-rod detection on one line (a rendered or a predicted one), as ``linescan detect``:
-    :func:`calib.detect.detect_line` with :func:`group_px`, then
+    :func:`calib.detect.detect_line` with :func:`calib.rod_matching.group_px_for`, then
     :func:`calib.rod_matching.match_rods` against the axes' projections, with the
     predicted occlusions. ``offset_px`` is the pixel index of ``line[0]``.
 
@@ -249,7 +234,7 @@ def detect_profile(cam: CameraParams, line, X_w, Y_w, rod_diameter_mm: float,
     pred = project(cam, X_w, Y_w)
     occ = occluded_rods(cam, X_w, Y_w, rod_diameter_mm) if len(X_w) > 1 else None
     peaks = detect_line(np.asarray(line, float), None, estimator,
-                        group_px=group_px(cam, X_w, Y_w, rod_diameter_mm))
+                        group_px=group_px_for(cam, X_w, Y_w, rod_diameter_mm))
     peaks["u_px"] += offset_px
     return match_rods(peaks, len(X_w), pred, width_px=cam.width_px, occluded=occ)
 
