@@ -35,7 +35,7 @@ from pathlib import Path
 from calib.dirlock import LOCK_NAME, folder_lock
 from calib.errors import InputError, LinescanError, RenderError
 
-__all__ = ["render_folder", "is_render_output", "RENDER_FILE_RE"]
+__all__ = ["render_folder", "is_render_output", "make_output_dir", "RENDER_FILE_RE"]
 
 #: Names a render writes (the line images, tables, cameras and manifest).
 RENDER_FILE_RE = re.compile(r"^(cam\d+_[tp]\d+\.png|targets\.csv|truth\.csv|points\.csv|"
@@ -56,6 +56,17 @@ def is_render_output(directory) -> bool:
 def _foreign_entries(d: Path) -> list[str]:
     return sorted(p.name for p in d.iterdir()
                   if p.name != LOCK_NAME and not p.name.startswith(_STAGING_PREFIX))
+
+
+def make_output_dir(path) -> Path:
+    """Create the folder ``path`` (and its parents) if needed; RenderError naming it if not."""
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RenderError(f"cannot create output directory {str(out)!r}: "
+                          f"{exc.strerror or exc}") from None
+    return out
 
 
 @contextlib.contextmanager
@@ -80,11 +91,7 @@ def render_folder(out_dir, overwrite: bool = False):
             raise InputError(f"--out {out} is not empty ({shown}) and is not an earlier "
                              "'linescan render' output; choose an empty folder or give "
                              "--overwrite")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise RenderError(f"cannot create output directory {str(out)!r}: "
-                          f"{exc.strerror or exc}") from None
+    make_output_dir(out)
     with folder_lock(out, what="render"):
         staging = Path(tempfile.mkdtemp(prefix=_STAGING_PREFIX, dir=out))
         try:

@@ -35,6 +35,7 @@ from calib.fileio import write_atomic
 
 from .cache import RenderCache, code_version
 from .mitsuba_env import mitsuba, thread_count, versions
+from .outdir import make_output_dir
 from .scene import RigScene
 
 #: Loaded scenes kept per process (least recently used dropped first): a sweep over
@@ -259,12 +260,7 @@ def render_dataset(rig, out_dir, n_translations: int | None = None, spp: int | N
     spp = int(rig.sensor.spp if spp is None else spp)
     seed = int(rig.sensor.seed if seed is None else seed)
     cache = RenderCache() if cache is None else cache
-    out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise RenderError(f"cannot create output directory {str(out)!r}: "
-                          f"{exc.strerror or exc}") from None
+    out = make_output_dir(out_dir)
     pos = rig.target.positions()
     n_img = pos["translation"].nunique()
     bar = _progress(2 * n_img, progress, "render")
@@ -327,8 +323,7 @@ def render_points(rig, points_mm, spp: int | None = None, seed: int | None = Non
         bar.close()
     if out_dir is not None:
         from .truth import ground_truth
-        d = Path(out_dir)
-        d.mkdir(parents=True, exist_ok=True)
+        d = make_output_dir(out_dir)
         for cid, lines in out.items():
             for i, line in enumerate(lines):
                 write_png(d / f"cam{cid}_p{i:02d}.png", noisy_image(rig, line, seed, cid, i))

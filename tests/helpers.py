@@ -131,3 +131,11 @@ def make_dir(root, *, rig=True, n_translations=3, drop=(), rng=None, ext="png"):
             cv2.imwrite(str(root / f"cam{cam.id}_t{t:02d}.{ext}"), img)
             truth += [(cam.id, t, r, u[r]) for r in keep]
     return pd.DataFrame(truth, columns=["camera", "translation", "rod", "u_true"])
+
+
+def exit_status(main, argv) -> int:
+    """``main(argv)``'s exit status, argparse's usage errors (SystemExit) included."""
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return exc.code

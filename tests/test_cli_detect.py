@@ -13,7 +13,7 @@ import pytest
 from calib.cli import main
 from calib.cli_detect import parse_orientation
 from calib.errors import InputError
-from tests.helpers import make_dir
+from tests.helpers import exit_status, make_dir
 
 
 def test_cli_detect_writes_observations(tmp_path, capsys):
@@ -88,13 +88,6 @@ def test_cli_truncated_image_one_line_on_real_stderr(name, tmp_path):
     assert res.stderr.count("\n") == 1 and name in res.stderr, res.stderr
 
 
-def _rc(argv):
-    try:
-        return main(argv)
-    except SystemExit as exc:
-        return exc.code
-
-
 def test_saturated_image_says_saturated(tmp_path, capsys):
     import cv2
     make_dir(tmp_path / "d", n_translations=2)
@@ -116,7 +109,7 @@ def test_corrupt_manifest_does_not_switch_off_the_saturation_check(tmp_path, cap
     make_dir(tmp_path / "d", n_translations=2)
     (tmp_path / "d" / "manifest.json").write_text('{"sensor": {"bit_depth": 12')   # truncated
     out = tmp_path / "obs.csv"
-    assert _rc(["detect", str(tmp_path / "d"), "--out", str(out)]) == 2
+    assert exit_status(main, ["detect", str(tmp_path / "d"), "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "manifest.json: corrupt manifest" in err and "--saturation-level" in err
     assert len(err.strip().splitlines()) == 1 and not out.exists()

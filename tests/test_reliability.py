@@ -12,6 +12,7 @@ import pytest
 from calib import synthetic
 from calib.model import TABLE1
 from experiments.cli_main import main
+from tests.helpers import exit_status
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).parent / "data"
@@ -179,16 +180,8 @@ def small_cfg(tmp_path):
     return p
 
 
-def _status(argv) -> int:
-    """main's exit status, argparse's usage errors (SystemExit) included."""
-    try:
-        return main(argv)
-    except SystemExit as exc:
-        return exc.code
-
-
 def _exit2(argv, capsys, phrase):
-    assert _status(argv) == 2
+    assert exit_status(main, argv) == 2
     err = capsys.readouterr().err
     assert phrase in err and len(err.strip().splitlines()) == 1, err
     return err
