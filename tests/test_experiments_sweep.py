@@ -74,6 +74,7 @@ def test_config_dry_run_analytic(path, tmp_path):
     assert len(ok) > 0 and np.all(np.isfinite(ok["rms_x_mm"]))
 
 
+@pytest.mark.slow   # ~4 s; the bad-input table's SIGINT row stays fast
 def test_resume_after_interrupt_equals_uninterrupted(small_cfg, tmp_path):
     full = _run(small_cfg, tmp_path / "full", chunk_trials=1)
     assert full["chunks_run"] == 12
@@ -90,6 +91,7 @@ def test_resume_after_interrupt_equals_uninterrupted(small_cfg, tmp_path):
     assert _run(small_cfg, tmp_path / "resumed")["chunks_run"] == 0
 
 
+@pytest.mark.slow   # ~2.5 s: three sweeps
 def test_more_trials_later_extends(small_cfg, tmp_path):
     _run(small_cfg, tmp_path / "a", trials=2)
     _run(small_cfg, tmp_path / "a", trials=3)
@@ -133,6 +135,7 @@ def test_deterministic_across_worker_counts_dask(small_cfg, tmp_path):
     assert (a["status"] == "ok").all()
 
 
+@pytest.mark.slow   # ~2.6 s: starts processes
 def test_observations_bitwise_identical_across_processes(tmp_path):
     """The random draws of a trial depend on (seed, point, trial, stream) only."""
     code = ("from experiments import trial, protocol; import hashlib; "

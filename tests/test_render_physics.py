@@ -271,6 +271,7 @@ def _write_failure_images(folder, name, rendered, expected, z):
     return folder
 
 
+@pytest.mark.slow   # ~1.8 s a camera: 16 renders
 @pytest.mark.parametrize("camera_id", [1, 2])
 def test_rendered_profile_matches_the_analytic_expectation(camera_id, tmp_path):
     """Per-pixel t-test of 16 renders against the quadrature expectation, Bonferroni."""

@@ -154,6 +154,7 @@ def test_fused_equals_reference_on_arbitrary_pairs(rng):
     assert np.max(np.abs(Y[ok] - Yr[ok]) / scale) < 1e-12
 
 
+@pytest.mark.slow   # ~3.5 s: numba threads
 def test_parallel_kernel_matches_serial_and_threads(rng):
     n = 30_000                                   # above the parallel threshold
     X_w, Y_w = rng.uniform(-500, 500, n), rng.uniform(-400, 400, n)
