@@ -18,7 +18,8 @@ import time
 import numpy as np
 
 from calib.layout_bias import ShadowTable
-from calib.plan import plan_layout, read_rig, score_layout, zigzag_placement
+from calib.plan import plan_layout, score_layout
+from calib.plan_rig import read_rig, zigzag_placement
 
 
 def main(argv=None):

@@ -88,7 +88,8 @@ def _csv(df) -> str:
 
 def cmd_plan(args) -> int:
     from .errors import InputError
-    from .plan import PlanResult, plan_layout, read_rig, rig_placement, score_layout
+    from .plan import PlanResult, plan_layout, score_layout
+    from .plan_rig import read_rig, rig_placement
     if not args.bias_bound_px > 0:
         raise InputError(f"--bias-bound-px must be > 0, got {args.bias_bound_px}")
     rig = read_rig(args.rig, translations=args.translations)

@@ -11,7 +11,7 @@ from calib.cli import main
 from calib.crossval import crossval, difference_test, split_by_translation
 from calib.errors import InputError
 from calib.lasers import read_illumination
-from calib.plan import DEFAULT_RIG
+from calib.plan_rig import DEFAULT_RIG
 
 CAMS = synthetic.table1_rig()
 PTS = synthetic.target_points(7)

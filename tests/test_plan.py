@@ -10,16 +10,8 @@ from calib import synthetic
 from calib.cli import main
 from calib.layout_bias import ShadowTable, may_shadow, row_bias
 from calib.model import TABLE1, project
-from calib.plan import (
-    DEFAULT_RIG,
-    layout_points,
-    plan_layout,
-    predicted_sigma,
-    read_rig,
-    rig_placement,
-    score_layout,
-    zigzag_placement,
-)
+from calib.plan import plan_layout, predicted_sigma, score_layout
+from calib.plan_rig import DEFAULT_RIG, layout_points, read_rig, rig_placement, zigzag_placement
 from calib.rod_bias import predict_image
 from calib.rod_matching import occluded_rods
 

@@ -191,3 +191,25 @@ def test_camera_lookup():
     assert rig.camera(2) is rig.cameras[1]
     with pytest.raises(RigError, match="no camera with id 3"):
         rig.camera(3)
+
+
+#: ``content_hash`` of the default rig: render-cache keys and manifests depend on it, so a
+#: refactor of ``sim.rig`` must leave it alone. Changing ``scenes/default.toml`` on purpose
+#: changes it (and invalidates every cached render): then update it here.
+DEFAULT_RIG_HASH = "7a88c6ec062bc28a32640fb863e11e67f466a48cea1a2d3dadb43d07e72ee99e"
+ZIGZAG_RIG_HASH = "bfc2e1473a545feefe5f187fe0af368ed1cd0d1a5eb7b0056c5ba89baaaf26cd"
+
+
+def test_default_rig_hash_is_pinned():
+    assert load_rig().content_hash() == DEFAULT_RIG_HASH
+    # the zigzag layout is the earlier default: its hash is the one renders were cached under
+    assert load_rig(ROOT / "scenes" / "zigzag.toml").content_hash() == ZIGZAG_RIG_HASH
+
+
+def test_code_defaults_are_the_default_rigs():
+    """``calib.defaults`` (API and CLI defaults) holds the default rig file's values."""
+    from calib import defaults
+    rig = load_rig()
+    assert {c.width_px for c in rig.cameras} == {defaults.DEFAULT_WIDTH_PX}
+    assert rig.sensor.psf_sigma_px == defaults.DEFAULT_PSF_SIGMA_PX
+    assert rig.target.rod_diameter_mm == defaults.DEFAULT_ROD_DIAMETER_MM
