@@ -1,4 +1,4 @@
-"""Benchmark: full stereo calibration (issue #2 item 11) against a plain least-squares solve.
+"""Benchmark: full stereo calibration against a plain least-squares solve.
 
 Times, on Table 1's rig with 2 cameras × 56 points (n = 7, σ = 0.43 px):
 

@@ -5,7 +5,7 @@ Run: ``.venv/bin/python benchmarks/bench_measure.py [--n 1000000] [--repeats 15]
 Three things are timed on the same input, interleaved so that machine noise
 hits them alike, and the median of the repeats is printed:
 
-* ``copy pass`` — the baseline of issue #2 item 11: one numpy pass that copies
+* ``copy pass`` — the baseline: one numpy pass that copies
   the same input and output arrays, ``a = u1.copy(); b = u2.copy();
   X = np.empty_like(u1); Y = np.empty_like(u1); X[:] = a; Y[:] = b``;
 * ``triangulate`` — :func:`calib.triangulate.triangulate` (the fused numba
@@ -14,7 +14,7 @@ hits them alike, and the median of the repeats is printed:
 * ``reference`` — :func:`tests.helpers.triangulate_reference`, the same in
   plain numpy.
 
-Target (issue #2 item 11): ``triangulate`` ≤ 10× the copy pass. Numba is
+Target: ``triangulate`` ≤ 10× the copy pass. Numba is
 warmed up (compiled, or loaded from its cache) before timing.
 """
 

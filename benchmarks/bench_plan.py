@@ -1,4 +1,4 @@
-"""Benchmark: ``linescan plan`` for 7 translations of 8 rods (issue 8, target <= 30 s on 2 cores).
+"""Benchmark: ``linescan plan`` for 7 translations of 8 rods (target <= 30 s on 2 cores).
 
 Times :func:`calib.plan.plan_layout` on the default rig (the search behind
 ``linescan plan``), and beside it the baseline: one :func:`calib.plan.score_layout`

@@ -8,7 +8,7 @@ Run: ``.venv/bin/python benchmarks/bench_render.py`` (``make bench``). Prints, s
    ``render_cameras`` (rods moved through ``mi.traverse``, cache off) vs a bare loop of
    ``params.update`` + ``mi.render`` (target overhead <= 1.15x);
 3. a whole ``linescan render --no-cache`` process for the 14 lines vs a bare Mitsuba
-   script doing the same renders (target <= 1.5x, issue 10);
+   script doing the same renders (target <= 1.5x);
 4. the sensor noise model on one 300-row frame: :func:`sim.noise.apply_sensor` vs the
    previous implementation (Poisson on every pixel, float64), kept here as the baseline.
 
@@ -102,7 +102,8 @@ def bench_dataset(rig, mi) -> None:
 
 def bench_process() -> None:
     env = dict(os.environ)
-    env.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1")
+    from sim.mitsuba_env import LLVM_LIBRARY
+    env.setdefault("DRJIT_LIBLLVM_PATH", LLVM_LIBRARY)
     linescan = [sys.executable, "-c", "import sys; from experiments.cli_main import main; "
                 "sys.exit(main(sys.argv[1:]))"]
     ts_cli, ts_bare = [], []
@@ -121,7 +122,7 @@ def bench_process() -> None:
 
 
 def apply_sensor_reference(radiance_line, sensor, rng):
-    """The noise model before issue 10 (Poisson on every pixel, float64): the baseline."""
+    """The previous noise model (Poisson on every pixel, float64): the baseline."""
     lam = sensor.exposure * np.asarray(radiance_line, dtype=float)
     if lam.ndim == 1:
         lam = np.broadcast_to(lam, (sensor.rows, lam.size))

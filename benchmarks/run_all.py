@@ -15,12 +15,12 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 BENCHMARKS = {
-    "calibrate": "bench_calibrate.py",   # issue 2, item 11: full calibration vs plain least_squares
-    "measure": "bench_measure.py",       # issue 2, item 11: 1e6 pairs vs a numpy copy pass
-    "plan": "bench_plan.py",             # issue 8: plan 7 translations x 8 rods <= 30 s
-    "render": "bench_render.py",         # issue 3, item 6: lines and data set vs bare mi.render
-    "rod_bias": "bench_rod_bias.py",     # issue 7: rod-centre model and corrected calibration
-    "reproduce": "bench_reproduce.py",   # issue 10: reproduce cold/warm, serial vs parallel
+    "calibrate": "bench_calibrate.py",   # full calibration vs plain least_squares
+    "measure": "bench_measure.py",       # 1e6 pairs vs a numpy copy pass
+    "plan": "bench_plan.py",             # plan 7 translations x 8 rods <= 30 s
+    "render": "bench_render.py",         # lines and data set vs bare mi.render
+    "rod_bias": "bench_rod_bias.py",     # rod-centre model and corrected calibration
+    "reproduce": "bench_reproduce.py",   # reproduce cold/warm, serial vs parallel
 }
 
 

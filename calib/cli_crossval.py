@@ -32,12 +32,11 @@ the map. Exit status 0 whatever the verdict, 2 on bad input.
 
 def map_png(result) -> bytes:
     """PNG of the per-point differences over the field (fold 2 − fold 1) and the folds' rods."""
-    import matplotlib
     import numpy as np
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: no global backend switch
     pts = result.points[result.points["fold"] == 2]
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 5), constrained_layout=True)
+    fig = Figure(figsize=(12, 5), layout="constrained")
+    ax, bx = fig.subplots(1, 2)
     sc = ax.scatter(pts.X_w, pts.Y_w, c=np.sqrt(pts.chi2_point), cmap="viridis", s=40,
                     vmin=0, vmax=max(3.0, float(np.sqrt(pts.chi2_point).max())))
     ax.quiver(pts.X_w, pts.Y_w, pts.dX / pts.sigma_dX, pts.dY / pts.sigma_dY, angles="xy",
@@ -58,7 +57,6 @@ def map_png(result) -> bytes:
         a.set_aspect("equal")
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
     return buf.getvalue()
 
 

@@ -41,14 +41,12 @@ def plan_toml(result, rig, constraints: str = "") -> str:
 
 def plan_png(rig, scores, titles) -> bytes:
     """PNG: per layout, the σ map over the field, the rods, and each camera's view."""
-    import matplotlib
     import numpy as np
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: no global backend switch
 
     from .model import project
-    fig, axes = plt.subplots(2, len(scores), figsize=(6 * len(scores), 9), squeeze=False,
-                             constrained_layout=True)
+    fig = Figure(figsize=(6 * len(scores), 9), layout="constrained")
+    axes = fig.subplots(2, len(scores), squeeze=False)
     vmax = max(float(np.sqrt(0.5 * (sc.sigma.sigma_X**2 + sc.sigma.sigma_Y**2)).max())
                for sc in scores)
     for col, (sc, title) in enumerate(zip(scores, titles)):
@@ -76,7 +74,6 @@ def plan_png(rig, scores, titles) -> bytes:
         bx.legend(fontsize=8)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=90)
-    plt.close(fig)
     return buf.getvalue()
 
 
