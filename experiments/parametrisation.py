@@ -1,4 +1,4 @@
-"""Parametrisation study (issue 8, item 3): Eq. 14 as published against k0 fixed and u0 priors.
+"""Parametrisation study: Eq. 14 as published against k0 fixed and u0 priors.
 
 SYNOPSIS::
 
