@@ -21,7 +21,8 @@ TABLE2_COLUMNS = ("point", "method", "X_true", "Y_true", "X_meas", "Y_meas", "dX
                   "sigma_X", "sigma_Y")
 
 
-def measure_points(model, u1_px, u2_px, points_mm, sigma_px) -> pd.DataFrame:
+def measure_points(model, u1_px, u2_px, points_mm, sigma_px,
+                   corrected: bool = False) -> pd.DataFrame:
     """Measure test points with ``model`` (Eq. 16) and their predicted 1σ.
 
     Parameters
@@ -33,6 +34,12 @@ def measure_points(model, u1_px, u2_px, points_mm, sigma_px) -> pd.DataFrame:
         True ``(X_w, Y_w)``, mm.
     sigma_px : float or (float, float)
         Pixel noise of the measured pair, px, for the predicted uncertainty.
+    corrected : bool
+        Remove each pair's detection bias while measuring
+        (:func:`calib.bias_correction.measure_corrected`, with the model's own
+        illumination block). The covariance is then taken at the observed pair:
+        the correction moves it by about 1 px, over which Eq. 16's Jacobian does
+        not change measurably.
 
     Returns
     -------
@@ -44,7 +51,12 @@ def measure_points(model, u1_px, u2_px, points_mm, sigma_px) -> pd.DataFrame:
     """
     P = np.asarray(points_mm, dtype=float)
     u1, u2 = np.asarray(u1_px, float), np.asarray(u2_px, float)
-    X, Y = model.measure(u1, u2, on_invalid="nan")
+    if corrected:
+        from calib.bias_correction import measure_corrected
+
+        X, Y, _ = measure_corrected(model, u1, u2, on_invalid="nan")
+    else:
+        X, Y = model.measure(u1, u2, on_invalid="nan")
     C = np.full((len(P), 2, 2), np.nan)
     ok = np.isfinite(X) & np.isfinite(Y)
     if ok.any():

@@ -137,7 +137,8 @@ def _sets(positions: pd.DataFrame):
 
 def rendered_data(rig, spp: int | None, seed: int, point: int, trial: int,
                   points_mm=protocol.TEST_POINTS_MM, keep_profiles: bool = False,
-                  vary_render_seed: bool = False, threads: int | None = None) -> TrialData:
+                  vary_render_seed: bool = False, threads: int | None = None,
+                  illumination="rig") -> TrialData:
     """One rendered trial: both calibration protocols and the test points, detected.
 
     Parameters
@@ -159,6 +160,11 @@ def rendered_data(rig, spp: int | None, seed: int, point: int, trial: int,
         that changes from one rendering of the rig to the next.
     threads : int, optional
         Dr.Jit render threads (:func:`set_render_threads`); None keeps the current count.
+    illumination : "rig", calib.lasers.Illumination or None
+        What the bias correction is told (:class:`experiments.trial.TrialData`):
+        ``"rig"`` (default) the rig's own lasers, rod diameter and PSF, i.e. a user
+        who measured them exactly; an ``Illumination`` that differs from the rig's
+        for a user who did not; None for no corrected arm.
 
     Returns
     -------
@@ -166,17 +172,23 @@ def rendered_data(rig, spp: int | None, seed: int, point: int, trial: int,
         ``data="rendered"``; ``sigma_px=None`` (covariances from the residuals);
         ``detection_rms_px`` against :func:`sim.truth.ground_truth`;
         ``extra`` = ``n_missing_calib`` (wang2022 + ma2014 rods not detected)
-        and ``n_missing_test``.
+        and ``n_missing_test``; ``illumination`` and ``targets`` (every rod of both
+        protocols' placements) for the corrected arm.
     """
     from sim.truth import ground_truth
+
+    if isinstance(illumination, str) and illumination == "rig":
+        from calib.lasers import illumination_from_rig_dict
+        illumination = illumination_from_rig_dict(rig.to_dict())
 
     set_render_threads(threads)
     render_seed = render_seed_for(seed, point, trial, vary_render_seed)
     rng = seeds.rng(seed, point, trial, "sensor")
-    obs, profiles, miss = {}, [], 0
+    obs, profiles, miss, targets = {}, [], 0, {}
     for method in protocol.METHODS:
         pos = (rig.target.positions() if method == "wang2022"
                else protocol.calibration_points("ma2014"))
+        targets[method] = pos[["translation", "rod", "X_w", "Y_w"]].reset_index(drop=True)
         o, prof, m = _observe_sets(rig, _sets(pos), render_seed, spp, rng,
                                    keep_profiles and method == "wang2022")
         obs[method], miss = o, miss + m
@@ -199,4 +211,6 @@ def rendered_data(rig, spp: int | None, seed: int, point: int, trial: int,
     obs = {m: o.dropna(subset=["u"]).reset_index(drop=True) for m, o in obs.items()}
     return TrialData("rendered", obs, (u1, u2), P, None, det,
                      extra={"n_missing_calib": miss, "n_missing_test": miss_t},
-                     aux={"profiles": profiles} if keep_profiles else {})
+                     aux={"profiles": profiles} if keep_profiles else {},
+                     illumination=illumination,
+                     targets=None if illumination is None else targets)

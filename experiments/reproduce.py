@@ -197,13 +197,17 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
                                unit="trial", disable=not progress)):
         rows, points, models = trial.evaluate(d, cameras)
         all_rows += [{"trial": t, **r} for r in rows]
-        if first is None and len(models) == len(protocol.METHODS):
+        if first is None and len(models) == len(protocol.METHODS) * len(trial.default_arms(d)):
             first = (t, d, points, models)
     rows = pd.DataFrame(all_rows)
     if first is None:
         raise InputError("calibration failed in every trial: "
                          + "; ".join(sorted(set(rows.loc[rows["status"] != "ok", "detail"]))))
     shown, d0, points, models = first
+    # tables and figures of the uncorrected arms (the corrected arms' reports come next)
+    models = {m: mod for (m, c), mod in models.items() if not c}
+    points = points[~points["corrected"].astype(bool)].drop(columns="corrected")
+    rows = rows[~rows["corrected"].astype(bool)]
     files = _write(out, data, shown, d0, points, models, rows, cameras, trials, seed, spp)
     seconds = time.perf_counter() - t0
     summary = tables.trials_summary(rows[rows["status"] == "ok"])

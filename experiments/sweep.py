@@ -105,7 +105,7 @@ def run_chunk(spec: dict, point: cfgmod.SweepPoint, trials) -> pd.DataFrame:
             else:
                 if np.isfinite(d.detection_rms_px):  # else nothing detected: keep the config's
                     sigma = d.detection_rms_px
-                rr, _, _ = trial.evaluate(d, cameras)
+                rr, _, _ = trial.evaluate(d, cameras, corrected=(False,))  # arms: sweeps' own
             rows += [{**ident, **r, "seed_render": rendered.render_seed_for(seed, point.index, t),
                       "seed_sensor": seeds.int_seed(seed, point.index, t, "sensor")} for r in rr]
         d = trial.analytic_data(cameras, sigma, seed, point.index, t,

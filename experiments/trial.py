@@ -4,10 +4,20 @@ SYNOPSIS::
 
     data = trial.analytic_data(cameras, sigma_px=0.43, seed=1, point=0, trial=0)
     rows, points, models = trial.evaluate(data, cameras)
+    models[("wang2022", False)]                      # one model per arm
 
 A trial's data (:class:`TrialData`) comes either from exact projection plus
 Gaussian noise (:func:`analytic_data`) or from rendered, detected line images
 (``experiments.rendered.rendered_data``); :func:`evaluate` treats both alike.
+
+**Arms.** An arm is ``(method, corrected)``. Every method is evaluated uncorrected;
+when the data carry an :class:`calib.lasers.Illumination` (the bias correction's
+inputs as the *user* supplies them, which may differ from the truth that rendered
+the data) and the ``targets`` (every rod of every placement), each method is also
+evaluated with the detection-bias correction (:mod:`calib.bias_correction`):
+calibrated with ``correct_bias=True`` and its test pairs measured with
+``measure_corrected``. Rendered data carry the rig's own illumination by default;
+analytic data carry none (they have no bias) unless asked.
 """
 
 from __future__ import annotations
@@ -48,6 +58,13 @@ class TrialData:
         Data-specific scalars carried into the results rows.
     aux : dict
         Anything else for the reports (line profiles, say); not in the rows.
+    illumination : calib.lasers.Illumination or None
+        What the bias correction is told (lasers, rod diameter, PSF, estimator);
+        None: no corrected arm.
+    targets : dict or None
+        Method → ``translation, rod, X_w, Y_w`` of every rod that stood in each
+        placement (rods the detector dropped still shade the others); None: no
+        corrected arm.
     """
 
     data: str
@@ -58,15 +75,25 @@ class TrialData:
     detection_rms_px: float
     extra: dict = field(default_factory=dict)
     aux: dict = field(default_factory=dict)
+    illumination: object = None
+    targets: dict | None = None
+
+    @property
+    def can_correct(self) -> bool:
+        """True when the corrected arm can run (illumination and targets present)."""
+        return self.illumination is not None and self.targets is not None
 
 
 def analytic_data(cameras, sigma_px: float, seed: int, point: int, trial: int,
                   n_translations: int = protocol.N_TRANSLATIONS,
-                  points_mm=protocol.TEST_POINTS_MM) -> TrialData:
+                  points_mm=protocol.TEST_POINTS_MM, illumination=None) -> TrialData:
     """Analytic trial data: exact projection (Eq. 2, 7, 8) plus i.i.d. N(0, σ²) px.
 
     The two methods see independent calibration noise (different rods) but the
     same noisy test pairs, as they would measure the same test images.
+    ``illumination`` (a :class:`calib.lasers.Illumination`) adds the corrected arm;
+    analytic data have no detection bias, so it then measures what a correction
+    applied to bias-free data costs.
     """
     obs = {m: protocol.analytic_calibration(cameras, m, sigma_px,
                                             seeds.rng(seed, point, trial, f"calib_{m}"),
@@ -75,8 +102,11 @@ def analytic_data(cameras, sigma_px: float, seed: int, point: int, trial: int,
     u1, u2 = protocol.analytic_test_pixels(cameras, points_mm, sigma_px,
                                            seeds.rng(seed, point, trial, "test"))
     det = detection_rms(cameras, obs["wang2022"])
+    targets = None if illumination is None else {
+        m: protocol.calibration_points(m, n_translations=n_translations)
+        for m in protocol.METHODS}
     return TrialData("analytic", obs, (u1, u2), np.asarray(points_mm, float), float(sigma_px),
-                     det)
+                     det, illumination=illumination, targets=targets)
 
 
 def detection_rms(cameras, obs: pd.DataFrame, u_true=None) -> float:
@@ -91,44 +121,81 @@ def detection_rms(cameras, obs: pd.DataFrame, u_true=None) -> float:
     return float(np.sqrt(np.mean(r ** 2))) if r.size else float("nan")
 
 
-def evaluate(data: TrialData, true_cameras):
-    """Calibrate each method on its own observations and score it on the test points.
+def default_arms(data: TrialData) -> tuple:
+    """The ``corrected`` values :func:`evaluate` runs by default: ``(False, True)`` when
+    the data can be corrected (:attr:`TrialData.can_correct`), else ``(False,)``."""
+    return (False, True) if data.can_correct else (False,)
+
+
+def arms(methods=protocol.METHODS, corrected=(False, True)) -> list:
+    """``[(method, corrected), ...]`` in report order: uncorrected first, per method."""
+    return [(m, c) for c in corrected for m in methods]
+
+
+def arm_label(method: str, corrected: bool) -> str:
+    """``"wang2022"`` or ``"wang2022 corrected"``: an arm's name in tables and figures."""
+    return f"{method} corrected" if corrected else method
+
+
+def _calibrate_arm(data: TrialData, method: str, corrected: bool):
+    from calib.stereo import calibrate
+
+    if not corrected:
+        return calibrate(data.obs[method], method=method, sigma_px=data.sigma_px)
+    return calibrate(data.obs[method], method=method, sigma_px=data.sigma_px, correct_bias=True,
+                     rig=data.illumination, targets=data.targets[method])
+
+
+def evaluate(data: TrialData, true_cameras, corrected=None):
+    """Calibrate each method on its own observations and score it on the test points,
+    per arm ``(method, corrected)``.
 
     Parameters
     ----------
     data : TrialData
     true_cameras : (CameraParams, CameraParams)
+    corrected : sequence of bool, optional
+        Which arms to run per method: ``(False,)``, ``(True,)`` or ``(False, True)``;
+        default :func:`default_arms`. ``True`` needs :attr:`TrialData.can_correct`.
 
     Returns
     -------
     rows : list of dict
-        One per method: ``method``, ``data``, ``status`` ("ok", or the error
-        class when calibration or measuring failed — its metrics are then NaN
-        and ``detail`` holds the message),
-        the fields of :func:`experiments.metrics.summarise`,
-        ``detection_rms_px``, ``sigma_px`` and ``data.extra``.
+        One per arm: ``method``, ``corrected`` (bool), ``data``, ``status`` ("ok", or
+        the error class when calibration or measuring failed — its metrics are then
+        NaN and ``detail`` holds the message), the fields of
+        :func:`experiments.metrics.summarise`, ``bias_iterations`` (re-calibrations of
+        the correction loop; 0 uncorrected), ``detection_rms_px``, ``sigma_px`` and
+        ``data.extra``.
     points : pandas.DataFrame
-        Table 2's long format (:data:`experiments.metrics.TABLE2_COLUMNS`) for
-        both methods.
+        Table 2's long format (:data:`experiments.metrics.TABLE2_COLUMNS`) plus
+        ``corrected``, for every arm that calibrated.
     models : dict
-        Method → ``StereoModel`` (absent where calibration failed).
+        ``(method, corrected)`` → ``StereoModel`` (absent where calibration failed).
     """
-    from calib.stereo import calibrate
+    from calib.errors import InputError
 
+    corrected = default_arms(data) if corrected is None else tuple(bool(c) for c in corrected)
+    if any(corrected) and not data.can_correct:
+        raise InputError("the corrected arm needs the trial's illumination and targets")
     rows, pts, models = [], [], {}
-    for method in protocol.METHODS:
-        base = {"method": method, "data": data.data, "detection_rms_px": data.detection_rms_px,
+    for method, corr in arms(protocol.METHODS, corrected):
+        base = {"method": method, "corrected": corr, "data": data.data,
+                "detection_rms_px": data.detection_rms_px,
                 "sigma_px": np.nan if data.sigma_px is None else data.sigma_px, **data.extra}
         try:
-            model = calibrate(data.obs[method], method=method, sigma_px=data.sigma_px)
+            model = _calibrate_arm(data, method, corr)
             sigma = data.sigma_px if data.sigma_px is not None else tuple(model.sigma_px)
-            p = metrics.measure_points(model, *data.u_test_px, data.points_mm, sigma)
+            p = metrics.measure_points(model, *data.u_test_px, data.points_mm, sigma,
+                                       corrected=corr)
         except LinescanError as exc:
             rows.append({**base, "status": type(exc).__name__, "detail": str(exc)})
             continue
-        models[method] = model
-        pts.append(p)
-        rows.append({**base, "status": "ok", **metrics.summarise(model, p, true_cameras)})
+        models[(method, corr)] = model
+        pts.append(p.assign(corrected=corr))
+        it = model.fit_info.get("bias_correction", {}).get("iterations", 0) if corr else 0
+        rows.append({**base, "status": "ok", "bias_iterations": int(it),
+                     **metrics.summarise(model, p, true_cameras)})
     points = pd.concat(pts, ignore_index=True) if pts else pd.DataFrame(
-        columns=list(metrics.TABLE2_COLUMNS))
+        columns=[*metrics.TABLE2_COLUMNS, "corrected"])
     return rows, points, models

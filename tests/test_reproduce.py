@@ -118,3 +118,69 @@ def test_auto_does_not_hide_a_renderer_failure(tmp_path, monkeypatch):
     monkeypatch.setattr(rendered, "rendered_data", broken)
     with pytest.raises(RenderError, match="boom"):
         reproduce.run(tmp_path, data="auto", trials=1, seed=5, progress=False, workers=1)
+
+
+# --- arms: (method, corrected) -------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def rig_illumination():
+    from calib.lasers import illumination_from_rig_dict
+    from sim.rig import load_rig
+
+    return illumination_from_rig_dict(load_rig().to_dict())
+
+
+def _biased(d, ill, cams):
+    """Noise-free analytic data with the bias model's own bias added to every u."""
+    from dataclasses import replace
+
+    from calib.bias_correction import observation_bias
+    from calib.rod_bias import predict_image
+
+    cam = {c.id: c for c in cams}
+    obs = {m: o.assign(u=o["u"] + observation_bias(cam, o, ill, targets=d.targets[m]))
+           for m, o in d.obs.items()}
+    P = d.points_mm
+    u = tuple(d.u_test_px[k] + np.array([predict_image(cams[k], [x], [y], ill).bias_px[0]
+                                         for x, y in P]) for k in (0, 1))
+    return replace(d, obs=obs, u_test_px=u)
+
+
+def test_analytic_data_have_no_corrected_arm_unless_asked(rig_illumination):
+    cams = protocol.DEFAULT_CAMERAS
+    d = trial.analytic_data(cams, 0.0, seed=1, point=0, trial=0)
+    assert not d.can_correct and trial.default_arms(d) == (False,)
+    rows, points, models = trial.evaluate(d, cams)
+    assert [(r["method"], r["corrected"]) for r in rows] == [("wang2022", False),
+                                                             ("ma2014", False)]
+    assert set(models) == {("wang2022", False), ("ma2014", False)}
+    assert not points["corrected"].any()
+    from calib.errors import InputError
+    with pytest.raises(InputError, match="corrected arm"):
+        trial.evaluate(d, cams, corrected=(True,))
+    d2 = trial.analytic_data(cams, 0.0, seed=1, point=0, trial=0, illumination=rig_illumination)
+    assert d2.can_correct and trial.default_arms(d2) == (False, True)
+    assert set(d2.targets) == set(protocol.METHODS)
+
+
+def test_corrected_arm_removes_a_modelled_bias(rig_illumination):
+    """Noise-free data carrying exactly the model's bias: the corrected arms recover the
+    test points as well as on bias-free data, the uncorrected ones do not (a correction
+    that did nothing would fail). ma2014's cubic cannot hold Eq. 7's k2: it is not exact
+    even bias-free, hence the comparison with its bias-free run."""
+    cams = protocol.DEFAULT_CAMERAS
+    d0 = trial.analytic_data(cams, 0.0, seed=1, point=0, trial=0, illumination=rig_illumination)
+    free = {x["method"]: x for x in trial.evaluate(d0, cams, corrected=(False,))[0]}
+    d = _biased(d0, rig_illumination, cams)
+    rows, points, models = trial.evaluate(d, cams)
+    assert set(models) == set(trial.arms())
+    r = {(x["method"], x["corrected"]): x for x in rows}
+    assert all(x["status"] == "ok" for x in rows), rows
+    for m in protocol.METHODS:
+        assert r[(m, True)]["bias_iterations"] >= 1 and r[(m, False)]["bias_iterations"] == 0
+        for ax in ("rms_x_mm", "rms_y_mm"):
+            left = abs(r[(m, True)][ax] - free[m][ax])
+            assert left < 0.005, (m, ax, left)
+            assert abs(r[(m, False)][ax] - free[m][ax]) > 10 * left, (m, ax)
+    w = points[(points["method"] == "wang2022") & points["corrected"]]
+    assert len(w) == 21 and np.isfinite(w["sigma_X"]).all()
