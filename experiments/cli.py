@@ -16,6 +16,8 @@ REPRODUCE_EPILOG = """examples:
   linescan reproduce                           # rendered when the renderer works, else analytic
   linescan reproduce --data analytic --trials 50 --reports reports
   linescan reproduce --data rendered --spp 64 --seed 7
+  linescan reproduce --compare-layout scenes/planned.toml   # the rig's layout vs a plan
+  linescan reproduce --compare-layout none                  # the rig's own layout only
 """
 
 SWEEP_EPILOG = """examples:
@@ -34,7 +36,9 @@ def _reproduce(args) -> int:
     seed = reproduce.DEFAULT_SEED if args.seed is None else args.seed
     result = reproduce.run(args.reports, data=args.data, trials=trials, spp=args.spp,
                            seed=seed, rig_path=args.rig, progress=not args.quiet,
-                           workers=args.workers)
+                           workers=args.workers,
+                           compare_layout=None if args.compare_layout == "none"
+                           else args.compare_layout, compare_trials=args.compare_trials)
     print("\n".join(reproduce.summary_lines(result)))
     return 0
 
@@ -75,6 +79,12 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--workers", type=int, default=None,
                    help="processes for rendered trials (default: one per core; 1: in this "
                    "process); the results do not depend on it")
+    p.add_argument("--compare-layout", default="zigzag", metavar="LAYOUT",
+                   help="rendered: also run the trials with the target at LAYOUT ('zigzag', or "
+                   "a TOML with a [target] placement) and write layouts.md (default: zigzag; "
+                   "'none': the rig's own layout only)")
+    p.add_argument("--compare-trials", type=_positive, default=None,
+                   help="trials of the comparison layout (default: --trials)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_reproduce)
 

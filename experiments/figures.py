@@ -19,7 +19,7 @@ from matplotlib.patches import Ellipse
 from calib.fileio import save_figure
 from calib.model import project
 
-from . import protocol
+from . import protocol, trial
 
 
 def model_error_grid(model, true_cameras, nx: int = 41, ny: int = 33):
@@ -48,10 +48,11 @@ def error_map(models: dict, true_cameras, points, path, title: str = "",
     Parameters
     ----------
     models : dict
-        Method → ``StereoModel``.
+        Arm ``(method, corrected)`` (or a method name: uncorrected) → ``StereoModel``;
+        one panel per arm, in :func:`experiments.trial.arms` order (2 × 2 for four).
     true_cameras : (CameraParams, CameraParams)
     points : pandas.DataFrame
-        Table 2 long format (both methods) of the same trial.
+        Table 2 long format (every arm, with ``corrected``) of the same trial.
     path : path-like
         Output PNG.
     arrow_scale_mm : float
@@ -65,15 +66,22 @@ def error_map(models: dict, true_cameras, points, path, title: str = "",
     points (calibration error plus the noise of the test pair); ellipses are
     their predicted 1σ (from ``StereoModel.point_covariance``).
     """
-    methods = [m for m in protocol.METHODS if m in models]
-    fig = Figure(figsize=(6.2 * len(methods), 5.0))
-    axes = fig.subplots(1, len(methods), squeeze=False)
+    from .tables import arm_labels
+
+    models = {k if isinstance(k, tuple) else (k, False): v for k, v in models.items()}
+    methods = [a for a in trial.arms() if a in models]
+    ncol = 2 if len(methods) > 2 else len(methods)
+    nrow = -(-len(methods) // ncol)
+    fig = Figure(figsize=(6.2 * ncol, 5.0 * nrow))
+    axes = fig.subplots(nrow, ncol, squeeze=False)
     grids = {m: model_error_grid(models[m], true_cameras) for m in methods}
     vmax = max(float(np.nanmax(g[2])) for g in grids.values()) or 1.0
-    for ax, m in zip(axes[0], methods):
-        X, Y, err = grids[m]
+    labels = arm_labels(points)
+    for ax, arm in zip(axes.ravel(), methods):
+        X, Y, err = grids[arm]
+        m = trial.arm_label(*arm)
         im = ax.pcolormesh(X, Y, err, shading="auto", cmap="viridis", vmin=0, vmax=vmax)
-        p = points[points["method"] == m]
+        p = points[labels == m]
         ax.quiver(p["X_true"], p["Y_true"], p["dX"] * arrow_scale_mm, p["dY"] * arrow_scale_mm,
                   angles="xy", scale_units="xy", scale=1, color="w", width=0.004)
         for _, r in p.iterrows():

@@ -10,9 +10,20 @@ Table 1's rig, n = 7 translations of the 8-rod target for ``wang2022``, one rod
 at each of the 15 special locations for ``ma2014``, and Table 2's 21 test
 points. ``data="analytic"`` observes by exact projection plus i.i.d. Gaussian
 pixel noise σ = 0.43 px; ``data="rendered"`` renders, detects and measures line
-images (:mod:`experiments.rendered`). The first trial in which both methods
-calibrate fills the tables and figures (failures are counted and reported);
-all trials give the spread of Table 2's RMS per method and axis.
+images (:mod:`experiments.rendered`). The first trial in which every arm
+calibrates fills the tables and figures (failures are counted and reported);
+all trials give the spread of Table 2's RMS per arm and axis.
+
+Arms (:mod:`experiments.trial`): both methods, each without and (rendered data)
+with the detection-bias correction, told the rig's own lasers and rod diameter.
+Rendered trials draw the renderer's Monte Carlo seed and the sensor noise per
+trial, so the spread over trials holds both; nothing else varies between trials
+(the rig, its misalignment, the lasers and the rod diameter are fixed).
+
+Rendered runs also repeat the trials with the target at a second layout
+(``compare_layout``, default the zigzag; :mod:`experiments.layouts` writes
+``layouts.md``) and check the corrected accuracy against the analytic arm
+(:mod:`experiments.corrected_accuracy`, ``corrected_accuracy.md``).
 """
 
 from __future__ import annotations
@@ -62,29 +73,34 @@ def rendered_available() -> bool:
 
 
 def _spread(rows: pd.DataFrame) -> pd.DataFrame:
-    """sd over trials of each parameter estimate (estimate − truth has the same sd)."""
+    """sd over trials of each parameter estimate per arm (estimate − truth has the same sd)."""
     out = []
     ok = rows[rows["status"] == "ok"]
-    for method, g in ok.groupby("method"):
+    for (method, corr), g in ok.groupby(["method", "corrected"]):
         for c in g.columns:
             if c.startswith("err_cam") and g[c].notna().sum() > 1:
                 cam, name = int(c[7]), c[9:]
-                out.append({"method": method, "camera": cam, "parameter": name,
-                            "sd_over_trials": float(g[c].std(ddof=1))})
+                out.append({"method": method, "corrected": bool(corr), "camera": cam,
+                            "parameter": name, "sd_over_trials": float(g[c].std(ddof=1))})
         for k in (1, 2):
             if len(g) > 1:
-                out.append({"method": method, "camera": k, "parameter": "rms_px",
+                out.append({"method": method, "corrected": bool(corr), "camera": k,
+                            "parameter": "rms_px",
                             "sd_over_trials": float(g[f"rms_px_cam{k}"].std(ddof=1))})
-    return pd.DataFrame(out, columns=["method", "camera", "parameter", "sd_over_trials"])
+    return pd.DataFrame(out, columns=["method", "corrected", "camera", "parameter",
+                                      "sd_over_trials"])
 
 
-def rendered_trial(rig_path, spp, seed: int, t: int, threads: int | None = None):
+def rendered_trial(rig_path, spp, seed: int, t: int, threads: int | None = None,
+                   overrides: dict | None = None):
     """Trial ``t``'s rendered data (:func:`experiments.rendered.rendered_data`, render seed
-    per trial, profiles kept): what each worker of :func:`run` computes."""
+    per trial, profiles kept) of the rig ``rig_path`` + ``overrides`` (a layout): what each
+    worker of :func:`run` computes."""
     from . import rendered
 
-    return rendered.rendered_data(rendered.load_rig(rig_path), spp=spp, seed=seed, point=0, trial=t,
-                                  keep_profiles=True, vary_render_seed=True, threads=threads)
+    return rendered.rendered_data(rendered.load_rig(rig_path, overrides), spp=spp, seed=seed,
+                                  point=0, trial=t, keep_profiles=True, vary_render_seed=True,
+                                  threads=threads)
 
 
 def _init_worker(threads: int) -> None:
@@ -93,13 +109,14 @@ def _init_worker(threads: int) -> None:
     rendered.set_render_threads(threads)
 
 
-def _rendered_trials(rig_path, spp, seed, trials: int, workers: int):
-    """Rendered trial data in trial order: in this process (``workers == 1``, Dr.Jit on
-    every core) or in ``workers`` processes with one Dr.Jit thread each (all the
-    rendering-side Python — noise, detection — then runs in parallel too)."""
+def _rendered_trials(rig_path, spp, seed, jobs: list, workers: int):
+    """Rendered trial data of ``jobs`` = ``[(overrides, trial), ...]`` in that order: in
+    this process (``workers == 1``, Dr.Jit on every core) or in ``workers`` processes with
+    one Dr.Jit thread each (all the rendering-side Python — noise, detection — then runs
+    in parallel too)."""
     if workers <= 1:
-        for t in range(trials):
-            yield rendered_trial(rig_path, spp, seed, t)
+        for ov, t in jobs:
+            yield rendered_trial(rig_path, spp, seed, t, overrides=ov)
         return
     import multiprocessing
     import sys
@@ -116,7 +133,7 @@ def _rendered_trials(rig_path, spp, seed, trials: int, workers: int):
         import sim.truth  # noqa: F401
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
                              initargs=(1,)) as ex:
-        futures = [ex.submit(rendered_trial, rig_path, spp, seed, t) for t in range(trials)]
+        futures = [ex.submit(rendered_trial, rig_path, spp, seed, t, None, ov) for ov, t in jobs]
         for fut in futures:
             yield fut.result()
 
@@ -128,17 +145,31 @@ def default_workers(trials: int) -> int:
     return max(1, min(int(trials), os.cpu_count() or 1))
 
 
+#: What the spread over trials includes (the reports say it under each error bar).
+VARIANCE = {
+    "rendered": ("sd over trials of the rendered rig; each trial draws its own renderer Monte "
+                 "Carlo seed and sensor noise (shot, read, quantisation), and through them which "
+                 "rods the detector drops. They do not include rig misalignment, errors in the "
+                 "lasers or rod diameter the correction is told, or target manufacturing "
+                 "errors: those are fixed at the rig's values in every trial."),
+    "analytic": ("sd over trials of the i.i.d. Gaussian pixel noise (calibration and test "
+                 "pairs) only; the rig is exact and fixed."),
+}
+
+
 def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
         spp: int | None = DEFAULT_SPP, seed: int = DEFAULT_SEED, rig_path=None,
-        progress: bool = True, workers: int | None = None) -> dict:
+        progress: bool = True, workers: int | None = None,
+        compare_layout: str | None = "zigzag", compare_trials: int | None = None,
+        accuracy_trials: int = 100) -> dict:
     """Run the reproduction and write the reports.
 
     Parameters
     ----------
     reports_dir : path-like
         Output folder: ``table1.{md,csv,tex}``, ``table2.{md,csv,tex}``,
-        ``error_map.png``, ``line_profiles.png`` (rendered only),
-        ``trials.csv`` and ``reproduce.json``.
+        ``error_map.png``, ``line_profiles.png`` (rendered only), ``trials.csv``,
+        ``reproduce.json``; rendered: ``layouts.md`` and ``corrected_accuracy.md``.
     data : {"auto", "rendered", "analytic"}
         ``auto`` renders when the renderer is available, else analytic.
     trials : int
@@ -152,6 +183,16 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
         Processes for rendered trials (default :func:`default_workers`: one per core);
         1 runs them here. The results do not depend on it: each trial's data depends on
         its seeds only, and renders are bitwise the same for any Dr.Jit thread count.
+    compare_layout : str or None
+        Rendered only: also run the trials with the target at this layout
+        (:func:`experiments.layouts.overrides`: ``"zigzag"`` or a TOML with a
+        ``[target] placement``) and write ``layouts.md``; None, or a layout equal to
+        the rig's own, runs the rig's own only.
+    compare_trials : int, optional
+        Trials of the comparison layout (default ``trials``; trial indices 0..n−1, so
+        paired with the rig's own).
+    accuracy_trials : int
+        Analytic trials of the corrected-accuracy reference (rendered only; 0 skips it).
 
     Returns
     -------
@@ -160,12 +201,16 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
     """
     from calib.errors import InputError
 
+    from . import layouts
+
     if int(trials) < 1:
         raise InputError(f"--trials must be >= 1, got {trials}")
     if int(seed) < 0:
         raise InputError(f"--seed must be >= 0, got {seed}")
     if spp is not None and int(spp) < 1:
         raise InputError(f"--spp must be >= 1, got {spp}")
+    if compare_trials is not None and int(compare_trials) < 1:
+        raise InputError(f"--compare-trials must be >= 1, got {compare_trials}")
     if data == "auto":
         missing = missing_renderer()
         data = "rendered" if missing is None else "analytic"
@@ -181,43 +226,80 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
     out.mkdir(parents=True, exist_ok=True)
     if workers is not None and int(workers) < 1:
         raise InputError(f"--workers must be >= 1, got {workers}")
+    jobs = [(layouts.OWN, None, t) for t in range(int(trials))]
+    described, rig = {}, None
     if data == "rendered":
         from . import rendered
 
-        cameras = rendered.load_rig(rig_path).cameras      # checks the rig file up front
-        n_workers = default_workers(trials) if workers is None else int(workers)
-        datas = _rendered_trials(rig_path, spp, seed, int(trials), n_workers)
+        rig = rendered.load_rig(rig_path)                   # checks the rig file up front
+        cameras = rig.cameras
+        described[layouts.OWN] = "the rig's own placement: " + layouts.describe(rig)
+        if compare_layout is not None:
+            ov = layouts.overrides(compare_layout)
+            other = rendered.load_rig(rig_path, ov)
+            if layouts.same_layout(rig, other):
+                described[layouts.OWN] += f" (the same as {compare_layout!r}: nothing to compare)"
+            else:
+                lay = layouts.name(compare_layout)
+                described[lay] = layouts.describe(other)
+                n_c = int(trials) if compare_trials is None else int(compare_trials)
+                jobs += [(lay, ov, t) for t in range(n_c)]
+        n_workers = default_workers(len(jobs)) if workers is None else int(workers)
+        datas = _rendered_trials(rig_path, spp, seed, [(ov, t) for _, ov, t in jobs], n_workers)
     else:
         cameras = protocol.DEFAULT_CAMERAS
         datas = (trial.analytic_data(cameras, protocol.SIGMA_PX, seed, 0, t)
                  for t in range(int(trials)))
 
-    all_rows, first = [], None
-    for t, d in enumerate(tqdm(datas, total=int(trials), desc=f"reproduce ({data})",
-                               unit="trial", disable=not progress)):
+    all_rows, first, own_obs = [], None, []
+    for (lay, _, t), d in zip(jobs, tqdm(datas, total=len(jobs), desc=f"reproduce ({data})",
+                                         unit="trial", disable=not progress)):
         rows, points, models = trial.evaluate(d, cameras)
-        all_rows += [{"trial": t, **r} for r in rows]
+        all_rows += [{"layout": lay, "trial": t, **r} for r in rows]
+        if lay != layouts.OWN:
+            continue
+        own_obs.append(d.obs["wang2022"])
         if first is None and len(models) == len(protocol.METHODS) * len(trial.default_arms(d)):
             first = (t, d, points, models)
-    rows = pd.DataFrame(all_rows)
+    rows_all = pd.DataFrame(all_rows)
+    rows = rows_all[rows_all["layout"] == layouts.OWN]
     if first is None:
         raise InputError("calibration failed in every trial: "
                          + "; ".join(sorted(set(rows.loc[rows["status"] != "ok", "detail"]))))
     shown, d0, points, models = first
-    # tables and figures of the uncorrected arms (the corrected arms' reports come next)
-    models = {m: mod for (m, c), mod in models.items() if not c}
-    points = points[~points["corrected"].astype(bool)].drop(columns="corrected")
-    rows = rows[~rows["corrected"].astype(bool)]
     files = _write(out, data, shown, d0, points, models, rows, cameras, trials, seed, spp)
-    seconds = time.perf_counter() - t0
+    write_atomic(out / "trials.csv", rows_all.to_csv(index=False, float_format="%.17g"))
     summary = tables.trials_summary(rows[rows["status"] == "ok"])
     verdict = tables.verdict(summary)
+    extra = {}
+    if len(described) > 1:
+        n_c = sum(1 for j in jobs if j[0] != layouts.OWN)
+        note = ("" if n_c == int(trials) else f"The comparison layout ran {n_c} trials, "
+                f"the rig's own {int(trials)}; the paired differences use the common ones.")
+        files.append(layouts.write(rows_all, out, described, VARIANCE[data], note))
+        ls = layouts.summary(rows_all)
+        for _, r in ls[ls["layout"] != layouts.OWN].iterrows():
+            verdict.append(f"layout {r['layout']} − rig's own, {r['arm']}, RMS {r['axis']}: "
+                           f"{r['diff_vs_rig_mm']:+.3f} ± {r['diff_sd_mm']:.3f} mm")
+    if data == "rendered" and accuracy_trials and int(accuracy_trials) > 0:
+        from . import corrected_accuracy as ca
+
+        res = ca.check(rows, cameras, rig.target.positions(), ca.random_part_px(own_obs),
+                       seed, int(accuracy_trials))
+        files.append(ca.write(res, out, VARIANCE[data]))
+        verdict += ca.lines(res)
+        extra["corrected_accuracy"] = res
+    seconds = time.perf_counter() - t0
     manifest = {"command": "reproduce", "data": data, "trials": int(trials), "seed": int(seed),
                 "spp": spp, "rig": None if rig_path is None else str(rig_path),
                 "sigma_px": protocol.SIGMA_PX if data == "analytic" else None,
                 "n_translations": protocol.N_TRANSLATIONS, "shown_trial": first[0],
-                "failed_calibrations": int((rows["status"] != "ok").sum()),
-                "seconds": round(seconds, 2),
+                "arms": [trial.arm_label(m, c) for m, c in trial.arms(
+                    corrected=trial.default_arms(d0))],
+                "layouts": described, "variance": VARIANCE[data],
+                "render_seed_per_trial": data == "rendered",
+                "failed_calibrations": int((rows_all["status"] != "ok").sum()),
+                "seconds": round(seconds, 2), **extra,
                 "versions": _versions(), "verdict": verdict}
     write_atomic(out / "reproduce.json", json.dumps(manifest, indent=2) + "\n")
     files.append(out / "reproduce.json")
@@ -230,28 +312,31 @@ def _write(out, data, shown, d0, points, models, rows, cameras, trials, seed, sp
     n_fail = len(bad)
     fails = (f" {n_fail} of {len(rows)} calibrations failed over the {trials} trials "
              f"({', '.join(sorted(set(bad)))}); "
-             f"the tables show trial {shown}, the first in which both methods calibrated."
+             f"the tables show trial {shown}, the first in which every arm calibrated."
              if n_fail else f" Trial {shown} shown.")
     if data == "analytic":
         how = (f"Analytic observations: exact projection through Table 1's rig plus i.i.d. "
-               f"Gaussian pixel noise σ = {protocol.SIGMA_PX} px; seed {seed}.{fails}")
+               f"Gaussian pixel noise σ = {protocol.SIGMA_PX} px; seed {seed}; no detection "
+               f"bias, hence no corrected arm.{fails}")
     else:
         how = (f"Rendered observations (Mitsuba, detected rod centres; detection RMS vs truth "
-               f"{d0.detection_rms_px:.3f} px); spp {spp or 'rig default'}, seed {seed}.{fails}")
+               f"{d0.detection_rms_px:.3f} px); spp {spp or 'rig default'}, seed {seed}. "
+               "Arms: each method without and with the detection-bias correction (told the "
+               f"rig's own lasers and rod diameter).{fails}")
+    var = f"Error bars: {VARIANCE[data]}"
     cap1 = (how + " Estimates ± 1σ from the model covariance; `true` is the rig (Table 1 "
-            "as published); sd(trials) is the spread over " f"{trials} trials.")
+            "as published); sd(trials) is the spread over " f"{trials} trials. " + var)
     cap2 = (how + " `paper` columns are the published Table 2 errors. wang2022 = Wang et al. "
             "2022 (n = 7 translations of the 8-rod target); ma2014 = Ma et al. 2014 baseline "
             "(one rod at its 15 special locations).")
     files = tables.write_table1(tables.table1_long(cameras, models, _spread(rows)), out, cap1)
     ok = rows[rows["status"] == "ok"]
-    files += tables.write_table2(points, ok, out, cap2)
+    files += tables.write_table2(points, ok, out, cap2, variance=var)
     files.append(figures.error_map(models, cameras, points, out / "error_map.png",
                                    title=f"Table 2 points, {data} data, trial {shown}"))
     if "profiles" in d0.aux:
         files.append(figures.line_profiles(d0.aux["profiles"], out / "line_profiles.png",
                                            title=f"rendered line profiles, trial {shown}"))
-    write_atomic(out / "trials.csv", rows.to_csv(index=False, float_format="%.17g"))
     files.append(out / "trials.csv")
     return files
 

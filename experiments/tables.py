@@ -20,7 +20,7 @@ from calib import synthetic
 from calib.fileio import write_atomic
 from calib.model import FIELD_NAMES, N_PROJECTIVE, PARAMS
 
-from . import protocol
+from . import protocol, trial
 
 #: Rows of Table 1: (name, unit) in the paper's order (calib.model.PARAMS).
 TABLE1_ROWS = tuple((p.field, p.field_unit) for p in PARAMS)
@@ -51,22 +51,24 @@ def table1_long(true_cameras, models: dict, spread: pd.DataFrame | None = None) 
     ----------
     true_cameras : (CameraParams, CameraParams)
     models : dict
-        Method → ``StereoModel`` of the reported trial.
+        Arm ``(method, corrected)`` (or a method name: uncorrected) → ``StereoModel``
+        of the reported trial.
     spread : pandas.DataFrame, optional
-        Rows ``method, camera, parameter, sd_over_trials`` (standard deviation of
-        the estimate over repeated trials).
+        Rows ``method, [corrected,] camera, parameter, sd_over_trials`` (standard
+        deviation of the estimate over repeated trials).
 
     Returns
     -------
     pandas.DataFrame
-        ``camera, parameter, unit, method, estimate, sigma, true, error, paper,
-        sd_over_trials``; ``paper`` is Table 1 as published; ``rms_px`` rows
+        ``camera, parameter, unit, method, corrected, estimate, sigma, true, error,
+        paper, sd_over_trials``; ``paper`` is Table 1 as published; ``rms_px`` rows
         hold the reprojection RMS. ma2014's distortion rows are NaN (its lens
         is a polynomial, not Eq. 7).
     """
     paper = protocol.DEFAULT_CAMERAS
     rows = []
-    for method, model in models.items():
+    for key, model in models.items():
+        method, corrected = key if isinstance(key, tuple) else (key, False)
         for k, (est, true) in enumerate(zip(model.cameras, true_cameras)):
             e, t, p, s = (_camera_values(est), _camera_values(true), _camera_values(paper[k]),
                           _sigmas(model, k))
@@ -74,17 +76,40 @@ def table1_long(true_cameras, models: dict, spread: pd.DataFrame | None = None) 
                 v = e[name] if (method == "wang2022" or name not in FIELD_NAMES[N_PROJECTIVE:]) \
                     else np.nan
                 rows.append({"camera": true.id, "parameter": name, "unit": unit,
-                             "method": method, "estimate": v, "sigma": s[name], "true": t[name],
-                             "error": v - t[name], "paper": p[name]})
+                             "method": method, "corrected": bool(corrected), "estimate": v,
+                             "sigma": s[name], "true": t[name], "error": v - t[name],
+                             "paper": p[name]})
             rows.append({"camera": true.id, "parameter": "rms_px", "unit": "px", "method": method,
-                         "estimate": float(model.rms_px[k]), "sigma": np.nan, "true": np.nan,
-                         "error": np.nan, "paper": synthetic.TABLE1_RMS_PX[k]})
+                         "corrected": bool(corrected), "estimate": float(model.rms_px[k]),
+                         "sigma": np.nan, "true": np.nan, "error": np.nan,
+                         "paper": synthetic.TABLE1_RMS_PX[k]})
     df = pd.DataFrame(rows)
     if spread is not None and len(spread):
-        df = df.merge(spread, on=["method", "camera", "parameter"], how="left")
+        spread = with_corrected(spread)
+        df = df.merge(spread, on=["method", "corrected", "camera", "parameter"], how="left")
     else:
         df["sd_over_trials"] = np.nan
     return df
+
+
+def with_corrected(df: pd.DataFrame) -> pd.DataFrame:
+    """``df`` with a boolean ``corrected`` column (False where it has none)."""
+    if "corrected" in df.columns:
+        return df.assign(corrected=df["corrected"].astype(bool))
+    return df.assign(corrected=False)
+
+
+def arm_labels(df: pd.DataFrame) -> pd.Series:
+    """Each row's arm name (:func:`experiments.trial.arm_label`)."""
+    d = with_corrected(df)
+    return pd.Series([trial.arm_label(m, c) for m, c in zip(d["method"], d["corrected"])],
+                     index=df.index, dtype=object)
+
+
+def present_arms(df: pd.DataFrame, methods=protocol.METHODS) -> list[str]:
+    """Arm names present in ``df``, in report order (uncorrected first, per method)."""
+    have = set(arm_labels(df))
+    return [trial.arm_label(m, c) for m, c in trial.arms(methods) if trial.arm_label(m, c) in have]
 
 
 def _fmt(name, v) -> str:
@@ -99,7 +124,8 @@ def _pm(name, v, s) -> str:
 
 def table1_wide(t1: pd.DataFrame) -> pd.DataFrame:
     """Table 1 laid out as in the paper: parameters down, cameras across, strings."""
-    methods = [m for m in protocol.METHODS if m in set(t1["method"])]
+    methods = present_arms(t1)
+    t1 = t1.assign(method=arm_labels(t1))
     out = []
     for name, _unit in (*TABLE1_ROWS, ("rms_px", "px")):
         r = {"parameter": name}
@@ -145,14 +171,16 @@ def to_latex(df: pd.DataFrame, caption: str) -> str:
 def table2_wide(points: pd.DataFrame) -> pd.DataFrame:
     """Table 2 as in the paper plus the paper's published errors, with |Δ|max and RMS rows."""
     paper = synthetic.TABLE2_PAPER
-    methods = [m for m in ("ma2014", "wang2022") if m in set(points["method"])]
+    published = [m for m in ("ma2014", "wang2022") if m in set(points["method"])]
+    methods = present_arms(points, ("ma2014", "wang2022"))
+    points = points.assign(method=arm_labels(points))
     base = points[points["method"] == methods[0]][["point", "X_true", "Y_true"]]
     out = base.rename(columns={"X_true": "X_w true", "Y_true": "Y_w true"}).reset_index(drop=True)
     for m in methods:
         p = points[points["method"] == m].sort_values("point").reset_index(drop=True)
         out[f"{m} X_w"], out[f"{m} Y_w"] = p["X_meas"], p["Y_meas"]
         out[f"{m} ΔX"], out[f"{m} ΔY"] = p["dX"], p["dY"]
-    for m in methods:
+    for m in published:
         q = paper[paper["method"] == m].sort_values("point").reset_index(drop=True)
         out[f"paper {m} ΔX"], out[f"paper {m} ΔY"] = q["dX"], q["dY"]
     num = out.copy()
@@ -167,44 +195,56 @@ def table2_wide(points: pd.DataFrame) -> pd.DataFrame:
 
 
 def trials_summary(trials: pd.DataFrame) -> pd.DataFrame:
-    """Spread of Table 2's RMS over repeated trials, per method and axis.
+    """Spread of Table 2's RMS over repeated trials, per arm and axis.
 
     Parameters
     ----------
     trials : pandas.DataFrame
-        One row per (trial, method): ``trial, method, rms_x_mm, rms_y_mm``.
+        One row per (trial, arm): ``trial, method, [corrected,] rms_x_mm, rms_y_mm``.
 
     Returns
     -------
     pandas.DataFrame
-        ``axis, method, mean_mm, sd_mm, median_mm`` plus, on the ``ma2014`` rows,
-        the paired difference ma2014 − wang2022 (mean, sd) and the fraction of
-        trials in which wang2022 has the smaller RMS.
+        ``axis, method, corrected, arm, n_trials, mean_mm, sd_mm, median_mm`` plus,
+        on each ``ma2014`` row, the paired difference ma2014 − wang2022 of the same
+        correction (``diff_ma_minus_wang_mm``, ``diff_sd_mm``) and the fraction of
+        trials in which wang2022 has the smaller RMS (``wang_wins_frac``); on each
+        corrected row, the paired difference corrected − uncorrected of that method
+        (``diff_corr_minus_uncorr_mm``, ``diff_corr_sd_mm``). Paired: same trial,
+        same test images.
     """
+    trials = with_corrected(trials)
     rows = []
     for axis in ("x", "y"):
         col = f"rms_{axis}_mm"
-        piv = trials.pivot_table(index="trial", columns="method", values=col)
-        for m in [m for m in protocol.METHODS if m in piv.columns]:
-            rows.append({"axis": axis.upper(), "method": m, "n_trials": int(piv[m].notna().sum()),
-                         "mean_mm": piv[m].mean(), "sd_mm": piv[m].std(ddof=1),
-                         "median_mm": piv[m].median()})
-        if {"wang2022", "ma2014"} <= set(piv.columns):
-            d = (piv["ma2014"] - piv["wang2022"]).dropna()    # paired: same trial, same test pairs
-            rows[-1].update({"diff_ma_minus_wang_mm": d.mean(),
-                             "diff_sd_mm": d.std(ddof=1) if len(d) > 1 else np.nan,
-                             "wang_wins_frac": float((d > 0).mean()) if len(d) else np.nan})
+        piv = trials.pivot_table(index="trial", columns=["method", "corrected"], values=col)
+        for m, c in [a for a in trial.arms() if a in piv.columns]:
+            r = {"axis": axis.upper(), "method": m, "corrected": c, "arm": trial.arm_label(m, c),
+                 "n_trials": int(piv[(m, c)].notna().sum()), "mean_mm": piv[(m, c)].mean(),
+                 "sd_mm": piv[(m, c)].std(ddof=1), "median_mm": piv[(m, c)].median()}
+            if m == "ma2014" and ("wang2022", c) in piv.columns:
+                d = (piv[(m, c)] - piv[("wang2022", c)]).dropna()
+                r.update({"diff_ma_minus_wang_mm": d.mean(),
+                          "diff_sd_mm": d.std(ddof=1) if len(d) > 1 else np.nan,
+                          "wang_wins_frac": float((d > 0).mean()) if len(d) else np.nan})
+            if c and (m, False) in piv.columns:
+                d = (piv[(m, True)] - piv[(m, False)]).dropna()
+                r.update({"diff_corr_minus_uncorr_mm": d.mean(),
+                          "diff_corr_sd_mm": d.std(ddof=1) if len(d) > 1 else np.nan})
+            rows.append(r)
     return pd.DataFrame(rows)
 
 
 def verdict(summary: pd.DataFrame) -> list[str]:
-    """One sentence per axis: which method wins Table 2's RMS, by how much, with spread.
+    """One sentence per axis and correction: which method wins Table 2's RMS, by how much,
+    with spread; then one per corrected method: what the correction changes.
 
     A method "wins" when the mean paired difference exceeds twice its standard
     error over trials; otherwise the sentence says there is no significant difference.
     """
     out = []
-    for axis, g in summary.groupby("axis", sort=True):
+    summary = with_corrected(summary)
+    for (corr, axis), g in summary.groupby(["corrected", "axis"], sort=True):
         g = g.set_index("method")
         if not {"wang2022", "ma2014"} <= set(g.index):
             continue
@@ -217,20 +257,31 @@ def verdict(summary: pd.DataFrame) -> list[str]:
         else:
             win = ("wang2022" if d > 0 else "ma2014") + " wins"
         sd_s = f" (sd {sd:.3f} mm, standard error {se:.3f} mm)" if np.isfinite(sd) else ""
-        out.append(f"{axis}: {win}; RMS wang2022 {w['mean_mm']:.3f} ± {w['sd_mm']:.3f} mm, "
+        head = f"{axis}, corrected" if corr else axis
+        out.append(f"{head}: {win}; RMS wang2022 {w['mean_mm']:.3f} ± {w['sd_mm']:.3f} mm, "
                    f"ma2014 {m['mean_mm']:.3f} ± {m['sd_mm']:.3f} mm (mean ± sd over "
                    f"{int(w['n_trials'])} trials); ma2014 − wang2022 = {d:+.3f} mm{sd_s}; "
                    f"wang2022 smaller in {100 * frac:.0f}% of trials.")
+    if "diff_corr_minus_uncorr_mm" in summary.columns:
+        for _, r in summary[summary["corrected"]].iterrows():
+            d, sd = r["diff_corr_minus_uncorr_mm"], r["diff_corr_sd_mm"]
+            if np.isfinite(d):
+                sd_s = f" (sd {sd:.3f} mm)" if np.isfinite(sd) else ""
+                out.append(f"{r['axis']}: the correction changes {r['method']}'s RMS by "
+                           f"{d:+.3f} mm{sd_s}, paired over {int(r['n_trials'])} trials.")
     return out
 
 
 def fmt_summary(summary: pd.DataFrame) -> pd.DataFrame:
     """Summary table as strings for Markdown/LaTeX."""
+    if "arm" in summary.columns:
+        summary = summary.drop(columns=[c for c in ("method", "corrected") if c in summary])
+        summary = summary[["arm", *[c for c in summary.columns if c != "arm"]]]
     s = summary.copy().astype(object)
     for c in summary.columns:
         if c.endswith("_mm"):
             s[c] = [f"{v:.3f}" if isinstance(v, float) and np.isfinite(v) else "" for v in s[c]]
-        elif c == "wang_wins_frac":
+        elif c in ("wang_wins_frac",):
             s[c] = [f"{v:.2f}" if isinstance(v, float) and np.isfinite(v) else "" for v in s[c]]
     return s
 
@@ -250,8 +301,10 @@ def write_table1(t1: pd.DataFrame, out_dir, caption: str, tex: bool = True) -> l
 
 
 def write_table2(points: pd.DataFrame, trials: pd.DataFrame, out_dir, caption: str,
-                 tex: bool = True) -> list[Path]:
-    """Write ``table2.csv`` (long, TABLE2_COLUMNS), ``table2.md`` (and ``table2.tex``)."""
+                 tex: bool = True, variance: str = "") -> list[Path]:
+    """Write ``table2.csv`` (long, TABLE2_COLUMNS plus ``corrected`` when the points have
+    it), ``table2.md`` (and ``table2.tex``). ``variance`` says what the spread over
+    trials includes (printed under its heading)."""
     from .metrics import TABLE2_COLUMNS
 
     out = Path(out_dir)
@@ -260,9 +313,11 @@ def write_table2(points: pd.DataFrame, trials: pd.DataFrame, out_dir, caption: s
     summ = trials_summary(trials)
     lines = verdict(summ)
     paths = [out / "table2.csv", out / "table2.md"]
-    write_atomic(paths[0], points[list(TABLE2_COLUMNS)].to_csv(index=False, float_format="%.17g"))
+    cols = list(TABLE2_COLUMNS) + (["corrected"] if "corrected" in points.columns else [])
+    write_atomic(paths[0], points[cols].to_csv(index=False, float_format="%.17g"))
     md = [f"# Table 2: 2-D coordinate measurement\n\n{caption}\n", to_markdown(wide),
           f"\n## Spread over {summ['n_trials'].max()} trials (Table 2's RMS)\n",
+          *([variance + "\n"] if variance else []),
           to_markdown(fmt_summary(summ)), "\n" + "\n".join(f"- {s}" for s in lines) + "\n"]
     write_atomic(paths[1], "\n".join(md))
     if tex:

@@ -86,25 +86,33 @@ class TrialData:
 
 def analytic_data(cameras, sigma_px: float, seed: int, point: int, trial: int,
                   n_translations: int = protocol.N_TRANSLATIONS,
-                  points_mm=protocol.TEST_POINTS_MM, illumination=None) -> TrialData:
+                  points_mm=protocol.TEST_POINTS_MM, illumination=None,
+                  placements=None) -> TrialData:
     """Analytic trial data: exact projection (Eq. 2, 7, 8) plus i.i.d. N(0, σ²) px.
 
     The two methods see independent calibration noise (different rods) but the
     same noisy test pairs, as they would measure the same test images.
     ``illumination`` (a :class:`calib.lasers.Illumination`) adds the corrected arm;
     analytic data have no detection bias, so it then measures what a correction
-    applied to bias-free data costs.
+    applied to bias-free data costs. ``placements`` (``translation, rod, X_w, Y_w``, a
+    rig's ``target.positions()``) replaces wang2022's zigzag target (then
+    ``n_translations`` is ignored).
     """
+    from calib import synthetic
+
     obs = {m: protocol.analytic_calibration(cameras, m, sigma_px,
                                             seeds.rng(seed, point, trial, f"calib_{m}"),
                                             n_translations=n_translations)
+           if placements is None or m != "wang2022" else
+           synthetic.observe(cameras, placements, sigma_px=sigma_px,
+                             rng=seeds.rng(seed, point, trial, f"calib_{m}"))
            for m in protocol.METHODS}
     u1, u2 = protocol.analytic_test_pixels(cameras, points_mm, sigma_px,
                                            seeds.rng(seed, point, trial, "test"))
     det = detection_rms(cameras, obs["wang2022"])
     targets = None if illumination is None else {
         m: protocol.calibration_points(m, n_translations=n_translations)
-        for m in protocol.METHODS}
+        if placements is None or m != "wang2022" else placements for m in protocol.METHODS}
     return TrialData("analytic", obs, (u1, u2), np.asarray(points_mm, float), float(sigma_px),
                      det, illumination=illumination, targets=targets)
 

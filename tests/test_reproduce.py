@@ -23,8 +23,9 @@ def test_writes_tables_with_the_right_columns(analytic_reports):
                  "table2.tex", "error_map.png", "trials.csv", "reproduce.json"):
         assert (out / name).is_file(), name
     t2 = pd.read_csv(out / "table2.csv")
-    assert tuple(t2.columns) == metrics.TABLE2_COLUMNS
+    assert tuple(t2.columns) == (*metrics.TABLE2_COLUMNS, "corrected")
     assert sorted(set(t2["method"])) == ["ma2014", "wang2022"]
+    assert not t2["corrected"].any()          # analytic data: no bias, no corrected arm
     assert len(t2) == 42 and sorted(set(t2["point"])) == list(range(1, 22))
     np.testing.assert_allclose(t2["dX"], t2["X_meas"] - t2["X_true"], atol=1e-9)
     np.testing.assert_allclose(t2[["X_true", "Y_true"]].to_numpy()[:21],
@@ -184,3 +185,60 @@ def test_corrected_arm_removes_a_modelled_bias(rig_illumination):
             assert abs(r[(m, False)][ax] - free[m][ax]) > 10 * left, (m, ax)
     w = points[(points["method"] == "wang2022") & points["corrected"]]
     assert len(w) == 21 and np.isfinite(w["sigma_X"]).all()
+
+
+def test_summary_and_verdict_per_arm():
+    """Four arms: ma − wang paired within each correction, corrected − uncorrected per method."""
+    rows = []
+    for t, (w0, m0, w1, m1) in enumerate([(1.2, 0.4, 0.10, 0.25), (1.3, 0.35, 0.12, 0.27),
+                                          (1.1, 0.38, 0.11, 0.24)]):
+        rows += [{"trial": t, "method": "wang2022", "corrected": False, "rms_x_mm": w0},
+                 {"trial": t, "method": "ma2014", "corrected": False, "rms_x_mm": m0},
+                 {"trial": t, "method": "wang2022", "corrected": True, "rms_x_mm": w1},
+                 {"trial": t, "method": "ma2014", "corrected": True, "rms_x_mm": m1}]
+    df = pd.DataFrame(rows).assign(rms_y_mm=lambda d: d["rms_x_mm"] / 2)
+    s = tables.trials_summary(df)
+    x = s[s["axis"] == "X"].set_index("arm")
+    assert list(x.index) == ["wang2022", "ma2014", "wang2022 corrected", "ma2014 corrected"]
+    assert x.loc["ma2014 corrected", "diff_ma_minus_wang_mm"] == pytest.approx(
+        np.mean([0.15, 0.15, 0.13]))
+    assert x.loc["wang2022 corrected", "diff_corr_minus_uncorr_mm"] == pytest.approx(
+        np.mean([0.10 - 1.2, 0.12 - 1.3, 0.11 - 1.1]))
+    v = tables.verdict(s)
+    assert v[0].startswith("X: ma2014 wins") and v[2].startswith("X, corrected: wang2022 wins")
+    assert any(line.startswith("X: the correction changes wang2022's RMS by -1.")
+               for line in v)
+    wide = tables.fmt_summary(s)
+    assert list(wide.columns[:2]) == ["arm", "axis"]
+
+
+def test_random_part_is_the_pooled_spread_per_rod():
+    from experiments import corrected_accuracy as ca
+
+    rng = np.random.default_rng(0)
+    base = pd.DataFrame({"camera": [1, 1, 2], "translation": [0, 0, 0], "rod": [0, 1, 0]})
+    offsets = np.array([5.0, -3.0, 100.0])              # per-rod bias: must not count
+    obs = [base.assign(u=offsets + rng.normal(0, 0.05, 3)) for _ in range(400)]
+    sig = ca.random_part_px(obs)
+    assert sig["dof"] == 3 * 399 and sig["n_rods"] == 3
+    assert sig["sigma_px"] == pytest.approx(0.05, rel=0.06)   # 1197 dof: ±2 % at 1σ
+
+
+def test_layout_summary_pairs_trials():
+    from experiments import layouts
+
+    rows = pd.DataFrame([{"layout": lay, "trial": t, "method": "wang2022", "corrected": c,
+                          "status": "ok", "rms_x_mm": x + t * 0.01, "rms_y_mm": x / 2}
+                         for t in range(3) for lay, c, x in
+                         (("rig", False, 0.5), ("zigzag", False, 1.2), ("rig", True, 0.1),
+                          ("zigzag", True, 0.12))])
+    s = layouts.summary(rows)
+    z = s[(s["layout"] == "zigzag") & (s["axis"] == "X")].set_index("arm")
+    assert z.loc["wang2022", "diff_vs_rig_mm"] == pytest.approx(0.7)
+    assert z.loc["wang2022 corrected", "diff_sd_mm"] == pytest.approx(0.0, abs=1e-12)
+    w = layouts.wide(s)
+    assert "RMS X zigzag (mm)" in w.columns and "X: zigzag − rig (mm)" in w.columns
+    assert layouts.overrides("zigzag") == {"target": {"placement": "zigzag"}}
+    from calib.errors import InputError
+    with pytest.raises(InputError, match="neither 'zigzag'"):
+        layouts.overrides("no/such/layout.toml")

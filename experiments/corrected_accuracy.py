@@ -1,0 +1,140 @@
+"""Corrected accuracy on rendered data against the analytic arm at the detector's random σ
+(issue 7, "What it must show").
+
+SYNOPSIS::
+
+    from experiments import corrected_accuracy as ca
+    sig = ca.random_part_px([d.obs["wang2022"] for d in rendered_trials])
+    res = ca.check(rendered_rows, rig, sig["sigma_px"], seed=1, trials=100)
+    ca.write(res, "reports")
+
+Once the detection bias is removed, what is left of the detection error should be
+its random part, and wang2022 on the corrected rendered data should then measure
+Table 2's points as well as wang2022 on analytic data with i.i.d. noise of that σ.
+
+The random part is the spread of each calibration rod's detected ``u`` over the
+trials (each trial draws its own render seed and sensor noise): per rod and
+camera the deviations from that rod's mean over trials, pooled,
+``σ² = Σ (u − ū_rod)² / Σ (n_rod − 1)``. The analytic arm projects the same rig's
+cameras at the same placements, adds N(0, σ²) to every ``u`` (calibration and test
+pairs), and calibrates wang2022 uncorrected (there is no bias to correct).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from calib.fileio import write_atomic
+
+from . import metrics, protocol, trial
+
+#: The check passes when the rendered/analytic ratio of the mean RMS is within this.
+TOLERANCE = 0.15
+#: Seed offset of the analytic reference: its streams must not repeat the rendered trials'.
+POINT = 1
+
+
+def random_part_px(observations: list) -> dict:
+    """Pooled spread of each rod's detected ``u`` over trials, px.
+
+    Parameters
+    ----------
+    observations : list of DataFrame
+        One observations table per trial (``camera, translation, rod, u``), same rods.
+
+    Returns
+    -------
+    dict
+        ``sigma_px``, ``dof`` (Σ (n_rod − 1)), ``n_rods`` (rods seen in ≥ 2 trials),
+        ``n_trials``.
+    """
+    df = pd.concat([o.assign(_trial=i) for i, o in enumerate(observations)], ignore_index=True)
+    df = df[np.isfinite(df["u"])]
+    g = df.groupby(["camera", "translation", "rod"])["u"]
+    dev = df["u"] - g.transform("mean")
+    n = g.transform("size")
+    keep = n >= 2
+    dof = int((g.size()[g.size() >= 2] - 1).sum())
+    ss = float((dev[keep] ** 2).sum())
+    return {"sigma_px": math.sqrt(ss / dof) if dof else float("nan"), "dof": dof,
+            "n_rods": int((g.size() >= 2).sum()), "n_trials": len(observations)}
+
+
+def analytic_reference(cameras, placements, sigma_px: float, seed: int, trials: int,
+                       points_mm=protocol.TEST_POINTS_MM) -> pd.DataFrame:
+    """wang2022 on analytic data at ``sigma_px``: one row per trial, ``rms_x_mm``,
+    ``rms_y_mm`` (the same scoring as :func:`experiments.trial.evaluate`)."""
+    from calib.errors import LinescanError
+    from calib.stereo import calibrate
+
+    out = []
+    for t in range(int(trials)):
+        d = trial.analytic_data(cameras, sigma_px, seed, POINT, t, points_mm=points_mm,
+                                placements=placements)
+        try:
+            model = calibrate(d.obs["wang2022"], method="wang2022", sigma_px=sigma_px)
+            p = metrics.measure_points(model, *d.u_test_px, d.points_mm, sigma_px)
+        except LinescanError:
+            continue
+        s = metrics.summarise(model, p, cameras)
+        out.append({"trial": t, "rms_x_mm": s["rms_x_mm"], "rms_y_mm": s["rms_y_mm"]})
+    return pd.DataFrame(out)
+
+
+def check(rendered_rows: pd.DataFrame, cameras, placements, sigma: dict, seed: int,
+          trials: int) -> dict:
+    """Compare wang2022's corrected rendered RMS with the analytic reference at σ.
+
+    Returns a dict with ``sigma`` (of :func:`random_part_px`), per axis the rendered
+    and analytic mean ± sd, the ratio rendered/analytic and ``within`` (|ratio − 1| ≤
+    :data:`TOLERANCE`), and ``passed`` (both axes)."""
+    r = rendered_rows[(rendered_rows["status"] == "ok") & (rendered_rows["method"] == "wang2022")
+                      & rendered_rows["corrected"].astype(bool)]
+    ref = analytic_reference(cameras, placements, sigma["sigma_px"], seed, trials)
+    res = {"sigma": sigma, "analytic_trials": len(ref), "rendered_trials": len(r),
+           "tolerance": TOLERANCE, "axes": {}}
+    for axis in ("x", "y"):
+        a, b = r[f"rms_{axis}_mm"], ref[f"rms_{axis}_mm"]
+        ratio = float(a.mean() / b.mean())
+        res["axes"][axis.upper()] = {
+            "rendered_mean_mm": float(a.mean()), "rendered_sd_mm": float(a.std(ddof=1)),
+            "analytic_mean_mm": float(b.mean()), "analytic_sd_mm": float(b.std(ddof=1)),
+            "ratio": ratio, "within": bool(abs(ratio - 1) <= TOLERANCE)}
+    res["passed"] = all(v["within"] for v in res["axes"].values())
+    return res
+
+
+def lines(res: dict) -> list[str]:
+    """The comparison in sentences (reproduce's summary and ``corrected_accuracy.md``)."""
+    s = res["sigma"]
+    out = [f"random part of the detection error: σ = {s['sigma_px']:.4f} px (spread of each "
+           f"rod's detected u over {s['n_trials']} trials, pooled over {s['n_rods']} rod "
+           f"images, {s['dof']} degrees of freedom)"]
+    for axis, v in res["axes"].items():
+        out.append(f"{axis}: wang2022 corrected rendered RMS {v['rendered_mean_mm']:.3f} ± "
+                   f"{v['rendered_sd_mm']:.3f} mm ({res['rendered_trials']} trials) vs analytic "
+                   f"at σ {v['analytic_mean_mm']:.3f} ± {v['analytic_sd_mm']:.3f} mm "
+                   f"({res['analytic_trials']} trials): ratio {v['ratio']:.3f} "
+                   f"({'within' if v['within'] else 'NOT within'} ±{100 * res['tolerance']:.0f} %)")
+    out.append("corrected-accuracy check: " + ("passed" if res["passed"] else "FAILED"))
+    return out
+
+
+def write(res: dict, out_dir, variance: str) -> Path:
+    """Write ``corrected_accuracy.md``."""
+    body = ["# Corrected accuracy: rendered data against the analytic arm\n",
+            "Issue 7: on the rendered rig, wang2022's Table-2 RMS after the detection-bias "
+            "correction against wang2022 on analytic data (same cameras, same placements, "
+            "same 21 test points) with i.i.d. Gaussian pixel noise of σ equal to the random "
+            "part of the rendered detection error (the spread of each calibration rod's "
+            "detected u over the trials, pooled). Target: the ratio within "
+            f"±{100 * res['tolerance']:.0f} %.\n",
+            f"Error bars (sd over trials), rendered: {variance} Analytic: the i.i.d. pixel "
+            "noise only.\n", *[f"- {x}" for x in lines(res)], ""]
+    path = Path(out_dir) / "corrected_accuracy.md"
+    write_atomic(path, "\n".join(body))
+    return path

@@ -1,0 +1,131 @@
+"""The target's layout as a factor: the rig's own placement against another (issue 8 item 2).
+
+SYNOPSIS::
+
+    from experiments import layouts
+    ov = layouts.overrides("zigzag")                 # rig overrides for the other layout
+    layouts.write(rows, "reports", {"rig": "...", "zigzag": "..."}, variance="...")
+
+``linescan reproduce`` runs the same trials (same seeds: same render and sensor
+noise streams) with the target at the rig's own placement and at a second layout
+(``--compare-layout``: ``zigzag`` or a rig TOML whose ``[target]`` has a
+``placement`` list, such as ``linescan plan``'s output), every arm of each, and
+writes ``layouts.md``: Table 2's RMS X and Y, mean ± sd over trials, per layout
+and arm, with the paired difference between the layouts.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from calib.errors import InputError
+from calib.fileio import write_atomic
+
+from . import tables, trial
+
+#: Name of the rig's own placement in the results (``layout`` column).
+OWN = "rig"
+
+
+def overrides(layout: str) -> dict:
+    """Rig overrides that put the target at ``layout``: ``"zigzag"``, or the path of a
+    TOML whose ``[target]`` holds ``placement`` (and optionally ``translations``)."""
+    if layout == "zigzag":
+        return {"target": {"placement": "zigzag"}}
+    p = Path(layout)
+    if not p.is_file():
+        raise InputError(f"--compare-layout: {layout!r} is neither 'zigzag' nor a rig TOML")
+    try:
+        t = tomllib.loads(p.read_text()).get("target", {})
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise InputError(f"--compare-layout {p}: unreadable TOML ({exc})") from None
+    if "placement" not in t:
+        raise InputError(f"--compare-layout {p}: no [target] placement")
+    return {"target": {k: t[k] for k in ("placement", "translations") if k in t}}
+
+
+def name(layout: str) -> str:
+    """Short name of a comparison layout: ``zigzag`` or the TOML's stem."""
+    return "zigzag" if layout == "zigzag" else Path(layout).stem
+
+
+def describe(rig) -> str:
+    """``zigzag (7 translations)`` or ``explicit list of 7 placements``."""
+    pl = rig.target.placement
+    if isinstance(pl, str):
+        return f"{pl} ({rig.target.translations} translations)"
+    return f"explicit list of {len(pl)} placements"
+
+
+def same_layout(rig_a, rig_b) -> bool:
+    """True when both rigs put the target's rods at the same places."""
+    a, b = rig_a.target.positions(), rig_b.target.positions()
+    return a.shape == b.shape and np.allclose(a[["X_w", "Y_w"]].to_numpy(float),
+                                              b[["X_w", "Y_w"]].to_numpy(float))
+
+
+def summary(rows: pd.DataFrame) -> pd.DataFrame:
+    """Per layout, arm and axis: ``n_trials, mean_mm, sd_mm`` of Table 2's RMS; on the
+    non-own layouts, the paired difference to the rig's own (same trial index)."""
+    ok = tables.with_corrected(rows[rows["status"] == "ok"])
+    out = []
+    for axis in ("x", "y"):
+        col = f"rms_{axis}_mm"
+        piv = ok.pivot_table(index="trial", columns=["layout", "method", "corrected"],
+                             values=col)
+        for lay in dict.fromkeys(ok["layout"]):
+            for m, c in trial.arms():
+                if (lay, m, c) not in piv.columns:
+                    continue
+                v = piv[(lay, m, c)].dropna()
+                r = {"axis": axis.upper(), "layout": lay, "arm": trial.arm_label(m, c),
+                     "n_trials": len(v), "mean_mm": v.mean(),
+                     "sd_mm": v.std(ddof=1) if len(v) > 1 else np.nan}
+                if lay != OWN and (OWN, m, c) in piv.columns:
+                    d = (piv[(lay, m, c)] - piv[(OWN, m, c)]).dropna()
+                    r.update({"diff_vs_rig_mm": d.mean(),
+                              "diff_sd_mm": d.std(ddof=1) if len(d) > 1 else np.nan,
+                              "n_paired": len(d)})
+                out.append(r)
+    return pd.DataFrame(out)
+
+
+def wide(summ: pd.DataFrame) -> pd.DataFrame:
+    """One row per arm; per layout and axis ``mean ± sd``; the paired differences."""
+    out = []
+    lays = list(dict.fromkeys(summ["layout"]))
+    for arm in dict.fromkeys(summ["arm"]):
+        r = {"arm": arm}
+        for axis in ("X", "Y"):
+            for lay in lays:
+                q = summ[(summ["arm"] == arm) & (summ["axis"] == axis) & (summ["layout"] == lay)]
+                if q.empty:
+                    continue
+                q = q.iloc[0]
+                r[f"RMS {axis} {lay} (mm)"] = f"{q['mean_mm']:.3f} ± {q['sd_mm']:.3f}"
+                if lay != OWN and np.isfinite(q.get("diff_vs_rig_mm", np.nan)):
+                    r[f"{axis}: {lay} − rig (mm)"] = (f"{q['diff_vs_rig_mm']:+.3f} ± "
+                                                      f"{q['diff_sd_mm']:.3f}")
+        out.append(r)
+    return pd.DataFrame(out)
+
+
+def write(rows: pd.DataFrame, out_dir, described: dict, variance: str, note: str = "") -> Path:
+    """Write ``layouts.md``. ``described``: layout name → description; ``variance``: what
+    the error bars include; ``note``: anything else the reader must know (fewer trials)."""
+    summ = summary(rows)
+    lines = ["# Target layout: the rig's own placement against another\n",
+             "Table 2's RMS over the 21 test points, mean ± sd over trials, per layout and "
+             "arm (both methods, without and with the detection-bias correction). The "
+             "difference columns are paired: same trial index, hence the same render and "
+             "sensor seeds, layout − rig's own (mean ± sd of the per-trial difference).\n",
+             *[f"- `{k}`: {v}" for k, v in described.items()], "",
+             f"Error bars: {variance}", *([note] if note else []), "",
+             tables.to_markdown(wide(summ))]
+    path = Path(out_dir) / "layouts.md"
+    write_atomic(path, "\n".join(lines))
+    return path
