@@ -50,7 +50,9 @@ def random_part_px(observations: list) -> dict:
     -------
     dict
         ``sigma_px``, ``dof`` (Σ (n_rod − 1)), ``n_rods`` (rods seen in ≥ 2 trials),
-        ``n_trials``.
+        ``n_trials``, and ``sigma_robust_px``: 1.4826 × the median |deviation|, scaled
+        by √(N / dof) like the pooled σ, which a few gross detection failures (a rod
+        matched to its neighbour's hump in one trial) do not inflate.
     """
     df = pd.concat([o.assign(_trial=i) for i, o in enumerate(observations)], ignore_index=True)
     df = df[np.isfinite(df["u"])]
@@ -60,8 +62,11 @@ def random_part_px(observations: list) -> dict:
     keep = n >= 2
     dof = int((g.size()[g.size() >= 2] - 1).sum())
     ss = float((dev[keep] ** 2).sum())
+    robust = (1.4826 * float(np.median(np.abs(dev[keep]))) * math.sqrt(int(keep.sum()) / dof)
+              if dof else float("nan"))
     return {"sigma_px": math.sqrt(ss / dof) if dof else float("nan"), "dof": dof,
-            "n_rods": int((g.size() >= 2).sum()), "n_trials": len(observations)}
+            "n_rods": int((g.size() >= 2).sum()), "n_trials": len(observations),
+            "sigma_robust_px": robust}
 
 
 def analytic_reference(cameras, placements, sigma_px: float, seed: int, trials: int,
@@ -97,13 +102,20 @@ def check(rendered_rows: pd.DataFrame, cameras, placements, sigma: dict, seed: i
     ref = analytic_reference(cameras, placements, sigma["sigma_px"], seed, trials)
     res = {"sigma": sigma, "analytic_trials": len(ref), "rendered_trials": len(r),
            "tolerance": TOLERANCE, "axes": {}}
+    rob = analytic_reference(cameras, placements, sigma["sigma_robust_px"], seed, trials) \
+        if np.isfinite(sigma.get("sigma_robust_px", np.nan)) else None
     for axis in ("x", "y"):
         a, b = r[f"rms_{axis}_mm"], ref[f"rms_{axis}_mm"]
         ratio = float(a.mean() / b.mean())
         res["axes"][axis.upper()] = {
             "rendered_mean_mm": float(a.mean()), "rendered_sd_mm": float(a.std(ddof=1)),
             "analytic_mean_mm": float(b.mean()), "analytic_sd_mm": float(b.std(ddof=1)),
-            "ratio": ratio, "within": bool(abs(ratio - 1) <= TOLERANCE)}
+            "ratio": ratio, "within": bool(abs(ratio - 1) <= TOLERANCE),
+            "rendered_median_mm": float(a.median())}
+        if rob is not None and len(rob):
+            res["axes"][axis.upper()].update(
+                analytic_robust_mean_mm=float(rob[f"rms_{axis}_mm"].mean()),
+                ratio_robust=float(a.mean() / rob[f"rms_{axis}_mm"].mean()))
     res["passed"] = all(v["within"] for v in res["axes"].values())
     return res
 
@@ -113,13 +125,17 @@ def lines(res: dict) -> list[str]:
     s = res["sigma"]
     out = [f"random part of the detection error: σ = {s['sigma_px']:.4f} px (spread of each "
            f"rod's detected u over {s['n_trials']} trials, pooled over {s['n_rods']} rod "
-           f"images, {s['dof']} degrees of freedom)"]
+           f"images, {s['dof']} degrees of freedom); robust (MAD) σ = "
+           f"{s.get('sigma_robust_px', float('nan')):.4f} px"]
     for axis, v in res["axes"].items():
         out.append(f"{axis}: wang2022 corrected rendered RMS {v['rendered_mean_mm']:.3f} ± "
                    f"{v['rendered_sd_mm']:.3f} mm ({res['rendered_trials']} trials) vs analytic "
                    f"at σ {v['analytic_mean_mm']:.3f} ± {v['analytic_sd_mm']:.3f} mm "
                    f"({res['analytic_trials']} trials): ratio {v['ratio']:.3f} "
-                   f"({'within' if v['within'] else 'NOT within'} ±{100 * res['tolerance']:.0f} %)")
+                   f"({'within' if v['within'] else 'NOT within'} ±{100 * res['tolerance']:.0f} %)"
+                   f"; median rendered {v['rendered_median_mm']:.3f} mm"
+                   + (f"; analytic at the robust σ {v['analytic_robust_mean_mm']:.3f} mm, ratio "
+                      f"{v['ratio_robust']:.3f}" if "ratio_robust" in v else ""))
     out.append("corrected-accuracy check: " + ("passed" if res["passed"] else "FAILED"))
     return out
 

@@ -222,6 +222,10 @@ def test_random_part_is_the_pooled_spread_per_rod():
     sig = ca.random_part_px(obs)
     assert sig["dof"] == 3 * 399 and sig["n_rods"] == 3
     assert sig["sigma_px"] == pytest.approx(0.05, rel=0.06)   # 1197 dof: ±2 % at 1σ
+    assert sig["sigma_robust_px"] == pytest.approx(0.05, rel=0.1)
+    obs[0] = obs[0].assign(u=obs[0]["u"] + [8.0, 0, 0])      # one rod matched to a neighbour
+    bad = ca.random_part_px(obs)
+    assert bad["sigma_px"] > 3 * 0.05 and bad["sigma_robust_px"] == pytest.approx(0.05, rel=0.1)
 
 
 def test_layout_summary_pairs_trials():
@@ -242,3 +246,37 @@ def test_layout_summary_pairs_trials():
     from calib.errors import InputError
     with pytest.raises(InputError, match="neither 'zigzag'"):
         layouts.overrides("no/such/layout.toml")
+
+
+@pytest.mark.slow
+@pytest.mark.render
+def test_rendered_reproduce_four_arms_and_two_layouts(tmp_path):
+    """One rendered trial at an explicit placement, compared with the zigzag: every arm in
+    every report, the layouts table, the corrected-accuracy check (its figures are not
+    asserted: one trial says nothing about 15 %)."""
+    pytest.importorskip("mitsuba")
+    rig = tmp_path / "rig.toml"
+    rig.write_text("[target]\nplacement = [[-450.0, -300.0], [-400.0, -100.0], [-450.0, 100.0], "
+                   "[-400.0, 300.0]]\n")
+    out = tmp_path / "r"
+    reproduce.run(out, data="rendered", trials=2, rig_path=rig, progress=False,
+                  accuracy_trials=5)
+    tr = pd.read_csv(out / "trials.csv")
+    assert set(zip(tr["layout"], tr["method"], tr["corrected"])) == {
+        (lay, m, c) for lay in ("rig", "zigzag") for m, c in trial.arms()}
+    assert (tr["status"] == "ok").all(), tr[tr["status"] != "ok"]["detail"].tolist()
+    assert (tr.loc[tr["corrected"], "bias_iterations"] >= 1).all()
+    t2 = pd.read_csv(out / "table2.csv")
+    assert len(t2) == 4 * 21 and t2["corrected"].sum() == 2 * 21
+    md = (out / "table2.md").read_text()
+    assert "wang2022 corrected ΔX" in md and "renderer Monte Carlo seed" in md
+    t1 = pd.read_csv(out / "table1.csv")
+    assert set(zip(t1["method"], t1["corrected"])) == set(trial.arms())
+    lay = (out / "layouts.md").read_text()
+    assert "RMS X zigzag (mm)" in lay and "explicit list of 4 placements" in lay
+    assert "sensor noise" in lay
+    acc = (out / "corrected_accuracy.md").read_text()
+    assert "random part of the detection error" in acc
+    man = json.loads((out / "reproduce.json").read_text())
+    assert man["render_seed_per_trial"] and len(man["arms"]) == 4
+    assert man["corrected_accuracy"]["analytic_trials"] == 5
