@@ -139,7 +139,7 @@ def table1_wide(t1: pd.DataFrame) -> pd.DataFrame:
                 if np.isfinite(x.get("sd_over_trials", np.nan)):
                     r[f"cam{cam} {m} sd(trials)"] = _fmt(name, x["sd_over_trials"])
         out.append(r)
-    return pd.DataFrame(out)
+    return pd.DataFrame(out).fillna("–")      # ma2014 has no Eq. 7 k: no spread either
 
 
 def to_markdown(df: pd.DataFrame) -> str:
