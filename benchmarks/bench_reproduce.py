@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-LINESCAN = [sys.executable, "-c", "import sys; from calib.cli import main; "
+LINESCAN = [sys.executable, "-c", "import sys; from experiments.cli_main import main; "
             "sys.exit(main(sys.argv[1:]))"]
 
 
