@@ -122,7 +122,9 @@ def write(rows: pd.DataFrame, out_dir, described: dict, variance: str, note: str
              "Table 2's RMS over the 21 test points, mean ± sd over trials, per layout and "
              "arm (both methods, without and with the detection-bias correction). The "
              "difference columns are paired: same trial index, hence the same render and "
-             "sensor seeds, layout − rig's own (mean ± sd of the per-trial difference).\n",
+             "sensor seeds, layout − rig's own (mean ± sd of the per-trial difference). "
+             "ma2014 calibrates on its own 15 special locations, not on the target, so the "
+             "layout should not move it; what differs there is measured, not explained.\n",
              *[f"- `{k}`: {v}" for k, v in described.items()], "",
              f"Error bars: {variance}", *([note] if note else []), "",
              tables.to_markdown(wide(summ))]
