@@ -256,8 +256,8 @@ def test_rendered_reproduce_four_arms_and_two_layouts(tmp_path):
     asserted: one trial says nothing about 15 %)."""
     pytest.importorskip("mitsuba")
     rig = tmp_path / "rig.toml"
-    rig.write_text("[target]\nplacement = [[-450.0, -300.0], [-400.0, -100.0], [-450.0, 100.0], "
-                   "[-400.0, 300.0]]\n")
+    rig.write_text("[target]\ntranslations = 4\nplacement = [[-450.0, -300.0], "
+                   "[-400.0, -100.0], [-450.0, 100.0], [-400.0, 300.0]]\n")
     out = tmp_path / "r"
     reproduce.run(out, data="rendered", trials=2, rig_path=rig, progress=False,
                   accuracy_trials=5)
