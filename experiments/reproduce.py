@@ -103,6 +103,18 @@ def rendered_trial(rig_path, spp, seed: int, t: int, threads: int | None = None,
                                   threads=threads)
 
 
+def evaluated_trial(rig_path, spp, seed: int, t: int, overrides: dict | None = None):
+    """:func:`rendered_trial` and its :func:`experiments.trial.evaluate` against the rig's
+    own cameras, in one call: a worker renders, detects and calibrates every arm, so the
+    calibrations run in parallel too. Returns ``(data, (rows, points, None))``: the models
+    (frozen mappings inside) do not pickle; :func:`run` refits the one trial it shows."""
+    from . import rendered
+
+    d = rendered_trial(rig_path, spp, seed, t, overrides=overrides)
+    rows, points, _ = trial.evaluate(d, rendered.load_rig(rig_path, overrides).cameras)
+    return d, (rows, points, None)
+
+
 def _init_worker(threads: int) -> None:
     # once per worker process: its share of the cores for Dr.Jit
     from . import rendered
@@ -110,13 +122,14 @@ def _init_worker(threads: int) -> None:
 
 
 def _rendered_trials(rig_path, spp, seed, jobs: list, workers: int):
-    """Rendered trial data of ``jobs`` = ``[(overrides, trial), ...]`` in that order: in
+    """Rendered, evaluated trials (:func:`evaluated_trial`) of ``jobs`` =
+    ``[(overrides, trial), ...]`` in that order: in
     this process (``workers == 1``, Dr.Jit on every core) or in ``workers`` processes with
     one Dr.Jit thread each (all the rendering-side Python — noise, detection — then runs
     in parallel too)."""
     if workers <= 1:
         for ov, t in jobs:
-            yield rendered_trial(rig_path, spp, seed, t, overrides=ov)
+            yield evaluated_trial(rig_path, spp, seed, t, ov)
         return
     import multiprocessing
     import sys
@@ -133,7 +146,7 @@ def _rendered_trials(rig_path, spp, seed, jobs: list, workers: int):
         import sim.truth  # noqa: F401
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
                              initargs=(1,)) as ex:
-        futures = [ex.submit(rendered_trial, rig_path, spp, seed, t, None, ov) for ov, t in jobs]
+        futures = [ex.submit(evaluated_trial, rig_path, spp, seed, t, ov) for ov, t in jobs]
         for fut in futures:
             yield fut.result()
 
@@ -248,18 +261,22 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
         datas = _rendered_trials(rig_path, spp, seed, [(ov, t) for _, ov, t in jobs], n_workers)
     else:
         cameras = protocol.DEFAULT_CAMERAS
-        datas = (trial.analytic_data(cameras, protocol.SIGMA_PX, seed, 0, t)
-                 for t in range(int(trials)))
+        datas = ((d, trial.evaluate(d, cameras)) for d in (
+            trial.analytic_data(cameras, protocol.SIGMA_PX, seed, 0, t)
+            for t in range(int(trials))))
 
     all_rows, first, own_obs = [], None, []
-    for (lay, _, t), d in zip(jobs, tqdm(datas, total=len(jobs), desc=f"reproduce ({data})",
-                                         unit="trial", disable=not progress)):
-        rows, points, models = trial.evaluate(d, cameras)
+    for (lay, _, t), (d, (rows, points, models)) in zip(
+            jobs, tqdm(datas, total=len(jobs), desc=f"reproduce ({data})", unit="trial",
+                       disable=not progress)):
         all_rows += [{"layout": lay, "trial": t, **r} for r in rows]
         if lay != layouts.OWN:
             continue
         own_obs.append(d.obs["wang2022"])
-        if first is None and len(models) == len(protocol.METHODS) * len(trial.default_arms(d)):
+        n_arms = len(protocol.METHODS) * len(trial.default_arms(d))
+        if first is None and sum(r["status"] == "ok" for r in rows) == n_arms:
+            if models is None:         # from a worker: the same deterministic fit, here
+                rows, points, models = trial.evaluate(d, cameras)
             first = (t, d, points, models)
     rows_all = pd.DataFrame(all_rows)
     rows = rows_all[rows_all["layout"] == layouts.OWN]
