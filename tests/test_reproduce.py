@@ -23,8 +23,9 @@ def test_writes_tables_with_the_right_columns(analytic_reports):
                  "table2.tex", "error_map.png", "trials.csv", "reproduce.json"):
         assert (out / name).is_file(), name
     t2 = pd.read_csv(out / "table2.csv")
-    assert tuple(t2.columns) == metrics.TABLE2_COLUMNS
+    assert tuple(t2.columns) == (*metrics.TABLE2_COLUMNS, "corrected")
     assert sorted(set(t2["method"])) == ["ma2014", "wang2022"]
+    assert not t2["corrected"].any()          # analytic data: no bias, no corrected arm
     assert len(t2) == 42 and sorted(set(t2["point"])) == list(range(1, 22))
     np.testing.assert_allclose(t2["dX"], t2["X_meas"] - t2["X_true"], atol=1e-9)
     np.testing.assert_allclose(t2[["X_true", "Y_true"]].to_numpy()[:21],
@@ -118,3 +119,164 @@ def test_auto_does_not_hide_a_renderer_failure(tmp_path, monkeypatch):
     monkeypatch.setattr(rendered, "rendered_data", broken)
     with pytest.raises(RenderError, match="boom"):
         reproduce.run(tmp_path, data="auto", trials=1, seed=5, progress=False, workers=1)
+
+
+# --- arms: (method, corrected) -------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def rig_illumination():
+    from calib.lasers import illumination_from_rig_dict
+    from sim.rig import load_rig
+
+    return illumination_from_rig_dict(load_rig().to_dict())
+
+
+def _biased(d, ill, cams):
+    """Noise-free analytic data with the bias model's own bias added to every u."""
+    from dataclasses import replace
+
+    from calib.bias_correction import observation_bias
+    from calib.rod_bias import predict_image
+
+    cam = {c.id: c for c in cams}
+    obs = {m: o.assign(u=o["u"] + observation_bias(cam, o, ill, targets=d.targets[m]))
+           for m, o in d.obs.items()}
+    P = d.points_mm
+    u = tuple(d.u_test_px[k] + np.array([predict_image(cams[k], [x], [y], ill).bias_px[0]
+                                         for x, y in P]) for k in (0, 1))
+    return replace(d, obs=obs, u_test_px=u)
+
+
+def test_analytic_data_have_no_corrected_arm_unless_asked(rig_illumination):
+    cams = protocol.DEFAULT_CAMERAS
+    d = trial.analytic_data(cams, 0.0, seed=1, point=0, trial=0)
+    assert not d.can_correct and trial.default_arms(d) == (False,)
+    rows, points, models = trial.evaluate(d, cams)
+    assert [(r["method"], r["corrected"]) for r in rows] == [("wang2022", False),
+                                                             ("ma2014", False)]
+    assert set(models) == {("wang2022", False), ("ma2014", False)}
+    assert not points["corrected"].any()
+    from calib.errors import InputError
+    with pytest.raises(InputError, match="corrected arm"):
+        trial.evaluate(d, cams, corrected=(True,))
+    d2 = trial.analytic_data(cams, 0.0, seed=1, point=0, trial=0, illumination=rig_illumination)
+    assert d2.can_correct and trial.default_arms(d2) == (False, True)
+    assert set(d2.targets) == set(protocol.METHODS)
+
+
+def test_corrected_arm_removes_a_modelled_bias(rig_illumination):
+    """Noise-free data carrying exactly the model's bias: the corrected arms recover the
+    test points as well as on bias-free data, the uncorrected ones do not (a correction
+    that did nothing would fail). ma2014's cubic cannot hold Eq. 7's k2: it is not exact
+    even bias-free, hence the comparison with its bias-free run."""
+    cams = protocol.DEFAULT_CAMERAS
+    d0 = trial.analytic_data(cams, 0.0, seed=1, point=0, trial=0, illumination=rig_illumination)
+    free = {x["method"]: x for x in trial.evaluate(d0, cams, corrected=(False,))[0]}
+    d = _biased(d0, rig_illumination, cams)
+    rows, points, models = trial.evaluate(d, cams)
+    assert set(models) == set(trial.arms())
+    r = {(x["method"], x["corrected"]): x for x in rows}
+    assert all(x["status"] == "ok" for x in rows), rows
+    for m in protocol.METHODS:
+        assert r[(m, True)]["bias_iterations"] >= 1 and r[(m, False)]["bias_iterations"] == 0
+        for ax in ("rms_x_mm", "rms_y_mm"):
+            left = abs(r[(m, True)][ax] - free[m][ax])
+            assert left < 0.005, (m, ax, left)
+            assert abs(r[(m, False)][ax] - free[m][ax]) > 10 * left, (m, ax)
+    w = points[(points["method"] == "wang2022") & points["corrected"]]
+    assert len(w) == 21 and np.isfinite(w["sigma_X"]).all()
+
+
+def test_summary_and_verdict_per_arm():
+    """Four arms: ma − wang paired within each correction, corrected − uncorrected per method."""
+    rows = []
+    for t, (w0, m0, w1, m1) in enumerate([(1.2, 0.4, 0.10, 0.25), (1.3, 0.35, 0.12, 0.27),
+                                          (1.1, 0.38, 0.11, 0.24)]):
+        rows += [{"trial": t, "method": "wang2022", "corrected": False, "rms_x_mm": w0},
+                 {"trial": t, "method": "ma2014", "corrected": False, "rms_x_mm": m0},
+                 {"trial": t, "method": "wang2022", "corrected": True, "rms_x_mm": w1},
+                 {"trial": t, "method": "ma2014", "corrected": True, "rms_x_mm": m1}]
+    df = pd.DataFrame(rows).assign(rms_y_mm=lambda d: d["rms_x_mm"] / 2)
+    s = tables.trials_summary(df)
+    x = s[s["axis"] == "X"].set_index("arm")
+    assert list(x.index) == ["wang2022", "ma2014", "wang2022 corrected", "ma2014 corrected"]
+    assert x.loc["ma2014 corrected", "diff_ma_minus_wang_mm"] == pytest.approx(
+        np.mean([0.15, 0.15, 0.13]))
+    assert x.loc["wang2022 corrected", "diff_corr_minus_uncorr_mm"] == pytest.approx(
+        np.mean([0.10 - 1.2, 0.12 - 1.3, 0.11 - 1.1]))
+    v = tables.verdict(s)
+    assert v[0].startswith("X: ma2014 wins") and v[2].startswith("X, corrected: wang2022 wins")
+    assert any(line.startswith("X: the correction changes wang2022's RMS by -1.")
+               for line in v)
+    wide = tables.fmt_summary(s)
+    assert list(wide.columns[:2]) == ["arm", "axis"]
+
+
+def test_random_part_is_the_pooled_spread_per_rod():
+    from experiments import corrected_accuracy as ca
+
+    rng = np.random.default_rng(0)
+    base = pd.DataFrame({"camera": [1, 1, 2], "translation": [0, 0, 0], "rod": [0, 1, 0]})
+    offsets = np.array([5.0, -3.0, 100.0])              # per-rod bias: must not count
+    obs = [base.assign(u=offsets + rng.normal(0, 0.05, 3)) for _ in range(400)]
+    sig = ca.random_part_px(obs)
+    assert sig["dof"] == 3 * 399 and sig["n_rods"] == 3
+    assert sig["sigma_px"] == pytest.approx(0.05, rel=0.06)   # 1197 dof: ±2 % at 1σ
+    assert sig["sigma_robust_px"] == pytest.approx(0.05, rel=0.1)
+    obs[0] = obs[0].assign(u=obs[0]["u"] + [8.0, 0, 0])      # one rod matched to a neighbour
+    bad = ca.random_part_px(obs)
+    assert bad["sigma_px"] > 3 * 0.05 and bad["sigma_robust_px"] == pytest.approx(0.05, rel=0.1)
+
+
+def test_layout_summary_pairs_trials():
+    from experiments import layouts
+
+    rows = pd.DataFrame([{"layout": lay, "trial": t, "method": "wang2022", "corrected": c,
+                          "status": "ok", "rms_x_mm": x + t * 0.01, "rms_y_mm": x / 2}
+                         for t in range(3) for lay, c, x in
+                         (("rig", False, 0.5), ("zigzag", False, 1.2), ("rig", True, 0.1),
+                          ("zigzag", True, 0.12))])
+    s = layouts.summary(rows)
+    z = s[(s["layout"] == "zigzag") & (s["axis"] == "X")].set_index("arm")
+    assert z.loc["wang2022", "diff_vs_rig_mm"] == pytest.approx(0.7)
+    assert z.loc["wang2022 corrected", "diff_sd_mm"] == pytest.approx(0.0, abs=1e-12)
+    w = layouts.wide(s)
+    assert "RMS X zigzag (mm)" in w.columns and "X: zigzag − rig (mm)" in w.columns
+    assert layouts.overrides("zigzag") == {"target": {"placement": "zigzag"}}
+    from calib.errors import InputError
+    with pytest.raises(InputError, match="neither 'zigzag'"):
+        layouts.overrides("no/such/layout.toml")
+
+
+@pytest.mark.slow
+@pytest.mark.render
+def test_rendered_reproduce_four_arms_and_two_layouts(tmp_path):
+    """One rendered trial at an explicit placement, compared with the zigzag: every arm in
+    every report, the layouts table, the corrected-accuracy check (its figures are not
+    asserted: one trial says nothing about 15 %)."""
+    pytest.importorskip("mitsuba")
+    rig = tmp_path / "rig.toml"
+    rig.write_text("[target]\ntranslations = 4\nplacement = [[-450.0, -300.0], "
+                   "[-400.0, -100.0], [-450.0, 100.0], [-400.0, 300.0]]\n")
+    out = tmp_path / "r"
+    reproduce.run(out, data="rendered", trials=2, rig_path=rig, progress=False,
+                  accuracy_trials=5)
+    tr = pd.read_csv(out / "trials.csv")
+    assert set(zip(tr["layout"], tr["method"], tr["corrected"])) == {
+        (lay, m, c) for lay in ("rig", "zigzag") for m, c in trial.arms()}
+    assert (tr["status"] == "ok").all(), tr[tr["status"] != "ok"]["detail"].tolist()
+    assert (tr.loc[tr["corrected"], "bias_iterations"] >= 1).all()
+    t2 = pd.read_csv(out / "table2.csv")
+    assert len(t2) == 4 * 21 and t2["corrected"].sum() == 2 * 21
+    md = (out / "table2.md").read_text()
+    assert "wang2022 corrected ΔX" in md and "renderer Monte Carlo seed" in md
+    t1 = pd.read_csv(out / "table1.csv")
+    assert set(zip(t1["method"], t1["corrected"])) == set(trial.arms())
+    lay = (out / "layouts.md").read_text()
+    assert "RMS X zigzag (mm)" in lay and "explicit list of 4 placements" in lay
+    assert "sensor noise" in lay
+    acc = (out / "corrected_accuracy.md").read_text()
+    assert "random part of the detection error" in acc
+    man = json.loads((out / "reproduce.json").read_text())
+    assert man["render_seed_per_trial"] and len(man["arms"]) == 4
+    assert man["corrected_accuracy"]["analytic_trials"] == 5
