@@ -6,6 +6,7 @@ statistical comparison writes its profiles as PNG files into the test's ``tmp_pa
 """
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -22,6 +23,13 @@ from sim.truth import ground_truth
 
 pytestmark = pytest.mark.render
 OFF = RenderCache(enabled=False)
+#: The figures of docs/rendering.md were measured on the default rig with the zigzag layout.
+ZIGZAG_RIG = Path(__file__).resolve().parents[1] / "scenes" / "zigzag.toml"
+
+
+def documented_rig(overrides=None):
+    """The rig the documented figures were measured on (zigzag layout), with overrides."""
+    return load_rig(ZIGZAG_RIG, overrides=overrides)
 
 #: The figures docs/rendering.md ("Findings") quotes, measured by these tests with their
 #: fixed seeds. Each test holds its figure to a band of a few times the Monte Carlo noise
@@ -65,7 +73,7 @@ def _summary(df):
 
 # -- detection against truth -----------------------------------------------------------------
 def test_detection_bias_1mm_rods_is_below_0_1_px():
-    rig = load_rig(overrides={"target.rod_diameter_mm": 1.0})
+    rig = documented_rig(overrides={"target.rod_diameter_mm": 1.0})
     df = _detect_vs_truth(rig, spp=1024, seed=4, n_translations=7)
     mean, rms, worst = _summary(df)
     print(f"\n1 mm rods, 1024 spp: bias mean {mean:+.4f} px, rms {rms:.4f} px, max {worst:.4f} px")
@@ -78,7 +86,7 @@ def test_detection_bias_1mm_rods_is_below_0_1_px():
 @pytest.fixture(scope="module")
 def default_mesh_1024():
     """Detected minus true u on the default rig at 1024 spp (shared by two tests)."""
-    return _detect_vs_truth(load_rig(), spp=1024, seed=4, n_translations=7)
+    return _detect_vs_truth(documented_rig(), spp=1024, seed=4, n_translations=7)
 
 
 def test_detection_bias_10mm_rods_is_near_1_px_and_reported(default_mesh_1024):
@@ -95,7 +103,7 @@ def test_detection_bias_10mm_rods_is_near_1_px_and_reported(default_mesh_1024):
 
 # -- distortion ------------------------------------------------------------------------------
 def _with_k(k):
-    return load_rig(overrides={"target.rod_diameter_mm": 1.0, "cameras": [
+    return documented_rig(overrides={"target.rod_diameter_mm": 1.0, "cameras": [
         {"id": 1, "k0": k[0], "k1": k[1], "k2": k[2]},
         {"id": 2, "k0": k[0], "k1": k[1], "k2": k[2]}]})
 
@@ -142,7 +150,8 @@ def test_analytic_cylinder_self_shadows_mesh_rods_do_not(default_mesh_1024):
     shadow rays hit the rod itself: it loses much of its lit intensity and its centroid
     moves. The mesh rod (256 facets) matches the analytic expectation."""
     mesh = default_mesh_1024
-    cyl = _detect_vs_truth(load_rig(), spp=1024, seed=4, n_translations=7, rod_shape="cylinder")
+    cyl = _detect_vs_truth(documented_rig(), spp=1024, seed=4, n_translations=7,
+                           rod_shape="cylinder")
     ratio = cyl.amplitude.to_numpy() / mesh.amplitude.to_numpy()
     dd = cyl.du_px.to_numpy() - mesh.du_px.to_numpy()
     print(f"\ncylinder / mesh peak amplitude: median {np.median(ratio):.3f}, min "
@@ -151,7 +160,7 @@ def test_analytic_cylinder_self_shadows_mesh_rods_do_not(default_mesh_1024):
     assert np.median(ratio) < 0.75
     _near_documented("cylinder_median_ratio", float(np.median(ratio)))
     # the same profile comparison that the mesh rod passes: the cylinder fails it badly
-    rig1 = load_rig(overrides={"lasers": [{"id": 2, "power": 0.0}]})
+    rig1 = documented_rig(overrides={"lasers": [{"id": 2, "power": 0.0}]})
     E = expected_profile(rig1, 1, 0.0, 0.0)
     for shape, expect_ok in (("mesh", True), ("cylinder", False)):
         R = np.stack([render_lines(rig1, [[(0.0, 0.0)]], 1, 64, s, cache=OFF, max_rods=1,
@@ -167,7 +176,7 @@ def test_analytic_cylinder_self_shadows_mesh_rods_do_not(default_mesh_1024):
 # -- misalignment -----------------------------------------------------------------------------
 def test_laser_sheets_moved_out_of_the_viewing_plane_make_the_rods_vanish():
     # 3 mm is three sheet thicknesses and six half pixel-heights above Z_w = 0
-    rig = load_rig(overrides={"misalignment.laser_offset_mm": [3.0, 3.0]})
+    rig = documented_rig(overrides={"misalignment.laser_offset_mm": [3.0, 3.0]})
     pos = rig.target.positions().query("translation == 0")
     truth = ground_truth(rig, pos)
     assert not truth.visible.any() and set(truth.reason) == {"unlit"}
@@ -179,7 +188,7 @@ def test_laser_sheets_moved_out_of_the_viewing_plane_make_the_rods_vanish():
                             predicted_u_px=project(rig.camera(cid), pos.X_w, pos.Y_w))
         assert not rods.found.any()
     # the same rig with the sheets in place: every rod is found
-    ok = load_rig()
+    ok = documented_rig()
     img = noisy_image(ok, render_lines(ok, pos, 1, 64, 1, cache=OFF)[0], 1, 1, 0)
     rods = detect_image(img, n_rods=8, predicted_u_px=project(ok.camera(1), pos.X_w, pos.Y_w))
     assert rods.found.all()
@@ -275,7 +284,7 @@ def _write_failure_images(folder, name, rendered, expected, z):
 @pytest.mark.parametrize("camera_id", [1, 2])
 def test_rendered_profile_matches_the_analytic_expectation(camera_id, tmp_path):
     """Per-pixel t-test of 16 renders against the quadrature expectation, Bonferroni."""
-    rig = load_rig(overrides={"lasers": [{"id": 2, "power": 0.0}]})    # one laser
+    rig = documented_rig(overrides={"lasers": [{"id": 2, "power": 0.0}]})    # one laser
     point = (0.0, 0.0)                                                  # at its aim point
     spp = 64
     R = _renders(rig, point, camera_id, seeds=range(16), spp=spp)
@@ -303,7 +312,7 @@ def test_rendered_profile_matches_the_analytic_expectation(camera_id, tmp_path):
 
 
 def test_two_seeds_give_statistically_equal_profiles(tmp_path):
-    rig = load_rig()
+    rig = documented_rig()
     pos = rig.target.positions().query("translation == 3")
     A = np.stack([render_lines(rig, pos, 1, 32, s, cache=OFF)[0] for s in range(8)])
     B = np.stack([render_lines(rig, pos, 1, 32, 100 + s, cache=OFF)[0] for s in range(8)])
