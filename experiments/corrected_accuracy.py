@@ -143,7 +143,7 @@ def lines(res: dict) -> list[str]:
 def write(res: dict, out_dir, variance: str) -> Path:
     """Write ``corrected_accuracy.md``."""
     body = ["# Corrected accuracy: rendered data against the analytic arm\n",
-            "Issue 7: on the rendered rig, wang2022's Table-2 RMS after the detection-bias "
+            "On the rendered rig, wang2022's Table-2 RMS after the detection-bias "
             "correction against wang2022 on analytic data (same cameras, same placements, "
             "same 21 test points) with i.i.d. Gaussian pixel noise of σ equal to the random "
             "part of the rendered detection error (the spread of each calibration rod's "

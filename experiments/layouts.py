@@ -1,4 +1,4 @@
-"""The target's layout as a factor: the rig's own placement against another (issue 8 item 2).
+"""The target's layout as a factor: the rig's own placement against another.
 
 SYNOPSIS::
 

@@ -16,7 +16,7 @@ import pandas as pd
 from calib.errors import LinescanError
 from calib.model import FIELD_NAMES, N_PROJECTIVE
 
-#: Long-format columns of ``table2.csv`` (issue #2, item 1).
+#: Long-format columns of ``table2.csv``.
 TABLE2_COLUMNS = ("point", "method", "X_true", "Y_true", "X_meas", "Y_meas", "dX", "dY",
                   "sigma_X", "sigma_Y")
 

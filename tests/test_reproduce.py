@@ -1,4 +1,4 @@
-"""``linescan reproduce`` on analytic observations (issue #2 item 1) and one trial's scoring."""
+"""``linescan reproduce`` on analytic observations and one trial's scoring."""
 
 import json
 
