@@ -23,6 +23,23 @@ File format (see ``docs/experiments.md``)::
     x_axis = "detection_rms_px"    # optional: plot against this results column instead
     [sweep.set]                    # rig keys (dotted) set per value; "$x" is the value
     "sensor.read_noise_e" = "$x"
+    [sweep.supplied]               # optional: what the bias correction is *told*, when it
+    laser_dx_mm = "$x"             # differs from the rig that renders (SUPPLIED_KEYS)
+
+``vary_render_seed`` (top level, default true) draws the renderer's Monte Carlo seed per
+trial, so the error bars hold the render noise too; false: one per config (cache reuse).
+
+**Supplied illumination.** A rendered point runs each method uncorrected and with the
+detection-bias correction told the rig's own lasers and rod diameter (arm ``exact``).
+A sub-sweep with ``[sweep.supplied]`` runs a third arm per method (``supplied``): the
+correction told an :class:`calib.lasers.Illumination` that :func:`apply_supplied` derives
+from the rendering rig's. Keys (:data:`SUPPLIED_KEYS`), each a number, ``"$x"`` or a list
+of those with one entry per laser:
+
+- ``laser_dx_mm``, ``laser_dy_mm``: added to each laser's ``position_mm`` (X_w, Y_w), mm;
+- ``rod_diameter_delta_mm``: added to the rod diameter, mm (one number);
+- ``laser_offset_mm``: the sheet offset the user believes, replacing the rig's, mm (an
+  unknown offset: render with ``misalignment.laser_offset_mm`` set, supply 0).
 """
 
 from __future__ import annotations
@@ -31,16 +48,21 @@ import copy
 import json
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from calib.errors import InputError
 
 from . import protocol
 
-_TOP_KEYS = {"name", "description", "seed", "trials", "spp", "rig", "sweep", "tiny"}
+_TOP_KEYS = {"name", "description", "seed", "trials", "spp", "rig", "sweep", "tiny",
+             "vary_render_seed"}
 _SWEEP_KEYS = {"name", "param", "values", "paper", "analytic_sigma_px", "x_axis", "set", "label",
-               "analytic_only"}
+               "analytic_only", "supplied"}
+#: ``[sweep.supplied]`` keys: how the Illumination given to the correction differs from
+#: the rig's (:func:`apply_supplied`). Per-laser keys take a number or one per laser.
+SUPPLIED_KEYS = {"laser_dx_mm": "per_laser", "laser_dy_mm": "per_laser",
+                 "laser_offset_mm": "per_laser", "rod_diameter_delta_mm": "scalar"}
 #: Results columns a sweep's ``param`` may not shadow.
 RESERVED = {"config", "sweep", "point", "x", "trial", "data", "method", "status", "seed",
             "sigma_px", "detection_rms_px"}
@@ -71,6 +93,9 @@ class SweepPoint:
     analytic_only : bool
         No rendered arm for this point (the analytic arm then uses
         ``analytic_sigma_px``).
+    supplied : dict
+        ``[sweep.supplied]`` with ``"$x"`` replaced by the value (:data:`SUPPLIED_KEYS`);
+        empty: no ``supplied`` arm.
     """
 
     index: int
@@ -81,6 +106,7 @@ class SweepPoint:
     n_translations: int
     analytic_sigma_px: float
     analytic_only: bool = False
+    supplied: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -96,6 +122,7 @@ class SweepConfig:
     sweeps: tuple
     tiny: dict
     description: str = ""
+    vary_render_seed: bool = True
 
     def points(self, tiny: bool = False) -> list[SweepPoint]:
         """Every swept value in file order (tiny: first and last of each sub-sweep)."""
@@ -113,15 +140,72 @@ class SweepConfig:
                     if tiny:
                         ov.update(_flatten(self.tiny.get("rig", {})))
                     n_tr = int(ov.get("target.translations", protocol.N_TRANSLATIONS))
+                    sup = {k: _subst(v, x) for k, v in sw.get("supplied", {}).items()}
                     out.append(SweepPoint(index, sw["name"], sw["param"], float(x), ov, n_tr,
-                                          float(s), bool(sw.get("analytic_only", False))))
+                                          float(s), bool(sw.get("analytic_only", False)), sup))
                 index += 1      # index counts skipped points too: tiny seeds = full seeds
         return out
 
     def identity(self) -> dict:
         """What fixes the results (everything but --trials and the executor)."""
         return {"name": self.name, "seed": self.seed, "rig": self.rig,
-                "sweeps": [dict(s) for s in self.sweeps], "tiny": self.tiny}
+                "sweeps": [dict(s) for s in self.sweeps], "tiny": self.tiny,
+                "vary_render_seed": self.vary_render_seed}
+
+
+def apply_supplied(illumination, supplied: dict):
+    """The Illumination the correction is told: ``illumination`` (the rig's) changed by a
+    point's ``supplied`` overrides (:data:`SUPPLIED_KEYS`, values already substituted).
+
+    Parameters
+    ----------
+    illumination : calib.lasers.Illumination
+        What the rig that renders really has.
+    supplied : dict
+        ``laser_dx_mm``/``laser_dy_mm`` (mm, added to each laser's X_w/Y_w position),
+        ``laser_offset_mm`` (mm, replaces each sheet's offset), ``rod_diameter_delta_mm``
+        (mm, added). A per-laser key is a number (every laser) or one per laser.
+
+    Raises
+    ------
+    InputError
+        A list whose length is not the number of lasers, or a result that
+        :class:`calib.lasers.Illumination` refuses (a rod diameter <= 0, say).
+    """
+    n = len(illumination.lasers)
+
+    def per_laser(key):
+        v = supplied.get(key, None)
+        if v is None:
+            return [None] * n
+        v = v if isinstance(v, list) else [v] * n
+        if len(v) != n:
+            raise InputError(f"supplied.{key}: {len(v)} entries for {n} lasers")
+        return [float(e) for e in v]
+
+    dx, dy, off = per_laser("laser_dx_mm"), per_laser("laser_dy_mm"), per_laser("laser_offset_mm")
+    lasers = []
+    for las, a, b, o in zip(illumination.lasers, dx, dy, off):
+        x, y, z = las.position_mm
+        lasers.append(replace(las, position_mm=(x + (a or 0.0), y + (b or 0.0), z),
+                              offset_mm=las.offset_mm if o is None else o))
+    d = illumination.rod_diameter_mm + float(supplied.get("rod_diameter_delta_mm", 0.0))
+    return replace(illumination, lasers=tuple(lasers), rod_diameter_mm=d)
+
+
+def _check_supplied(table, where: str) -> None:
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where}: supplied must be a table of {', '.join(SUPPLIED_KEYS)}")
+    for key, v in table.items():
+        if key not in SUPPLIED_KEYS:
+            raise ConfigError(f"{where}: supplied.{key}: unknown key; known: "
+                              f"{', '.join(sorted(SUPPLIED_KEYS))}")
+        vals = v if isinstance(v, list) and SUPPLIED_KEYS[key] == "per_laser" else [v]
+        if not vals or not all(e == "$x" or (isinstance(e, int | float) and not isinstance(
+                e, bool) and math.isfinite(e)) for e in vals):
+            kind = "a finite number or \"$x\"" + (", or a list of those (one per laser)"
+                                                   if SUPPLIED_KEYS[key] == "per_laser" else "")
+            raise ConfigError(f"{where}: supplied.{key} = {v!r}: must be {kind}")
 
 
 def _subst(v, x):
@@ -203,20 +287,27 @@ def load_config(path) -> SweepConfig:
                 if isinstance(e, str) and e.startswith("$") and e != "$x":
                     raise ConfigError(f"{w}: set.{key} = {e!r}: unknown placeholder; "
                                       "the swept value is \"$x\"")
+        if "supplied" in sw:
+            _check_supplied(sw["supplied"], w)
+            if sw.get("analytic_only", False):
+                raise ConfigError(f"{w}: supplied needs rendered data (analytic_only is true)")
+    vary = raw.get("vary_render_seed", True)
+    if not isinstance(vary, bool):
+        raise ConfigError(f"{where}: vary_render_seed must be true or false")
     trials = raw.get("trials", 8)
     if not isinstance(trials, int) or trials < 1:
         raise ConfigError(f"{where}: trials must be an integer >= 1")
     cfg = SweepConfig(path=str(p), name=str(raw["name"]), seed=int(raw["seed"]),
                       trials=trials, spp=raw.get("spp"), rig=raw.get("rig", {}),
                       sweeps=tuple(sweeps), tiny=raw.get("tiny", {}),
-                      description=str(raw.get("description", "")))
+                      description=str(raw.get("description", "")), vary_render_seed=vary)
     json.dumps(cfg.identity())      # must be JSON-able for the sweep manifest
     return cfg
 
 
 #: The version-controlled configs (issue #4 item 2).
 CONFIG_DIR = Path(__file__).resolve().parent
-CONFIGS = ("noise", "misalignment", "translations", "rod_diameter")
+CONFIGS = ("noise", "misalignment", "translations", "rod_diameter", "sensitivity")
 
 
 def config_paths() -> list[Path]:

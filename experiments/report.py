@@ -5,13 +5,18 @@ SYNOPSIS::
     from experiments import report
     report.write_report("out/noise", "reports")     # reports/noise.md, reports/noise.png
 
-The table gives, per swept value, data (rendered / analytic) and method, the
-mean ± sd over trials of Table 2's RMS per axis, the predicted σ and the
-failures. The plot has one row per sub-sweep and one column per axis: RMS
-against the swept value for both methods and both data, error bars the sd
-over trials, the Cramér–Rao curve (wang2022's predicted RMS on analytic data,
-the covariance propagated to the 21 points) and the paper's operating point
-(Table 2's RMS at the paper's value of the swept parameter).
+The table gives, per swept value, data (rendered / analytic), method and arm
+(``illumination``: ``none`` uncorrected, ``exact`` corrected told the rig's own
+lasers and rod diameter, ``supplied`` corrected told a sub-sweep's
+``[sweep.supplied]`` values), the mean ± sd over trials of Table 2's RMS per axis,
+the predicted σ and the failures. The plot has one row per sub-sweep and one
+column per axis: RMS against the swept value for every method, data and arm
+(distinct styles), error bars the sd over trials, the Cramér–Rao curve
+(wang2022's predicted RMS on analytic data, the covariance propagated to the 21
+points) and the paper's operating point (Table 2's RMS at the paper's value of
+the swept parameter). A sweep with a ``supplied`` arm also gets
+:func:`survival_table`. The report says which sources of variance the error bars
+hold (:func:`variance_sources`).
 """
 
 from __future__ import annotations
@@ -30,16 +35,34 @@ from . import protocol
 from .sweep import load_results, read_manifest
 from .tables import to_markdown
 
-_STYLE = {("wang2022", "rendered"): dict(color="tab:blue", ls="-", marker="o"),
-          ("ma2014", "rendered"): dict(color="tab:orange", ls="-", marker="s"),
-          ("wang2022", "analytic"): dict(color="tab:blue", ls="--", marker="o", mfc="none"),
-          ("ma2014", "analytic"): dict(color="tab:orange", ls="--", marker="s", mfc="none")}
+_STYLE = {("wang2022", "rendered", "none"): dict(color="tab:blue", ls="-", marker="o"),
+          ("ma2014", "rendered", "none"): dict(color="tab:orange", ls="-", marker="s"),
+          ("wang2022", "rendered", "exact"): dict(color="navy", ls="-.", marker="D"),
+          ("ma2014", "rendered", "exact"): dict(color="saddlebrown", ls="-.", marker="P"),
+          ("wang2022", "rendered", "supplied"): dict(color="tab:cyan", ls=(0, (1, 1)),
+                                                     marker="v"),
+          ("ma2014", "rendered", "supplied"): dict(color="gold", ls=(0, (1, 1)), marker="^"),
+          ("wang2022", "analytic", "none"): dict(color="tab:blue", ls="--", marker="o",
+                                                 mfc="none"),
+          ("ma2014", "analytic", "none"): dict(color="tab:orange", ls="--", marker="s",
+                                               mfc="none")}
+#: An arm's name in tables and legends.
+ARM_LABEL = {"none": "uncorrected", "exact": "corrected (exact)",
+             "supplied": "corrected (supplied)"}
+
+
+def _with_arm(df: pd.DataFrame) -> pd.DataFrame:
+    """Results of sweeps before the corrected arm have no ``illumination``: all ``none``."""
+    if "illumination" not in df.columns:
+        return df.assign(illumination="none")
+    return df.assign(illumination=df["illumination"].replace("", "none"))
 
 
 def aggregate(df: pd.DataFrame) -> pd.DataFrame:
     """Mean and sd over trials per (sweep, x, data, method); failures counted, not averaged."""
+    df = _with_arm(df)
     ok = df[df["status"] == "ok"]
-    keys = ["sweep", "point", "x", "data", "method"]
+    keys = ["sweep", "point", "x", "data", "method", "illumination"]
     g = ok.groupby(keys)
     agg = g.agg(n_ok=("trial", "size"), rms_x_mm=("rms_x_mm", "mean"),
                 sd_x_mm=("rms_x_mm", "std"), rms_y_mm=("rms_y_mm", "mean"),
@@ -49,7 +72,10 @@ def aggregate(df: pd.DataFrame) -> pd.DataFrame:
     n = df.groupby(keys).size().rename("n_trials")
     out = agg.join(n, how="right").reset_index()
     out["n_ok"] = out["n_ok"].fillna(0).astype(int)
-    return out.sort_values(["point", "data", "method"]).reset_index(drop=True)
+    order = {"none": 0, "exact": 1, "supplied": 2}
+    out = out.assign(_o=out["illumination"].map(order))
+    return out.sort_values(["point", "data", "_o", "method"]).drop(columns="_o").reset_index(
+        drop=True)
 
 
 def _fmt_table(agg: pd.DataFrame, params: dict) -> pd.DataFrame:
@@ -61,6 +87,7 @@ def _fmt_table(agg: pd.DataFrame, params: dict) -> pd.DataFrame:
     for _, r in agg.iterrows():
         rows.append({"sweep": r["sweep"], params.get(r["sweep"], "x"): f"{r['x']:g}",
                      "data": r["data"], "method": r["method"],
+                     "arm": ARM_LABEL.get(r["illumination"], r["illumination"]),
                      "ok/trials": f"{r['n_ok']}/{r['n_trials']}",
                      "det. RMS (px)": f"{r['det_px']:.3f}" if np.isfinite(r["det_px"]) else "–",
                      "RMS ΔX (mm)": pm(r["rms_x_mm"], r["sd_x_mm"]),
@@ -85,13 +112,15 @@ def plot(agg: pd.DataFrame, sweeps: list, title: str, path) -> Path:
         a = agg[agg["sweep"] == sw["name"]]
         use_det = sw.get("x_axis") == "detection_rms_px"
         for ax, axis in zip(row, ("x", "y")):
-            for (method, data), st in _STYLE.items():
-                s = a[(a["method"] == method) & (a["data"] == data)].sort_values("x")
+            for (method, data, arm), st in _STYLE.items():
+                s = a[(a["method"] == method) & (a["data"] == data)
+                      & (a["illumination"] == arm)].sort_values("x")
                 if not len(s):
                     continue
                 xv = s["det_px"] if use_det else s["x"]
+                lab = f"{method} ({data})" if arm == "none" else f"{method} {ARM_LABEL[arm]}"
                 ax.errorbar(xv, s[f"rms_{axis}_mm"], yerr=s[f"sd_{axis}_mm"], capsize=2,
-                            label=f"{method} ({data})", lw=1.2, ms=4, **st)
+                            label=lab, lw=1.2, ms=4, **st)
             crlb = a[(a["method"] == "wang2022") & (a["data"] == "analytic")].sort_values("x")
             if len(crlb):
                 ax.plot(crlb["det_px"] if use_det else crlb["x"], crlb[f"pred_{axis}_mm"],
@@ -100,7 +129,8 @@ def plot(agg: pd.DataFrame, sweeps: list, title: str, path) -> Path:
             if px is not None:
                 for method, mk in (("wang2022", "*"), ("ma2014", "P")):
                     ax.plot([px], [paper.loc[(method, "rms"), f"d{axis.upper()}"]], mk,
-                            color=_STYLE[(method, "rendered")]["color"], ms=12, mec="k",
+                            color=_STYLE[(method, "rendered", "none")]["color"], ms=12,
+                            mec="k",
                             label=f"paper: {method}", ls="none")
             ax.set_xlabel(("equivalent detection σ (px)" if use_det else sw.get("label"))
                           or sw["param"])
@@ -112,6 +142,50 @@ def plot(agg: pd.DataFrame, sweeps: list, title: str, path) -> Path:
     fig.tight_layout()
     save_figure(fig, path, dpi=100)
     return Path(path)
+
+
+def variance_sources(ident: dict) -> str:
+    """One paragraph: which sources of variance a sweep's error bars (sd over trials) hold."""
+    parts = ["Error bars and `±` are the sd over trials. Each trial draws its own"]
+    if ident.get("data") == "rendered":
+        vary = ident.get("vary_render_seed", False)
+        parts.append("sensor noise (shot, read, quantisation; `seed_sensor`)"
+                     + (", its own renderer Monte Carlo seed (`seed_render`), and through "
+                        "both which rods the detector flags and drops" if vary else
+                        " and which rods the detector drops; the renderer's Monte Carlo "
+                        "seed is one per config (`vary_render_seed = false`), so render "
+                        "noise is **not** in them")
+                     + " on the rendered rows, and")
+    parts.append("the Gaussian pixel noise of the calibration and test pixels on the "
+                 "analytic rows. Not in them: the rig's geometry (cameras, target, lasers "
+                 "are fixed per swept value) and the choice of test points (Table 2's 21).")
+    return " ".join(parts)
+
+
+def survival_table(agg: pd.DataFrame) -> pd.DataFrame:
+    """How much of the correction survives a supplied error: per swept value and method,
+    RMS of the uncorrected, exact-corrected and supplied-corrected arms (rendered means)
+    and ``kept = (none - supplied) / (none - exact)`` per axis (1: all of the exact
+    correction's gain kept; 0: none; < 0: worse than not correcting)."""
+    r = agg[agg["data"] == "rendered"]
+    rows = []
+    for (sw, pt, x, method), g in r.groupby(["sweep", "point", "x", "method"], sort=False):
+        arm = g.set_index("illumination")
+        if "supplied" not in arm.index:
+            continue
+        row = {"sweep": sw, "value": f"{x:g}", "method": method}
+        for axis in ("x", "y"):
+            v = {a: arm.loc[a, f"rms_{axis}_mm"] if a in arm.index else np.nan
+                 for a in ("none", "exact", "supplied")}
+            gain = v["none"] - v["exact"]
+            kept = (v["none"] - v["supplied"]) / gain if abs(gain) > 1e-12 else np.nan
+            A = axis.upper()
+            row.update({f"RMS Δ{A} uncorr.": f"{v['none']:.3f}",
+                        f"RMS Δ{A} exact": f"{v['exact']:.3f}",
+                        f"RMS Δ{A} supplied": f"{v['supplied']:.3f}",
+                        f"kept {A}": f"{kept:.2f}" if np.isfinite(kept) else "–"})
+        rows.append(row)
+    return pd.DataFrame(rows)
 
 
 def write_report(sweep_dir, reports_dir="reports") -> list[Path]:
@@ -144,7 +218,17 @@ def write_report(sweep_dir, reports_dir="reports") -> list[Path]:
              "Mean ± sd over trials of Table 2's RMS; `pred. σ` is the covariance-propagated "
              "RMS (on analytic wang2022 rows: the Cramér–Rao prediction); `det. RMS` is the "
              "RMS of observed − true rod centres over the calibration images.\n",
+             variance_sources(ident) + "\n",
              to_markdown(_fmt_table(agg, params))]
+    surv = survival_table(agg)
+    if len(surv):
+        lines += ["\n## How much correction survives a wrong supplied value\n",
+                  "Rendered rows, means over trials. `exact`: corrected, told the rig's own "
+                  "lasers and rod diameter; `supplied`: corrected, told the sub-sweep's wrong "
+                  "value; `kept` = (uncorrected − supplied) / (uncorrected − exact), the "
+                  "share of the exact correction's gain that survives (it is noisy where "
+                  "that gain is small compared with the sd over trials).\n",
+                  to_markdown(surv)]
     if len(fails):
         kinds = fails["status"].value_counts()
         lines.append(f"\n{len(fails)} of {len(df)} calibrations failed: "

@@ -69,6 +69,34 @@ def _rig_for(point: cfgmod.SweepPoint, need_render: bool):
     return rig, rig.cameras
 
 
+#: Arms of a rendered point, in report order: uncorrected, corrected told the rig's own
+#: illumination, corrected told the point's ``[sweep.supplied]`` one (results ``illumination``).
+ARMS = (("none", False), ("exact", True), ("supplied", True))
+
+
+def supplied_illumination(rig, point: cfgmod.SweepPoint):
+    """``(exact, supplied)`` Illuminations of a rendered point: the rig's own, and what the
+    correction is told (:func:`experiments.config.apply_supplied`; None without
+    ``[sweep.supplied]``). Raises InputError on a bad rig or a bad override."""
+    from calib.lasers import illumination_from_rig_dict
+
+    exact = illumination_from_rig_dict(rig.to_dict())
+    return exact, (cfgmod.apply_supplied(exact, point.supplied) if point.supplied else None)
+
+
+def rendered_rows(d, cameras, exact, supplied) -> list[dict]:
+    """Rows of one rendered trial: each method uncorrected (``illumination="none"``),
+    corrected told ``exact`` (``"exact"``) and, when given, told ``supplied``."""
+    from dataclasses import replace
+
+    rr, _, _ = trial.evaluate(replace(d, illumination=exact), cameras, corrected=(False, True))
+    rows = [{**r, "illumination": "exact" if r["corrected"] else "none"} for r in rr]
+    if supplied is not None:
+        rs, _, _ = trial.evaluate(replace(d, illumination=supplied), cameras, corrected=(True,))
+        rows += [{**r, "illumination": "supplied"} for r in rs]
+    return rows
+
+
 def run_chunk(spec: dict, point: cfgmod.SweepPoint, trials) -> pd.DataFrame:
     """All rows of some trials of one config point (runs on a worker).
 
@@ -76,42 +104,52 @@ def run_chunk(spec: dict, point: cfgmod.SweepPoint, trials) -> pd.DataFrame:
     ----------
     spec : dict
         ``config``, ``seed``, ``data`` ("rendered" = rendered + analytic arms,
-        or "analytic"), ``spp``, ``columns`` (the results schema).
+        or "analytic"), ``spp``, ``vary_render_seed``, ``columns`` (the results schema).
     point : SweepPoint
     trials : sequence of int
 
     Returns
     -------
     pandas.DataFrame
-        Rows in the order of ``spec["columns"]``, sorted by the key columns.
+        Rows in the order of ``spec["columns"]``, sorted by the key columns. Rendered
+        rows: both methods × :data:`ARMS` (``supplied`` only with ``point.supplied``);
+        analytic rows: both methods uncorrected (no detection bias to correct).
     """
     seed = spec["seed"]
-    rig, cameras = _rig_for(point, spec["data"] == "rendered" and not point.analytic_only)
+    vary = bool(spec.get("vary_render_seed", True))
+    render = spec["data"] == "rendered" and not point.analytic_only
+    rig, cameras = _rig_for(point, render)
+    if render:
+        exact, supplied = supplied_illumination(rig, point)
     rows = []
     for t in trials:
         ident = {"config": spec["config"], "sweep": point.sweep, "point": point.index,
                  "x": point.x, point.param: point.x, "trial": int(t), "seed": seed,
                  "seed_test": seeds.int_seed(seed, point.index, t, "test")}
         sigma = point.analytic_sigma_px
-        if spec["data"] == "rendered" and not point.analytic_only:
+        if render:
             from . import rendered
 
             try:
                 d = rendered.rendered_data(rig, spp=spec["spp"], seed=seed, point=point.index,
-                                           trial=t, threads=rendered.worker_threads())
+                                           trial=t, threads=rendered.worker_threads(),
+                                           vary_render_seed=vary)
             except LinescanError as exc:         # recorded per row, like a failed calibration
                 rr = [{"method": m, "data": "rendered", "status": type(exc).__name__,
-                       "detail": str(exc)} for m in protocol.METHODS]
+                       "corrected": c, "illumination": a, "detail": str(exc)}
+                      for a, c in ARMS if a != "supplied" or supplied is not None
+                      for m in protocol.METHODS]
             else:
                 if np.isfinite(d.detection_rms_px):  # else nothing detected: keep the config's
                     sigma = d.detection_rms_px
-                rr, _, _ = trial.evaluate(d, cameras, corrected=(False,))  # arms: sweeps' own
-            rows += [{**ident, **r, "seed_render": rendered.render_seed_for(seed, point.index, t),
+                rr = rendered_rows(d, cameras, exact, supplied)
+            rows += [{**ident, **r,
+                      "seed_render": rendered.render_seed_for(seed, point.index, t, vary),
                       "seed_sensor": seeds.int_seed(seed, point.index, t, "sensor")} for r in rr]
         d = trial.analytic_data(cameras, sigma, seed, point.index, t,
                                 n_translations=point.n_translations)
-        ra, _, _ = trial.evaluate(d, cameras)
-        rows += [{**ident, **r} for r in ra]
+        ra, _, _ = trial.evaluate(d, cameras, corrected=(False,))
+        rows += [{**ident, **r, "illumination": "none"} for r in ra]
     for r in rows:
         r["seed_calib"] = seeds.int_seed(seed, point.index, r["trial"], f"calib_{r['method']}")
     return _conform(pd.DataFrame(rows), spec["columns"])
@@ -122,7 +160,7 @@ def result_columns(cfg: cfgmod.SweepConfig) -> list[str]:
     from calib.model import FIELD_NAMES
 
     params = list(dict.fromkeys(sw["param"] for sw in cfg.sweeps))
-    metric = ["status", "detail", "sigma_px", "detection_rms_px", "rms_px_cam1", "rms_px_cam2",
+    metric = ["corrected", "illumination", "bias_iterations", "status", "detail", "sigma_px", "detection_rms_px", "rms_px_cam1", "rms_px_cam2",
               "rms_x_mm", "rms_y_mm", "max_abs_dx_mm", "max_abs_dy_mm", "n_failed",
               "pred_sigma_x_mm", "pred_sigma_y_mm", "n_missing_calib", "n_missing_test"]
     errs = [f"err_cam{k}_{n}" for k in (1, 2) for n in FIELD_NAMES]
@@ -133,13 +171,15 @@ def _conform(df: pd.DataFrame, columns: list[str]) -> pd.DataFrame:
     """Fixed columns and dtypes, so that every part has one schema."""
     df = df.reindex(columns=columns)
     for c in columns:
-        if c in ("config", "sweep", "data", "method", "status", "detail"):
+        if c in ("config", "sweep", "data", "method", "status", "detail", "illumination"):
             df[c] = df[c].astype(object).fillna("").astype(str)
+        elif c == "corrected":
+            df[c] = df[c].astype(object).fillna(False).astype(bool)
         elif c in ("point", "trial") or c in SEED_COLUMNS:
             df[c] = df[c].fillna(-1).astype("int64")
         else:
             df[c] = df[c].astype("float64")
-    return df.sort_values(list(KEY_COLUMNS[2:])).reset_index(drop=True)
+    return df.sort_values([*KEY_COLUMNS[2:], "illumination"]).reset_index(drop=True)
 
 
 def _chunks(points, n_trials: int, done: set, size: int):
@@ -239,7 +279,7 @@ def _run_locked(cfg, out, parts, points, n_trials, data, spp, tiny, workers, sch
     done = done_trials(parts)
     todo = _chunks(points, n_trials, done, max(1, int(chunk_trials)))
     spec = {"config": cfg.name, "seed": cfg.seed, "data": data, "spp": spp,
-            "columns": result_columns(cfg)}
+            "vary_render_seed": cfg.vary_render_seed, "columns": result_columns(cfg)}
     total = len(points) * n_trials
     bar = tqdm(total=total, initial=total - sum(len(t) for _, t in todo), unit="trial",
                desc=f"sweep {cfg.name} ({data})", disable=not progress)
@@ -279,7 +319,9 @@ def check_points(points, need_render: bool) -> None:
     """
     for pt in points:
         try:
-            _rig_for(pt, need_render and not pt.analytic_only)
+            rig, _ = _rig_for(pt, need_render and not pt.analytic_only)
+            if rig is not None and (pt.supplied or (need_render and not pt.analytic_only)):
+                supplied_illumination(rig, pt)     # the lasers and [sweep.supplied] too
         except LinescanError as exc:
             raise InputError(f"sweep {pt.sweep!r} at {pt.param} = {pt.x:g} (point {pt.index}): "
                              f"{exc}") from None

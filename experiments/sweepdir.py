@@ -180,7 +180,8 @@ def load_results(out_dir) -> pd.DataFrame:
                          "'linescan sweep' again to recompute them")
     frames = [pd.read_parquet(f).assign(_part=f.name) for f, _, _, _ in found]
     df = pd.concat(frames, ignore_index=True)
-    key = ["point", "trial", "data", "method"]
+    arm = ["illumination"] if "illumination" in df.columns else []   # older parts: none
+    key = ["point", "trial", "data", "method", *arm]
     df = df.drop_duplicates(subset=[c for c in df.columns if c != "_part"])
     clash = df[df.duplicated(key, keep=False)]
     if len(clash):
@@ -190,4 +191,4 @@ def load_results(out_dir) -> pd.DataFrame:
         raise InputError(f"{parts}: parts {', '.join(names)} disagree about point {r['point']} "
                          f"trial {r['trial']}; remove the wrong one and run the sweep again")
     df = df.drop(columns="_part")
-    return df.sort_values(list(KEY_COLUMNS[2:])).reset_index(drop=True)
+    return df.sort_values([*KEY_COLUMNS[2:], *arm]).reset_index(drop=True)
