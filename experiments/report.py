@@ -162,27 +162,37 @@ def variance_sources(ident: dict) -> str:
     return " ".join(parts)
 
 
-def survival_table(agg: pd.DataFrame) -> pd.DataFrame:
-    """How much of the correction survives a supplied error: per swept value and method,
-    RMS of the uncorrected, exact-corrected and supplied-corrected arms (rendered means)
-    and ``kept = (none - supplied) / (none - exact)`` per axis (1: all of the exact
-    correction's gain kept; 0: none; < 0: worse than not correcting)."""
-    r = agg[agg["data"] == "rendered"]
+def survival_table(df: pd.DataFrame) -> pd.DataFrame:
+    """How much of the correction survives a supplied error, per swept value and method.
+
+    From the rendered rows: the mean RMS per axis of the uncorrected (``none``),
+    exact-corrected and supplied-corrected arms; ``supplied − exact``, the mean ± sd over
+    trials of the paired difference (same images, same trial), mm; and ``kept`` =
+    (none − supplied) / (none − exact), the share of the exact correction's gain that
+    survives (1 all, 0 none, < 0 worse than not correcting; "–" where the exact
+    correction gains nothing on average).
+    """
+    d = _with_arm(df)
+    d = d[(d["data"] == "rendered") & (d["status"] == "ok")]
     rows = []
-    for (sw, pt, x, method), g in r.groupby(["sweep", "point", "x", "method"], sort=False):
-        arm = g.set_index("illumination")
-        if "supplied" not in arm.index:
+    for (sw, pt, x, method), g in d.groupby(["sweep", "point", "x", "method"], sort=False):
+        if not (g["illumination"] == "supplied").any():
             continue
         row = {"sweep": sw, "value": f"{x:g}", "method": method}
         for axis in ("x", "y"):
-            v = {a: arm.loc[a, f"rms_{axis}_mm"] if a in arm.index else np.nan
-                 for a in ("none", "exact", "supplied")}
+            w = g.pivot_table(index="trial", columns="illumination",
+                              values=f"rms_{axis}_mm").reindex(
+                columns=["none", "exact", "supplied"])
+            v = w.mean()
+            diff = (w["supplied"] - w["exact"]).dropna()
             gain = v["none"] - v["exact"]
-            kept = (v["none"] - v["supplied"]) / gain if abs(gain) > 1e-12 else np.nan
+            kept = (v["none"] - v["supplied"]) / gain if gain > 0 else np.nan
+            sd = f" ± {diff.std():.3f}" if len(diff) > 1 else ""
             A = axis.upper()
-            row.update({f"RMS Δ{A} uncorr.": f"{v['none']:.3f}",
-                        f"RMS Δ{A} exact": f"{v['exact']:.3f}",
-                        f"RMS Δ{A} supplied": f"{v['supplied']:.3f}",
+            row.update({f"Δ{A} uncorr.": f"{v['none']:.3f}", f"Δ{A} exact": f"{v['exact']:.3f}",
+                        f"Δ{A} supplied": f"{v['supplied']:.3f}",
+                        f"Δ{A} supplied − exact": f"{diff.mean():+.3f}{sd}" if len(diff)
+                        else "–",
                         f"kept {A}": f"{kept:.2f}" if np.isfinite(kept) else "–"})
         rows.append(row)
     return pd.DataFrame(rows)
@@ -220,14 +230,16 @@ def write_report(sweep_dir, reports_dir="reports") -> list[Path]:
              "RMS of observed − true rod centres over the calibration images.\n",
              variance_sources(ident) + "\n",
              to_markdown(_fmt_table(agg, params))]
-    surv = survival_table(agg)
+    surv = survival_table(df)
     if len(surv):
         lines += ["\n## How much correction survives a wrong supplied value\n",
-                  "Rendered rows, means over trials. `exact`: corrected, told the rig's own "
-                  "lasers and rod diameter; `supplied`: corrected, told the sub-sweep's wrong "
-                  "value; `kept` = (uncorrected − supplied) / (uncorrected − exact), the "
-                  "share of the exact correction's gain that survives (it is noisy where "
-                  "that gain is small compared with the sd over trials).\n",
+                  "Rendered rows: Table 2's RMS (mm), means over trials. `exact`: corrected, "
+                  "told the rig's own lasers and rod diameter; `supplied`: corrected, told the "
+                  "sub-sweep's wrong value; `supplied − exact`: their paired difference on "
+                  "the same images, mean ± sd over trials; `kept` = (uncorrected − supplied) "
+                  "/ (uncorrected − exact), the share of the exact correction's gain that "
+                  "survives (noisy where that gain is small against the sd over trials; "
+                  "– where the exact correction gains nothing).\n",
                   to_markdown(surv)]
     if len(fails):
         kinds = fails["status"].value_counts()

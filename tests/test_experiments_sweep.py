@@ -160,6 +160,16 @@ def test_seeds_depend_only_on_point_and_trial(small_cfg, tmp_path):
 
 
 @pytest.mark.parametrize("text, match", [
+    ("name='a'\nseed=1\n[[sweep]]\nname='s'\nparam='p'\nvalues=[1]\n"
+     "[sweep.supplied]\nlaser_dz_mm=1.0\n", "supplied.laser_dz_mm: unknown key"),
+    ("name='a'\nseed=1\n[[sweep]]\nname='s'\nparam='p'\nvalues=[1]\n"
+     "[sweep.supplied]\nlaser_dx_mm='$y'\n", "supplied.laser_dx_mm"),
+    ("name='a'\nseed=1\n[[sweep]]\nname='s'\nparam='p'\nvalues=[1]\n"
+     "[sweep.supplied]\nrod_diameter_delta_mm=[0.1, 0.2]\n", "rod_diameter_delta_mm"),
+    ("name='a'\nseed=1\n[[sweep]]\nname='s'\nparam='p'\nvalues=[1]\nanalytic_only=true\n"
+     "[sweep.supplied]\nlaser_dx_mm=1.0\n", "needs rendered data"),
+    ("name='a'\nseed=1\nvary_render_seed=1\n[[sweep]]\nname='s'\nparam='p'\nvalues=[1]\n",
+     "vary_render_seed"),
     ("name='a'\nseed=1\n[[sweep]]\nname='s'\nparam='p'\nvalues=[]\n", "non-empty list"),
     ("name='a'\nseed=1\nbogus=2\n[[sweep]]\nname='s'\nparam='p'\nvalues=[1]\n", "bogus"),
     ("name='a'\n[[sweep]]\nname='s'\nparam='p'\nvalues=[1]\n", "seed"),
@@ -202,6 +212,89 @@ def test_config_dry_run_rendered(path, tmp_path):
     rendered_pts = [p for p in cfg.points(tiny=True) if not p.analytic_only]
     assert r["n_trials"] == 1
     assert (df["data"] == "rendered").sum() == 2 * len(rendered_pts)
+    n_sup = sum(1 for p in rendered_pts if p.supplied)
+    assert (df["data"] == "rendered").sum() == 4 * len(rendered_pts) + 2 * n_sup
     rend = df[df["data"] == "rendered"]
+    assert set(zip(rend["illumination"], rend["corrected"])) == (
+        {("none", False), ("exact", True)} | ({("supplied", True)} if n_sup else set()))
+    assert set(df.loc[df["data"] == "analytic", "illumination"]) == {"none"}
     assert (rend["seed_render"] >= 0).all() and (rend["seed_sensor"] >= 0).all()
+    if cfg.vary_render_seed:          # the default: one render seed per trial and point
+        assert rend.groupby("point")["seed_render"].first().nunique() == len(rendered_pts)
     assert rend["n_missing_calib"].notna().all()
+
+
+SUPPLIED = """
+name = "sup"
+seed = 3
+[[sweep]]
+name = "dx"
+param = "laser_dx_mm"
+values = [10.0]
+[sweep.supplied]
+{line}
+"""
+
+
+@pytest.mark.parametrize("line, match", [
+    ("laser_dxx_mm = 1.0", "supplied.laser_dxx_mm: unknown key"),
+    ("rod_diameter_delta_mm = -20.0", "rod_diameter_mm must be > 0"),
+    ("laser_dx_mm = [1.0, 2.0, 3.0]", "3 entries for 2 lasers"),
+])
+def test_cli_bad_supplied_exits_2_writes_nothing(tmp_path, capsys, line, match):
+    """A bad [sweep.supplied] fails in one line, exit 2, before the out folder exists."""
+    pytest.importorskip("sim.rig")
+    from experiments.cli_main import main
+
+    p = tmp_path / "sup.toml"
+    p.write_text(SUPPLIED.format(line=line))
+    out = tmp_path / "out"
+    assert main(["sweep", str(p), "--out", str(out), "--data", "analytic",
+                 "--workers", "0", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert match in err and len(err.splitlines()) == 1 and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_apply_supplied_changes_only_what_it_names():
+    from calib.lasers import read_illumination
+
+    exact = read_illumination(ROOT / "scenes" / "default.toml")
+    assert config.apply_supplied(exact, {}) == exact
+    s = config.apply_supplied(exact, {"laser_dx_mm": [10.0, -50.0], "laser_offset_mm": 0.25,
+                                      "rod_diameter_delta_mm": 0.1})
+    for a, b, dx in zip(exact.lasers, s.lasers, (10.0, -50.0)):
+        assert b.position_mm == (a.position_mm[0] + dx, a.position_mm[1], a.position_mm[2])
+        assert b.aim_mm == a.aim_mm and b.offset_mm == 0.25 and b.fan_deg == a.fan_deg
+    assert s.rod_diameter_mm == pytest.approx(exact.rod_diameter_mm + 0.1, abs=1e-12)
+    assert s.psf_sigma_px == exact.psf_sigma_px
+
+
+def test_perturbed_laser_changes_the_correction():
+    """The sweep's arms on one data set: told the truth, 'supplied' with a zero error is the
+    exact arm bit for bit; a laser 50 mm off changes the predicted bias and the fit."""
+    from calib.lasers import read_illumination
+    from calib.rod_bias import predict_image
+    from experiments import protocol, trial
+
+    exact = read_illumination(ROOT / "scenes" / "default.toml")
+    off = config.apply_supplied(exact, {"laser_dx_mm": 50.0})
+    cam = protocol.DEFAULT_CAMERAS[0]
+    xy = protocol.calibration_points("wang2022")
+    xy = xy[xy["translation"] == 0]
+    b0 = predict_image(cam, xy["X_w"].to_numpy(), xy["Y_w"].to_numpy(), exact).bias_px
+    b1 = predict_image(cam, xy["X_w"].to_numpy(), xy["Y_w"].to_numpy(), off).bias_px
+    assert np.nanmax(np.abs(b1 - b0)) > 1e-3
+
+    cams = protocol.DEFAULT_CAMERAS
+    d = trial.analytic_data(cams, 0.05, seed=2, point=0, trial=0, illumination=exact)
+    same = sweep.rendered_rows(d, cams, exact, config.apply_supplied(exact, {"laser_dx_mm": 0}))
+    moved = sweep.rendered_rows(d, cams, exact, off)
+    by = {(r["method"], r["illumination"]): r for r in same}
+    assert sorted(by) == sorted((m, a) for m in protocol.METHODS
+                                for a in ("none", "exact", "supplied"))
+    for m in protocol.METHODS:
+        assert by[(m, "supplied")]["rms_x_mm"] == by[(m, "exact")]["rms_x_mm"]
+        mv = {r["illumination"]: r for r in moved if r["method"] == m}
+        assert mv["exact"]["rms_x_mm"] == by[(m, "exact")]["rms_x_mm"]
+        assert mv["supplied"]["rms_x_mm"] != mv["exact"]["rms_x_mm"]
