@@ -19,12 +19,13 @@ per image, without the lossless PNG round trip):
    predicted order, occlusions and hump grouping; saturated or ambiguous rods are left
    out, as there. Only the PNG round trip is skipped, which is lossless (uint16).
 
-In sweeps the renderer's Monte Carlo seed is one per config (``render`` stream
-of trial 0, point 0), not per trial, so that the cache serves every trial of
-the same geometry; their spread over trials is then the sensor noise's alone.
-``linescan reproduce`` draws it per trial (``vary_render_seed``), so its spread
-also holds what changes between renderings (Monte Carlo noise, and through it
-which rods the detector flags and drops) — the larger part (docs/findings.md).
+With ``vary_render_seed`` (sweeps' default: config key ``vary_render_seed``, and
+``linescan reproduce``) the renderer's Monte Carlo seed is drawn per trial, so the
+spread over trials also holds what changes between renderings (Monte Carlo noise,
+and through it which rods the detector flags and drops) — the larger part
+(docs/findings.md). Without it the seed is one per run (``render`` stream of trial 0,
+point 0), so that the cache serves every trial of the same geometry and the spread
+over trials is the sensor noise's alone.
 Dr.Jit's thread count is an explicit argument (``threads``), set once per worker
 process by :func:`set_render_threads`; it is not part of the render-cache key.
 """
