@@ -211,7 +211,6 @@ def test_config_dry_run_rendered(path, tmp_path):
     cfg = config.load_config(path)
     rendered_pts = [p for p in cfg.points(tiny=True) if not p.analytic_only]
     assert r["n_trials"] == 1
-    assert (df["data"] == "rendered").sum() == 2 * len(rendered_pts)
     n_sup = sum(1 for p in rendered_pts if p.supplied)
     assert (df["data"] == "rendered").sum() == 4 * len(rendered_pts) + 2 * n_sup
     rend = df[df["data"] == "rendered"]
