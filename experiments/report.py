@@ -175,7 +175,7 @@ def survival_table(df: pd.DataFrame) -> pd.DataFrame:
     d = _with_arm(df)
     d = d[(d["data"] == "rendered") & (d["status"] == "ok")]
     rows = []
-    for (sw, pt, x, method), g in d.groupby(["sweep", "point", "x", "method"], sort=False):
+    for (sw, _pt, x, method), g in d.groupby(["sweep", "point", "x", "method"], sort=False):
         if not (g["illumination"] == "supplied").any():
             continue
         row = {"sweep": sw, "value": f"{x:g}", "method": method}

@@ -160,7 +160,8 @@ def result_columns(cfg: cfgmod.SweepConfig) -> list[str]:
     from calib.model import FIELD_NAMES
 
     params = list(dict.fromkeys(sw["param"] for sw in cfg.sweeps))
-    metric = ["corrected", "illumination", "bias_iterations", "status", "detail", "sigma_px", "detection_rms_px", "rms_px_cam1", "rms_px_cam2",
+    metric = ["corrected", "illumination", "bias_iterations", "status", "detail", "sigma_px",
+              "detection_rms_px", "rms_px_cam1", "rms_px_cam2",
               "rms_x_mm", "rms_y_mm", "max_abs_dx_mm", "max_abs_dy_mm", "n_failed",
               "pred_sigma_x_mm", "pred_sigma_y_mm", "n_missing_calib", "n_missing_test"]
     errs = [f"err_cam{k}_{n}" for k in (1, 2) for n in FIELD_NAMES]
