@@ -258,8 +258,10 @@ def _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill, window_rel=0.02, margin_p
         h = prof[i]
         t = window_rel * h
         sup = np.flatnonzero(own[j] >= t)
-        if np.any(np.diff(sup) > 1):
-            return None       # humps split by a dark gap: whether the detector groups them
+        if sup.size == 0 or np.any(np.diff(sup) > 1):
+            # a sliver under a neighbour's spot, or humps split by a dark gap: whether the
+            # detector finds or groups them is the detector's call (the caller runs it)
+            return None
         a, b = int(sup[0]), int(sup[-1])
         left = peak[order[k - 1]] if k > 0 else None
         right = peak[order[k + 1]] if k < len(order) - 1 else None
