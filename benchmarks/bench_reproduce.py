@@ -10,7 +10,7 @@ Run: ``.venv/bin/python benchmarks/bench_reproduce.py [--trials N] [--workers 1,
 
 ``W = 1`` is the baseline (trials one after another in one process, Dr.Jit on every
 core); ``W = 2`` runs trials in two processes with one Dr.Jit thread each. Targets
-(issue 10, 2 cores): warm <= 20 s, cold <= 40 s. The reports of every run must be
+(2 cores): warm <= 20 s, cold <= 40 s. The reports of every run must be
 identical (``trials.csv`` compared byte for byte), which this script checks too.
 
 ``--rig RIG`` and ``--compare-layout LAYOUT`` pass through to ``linescan reproduce``

@@ -12,7 +12,7 @@ one image minus the projection of its axis (``total``). Two things make it up:
 
 * the **eccentricity** of an isolated rod's lit arc, set by the angles between the
   camera and each laser. It varies smoothly over the field and the lens terms of
-  Eq. 7 absorb most of it (issue 7; ``docs/detection.md``);
+  Eq. 7 absorb most of it (``docs/detection.md``);
 * the **neighbour part** (``shadow``): what the other rods of the translation change,
   by shadowing part of the rod's lit arc (the ray from a laser passes another rod) or
   hiding part of its visible arc. It changes from rod to rod (up to ~ -1 px on the

@@ -305,7 +305,7 @@ def load_config(path) -> SweepConfig:
     return cfg
 
 
-#: The version-controlled configs (issue #4 item 2).
+#: The version-controlled configs.
 CONFIG_DIR = Path(__file__).resolve().parent
 CONFIGS = ("noise", "misalignment", "translations", "rod_diameter", "sensitivity")
 

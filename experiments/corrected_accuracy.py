@@ -1,5 +1,5 @@
 """Corrected accuracy on rendered data against the analytic arm at the detector's random σ
-(issue 7, "What it must show").
+(target: within ±15 %).
 
 SYNOPSIS::
 

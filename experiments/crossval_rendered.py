@@ -1,7 +1,7 @@
 """Does ``linescan crossval`` flag the rendered 10 mm rods and accept the corrected or thin ones?
 
-Issue 8, item 4: on rendered data crossval "must flag the uncorrected 10 mm rods as
-inconsistent, and accept the corrected data or thin rods". Per render seed this runs
+On rendered data crossval should flag the uncorrected 10 mm rods as inconsistent,
+and accept the corrected data or thin rods. Per render seed this runs
 the CLI verbs themselves (:func:`experiments.cli_main.main`, one code path):
 
 1. ``linescan render --translations 7 --seed S --out DIR`` (default rig, 10 mm rods;

@@ -32,8 +32,8 @@ N_TRANSLATIONS = 7
 RODS = 8
 SPACING_MM = 100.0
 
-#: i.i.d. Gaussian pixel noise of the analytic observations, px. Issue #2 item 1:
-#: "a reprojection RMS near Table 1's 0.40 px". With N = 56 points and p = 8
+#: i.i.d. Gaussian pixel noise of the analytic observations, px. Chosen so that
+#: the reprojection RMS is near Table 1's 0.40 px. With N = 56 points and p = 8
 #: parameters per camera, E[RMS] = σ·sqrt((N − p)/N) = 0.43 · 0.926 = 0.398 px.
 SIGMA_PX = 0.43
 

@@ -67,7 +67,7 @@ def test_injected_bias_model_is_a_constraint_and_a_cost():
 
 def test_zigzag_score_reports_the_grazed_rows_shadow_bias():
     """The far laser grazes the zigzag's Y_w = -400 row: its neighbours shadow the lit arcs
-    (issue 7: up to about -1 px); no other row is shadowed."""
+    (up to about -1 px); no other row is shadowed."""
     sc = score_layout(RIG, zigzag_placement(RIG), gap_px=10.0)
     r = sc.rods
     row0 = r.translation == 0
