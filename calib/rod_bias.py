@@ -40,6 +40,7 @@ so the limb needs no special care. Units and frames: ``docs/conventions.md``.
 from __future__ import annotations
 
 import math
+import warnings
 from typing import NamedTuple
 
 import numba
@@ -283,7 +284,9 @@ def _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill, window_rel=0.02, margin_p
         if lo + a <= 0 or lo + b >= cam.width_px - 1:
             amb[j] = True
     if len(order) >= 3:               # two spots merged into one maximum ("wide")
-        fwhm = signal.peak_widths(prof, peak[order], rel_height=0.5)[0]
+        with warnings.catch_warnings():   # a zero-width sliver: width 0, never "wide"
+            warnings.filterwarnings("ignore", message="some peaks have a (prominence|width) of 0")
+            fwhm = signal.peak_widths(prof, peak[order], rel_height=0.5)[0]
         amb[np.asarray(order)] |= fwhm > max_width_ratio * np.median(fwhm)
     gaps = np.abs(u_axis[:, None] - u_axis[None, :]) + np.diag(np.full(n, np.inf))
     amb |= occ | (gaps.min(axis=1, initial=np.inf) < min_separation_px)
