@@ -129,6 +129,16 @@ def cmd_measure(args) -> int:
     return 0
 
 
+def add_bias_options(p, what: str) -> None:
+    """``--correct-bias``, ``--rig`` and ``--targets``: what the bias correction needs."""
+    p.add_argument("--correct-bias", action="store_true", help=f"{what}; needs --rig")
+    p.add_argument("--rig", metavar="RIG", default=None,
+                   help="rig TOML or a render folder's rig.json: lasers, rod diameter, PSF")
+    p.add_argument("--targets", metavar="TARGETS.csv", default=None,
+                   help="every rod of each placement (translation, rod, X_w, Y_w), so rods "
+                        "left out of OBS.csv still shade the others")
+
+
 def _bias_options(args) -> dict:
     """``calibrate``'s keyword arguments for ``--correct-bias`` (checked before any fit)."""
     rig, targets = getattr(args, "rig", None), getattr(args, "targets", None)
@@ -159,14 +169,8 @@ def add_parsers(subparsers) -> None:
                    help="calibration method (default: wang2022)")
     p.add_argument("--sigma-px", type=float, default=None, metavar="S",
                    help="known pixel noise for the covariance (default: from the residuals)")
-    p.add_argument("--correct-bias", action="store_true",
-                   help="remove the detection bias of thick rods (calib.bias_correction; "
-                        "docs/method.md); needs --rig")
-    p.add_argument("--rig", metavar="RIG", default=None,
-                   help="rig TOML or a render folder's rig.json: lasers, rod diameter, PSF")
-    p.add_argument("--targets", metavar="TARGETS.csv", default=None,
-                   help="every rod of each placement (translation, rod, X_w, Y_w), so rods "
-                        "left out of OBS.csv still shade the others")
+    add_bias_options(p, "remove the detection bias of thick rods (calib.bias_correction; "
+                        "docs/method.md)")
     p.add_argument("--parametrisation", metavar="NAME", default="eq14",
                    help="wang2022's unknowns: eq14 (default, the paper's), fix_k0 (k0 = 0), "
                         "u0_prior[:SIGMA_PX] (u0 ~ N(sensor centre, SIGMA^2), default 20 px), "

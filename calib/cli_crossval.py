@@ -12,6 +12,7 @@ import io
 import json
 from pathlib import Path
 
+from .cli_calib import add_bias_options
 from .errors import InputError
 from .fileio import write_atomic
 
@@ -110,13 +111,8 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--folds", type=int, default=2, metavar="K", help="number of folds (default 2)")
     p.add_argument("--sigma-px", type=float, default=None, metavar="S",
                    help="known pixel noise (default: pooled from the folds' residuals, F test)")
-    p.add_argument("--correct-bias", action="store_true",
-                   help="calibrate every fold with the detection-bias correction "
-                        "(calib.bias_correction); needs --rig")
-    p.add_argument("--rig", metavar="RIG", default=None,
-                   help="rig TOML or a render folder's rig.json: lasers, rod diameter, PSF")
-    p.add_argument("--targets", metavar="TARGETS.csv", default=None,
-                   help="every rod of each placement (translation, rod, X_w, Y_w)")
+    add_bias_options(p, "calibrate every fold with the detection-bias correction "
+                        "(calib.bias_correction)")
     p.add_argument("--grid", type=int, nargs=2, default=(11, 9), metavar=("NX", "NY"),
                    help="field points compared (default 11 9)")
     p.set_defaults(func=cmd_crossval)
