@@ -10,6 +10,7 @@ import argparse
 import io
 from pathlib import Path
 
+from .defaults import PLAN_BIAS_BOUND_PX
 from .fileio import write_atomic
 
 EPILOG = """examples:
@@ -126,8 +127,6 @@ def _write(out, rig, res, scores, titles, constraints=""):
     print("wrote " + ", ".join(str(p) for p in files))
 
 
-#: calib.plan.BIAS_BOUND_PX, repeated so that ``--help`` does not import numpy.
-BIAS_BOUND_PX = 0.1
 
 
 def add_parsers(subparsers) -> None:
@@ -145,10 +144,10 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--score", action="store_true", help="score the rig's own placement")
     p.add_argument("--gap-px", type=float, default=15.0, metavar="G",
                    help="least distance between two rods' images, px (default 15)")
-    p.add_argument("--bias-bound-px", type=float, default=BIAS_BOUND_PX, metavar="B",
+    p.add_argument("--bias-bound-px", type=float, default=PLAN_BIAS_BOUND_PX, metavar="B",
                    help="largest predicted lit-arc shadow bias per rod, px (default "
-                        f"{BIAS_BOUND_PX:g}: twice the 0.05 px Monte Carlo floor of a detected "
-                        "centre at 256 spp)")
+                        f"{PLAN_BIAS_BOUND_PX:g}: twice the 0.05 px Monte Carlo floor of a "
+                        "detected centre at 256 spp)")
     p.add_argument("--no-bias", action="store_true",
                    help="count no bias (gap and occlusion constraints only)")
     p.add_argument("--sigma-px", type=float, default=0.43, metavar="S",

@@ -12,3 +12,6 @@ DEFAULT_WIDTH_PX = 2048
 DEFAULT_PSF_SIGMA_PX = 0.8
 #: Rod diameter of the default target ([target] rod_diameter_mm), mm.
 DEFAULT_ROD_DIAMETER_MM = 10.0
+#: Default bound on a rod's predicted shadow bias in ``linescan plan``, px: twice the Monte
+#: Carlo floor of a detected centre (0.05 px RMS at 256 spp, docs/rendering.md).
+PLAN_BIAS_BOUND_PX = 0.1

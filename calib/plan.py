@@ -45,6 +45,7 @@ import pandas as pd
 from scipy.optimize import differential_evolution
 
 from . import uncertainty as unc
+from .defaults import PLAN_BIAS_BOUND_PX
 from .errors import DegenerateDataError, RigError
 from .layout_bias import ShadowTable, row_bias
 from .model import jacobian_params, project
@@ -65,7 +66,7 @@ _PENALTY = 10.0       # objective added per violating rod, + as much per unit ga
 #: hides in the detection's own scatter, one above it is a systematic error that shows
 #: through. On the default rig it rules out the band of rows the far laser grazes
 #: (Y_w <~ -370 mm for the 10 mm rods) while leaving the rest of the field open.
-BIAS_BOUND_PX = 0.1
+BIAS_BOUND_PX = PLAN_BIAS_BOUND_PX
 #: Margin of the search's bias bound for the interpolation error of the ShadowTable, px
 #: (measured <~ 0.013 px on the default rig, tests/test_plan.py).
 TABLE_TOL_PX = 0.03
