@@ -7,6 +7,7 @@ everything is computed before the first file is written, each file atomically.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import io
 from pathlib import Path
 
@@ -18,11 +19,15 @@ EPILOG = """examples:
   linescan plan --rig my_rig.toml --translations 9 --out PLAN.toml
   linescan plan --rig my_rig.toml --score
   linescan plan --rig my_rig.toml --score --out SCORE.toml
+  linescan plan --rig my_rig.toml --reference my_current_layout.toml --out PLAN.toml
 
 PLAN.toml holds a [target] table with placement = [[x0_mm, y0_mm], ...] (rod 0 of
 each translation) that a rig file takes as it is. Beside it: PLAN.png (layout over
 the field with the predicted sigma map, rods as each camera sees them),
-PLAN_compare.csv (planned vs zigzag) and PLAN_rods.csv (constraints per rod).
+PLAN_compare.csv (planned vs the reference) and PLAN_rods.csv (constraints per rod).
+The plan is held to the reference (default: the zigzag): the search is penalised for
+any predicted figure (mean and worst error in X and Y, corrected and uncorrected) in
+which it would be worse; the last line says whether it is.
 """
 
 
@@ -30,14 +35,27 @@ def plan_toml(result, rig, constraints: str = "") -> str:
     """The placement block for a rig file; ``constraints`` names what it was planned under."""
     s = result.score.summary()
     pairs = ",\n    ".join(f"[{x:.1f}, {y:.1f}]" for x, y in result.placement)
-    return (f"# linescan plan: {len(result.placement)} translations of {rig.rods} rods; predicted "
-            f"calibration sigma over the field: mean X {s['mean_sigma_X_mm']:.3g} mm, "
-            f"worst X {s['max_sigma_X_mm']:.3g} mm, mean Y {s['mean_sigma_Y_mm']:.3g} mm, "
-            f"worst Y {s['max_sigma_Y_mm']:.3g} mm; max shadow bias "
-            f"{s['max_abs_shadow_px']:.3g} px\n"
+    return (f"# linescan plan: {len(result.placement)} translations of {rig.rods} rods. Predicted "
+            f"over the field, mean / worst, mm:\n#   corrected (random part)  X "
+            f"{s['mean_sigma_X_mm']:.3g} / {s['max_sigma_X_mm']:.3g}, Y "
+            f"{s['mean_sigma_Y_mm']:.3g} / {s['max_sigma_Y_mm']:.3g}\n"
+            f"#   uncorrected (+ bias)     X {s['mean_error_X_mm']:.3g} / "
+            f"{s['max_error_X_mm']:.3g}, Y {s['mean_error_Y_mm']:.3g} / "
+            f"{s['max_error_Y_mm']:.3g}\n"
+            f"#   max shadow bias {s['max_abs_shadow_px']:.3g} px; {verdict(result)}\n"
             + (f"# planned with {constraints}\n" if constraints else "") +
             f"[target]\ntranslations = {len(result.placement)}\n"
             f"placement = [\n    {pairs},\n]  # rod 0's [X_w, Y_w] per translation, mm\n")
+
+
+def verdict(result) -> str:
+    """One sentence: is the layout worse than the reference in any predicted figure?"""
+    worse = result.worse_than_reference()
+    ratios = result.score.versus(result.reference.figures)
+    if not worse:
+        return f"no worse than the {result.reference_name} in any predicted figure"
+    return (f"worse than the {result.reference_name} in "
+            + ", ".join(f"{k} (x{ratios[k]:.3f})" for k in worse))
 
 
 def plan_png(rig, scores, titles) -> bytes:
@@ -87,31 +105,62 @@ def _csv(df) -> str:
 def cmd_plan(args) -> int:
     from .errors import InputError
     from .plan import PlanResult, plan_layout, score_layout
-    from .plan_rig import read_rig, rig_placement
+    from .plan_rig import read_rig, rig_placement, zigzag_placement
     if not args.bias_bound_px > 0:
         raise InputError(f"--bias-bound-px must be > 0, got {args.bias_bound_px}")
+    if args.starts < 1:
+        raise InputError(f"--starts must be >= 1, got {args.starts}")
     rig = read_rig(args.rig, translations=args.translations)
+    if args.reference == "zigzag":
+        ref, ref_name = "zigzag", "zigzag"
+    else:
+        ref, ref_name = _reference_placement(args.reference), Path(args.reference).stem
     kw = dict(sigma_px=args.sigma_px, gap_px=args.gap_px, bias_limit_px=args.bias_bound_px,
               bias_fn=None if args.no_bias else "model")
     if args.score:
         sc = score_layout(rig, rig_placement(rig), **kw)
+        ref_sc = score_layout(rig, zigzag_placement(rig) if ref == "zigzag" else ref, **kw)
+        res = PlanResult(placement=sc.placement, score=sc, reference=ref_sc,
+                         reference_name=ref_name, held=False, nfev=0)
         print(sc.rods.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
         print(", ".join(f"{k} = {v:.4g}" for k, v in sc.summary().items()))
+        print(f"the rig's placement: {verdict(res)}")
         if args.out:
-            res = PlanResult(placement=sc.placement, score=sc, zigzag=sc, nfev=0)
-            _write(args.out, rig, res, [sc], ["rig's placement"], _constraints(args))
+            _write(args.out, rig, res, [sc, ref_sc], ["rig's placement", ref_name],
+                   _constraints(args))
         return 0
     if not args.out:
         raise InputError("--out PLAN.toml is needed (or --score)")
-    res = plan_layout(rig, seed=args.seed, **kw)
+    res = plan_layout(rig, seed=args.seed, starts=args.starts, reference=ref,
+                      hold=not args.no_hold, **kw)
+    res = dataclasses.replace(res, reference_name=ref_name)
     print(res.comparison().to_string(index=False, float_format=lambda v: f"{v:.4g}"))
-    _write(args.out, rig, res, [res.score, res.zigzag], ["planned", "zigzag"], _constraints(args))
+    print(f"the plan: {verdict(res)}")
+    _write(args.out, rig, res, [res.score, res.reference], ["planned", ref_name],
+           _constraints(args))
     return 0
+
+
+def _reference_placement(path):
+    """The ``[target] placement`` list of the rig TOML ``path`` (InputError without one)."""
+    import tomllib
+
+    from .errors import InputError
+    from .plan_rig import read_rig, rig_placement
+    try:
+        target = tomllib.loads(Path(path).read_text()).get("target", {})
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise InputError(f"--reference {path}: unreadable TOML ({exc})") from None
+    if "placement" not in target:
+        raise InputError(f"--reference {path}: no [target] placement")
+    return rig_placement(read_rig(path))
 
 
 def _constraints(args) -> str:
     bias = "no bias" if args.no_bias else f"--bias-bound-px {args.bias_bound_px:g}"
-    return f"--gap-px {args.gap_px:g}, {bias}, --sigma-px {args.sigma_px:g} (linescan plan)"
+    ref = f"--reference {args.reference}" + (" --no-hold" if args.no_hold else "")
+    return (f"--gap-px {args.gap_px:g}, {bias}, --sigma-px {args.sigma_px:g}, {ref}, "
+            f"--seed {args.seed} --starts {args.starts} (linescan plan)")
 
 
 def _write(out, rig, res, scores, titles, constraints=""):
@@ -134,7 +183,8 @@ def add_parsers(subparsers) -> None:
     p = subparsers.add_parser(
         "plan", help="plan the target placements (or score a rig's own)",
         description="Propose n placements of the target that minimise the predicted "
-                    "measurement uncertainty under the per-rod constraints, or score a layout.",
+                    "measurement error (random part and detection bias) under the per-rod "
+                    "constraints, no worse than a reference layout, or score a layout.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--rig", metavar="RIG.toml", default=None,
                    help="rig file over scenes/default.toml (default: the default rig)")
@@ -152,5 +202,12 @@ def add_parsers(subparsers) -> None:
                    help="count no bias (gap and occlusion constraints only)")
     p.add_argument("--sigma-px", type=float, default=0.43, metavar="S",
                    help="pixel noise of the calibration observations, px (default 0.43)")
+    p.add_argument("--reference", default="zigzag", metavar="REF",
+                   help="layout to compare with and hold the plan to: 'zigzag' (default) or a "
+                        "rig TOML whose placement is taken")
+    p.add_argument("--no-hold", action="store_true",
+                   help="compare with the reference only; do not hold the search to it")
     p.add_argument("--seed", type=int, default=0, help="seed of the search (default 0)")
+    p.add_argument("--starts", type=int, default=2, metavar="K",
+                   help="independent searches, the best kept (default 2; run one per core)")
     p.set_defaults(func=cmd_plan)

@@ -43,6 +43,10 @@ SCREEN_MARGIN_MM = 1.0
 #: Grid steps of :class:`ShadowTable` in rod 0's (X_w, Y_w), mm: the shadow varies over
 #: ~10 mm in Y_w near the grazing row (docs/method.md, "Planned layout").
 TABLE_STEP_MM = (25.0, 5.0)
+#: Grid steps of :class:`LoneTable` in a rod's (X_w, Y_w), mm: the lone-rod bias varies
+#: smoothly (~1 px over the default field); bilinear error at these steps <= 0.0011 px
+#: (60 random points on the default rig; 0.0006 px at 25 mm, 0.006 px at 100 mm).
+LONE_STEP_MM = (50.0, 50.0)
 
 
 def may_shadow(cameras, ill: Illumination, X_w, Y_w) -> np.ndarray:
@@ -97,6 +101,60 @@ def row_bias(cameras, ill: Illumination, X_w, Y_w):
     return total, shadow
 
 
+def bilinear(grid, values, pts):
+    """Bilinear interpolation on a regular grid, clamped at its edges.
+
+    ``grid``: (xs (nx,), ys (ny,)), evenly spaced; ``values``: (nx, ny, k);
+    ``pts``: (N, 2). Returns (N, k). ~50x faster per call than scipy's
+    RegularGridInterpolator, which the planner's search would call ~10^4 times.
+    """
+    pts = np.asarray(pts, float).reshape(-1, 2)
+    idx, frac = [], []
+    for g, p in zip(grid, pts.T):
+        t = np.clip((p - g[0]) / (g[1] - g[0]), 0.0, len(g) - 1.0)
+        i = np.minimum(t.astype(int), len(g) - 2)
+        idx.append(i)
+        frac.append((t - i)[:, None])
+    (i, j), (a, b) = idx, frac
+    v = values
+    return ((1 - a) * (1 - b) * v[i, j] + a * (1 - b) * v[i + 1, j]
+            + (1 - a) * b * v[i, j + 1] + a * b * v[i + 1, j + 1])
+
+
+def _axis(lo_hi, step):
+    return np.linspace(*lo_hi, max(2, math.ceil(np.ptp(lo_hi) / step) + 1))
+
+
+class LoneTable:
+    """The detected-centre bias of a rod alone, tabulated over its (X_w, Y_w), for the search.
+
+    The bias of an unshadowed rod (the eccentricity of its lit arc) is a smooth
+    function of where it stands; :func:`row_bias`'s ``total`` is this plus the
+    neighbour part that :class:`ShadowTable` holds. Computed exactly at the nodes of
+    a grid (steps :data:`LONE_STEP_MM`) and interpolated bilinearly.
+
+    Parameters
+    ----------
+    cameras, ill : as :func:`row_bias`
+    x_range_mm, y_range_mm : (float, float)
+        Bounds of the rods' X_w and Y_w, mm.
+    """
+
+    def __init__(self, cameras, ill: Illumination, x_range_mm, y_range_mm,
+                 step_mm=None):
+        step = LONE_STEP_MM if step_mm is None else step_mm
+        xs, ys = _axis(x_range_mm, step[0]), _axis(y_range_mm, step[1])
+        vals = np.array([[[np.nan_to_num(predict_image(cam, [x], [y], ill).bias_px[0])
+                           for cam in cameras] for y in ys] for x in xs])
+        self.grid = (xs, ys)
+        self.values = vals                                       # (nx, ny, 2) px
+
+    def __call__(self, X_w, Y_w) -> np.ndarray:
+        """Interpolated lone-rod bias at the points ``X_w, Y_w`` (N,), shape (2, N) px."""
+        pts = np.column_stack([np.ravel(X_w), np.ravel(Y_w)])
+        return bilinear(self.grid, self.values, pts).T
+
+
 class ShadowTable:
     """The neighbour part of :func:`row_bias` tabulated over rod 0's (x0, y0), for the search.
 
@@ -119,8 +177,7 @@ class ShadowTable:
 
     def __init__(self, cameras, ill: Illumination, rods: int, spacing_mm: float,
                  x_range_mm, y_range_mm, step_mm=TABLE_STEP_MM):
-        xs = np.linspace(*x_range_mm, max(2, math.ceil(np.ptp(x_range_mm) / step_mm[0]) + 1))
-        ys = np.linspace(*y_range_mm, max(2, math.ceil(np.ptp(y_range_mm) / step_mm[1]) + 1))
+        xs, ys = _axis(x_range_mm, step_mm[0]), _axis(y_range_mm, step_mm[1])
         off = np.arange(rods) * spacing_mm
         vals = np.zeros((len(xs), len(ys), 2, rods))
         self.n_modelled = 0
@@ -135,19 +192,7 @@ class ShadowTable:
         self.rods = rods
 
     def _f(self, pts):
-        # bilinear on the regular grid (clamped at its edges); ~50x faster per call
-        # than scipy's RegularGridInterpolator, which the search calls ~10^4 times
-        pts = np.asarray(pts, float).reshape(-1, 2)
-        idx, frac = [], []
-        for g, p in zip(self.grid, pts.T):
-            t = np.clip((p - g[0]) / (g[1] - g[0]), 0.0, len(g) - 1.0)
-            i = np.minimum(t.astype(int), len(g) - 2)
-            idx.append(i)
-            frac.append((t - i)[:, None])
-        (i, j), (a, b) = idx, frac
-        v = self.values
-        return ((1 - a) * (1 - b) * v[i, j] + a * (1 - b) * v[i + 1, j]
-               + (1 - a) * b * v[i, j + 1] + a * b * v[i + 1, j + 1])
+        return bilinear(self.grid, self.values, pts)
 
     def __call__(self, x0_mm: float, y0_mm: float) -> np.ndarray:
         """Interpolated shadow bias of the translation with rod 0 at (x0, y0), (2, rods) px."""
@@ -161,4 +206,5 @@ class ShadowTable:
         return v.transpose(1, 0, 2).reshape(2, -1)
 
 
-__all__ = ["SCREEN_MARGIN_MM", "ShadowTable", "TABLE_STEP_MM", "may_shadow", "row_bias"]
+__all__ = ["LONE_STEP_MM", "LoneTable", "SCREEN_MARGIN_MM", "ShadowTable", "TABLE_STEP_MM",
+           "bilinear", "may_shadow", "row_bias"]

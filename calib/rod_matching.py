@@ -203,33 +203,37 @@ def silhouette_clearance_rad(center_w_mm, X_w, Y_w, rod_diameter_mm: float):
     ----------
     center_w_mm : array-like, shape (2,) or (3,)
         Camera centre ``(X_w, Y_w[, Z_w])``, mm (only X_w, Y_w are used: rods are vertical).
-    X_w, Y_w : array-like, shape (N,)
-        Rod axes on the map, mm.
+    X_w, Y_w : array-like, shape (N,) or (..., N)
+        Rod axes on the map, mm (leading dimensions: independent sets of rods).
     rod_diameter_mm : float
 
     Returns
     -------
-    clearance_rad : ndarray, shape (N, N)
+    clearance_rad : ndarray, shape (..., N, N)
         Angle between rod axes i and j minus both angular half-widths ``asin(r / L)``;
         negative where the silhouettes overlap (diagonal: ``-2 asin(r / L_i)``).
-    distance_mm : ndarray, shape (N,)
+    distance_mm : ndarray, shape (..., N)
         Horizontal distance ``L`` of each rod axis from the camera centre.
     """
     X_w, Y_w = np.asarray(X_w, float), np.asarray(Y_w, float)
     C = np.asarray(center_w_mm, float)
-    d = np.stack([X_w - C[0], Y_w - C[1]], axis=1)
-    L = np.linalg.norm(d, axis=1)
-    ang = np.arctan2(d[:, 1], d[:, 0])
+    d = np.stack([X_w - C[0], Y_w - C[1]], axis=-1)
+    L = np.linalg.norm(d, axis=-1)
+    ang = np.arctan2(d[..., 1], d[..., 0])
     half = np.arcsin(np.clip(0.5 * rod_diameter_mm / L, 0, 1))
-    sep = np.abs((ang[:, None] - ang[None, :] + np.pi) % (2 * np.pi) - np.pi)
-    return sep - half[:, None] - half[None, :], L
+    sep = np.abs((ang[..., :, None] - ang[..., None, :] + np.pi) % (2 * np.pi) - np.pi)
+    return sep - half[..., :, None] - half[..., None, :], L
 
 
 def occluded_rods(cam: CameraParams, X_w, Y_w, rod_diameter_mm: float) -> np.ndarray:
-    """Rods whose silhouette, seen from ``cam``, overlaps that of a nearer rod, shape (N,)."""
+    """Rods whose silhouette, seen from ``cam``, overlaps that of a nearer rod, shape (N,).
+
+    ``X_w, Y_w`` may carry leading dimensions (..., N): independent sets of rods (the
+    planner's translations), each judged on its own.
+    """
     clear, L = silhouette_clearance_rad(cam.center_w_mm, X_w, Y_w, rod_diameter_mm)
-    hit = (clear < 0) & (L[None, :] < L[:, None])
-    return hit.any(axis=1)
+    hit = (clear < 0) & (L[..., None, :] < L[..., :, None])
+    return hit.any(axis=-1)
 
 
 def group_px_for(cam: CameraParams, X_w, Y_w, rod_diameter_mm: float) -> float:

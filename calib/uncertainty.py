@@ -7,6 +7,7 @@ SYNOPSIS::
     C1, s1 = parameter_covariance(fit1.jacobian, sigma_px=0.43)         # given pixel σ
     S = point_covariance((cam1, cam2), (C1, C2), X_w, Y_w, sigma_px=(0.43, 0.43))
     sigma_X, sigma_Y = np.sqrt(S[:, 0, 0]), np.sqrt(S[:, 1, 1])
+    dXY = propagate_bias((cam1, cam2), X_cal, Y_cal, bias_px, X_w, Y_w)   # (N, 2) mm, linear
 
 Covariance of one camera at the optimum of Eq. 14 is ``σ² (JᵀJ)⁻¹`` (Gauss–Newton;
 the Cramér–Rao bound for i.i.d. Gaussian pixel noise when evaluated at the
@@ -122,13 +123,9 @@ def point_covariance(cameras, covariances, X_w, Y_w, sigma_px=0.0, lens_jacobian
     X = np.atleast_1d(np.asarray(X_w, dtype=float)).ravel()
     Y = np.atleast_1d(np.asarray(Y_w, dtype=float)).ravel()
     s1, s2 = per_camera(sigma_px, "sigma_px")
-    Jw = np.empty((X.size, 2, 2))
-    var_u = []
-    for k, (cam, C, s) in enumerate(zip(cameras, covariances, (s1, s2))):
-        if lens_jacobians is None:
-            Jp, Jw[:, k, :] = jacobian_params(cam, X, Y), jacobian_world(cam, X, Y)
-        else:
-            Jp, Jw[:, k, :] = lens_jacobians(k + 1, X, Y)
+    Jps, inv = point_jacobians(cameras, X, Y, lens_jacobians)
+    S = np.zeros((X.size, 2, 2))
+    for k, (cam, Jp, C, s) in enumerate(zip(cameras, Jps, covariances, (s1, s2))):
         v = np.full(X.size, s * s)
         if C is not None:
             C = np.asarray(C, dtype=float)
@@ -136,7 +133,30 @@ def point_covariance(cameras, covariances, X_w, Y_w, sigma_px=0.0, lens_jacobian
                 raise InputError(f"camera {cam.id}: covariance must be {Jp.shape[1]}x"
                                  f"{Jp.shape[1]}, got {C.shape}")
             v = v + np.einsum("ni,ij,nj->n", Jp, C, Jp)
-        var_u.append(v)
+        a = inv[:, :, k]
+        S += v[:, None, None] * a[:, :, None] * a[:, None, :]
+    return S
+
+
+def point_jacobians(cameras, X_w, Y_w, lens_jacobians=None):
+    """Per camera ``∂u_k/∂p_k`` at the measured points (list of (N, m)), and ``J_w⁻¹``
+    (N, 2, 2) (see the module docstring); ``X_w, Y_w`` (N,) mm.
+
+    Raises
+    ------
+    DegenerateDataError
+        Where the two rays are parallel.
+    """
+    X = np.atleast_1d(np.asarray(X_w, dtype=float)).ravel()
+    Y = np.atleast_1d(np.asarray(Y_w, dtype=float)).ravel()
+    Jw = np.empty((X.size, 2, 2))
+    Jps = []
+    for k, cam in enumerate(cameras):
+        if lens_jacobians is None:
+            Jp, Jw[:, k, :] = jacobian_params(cam, X, Y), jacobian_world(cam, X, Y)
+        else:
+            Jp, Jw[:, k, :] = lens_jacobians(k + 1, X, Y)
+        Jps.append(Jp)
     det = Jw[:, 0, 0] * Jw[:, 1, 1] - Jw[:, 0, 1] * Jw[:, 1, 0]
     scale = np.abs(Jw).reshape(X.size, 4).max(axis=1) ** 2
     finite = np.isfinite(det)
@@ -146,11 +166,94 @@ def point_covariance(cameras, covariances, X_w, Y_w, sigma_px=0.0, lens_jacobian
     with np.errstate(invalid="ignore", divide="ignore"):
         inv = np.stack([np.stack([Jw[:, 1, 1], -Jw[:, 0, 1]], -1),
                         np.stack([-Jw[:, 1, 0], Jw[:, 0, 0]], -1)], 1) / det[:, None, None]
+    return Jps, inv
+
+
+def propagate_bias(cameras, X_cal, Y_cal, bias_px, X_w, Y_w, point_bias_px=None):
+    """Systematic error of measured points caused by a systematic error of the
+    calibration observations, to first order.
+
+    Calibrating camera k on observations ``u + b_k`` instead of ``u`` moves its
+    parameters, at the optimum of Eq. 14, by ``δp_k = (JᵀJ)⁻¹ Jᵀ b_k`` (the part of
+    ``b_k`` that the model, lens terms included, can absorb). A point measured from a
+    pair that is itself off by ``e_k`` (``point_bias_px``) then moves by
+    ``δ(X, Y) = J_w⁻¹ (e − ∂u/∂p δp)``, the implicit-function step of
+    :func:`point_covariance` applied to a shift instead of a covariance.
+
+    Parameters
+    ----------
+    cameras : (CameraParams, CameraParams)
+        Cameras 1 and 2 (the truth, or the approximate rig).
+    X_cal, Y_cal : array-like, shape (M,)
+        The calibration points, mm (both cameras see the same points).
+    bias_px : array-like, shape (2, M)
+        Systematic error of each calibration observation in camera 1 and 2, px
+        (detected minus true; NaN counts as 0).
+    X_w, Y_w : array-like, shape (N,)
+        The measured points, mm.
+    point_bias_px : array-like, shape (2, N), optional
+        Systematic error of the measured pair ``(u1, u2)`` at each point, px (0).
+
+    Returns
+    -------
+    ndarray, shape (N, 2)
+        ``(δX_w, δY_w)`` measured minus true, mm.
+
+    Raises
+    ------
+    DegenerateDataError
+        If the calibration points do not determine a camera, or the rays are parallel.
+    """
+    return calibration_errors(cameras, X_cal, Y_cal, X_w, Y_w, sigma_px=0.0, bias_px=bias_px,
+                              point_bias_px=point_bias_px)[1]
+
+
+def calibration_errors(cameras, X_cal, Y_cal, X_w, Y_w, sigma_px, bias_px=None,
+                       point_bias_px=None, jacobians=None):
+    """The random and the systematic error of points measured after calibrating on
+    ``(X_cal, Y_cal)``, from one SVD per camera (the planner's inner loop).
+
+    The random part is :func:`point_covariance` with the Cramér–Rao covariance
+    ``σ² (JᵀJ)⁻¹`` of each camera at i.i.d. pixel noise ``sigma_px`` (calibration
+    part only, the measured pair exact); the systematic part is
+    :func:`propagate_bias` (zero without ``bias_px``). Shapes and units as there;
+    ``jacobians``: :func:`point_jacobians` of ``(X_w, Y_w)``, when already computed.
+
+    Returns
+    -------
+    sigma : ndarray, shape (N, 2)
+        ``(σ_X, σ_Y)``, mm.
+    shift : ndarray, shape (N, 2)
+        ``(δX_w, δY_w)``, mm.
+    """
+    Xc = np.asarray(X_cal, dtype=float).ravel()
+    Yc = np.asarray(Y_cal, dtype=float).ravel()
+    X = np.atleast_1d(np.asarray(X_w, dtype=float)).ravel()
+    Y = np.atleast_1d(np.asarray(Y_w, dtype=float)).ravel()
+    b = None if bias_px is None else np.nan_to_num(
+        np.asarray(bias_px, dtype=float).reshape(2, Xc.size))
+    e = (np.zeros((2, X.size)) if point_bias_px is None
+         else np.nan_to_num(np.asarray(point_bias_px, dtype=float).reshape(2, X.size)))
+    Jps, inv = point_jacobians(cameras, X, Y) if jacobians is None else jacobians
+    du = e.T.copy()
     S = np.zeros((X.size, 2, 2))
-    for k in range(2):
+    for k, cam in enumerate(cameras):
+        J = jacobian_params(cam, Xc, Yc)
+        d = np.sqrt(np.einsum("ij,ij->j", J, J))   # column scaling, as parameter_covariance
+        if np.any(d == 0):
+            raise DegenerateDataError("a camera parameter has no influence on the observations")
+        u, s, vt = np.linalg.svd(J / d, full_matrices=False)
+        if s[-1] <= 1e-12 * s[0]:
+            raise DegenerateDataError("the camera parameters are not determined by the "
+                                      "calibration points")
+        G = Jps[k] / d @ vt.T                        # field Jacobian in the SVD basis
+        v = sigma_px**2 * np.einsum("ni,i->n", G * G, 1.0 / s**2)
         a = inv[:, :, k]
-        S += var_u[k][:, None, None] * a[:, :, None] * a[:, None, :]
-    return S
+        S += v[:, None, None] * a[:, :, None] * a[:, None, :]
+        if b is not None:
+            du[:, k] -= G @ ((u.T @ b[k]) / s)
+    sigma = np.sqrt(np.stack([S[:, 0, 0], S[:, 1, 1]], axis=1))
+    return sigma, np.einsum("nij,nj->ni", inv, du)
 
 
 def sigma_xy(S):
@@ -158,4 +261,5 @@ def sigma_xy(S):
     return np.sqrt(S[:, 0, 0]), np.sqrt(S[:, 1, 1])
 
 
-__all__ = ["N_PARAMS", "parameter_covariance", "per_camera", "point_covariance", "sigma_xy"]
+__all__ = ["N_PARAMS", "calibration_errors", "parameter_covariance", "per_camera",
+           "point_covariance", "point_jacobians", "propagate_bias", "sigma_xy"]

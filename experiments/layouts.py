@@ -25,7 +25,7 @@ import pandas as pd
 from calib.errors import InputError
 from calib.fileio import write_atomic
 
-from . import tables, trial
+from . import protocol, tables, trial
 
 #: Name of the rig's own placement in the results (``layout`` column).
 OWN = "rig"
@@ -114,9 +114,43 @@ def wide(summ: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
-def write(rows: pd.DataFrame, out_dir, described: dict, variance: str, note: str = "") -> Path:
+def predictions(rig_path, placements: dict, sigma_px: float) -> dict:
+    """The planner's prediction of Table 2's RMS for each layout
+    (:func:`calib.layout_score.predicted_rms` at ``sigma_px``, on the rig file's approximate
+    cameras and lasers). ``placements``: layout name → ``target.positions()`` table."""
+    from calib.layout_score import predicted_rms
+    from calib.plan_rig import read_rig
+
+    prig = read_rig(rig_path)
+    pts = protocol.TEST_POINTS_MM
+    out = {}
+    for lay, pos in placements.items():
+        p0 = pos[pos["rod"] == 0].sort_values("translation")[["X_w", "Y_w"]].to_numpy(float)
+        out[lay] = predicted_rms(prig, p0, pts[:, 0], pts[:, 1], sigma_px)
+    return out
+
+
+def prediction_table(summ: pd.DataFrame, predicted: dict) -> pd.DataFrame:
+    """wang2022's rendered RMS beside the planner's prediction, per layout and arm."""
+    out = []
+    for lay, pred in predicted.items():
+        for corrected in (False, True):
+            arm = trial.arm_label("wang2022", corrected)
+            r = {"layout": lay, "arm": arm}
+            for axis in ("X", "Y"):
+                q = summ[(summ["arm"] == arm) & (summ["axis"] == axis) & (summ["layout"] == lay)]
+                p = pred[f"{'corrected' if corrected else 'uncorrected'}_{axis}_mm"]
+                r[f"RMS {axis} rendered (mm)"] = (f"{q.iloc[0]['mean_mm']:.3f}" if len(q) else "–")
+                r[f"RMS {axis} predicted (mm)"] = f"{p:.3f}"
+            out.append(r)
+    return pd.DataFrame(out)
+
+
+def write(rows: pd.DataFrame, out_dir, described: dict, variance: str, note: str = "",
+          predicted: dict | None = None, sigma_px: float | None = None) -> Path:
     """Write ``layouts.md``. ``described``: layout name → description; ``variance``: what
-    the error bars include; ``note``: anything else the reader must know (fewer trials)."""
+    the error bars include; ``note``: anything else the reader must know (fewer trials);
+    ``predicted`` (:func:`predictions`, at ``sigma_px``): the planner's prediction."""
     summ = summary(rows)
     lines = ["# Target layout: the rig's own placement against another\n",
              "Table 2's RMS over the 21 test points, mean ± sd over trials, per layout and "
@@ -128,6 +162,15 @@ def write(rows: pd.DataFrame, out_dir, described: dict, variance: str, note: str
              *[f"- `{k}`: {v}" for k, v in described.items()], "",
              f"Error bars: {variance}", *([note] if note else []), "",
              tables.to_markdown(wide(summ))]
+    if predicted:
+        lines += ["", "## The planner's prediction\n",
+                  "wang2022's mean RMS over the trials beside what `linescan plan` predicts for "
+                  "the layout (`calib.layout_score.predicted_rms`): the random part at the "
+                  f"measured random σ = {sigma_px:.4f} px (calibration and measured pair), and, "
+                  "uncorrected, the detection bias of the model (`calib.rod_bias`) propagated "
+                  "to first order through the calibration (`calib.uncertainty.propagate_bias`). "
+                  "The prediction uses the rig file's cameras and lasers, no rendering.\n",
+                  tables.to_markdown(prediction_table(summ, predicted))]
     path = Path(out_dir) / "layouts.md"
     write_atomic(path, "\n".join(lines))
     return path

@@ -293,7 +293,15 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
         n_c = sum(1 for j in jobs if j[0] != layouts.OWN)
         note = ("" if n_c == int(trials) else f"The comparison layout ran {n_c} trials, "
                 f"the rig's own {int(trials)}; the paired differences use the common ones.")
-        files.append(layouts.write(rows_all, out, described, VARIANCE[data], note))
+        from . import corrected_accuracy as ca  # only rendered data compare layouts
+
+        sig = ca.random_part_px(own_obs)["sigma_px"]
+        others = {lay: ov for lay, ov, _ in jobs if lay != layouts.OWN}
+        pos = {layouts.OWN: rig.target.positions(),
+               **{lay: rendered.load_rig(rig_path, ov).target.positions()
+                  for lay, ov in others.items()}}
+        files.append(layouts.write(rows_all, out, described, VARIANCE[data], note,
+                                   layouts.predictions(rig_path, pos, sig), sig))
         ls = layouts.summary(rows_all)
         for _, r in ls[ls["layout"] != layouts.OWN].iterrows():
             verdict.append(f"layout {r['layout']} − rig's own, {r['arm']}, RMS {r['axis']}: "

@@ -123,7 +123,7 @@ def test_plan_is_deterministic_feasible_and_no_worse_than_the_zigzag():
     b = plan_layout(RIG, 4, seed=3, **kw)
     np.testing.assert_array_equal(a.placement, b.placement)
     assert a.score.feasible
-    assert a.score.objective <= a.zigzag.objective
+    assert a.score.objective <= a.reference.objective
     (x_lo, x_hi), (y_lo, y_hi) = RIG.field_mm
     assert a.score.rods.X_w.between(x_lo, x_hi).all() and a.score.rods.Y_w.between(y_lo, y_hi).all()
 
