@@ -108,8 +108,9 @@ def cmd_plan(args) -> int:
     from .plan_rig import read_rig, rig_placement, zigzag_placement
     if not args.bias_bound_px > 0:
         raise InputError(f"--bias-bound-px must be > 0, got {args.bias_bound_px}")
-    if args.starts < 1:
-        raise InputError(f"--starts must be >= 1, got {args.starts}")
+    if args.starts < 1 or args.maxiter < 1:
+        raise InputError(f"--starts and --maxiter must be >= 1, got {args.starts} and "
+                         f"{args.maxiter}")
     rig = read_rig(args.rig, translations=args.translations)
     if args.reference == "zigzag":
         ref, ref_name = "zigzag", "zigzag"
@@ -127,11 +128,11 @@ def cmd_plan(args) -> int:
         print(f"the rig's placement: {verdict(res)}")
         if args.out:
             _write(args.out, rig, res, [sc, ref_sc], ["rig's placement", ref_name],
-                   _constraints(args))
+                   _constraints(args), name="rig")
         return 0
     if not args.out:
         raise InputError("--out PLAN.toml is needed (or --score)")
-    res = plan_layout(rig, seed=args.seed, starts=args.starts, reference=ref,
+    res = plan_layout(rig, seed=args.seed, starts=args.starts, maxiter=args.maxiter, reference=ref,
                       hold=not args.no_hold, **kw)
     res = dataclasses.replace(res, reference_name=ref_name)
     print(res.comparison().to_string(index=False, float_format=lambda v: f"{v:.4g}"))
@@ -160,15 +161,15 @@ def _constraints(args) -> str:
     bias = "no bias" if args.no_bias else f"--bias-bound-px {args.bias_bound_px:g}"
     ref = f"--reference {args.reference}" + (" --no-hold" if args.no_hold else "")
     return (f"--gap-px {args.gap_px:g}, {bias}, --sigma-px {args.sigma_px:g}, {ref}, "
-            f"--seed {args.seed} --starts {args.starts} (linescan plan)")
+            f"--seed {args.seed} --starts {args.starts} --maxiter {args.maxiter} (linescan plan)")
 
 
-def _write(out, rig, res, scores, titles, constraints=""):
+def _write(out, rig, res, scores, titles, constraints="", name="planned"):
     out = Path(out)
     stem = out.with_suffix("")
     files = {out: plan_toml(res, rig, constraints),
              Path(f"{stem}.png"): plan_png(rig, scores, titles),
-             Path(f"{stem}_compare.csv"): _csv(res.comparison()),
+             Path(f"{stem}_compare.csv"): _csv(res.comparison(name)),
              Path(f"{stem}_rods.csv"): _csv(res.score.rods)}
     out.parent.mkdir(parents=True, exist_ok=True)
     for path, data in files.items():
@@ -210,4 +211,7 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the search (default 0)")
     p.add_argument("--starts", type=int, default=2, metavar="K",
                    help="independent searches, the best kept (default 2; run one per core)")
+    p.add_argument("--maxiter", type=int, default=500, metavar="G",
+                   help="generations of each differential evolution (default 500: ~20 s for "
+                        "7 translations of 8 rods on 2 cores)")
     p.set_defaults(func=cmd_plan)

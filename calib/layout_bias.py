@@ -32,6 +32,8 @@ Units and frames: ``docs/conventions.md``.
 from __future__ import annotations
 
 import math
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
@@ -155,6 +157,20 @@ class LoneTable:
         return bilinear(self.grid, self.values, pts).T
 
 
+def _shadow_column(job):
+    """Shadow bias of the translations with rod 0 at one x0 and each y0: (ny, 2, rods), and
+    how many needed the model."""
+    cameras, ill, X, ys = job
+    vals = np.zeros((len(ys), 2, X.size))
+    n = 0
+    for b, y0 in enumerate(ys):
+        Y = np.full(X.size, y0)
+        if may_shadow(cameras, ill, X, Y).any():
+            vals[b] = np.nan_to_num(row_bias(cameras, ill, X, Y)[1])
+            n += 1
+    return vals, n
+
+
 class ShadowTable:
     """The neighbour part of :func:`row_bias` tabulated over rod 0's (x0, y0), for the search.
 
@@ -173,20 +189,23 @@ class ShadowTable:
     spacing_mm : float
     x_range_mm, y_range_mm : (float, float)
         Bounds of rod 0's X_w and Y_w, mm.
+    workers : int
+        Processes that compute the nodes (the table does not depend on it).
     """
 
     def __init__(self, cameras, ill: Illumination, rods: int, spacing_mm: float,
-                 x_range_mm, y_range_mm, step_mm=TABLE_STEP_MM):
+                 x_range_mm, y_range_mm, step_mm=TABLE_STEP_MM, workers: int = 1):
         xs, ys = _axis(x_range_mm, step_mm[0]), _axis(y_range_mm, step_mm[1])
         off = np.arange(rods) * spacing_mm
-        vals = np.zeros((len(xs), len(ys), 2, rods))
-        self.n_modelled = 0
-        for a, x0 in enumerate(xs):
-            for b, y0 in enumerate(ys):
-                X, Y = x0 + off, np.full(rods, y0)
-                if may_shadow(cameras, ill, X, Y).any():
-                    vals[a, b] = np.nan_to_num(row_bias(cameras, ill, X, Y)[1])
-                    self.n_modelled += 1
+        jobs = [(cameras, ill, x0 + off, ys) for x0 in xs]
+        if workers > 1:
+            ctx = multiprocessing.get_context("fork")
+            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+                cols = list(pool.map(_shadow_column, jobs))
+        else:
+            cols = [_shadow_column(j) for j in jobs]
+        vals = np.stack([c[0] for c in cols])                  # (nx, ny, 2, rods)
+        self.n_modelled = sum(c[1] for c in cols)
         self.grid = (xs, ys)
         self.values = vals.reshape(len(xs), len(ys), -1)       # (nx, ny, 2 * rods) px
         self.rods = rods

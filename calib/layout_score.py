@@ -46,7 +46,6 @@ Frames and units: ``docs/conventions.md``; rig file keys: ``docs/rig.md``.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,7 +53,7 @@ import pandas as pd
 
 from . import uncertainty as unc
 from .defaults import PLAN_BIAS_BOUND_PX
-from .errors import DegenerateDataError, RigError
+from .errors import RigError
 from .layout_bias import row_bias
 from .model import project
 from .plan_rig import PlanRig, field_points, layout_points
@@ -142,16 +141,88 @@ def field_grid(rig: PlanRig, grid=(11, 9), biased: bool = True) -> FieldGrid:
 
 
 def _figures(sX, sY, dX, dY) -> dict:
+    """The :data:`REFERENCE_FIGURES` of field errors shaped (S, N): each (S,), mm."""
     eX, eY = np.hypot(sX, dX), np.hypot(sY, dY)
-    return {f"{stat}_{name}_{ax}_mm": float(f(v)) for name, (vx, vy) in
+    return {f"{stat}_{name}_{ax}_mm": f(v, axis=-1) for name, (vx, vy) in
             (("sigma", (sX, sY)), ("error", (eX, eY)))
             for ax, v in (("X", vx), ("Y", vy)) for stat, f in (("mean", np.mean), ("max", np.max))}
 
 
+def _rods(rig: PlanRig, P):
+    """Rods of S layouts P (S, n, 2): X, Y (S, N) mm; gap (S, 2, N) px; occluded (S, 2, N)."""
+    S, n, m = P.shape[0], P.shape[1], rig.rods
+    X = (P[..., :1] + np.arange(m) * rig.spacing_mm).reshape(S, n * m)
+    Y = np.repeat(P[..., 1], m, axis=-1)
+    gap = np.empty((S, 2, n * m))
+    occ = np.empty((S, 2, n * m), bool)
+    eye = np.where(np.eye(m, dtype=bool), np.inf, 0.0)
+    for k, cam in enumerate(rig.cameras):
+        u = project(cam, X, Y).reshape(S, n, m)
+        g = np.nan_to_num((np.abs(u[..., :, None] - u[..., None, :]) + eye).min(axis=-1),
+                          nan=-np.inf)
+        g[~((u > -0.5) & (u < cam.width_px - 0.5))] = -np.inf
+        gap[:, k] = g.reshape(S, -1)
+        occ[:, k] = occluded_rods(cam, X.reshape(S, n, m), Y.reshape(S, n, m),
+                                  rig.rod_diameter_mm).reshape(S, -1)
+    return X, Y, gap, occ
+
+
+def _objective(rig, X, Y, gap, occ, shadow, total, field: FieldGrid, *, sigma_px, gap_px,
+               bias_limit_px, bias_weight, reference, field_biased):
+    """The constraints and the objective of S layouts at once (see the module docstring)."""
+    min_gap = gap.min(axis=1)                                         # (S, N)
+    with np.errstate(invalid="ignore"):      # NaN: the model finds no spot, a violation
+        ok = (min_gap >= gap_px) & ~occ.any(axis=1) & (np.abs(shadow).max(axis=1) <= bias_limit_px)
+        sig, shift = unc.calibration_errors(
+            rig.cameras, X, Y, field.X_w, field.Y_w, sigma_px, total,
+            field.bias_px if field_biased else None, jacobians=field.jacobians, degenerate="nan")
+        sX, sY, dX, dY = sig[..., 0], sig[..., 1], shift[..., 0], shift[..., 1]
+        figs = _figures(sX, sY, dX, dY)
+        sP, eP = _sigma_p(sX, sY), _sigma_p(np.hypot(sX, dX), np.hypot(sY, dY))
+        obj = sP.mean(axis=-1) + sP.max(axis=-1) + bias_weight * (eP.mean(axis=-1)
+                                                                 + eP.max(axis=-1))
+    bad = ~np.isfinite(obj)                  # not determined, or rounding in a near-singular JᵀJ
+    obj[bad] = 1e6
+    for v in figs.values():
+        v[bad] = np.inf
+    sig[bad] = shift[bad] = np.inf
+    shortfall = (np.clip(1.0 - min_gap / gap_px, 0.0, 1.0) if gap_px > 0
+                 else np.zeros_like(min_gap))
+    obj = obj + _PENALTY * ((~ok).sum(axis=-1) + shortfall.sum(axis=-1))
+    if reference is not None:
+        obj = obj + _REF_PENALTY * sum(np.maximum(0.0, figs[k] / reference[k] - 1.0)
+                                       for k in REFERENCE_FIGURES)
+    return ok, min_gap, sig, shift, figs, obj
+
+
+def score_batch(rig: PlanRig, placements, *, bias_table, lone_table, field: FieldGrid,
+                sigma_px: float = 0.43, gap_px: float = 15.0,
+                bias_limit_px: float = BIAS_BOUND_PX, bias_weight: float = 1.0,
+                reference: dict | None = None) -> np.ndarray:
+    """The objective of many layouts at once, the bias from the tables (the search).
+
+    ``placements``: (S, n, 2) mm; ``bias_table``, ``lone_table``: a
+    :class:`calib.layout_bias.ShadowTable` and :class:`~calib.layout_bias.LoneTable` (both
+    None: no bias counted); ``field``: :func:`field_grid`. Other arguments as
+    :func:`score_layout`, whose ``objective`` this is, but for the tables' interpolation.
+    Returns (S,).
+    """
+    P = np.asarray(placements, dtype=float)
+    X, Y, gap, occ = _rods(rig, P)
+    if bias_table is None:
+        shadow, total = np.zeros((P.shape[0], 2, X.shape[1])), None
+    else:
+        shadow = bias_table.rows(P.reshape(-1, 2)).reshape(2, P.shape[0], -1).transpose(1, 0, 2)
+        total = lone_table(X.ravel(), Y.ravel()).reshape(2, *X.shape).transpose(1, 0, 2) + shadow
+    return _objective(rig, X, Y, gap, occ, shadow, total, field, sigma_px=sigma_px,
+                      gap_px=gap_px, bias_limit_px=bias_limit_px, bias_weight=bias_weight,
+                      reference=reference, field_biased=bias_table is not None)[-1]
+
+
 def score_layout(rig: PlanRig, placement, *, sigma_px: float = 0.43, gap_px: float = 15.0,
                  bias_fn="model", bias_limit_px: float = BIAS_BOUND_PX, bias_weight: float = 1.0,
-                 bias_table=None, lone_table=None, reference: dict | None = None, grid=(11, 9),
-                 field: FieldGrid | None = None, with_tables: bool = True) -> LayoutScore:
+                 reference: dict | None = None, grid=(11, 9), field: FieldGrid | None = None,
+                 with_tables: bool = True) -> LayoutScore:
     """Constraints per rod and the predicted field uncertainty and error of a layout.
 
     Parameters
@@ -176,89 +247,60 @@ def score_layout(rig: PlanRig, placement, *, sigma_px: float = 0.43, gap_px: flo
     bias_weight : float
         Weight of the uncorrected arm's error (mean plus worst ``e_P``) in the
         objective, against the corrected arm's σ (weight 1).
-    bias_table, lone_table : ShadowTable, LoneTable, optional
-        Used instead of the model for the shadow bias and the lone-rod bias (the search).
     reference : dict, optional
         Another layout's ``figures``: each of :data:`REFERENCE_FIGURES` above it is
         penalised by ``_REF_PENALTY`` per unit of relative excess.
     grid : (int, int)
         Field points for σ.
     field : FieldGrid, optional
-        :func:`field_grid` of ``grid``, when already computed (the search).
+        :func:`field_grid` of ``grid``, when already computed.
+    with_tables : bool
+        Build ``rods`` and ``sigma`` (DataFrames).
     """
-    P = np.asarray(placement, dtype=float).reshape(-1, 2)
-    n, m = len(P), rig.rods
-    X = (P[:, :1] + np.arange(m) * rig.spacing_mm).ravel()
-    Y = np.repeat(P[:, 1], m)
-    gap = np.full((2, n * m), np.inf)
-    occ = np.zeros((2, n * m), bool)
-    bias = np.zeros((2, n * m))
-    for k, cam in enumerate(rig.cameras):
-        u = project(cam, X, Y).reshape(n, m)
-        d = np.abs(u[:, :, None] - u[:, None, :]) + np.where(np.eye(m, dtype=bool), np.inf, 0)
-        gap[k] = np.nan_to_num(d.min(axis=2), nan=-np.inf).ravel()
-        off = ~((u > -0.5) & (u < cam.width_px - 0.5))
-        gap[k][off.ravel()] = -np.inf
-        occ[k] = occluded_rods(cam, X.reshape(n, m), Y.reshape(n, m), rig.rod_diameter_mm).ravel()
-    total = np.full((2, n * m), np.nan)
+    P = np.asarray(placement, dtype=float).reshape(1, -1, 2)
+    n, m = P.shape[1], rig.rods
     model = isinstance(bias_fn, str)
     if model and bias_fn != "model":
         raise ValueError(f"bias_fn must be 'model', a callable or None, got {bias_fn!r}")
     if model and rig.illumination is None:
         raise RigError("rig: the bias model needs the rig's [[lasers]]")
-    if field is None:
-        field = field_grid(rig, grid, biased=model)
-    gx, gy = field.X_w, field.Y_w
-    if bias_table is not None:
-        bias = bias_table.rows(P)
-        total = lone_table(X, Y) + bias if lone_table is not None else total
-    elif model:
-        for j in range(n):
-            sl = slice(j * m, (j + 1) * m)
-            total[:, sl], bias[:, sl] = row_bias(rig.cameras, rig.illumination, X[sl], Y[sl])
-    elif bias_fn is not None:
-        for j in range(n):
-            sl = slice(j * m, (j + 1) * m)
-            bias[:, sl] = np.asarray(bias_fn(rig.cameras, rig.lasers, rig.rod_diameter_mm,
-                                             X[sl], Y[sl]), dtype=float).reshape(2, m)
-        total = bias.copy()
-    min_gap = gap.min(axis=0)
-    with np.errstate(invalid="ignore"):      # NaN: the model finds no spot, a violation
-        ok = (min_gap >= gap_px) & ~occ.any(axis=0) & (np.abs(bias).max(axis=0) <= bias_limit_px)
-    try:
-        with np.errstate(invalid="ignore"):
-            sig, shift = unc.calibration_errors(
-                rig.cameras, X, Y, gx, gy, sigma_px, None if bias_fn is None else total,
-                field.bias_px if model else None, jacobians=field.jacobians)
-        (sX, sY), (dX, dY) = sig.T, shift.T
-        figs = _figures(sX, sY, dX, dY)
-        obj = float(np.mean(_sigma_p(sX, sY)) + np.max(_sigma_p(sX, sY)) + bias_weight * (
-            np.mean(_sigma_p(np.hypot(sX, dX), np.hypot(sY, dY)))
-            + np.max(_sigma_p(np.hypot(sX, dX), np.hypot(sY, dY)))))
-        if not math.isfinite(obj):            # rounding in a near-singular JᵀJ
-            raise DegenerateDataError("layout does not determine the cameras")
-    except DegenerateDataError:
-        sX = sY = dX = dY = np.full(gx.shape, np.inf)
-        figs = dict.fromkeys(REFERENCE_FIGURES, math.inf)
-        obj = 1e6
-    shortfall = np.clip(1.0 - min_gap / gap_px, 0.0, 1.0) if gap_px > 0 else 0.0 * min_gap
-    obj += _PENALTY * float(np.sum(~ok) + np.sum(shortfall))
-    if reference is not None:
-        obj += _REF_PENALTY * sum(max(0.0, figs[k] / reference[k] - 1.0) for k in REFERENCE_FIGURES)
+    field = field_grid(rig, grid, biased=model) if field is None else field
+    X, Y, gap, occ = _rods(rig, P)
+    shadow = np.zeros((1, 2, n * m))
+    total = None if bias_fn is None else np.full((1, 2, n * m), np.nan)
+    for j in range(n):
+        sl = slice(j * m, (j + 1) * m)
+        if model:
+            total[0, :, sl], shadow[0, :, sl] = row_bias(rig.cameras, rig.illumination,
+                                                         X[0, sl], Y[0, sl])
+        elif bias_fn is not None:
+            shadow[0, :, sl] = np.asarray(bias_fn(rig.cameras, rig.lasers, rig.rod_diameter_mm,
+                                                  X[0, sl], Y[0, sl]), dtype=float).reshape(2, m)
+            total[0, :, sl] = shadow[0, :, sl]
+    ok, min_gap, sig, shift, figs, obj = _objective(
+        rig, X, Y, gap, occ, shadow, total, field, sigma_px=sigma_px, gap_px=gap_px,
+        bias_limit_px=bias_limit_px, bias_weight=bias_weight, reference=reference,
+        field_biased=model)
+    ok, min_gap, sig, shift, gap, occ, shadow = ok[0], min_gap[0], sig[0], shift[0], gap[0], \
+        occ[0], shadow[0]
+    total = np.full((2, n * m), np.nan) if total is None else total[0]
+    figs = {k: float(v[0]) for k, v in figs.items()}
+    obj = float(obj[0])
     rods = sigma = None
     if with_tables:
-        pts = layout_points(rig, P)
+        pts = layout_points(rig, P[0])
         rods = pd.DataFrame({**{c: pts[c] for c in pts.columns},
                              "gap_cam1_px": gap[0], "gap_cam2_px": gap[1], "min_gap_px": min_gap,
                              "occluded_cam1": occ[0], "occluded_cam2": occ[1],
                              "occluded": occ.any(axis=0), "bias_cam1_px": total[0],
-                             "bias_cam2_px": total[1], "shadow_cam1_px": bias[0],
-                             "shadow_cam2_px": bias[1], "ok": ok})
-        sigma = pd.DataFrame({"X_w": gx, "Y_w": gy, "sigma_X": sX, "sigma_Y": sY,
+                             "bias_cam2_px": total[1], "shadow_cam1_px": shadow[0],
+                             "shadow_cam2_px": shadow[1], "ok": ok})
+        (sX, sY), (dX, dY) = sig.T, shift.T
+        sigma = pd.DataFrame({"X_w": field.X_w, "Y_w": field.Y_w, "sigma_X": sX, "sigma_Y": sY,
                               "bias_X": dX, "bias_Y": dY,
                               "error_X": np.hypot(sX, dX), "error_Y": np.hypot(sY, dY)})
-    return LayoutScore(placement=P, rods=rods, sigma=sigma, objective=obj,
-                       feasible=bool(ok.all()) and math.isfinite(obj), figures=figs)
+    return LayoutScore(placement=P[0], rods=rods, sigma=sigma, objective=obj,
+                       feasible=bool(ok.all()) and obj < 1e6, figures=figs)
 
 
 def _sigma_p(a, b):
@@ -319,4 +361,4 @@ def predicted_rms(rig: PlanRig, placement, X_w, Y_w, sigma_px: float) -> dict:
 
 
 __all__ = ["BIAS_BOUND_PX", "REFERENCE_FIGURES", "FieldGrid", "LayoutScore", "field_grid",
-           "lone_bias", "predicted_rms", "predicted_sigma", "score_layout"]
+           "lone_bias", "predicted_rms", "predicted_sigma", "score_batch", "score_layout"]

@@ -42,6 +42,7 @@ from .layout_score import (
     field_grid,
     lone_bias,
     predicted_sigma,
+    score_batch,
     score_layout,
 )
 from .plan_rig import (
@@ -74,9 +75,9 @@ class PlanResult:
     held: bool
     nfev: int
 
-    def comparison(self) -> pd.DataFrame:
-        """One row per layout (planned, the reference) with :meth:`LayoutScore.summary`."""
-        return pd.DataFrame([{"layout": "planned", **self.score.summary()},
+    def comparison(self, name: str = "planned") -> pd.DataFrame:
+        """One row per layout (``name``, the reference) with :meth:`LayoutScore.summary`."""
+        return pd.DataFrame([{"layout": name, **self.score.summary()},
                              {"layout": self.reference_name, **self.reference.summary()}])
 
     def worse_than_reference(self) -> list[str]:
@@ -85,21 +86,35 @@ class PlanResult:
 
 
 class _Objective:
-    """The search's objective, picklable for the worker processes."""
+    """The search's objective over a population: ``f(x (2n, S)) -> (S,)`` (DE's vectorised
+    form), or ``f(x (2n,)) -> float``. Picklable for the worker processes."""
 
-    def __init__(self, rig, search_kw):
-        self.rig, self.kw = rig, dict(search_kw)
+    def __init__(self, rig, n, search_kw):
+        self.rig, self.n, self.kw = rig, n, dict(search_kw)
 
-    def __call__(self, v):
-        return score_layout(self.rig, v, with_tables=False, **self.kw).objective
+    def __call__(self, x):
+        x = np.asarray(x, dtype=float)
+        V = x.T.reshape(-1, self.n, 2) if x.ndim == 2 else x.reshape(1, self.n, 2)
+        bias_fn = self.kw.get("bias_fn", "model")
+        if callable(bias_fn):                          # a user's model: one layout at a time
+            kw = {k: v for k, v in self.kw.items() if k not in ("bias_table", "lone_table")}
+            out = np.array([score_layout(self.rig, P, with_tables=False, **kw).objective
+                            for P in V])
+        else:
+            kw = {k: v for k, v in self.kw.items() if k not in ("bias_fn", "grid")}
+            kw.setdefault("bias_table", None)
+            kw.setdefault("lone_table", None)
+            out = score_batch(self.rig, V, **kw)
+        return out if x.ndim == 2 else float(out[0])
 
 
 def _search(job):
     """One start: differential evolution, then a Nelder–Mead polish. -> (x, f(x), nfev)."""
     f, bounds, init, seed, maxiter, polish_fev = job
     res = differential_evolution(f, bounds, init=init, seed=np.random.default_rng(seed),
-                                 maxiter=maxiter, tol=1e-8, polish=False, updating="immediate")
-    x, fx, nfev = res.x, res.fun, res.nfev
+                                 maxiter=maxiter, tol=1e-8, polish=False, updating="deferred",
+                                 vectorized=True)
+    x, fx, nfev = res.x, float(res.fun), (res.nit + 1) * len(init)   # res.nfev counts calls
     if polish_fev > 0:     # DE ends near, not at, a corner of the penalised landscape
         x, nfev = _polish(f, x, fx, bounds, polish_fev, nfev)
         fx = f(x)
@@ -113,7 +128,7 @@ def _polish(f, x, fx, bounds, maxfev, nfev):
 
 
 def plan_layout(rig: PlanRig, n_translations: int | None = None, *, seed: int = 0,
-                maxiter: int = 60, popsize: int = 8, polish_fev: int = 3000, starts: int = 2,
+                maxiter: int = 500, popsize: int = 8, polish_fev: int = 1000, starts: int = 2,
                 workers: int | None = None, reference="zigzag", hold: bool = True,
                 **score_kw) -> PlanResult:
     """Propose n placements by differential evolution (scipy), seeded and deterministic.
@@ -153,9 +168,11 @@ def plan_layout(rig: PlanRig, n_translations: int | None = None, *, seed: int = 
     else:
         ref, ref_name = np.asarray(reference, dtype=float).reshape(-1, 2), "reference"
     search_kw = dict(score_kw)
-    if score_kw.get("bias_fn", "model") == "model" and "bias_table" not in score_kw:
+    workers = min(starts, os.cpu_count() or 1) if workers is None else int(workers)
+    if score_kw.get("bias_fn", "model") == "model":
         search_kw["bias_table"] = ShadowTable(rig.cameras, rig.illumination, rig.rods,
-                                              rig.spacing_mm, (x_lo, x_max), (y_lo, y_hi))
+                                              rig.spacing_mm, (x_lo, x_max), (y_lo, y_hi),
+                                              workers=workers)
         search_kw["lone_table"] = LoneTable(rig.cameras, rig.illumination, (x_lo, x_hi),
                                             (y_lo, y_hi))
         # the table is within TABLE_TOL_PX of the model: search inside the bound by as much
@@ -165,9 +182,10 @@ def plan_layout(rig: PlanRig, n_translations: int | None = None, *, seed: int = 
         search_kw["field"] = field_grid(rig, score_kw.get("grid", (11, 9)),
                                         biased=score_kw.get("bias_fn", "model") == "model")
     if hold:
-        figs = score_layout(rig, ref, with_tables=False, **search_kw).figures
+        figs = score_layout(rig, ref, with_tables=False,
+                            **{k: v for k, v in score_kw.items() if k != "reference"}).figures
         search_kw["reference"] = {k: _REF_MARGIN * v for k, v in figs.items()}
-    f = _Objective(rig, search_kw)
+    f = _Objective(rig, n, search_kw)
     lo, hi = np.array(bounds).T
     jobs = []
     for i in range(starts):
@@ -177,7 +195,6 @@ def plan_layout(rig: PlanRig, n_translations: int | None = None, *, seed: int = 
         if ref.shape == zz.shape:
             init[1] = np.clip(ref.ravel(), lo, hi)
         jobs.append((f, bounds, init, [seed, i], maxiter, polish_fev))
-    workers = min(starts, os.cpu_count() or 1) if workers is None else int(workers)
     if workers > 1 and starts > 1:
         ctx = multiprocessing.get_context("fork")
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
@@ -192,7 +209,7 @@ def plan_layout(rig: PlanRig, n_translations: int | None = None, *, seed: int = 
                 score_kw.get("gap_px", 15.0) or best.rods.occluded.any():
             break
         search_kw["bias_limit_px"] -= TABLE_TOL_PX
-        f = _Objective(rig, search_kw)
+        f = _Objective(rig, n, search_kw)
         x, nfev = _polish(f, x, f(x), bounds, max(polish_fev, 500), nfev)
         best = score_layout(rig, x.reshape(n, 2), **score_kw)
     if not best.feasible:

@@ -209,51 +209,61 @@ def propagate_bias(cameras, X_cal, Y_cal, bias_px, X_w, Y_w, point_bias_px=None)
 
 
 def calibration_errors(cameras, X_cal, Y_cal, X_w, Y_w, sigma_px, bias_px=None,
-                       point_bias_px=None, jacobians=None):
+                       point_bias_px=None, jacobians=None, degenerate: str = "raise"):
     """The random and the systematic error of points measured after calibrating on
     ``(X_cal, Y_cal)``, from one SVD per camera (the planner's inner loop).
 
     The random part is :func:`point_covariance` with the Cramér–Rao covariance
     ``σ² (JᵀJ)⁻¹`` of each camera at i.i.d. pixel noise ``sigma_px`` (calibration
     part only, the measured pair exact); the systematic part is
-    :func:`propagate_bias` (zero without ``bias_px``). Shapes and units as there;
-    ``jacobians``: :func:`point_jacobians` of ``(X_w, Y_w)``, when already computed.
+    :func:`propagate_bias` (zero without ``bias_px``). Shapes and units as there, with
+    optional leading dimensions ``...`` on the calibration side: ``X_cal, Y_cal``
+    (..., M) and ``bias_px`` (..., 2, M) are independent calibrations (candidate
+    layouts), scored at once. ``jacobians``: :func:`point_jacobians` of ``(X_w, Y_w)``,
+    when already computed. ``degenerate``: ``"raise"`` (DegenerateDataError) or
+    ``"nan"`` (NaN rows for the calibrations that do not determine a camera).
 
     Returns
     -------
-    sigma : ndarray, shape (N, 2)
+    sigma : ndarray, shape (..., N, 2)
         ``(σ_X, σ_Y)``, mm.
-    shift : ndarray, shape (N, 2)
+    shift : ndarray, shape (..., N, 2)
         ``(δX_w, δY_w)``, mm.
     """
-    Xc = np.asarray(X_cal, dtype=float).ravel()
-    Yc = np.asarray(Y_cal, dtype=float).ravel()
+    Xc = np.asarray(X_cal, dtype=float)
+    Yc = np.broadcast_to(np.asarray(Y_cal, dtype=float), Xc.shape)
+    lead, M = Xc.shape[:-1], Xc.shape[-1]
     X = np.atleast_1d(np.asarray(X_w, dtype=float)).ravel()
     Y = np.atleast_1d(np.asarray(Y_w, dtype=float)).ravel()
     b = None if bias_px is None else np.nan_to_num(
-        np.asarray(bias_px, dtype=float).reshape(2, Xc.size))
+        np.asarray(bias_px, dtype=float).reshape(*lead, 2, M))
     e = (np.zeros((2, X.size)) if point_bias_px is None
          else np.nan_to_num(np.asarray(point_bias_px, dtype=float).reshape(2, X.size)))
     Jps, inv = point_jacobians(cameras, X, Y) if jacobians is None else jacobians
-    du = e.T.copy()
-    S = np.zeros((X.size, 2, 2))
+    du = np.broadcast_to(e.T, (*lead, X.size, 2)).copy()
+    var = np.zeros((*lead, X.size, 2))
+    bad = np.zeros(lead, bool)
     for k, cam in enumerate(cameras):
-        J = jacobian_params(cam, Xc, Yc)
-        d = np.sqrt(np.einsum("ij,ij->j", J, J))   # column scaling, as parameter_covariance
-        if np.any(d == 0):
-            raise DegenerateDataError("a camera parameter has no influence on the observations")
-        u, s, vt = np.linalg.svd(J / d, full_matrices=False)
-        if s[-1] <= 1e-12 * s[0]:
+        J = jacobian_params(cam, Xc, Yc).reshape(*lead, M, -1)
+        d = np.sqrt(np.einsum("...ij,...ij->...j", J, J))   # column scaling (parameter_covariance)
+        bad |= np.any(d == 0, axis=-1)
+        d = np.where(d == 0, 1.0, d)
+        u, s, vt = np.linalg.svd(J / d[..., None, :], full_matrices=False)
+        bad |= s[..., -1] <= 1e-12 * s[..., 0]
+        s = np.where(s > 0, s, np.inf)
+        G = Jps[k] @ np.swapaxes(vt / d[..., None, :], -1, -2)   # (..., N, 8): field J, SVD basis
+        v = sigma_px**2 * (G * G) @ (1.0 / s**2)[..., None]
+        var += v * inv[:, :, k] ** 2
+        if b is not None:
+            c = (b[..., k, None, :] @ u)[..., 0, :] / s                   # Uᵀb / s, (..., 8)
+            du[..., k] -= (G @ c[..., None])[..., 0]
+    if np.any(bad):
+        if degenerate == "raise":
             raise DegenerateDataError("the camera parameters are not determined by the "
                                       "calibration points")
-        G = Jps[k] / d @ vt.T                        # field Jacobian in the SVD basis
-        v = sigma_px**2 * np.einsum("ni,i->n", G * G, 1.0 / s**2)
-        a = inv[:, :, k]
-        S += v[:, None, None] * a[:, :, None] * a[:, None, :]
-        if b is not None:
-            du[:, k] -= G @ ((u.T @ b[k]) / s)
-    sigma = np.sqrt(np.stack([S[:, 0, 0], S[:, 1, 1]], axis=1))
-    return sigma, np.einsum("nij,nj->ni", inv, du)
+        var[bad] = np.nan
+        du[bad] = np.nan
+    return np.sqrt(var), np.einsum("nij,...nj->...ni", inv, du)
 
 
 def sigma_xy(S):

@@ -35,6 +35,8 @@ RIGS = {
     # laser 1 moved by (+170, -250) mm (302 mm), laser 2 by (+200, +215) mm (294 mm)
     "lasers_moved": {"lasers": [{"id": 1, "position_mm": [-1200.0, -760.0, 0.0]},
                                 {"id": 2, "position_mm": [1475.0, -300.0, 0.0]}]},
+    # the default rig with the earlier zigzag layout (its Y_w = -400 row is grazed)
+    "zigzag": {"target": {"placement": "zigzag"}},
 }
 
 

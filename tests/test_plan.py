@@ -118,10 +118,11 @@ def test_shadow_table_interpolates_the_model():
 
 
 def test_plan_is_deterministic_feasible_and_no_worse_than_the_zigzag():
-    kw = dict(gap_px=10.0, maxiter=4, popsize=4)
-    a = plan_layout(RIG, 4, seed=3, **kw)
-    b = plan_layout(RIG, 4, seed=3, **kw)
+    kw = dict(gap_px=10.0, maxiter=4, popsize=4, polish_fev=200)
+    a = plan_layout(RIG, 4, seed=3, **kw)                  # two starts in two processes
+    b = plan_layout(RIG, 4, seed=3, workers=1, **kw)       # the same two, in this process
     np.testing.assert_array_equal(a.placement, b.placement)
+    assert a.held and a.reference_name == "zigzag"
     assert a.score.feasible
     assert a.score.objective <= a.reference.objective
     (x_lo, x_hi), (y_lo, y_hi) = RIG.field_mm
@@ -148,8 +149,20 @@ def test_cli_writes_a_placement_block_a_rig_file_takes(tmp_path, capsys):
     for suffix in (".png", "_compare.csv", "_rods.csv"):
         assert (tmp_path / f"PLAN{suffix}").exists()
     assert "zigzag" in (tmp_path / "PLAN_compare.csv").read_text()
-    assert main(["plan", "--rig", str(out), "--score"]) == 0
-    assert "mean_sigma_X_mm" in capsys.readouterr().out
+    assert "in any predicted figure" in out.read_text() or "worse than the zigzag" in \
+        out.read_text()
+    capsys.readouterr()
+    score = tmp_path / "SCORE.toml"
+    assert main(["plan", "--rig", str(out), "--score", "--out", str(score)]) == 0
+    printed = capsys.readouterr().out
+    assert "mean_sigma_X_mm" in printed and "the rig's placement:" in printed
+    rows = (tmp_path / "SCORE_compare.csv").read_text().splitlines()
+    assert rows[1].startswith("rig,") and rows[2].startswith("zigzag,")
+    assert rows[1].split(",")[1:] != rows[2].split(",")[1:]      # the zigzag, not a copy
+    # the rig's own placement as the reference: the plan is compared with it by name
+    assert main(["plan", "--translations", "3", "--gap-px", "10", "--reference", str(out),
+                 "--maxiter", "3", "--starts", "1", "--out", str(tmp_path / "P2.toml")]) == 0
+    assert "PLAN," in (tmp_path / "P2_compare.csv").read_text()
 
 
 @pytest.mark.parametrize("rig_text, args, what", [
@@ -159,6 +172,8 @@ def test_cli_writes_a_placement_block_a_rig_file_takes(tmp_path, capsys):
     ("[target]\nfield_x_mm = [-300.0, 300.0]\n", [], "impossible field"),
     ("", ["--translations", "1"], "at least 2 translations"),
     ("", ["--bias-bound-px", "0"], "--bias-bound-px must be > 0"),
+    ("", ["--starts", "0"], "--starts and --maxiter must be >= 1"),
+    ("", ["--reference", "/nonexistent/ref.toml"], "--reference /nonexistent/ref.toml"),
     ("[target]\nfield_y_mm = [-10.0, 10.0]\n", ["--translations", "2", "--gap-px", "400"],
      "cannot fit the gap"),
 ])
@@ -202,14 +217,19 @@ def test_predicted_sigma_matches_the_observed_spread():
     assert np.all(np.abs(ratio - 1) < 0.10), ratio
 
 
-def test_default_rig_layout_is_feasible_and_less_shadowed():
+def test_default_rig_layout_is_feasible_and_no_worse_than_the_zigzag():
     """The default rig's planned layout: every rod >= 10 px apart, unhidden, shadow bias
-    <= 0.5 px (the bound it was planned with), while the zigzag's grazed row reaches ~ -1.1 px."""
+    <= 1 px (the bound it was planned with), and no predicted figure worse than the
+    zigzag's, while its predicted uncorrected error is well below the zigzag's (whose
+    grazed row reaches ~ -1.1 px)."""
     assert RIG.translations == 7 and len(RIG.placement) == 7
-    sc = score_layout(RIG, rig_placement(RIG), gap_px=10.0, bias_limit_px=0.5)
-    zz = score_layout(RIG, zigzag_placement(RIG), gap_px=10.0, bias_limit_px=0.5)
-    assert sc.feasible and sc.summary()["max_abs_shadow_px"] < 0.5
+    sc = score_layout(RIG, rig_placement(RIG), gap_px=10.0, bias_limit_px=1.0)
+    zz = score_layout(RIG, zigzag_placement(RIG), gap_px=10.0, bias_limit_px=1.0)
+    assert sc.feasible and sc.summary()["max_abs_shadow_px"] < 0.6
     assert zz.summary()["max_abs_shadow_px"] > 1.0
+    ratio = sc.versus(zz.figures)
+    assert max(ratio.values()) <= 1.0, ratio
+    assert ratio["mean_error_X_mm"] < 0.75 and ratio["max_error_X_mm"] < 0.5, ratio
     assert read_rig(ZIGZAG_TOML).placement == "zigzag"
 
 
@@ -217,5 +237,5 @@ def test_default_rig_layout_is_feasible_and_less_shadowed():
 def test_default_layout_is_what_linescan_plan_writes(tmp_path):
     """Deterministic (seed 0): regenerating it gives the default rig's placement exactly."""
     out = tmp_path / "PLAN.toml"
-    assert main(["plan", "--gap-px", "10", "--bias-bound-px", "0.5", "--out", str(out)]) == 0
+    assert main(["plan", "--gap-px", "10", "--bias-bound-px", "1", "--out", str(out)]) == 0
     assert read_rig(out).placement == RIG.placement

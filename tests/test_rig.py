@@ -196,7 +196,7 @@ def test_camera_lookup():
 #: ``content_hash`` of the default rig: render-cache keys and manifests depend on it, so a
 #: refactor of ``sim.rig`` must leave it alone. Changing ``scenes/default.toml`` on purpose
 #: changes it (and invalidates every cached render): then update it here.
-DEFAULT_RIG_HASH = "7a88c6ec062bc28a32640fb863e11e67f466a48cea1a2d3dadb43d07e72ee99e"
+DEFAULT_RIG_HASH = "dbb857ce87a30663eae915ae02747a46dc5345a0572666b284c7e509845c5578"
 ZIGZAG_RIG_HASH = "bfc2e1473a545feefe5f187fe0af368ed1cd0d1a5eb7b0056c5ba89baaaf26cd"
 
 
