@@ -169,7 +169,7 @@ def detect_line(profile_or_image, n_expected: int | None = None, estimator: str 
                 min_rel_prominence: float = 0.02, window_snr: float = 3.0,
                 window_rel: float = 0.02, window_margin_px: int = 2,
                 min_separation_px: float = 6.0, merge_valley: float = 0.5,
-                max_width_ratio: float = 1.6, group_px: float = 0.0,
+                max_width_ratio: float = 1.6, group_px=0.0,
                 background_window_px: int = 101) -> pd.DataFrame:
     """Find the bright spots of one line and their sub-pixel centres.
 
@@ -193,11 +193,12 @@ def detect_line(profile_or_image, n_expected: int | None = None, estimator: str 
     min_separation_px, merge_valley : float
         Peaks closer than ``min_separation_px``, or whose valley stays above
         ``merge_valley`` times the lower one, are flagged ambiguous.
-    group_px : float
+    group_px : float or (ndarray (k,), ndarray (k,))
         Maxima closer than this are taken as one spot (window over all of them, note
         "multi"), e.g. the two humps of a rod lit by two lasers; 0 (default) groups none.
-        :func:`calib.detect_dir.detect_directory` sets it to the predicted apparent rod
-        diameter.
+        A pair ``(u_px, px)`` gives it along the line, interpolated at the midpoint of
+        the two maxima (constant beyond the ends): what
+        :func:`calib.rod_matching.group_px_for` predicts (each rod's apparent diameter).
     max_width_ratio : float
         With three peaks or more, a peak wider (FWHM) than this times the median width
         is flagged ambiguous: two spots merged into one maximum.
@@ -247,9 +248,15 @@ def detect_line(profile_or_image, n_expected: int | None = None, estimator: str 
     idx = np.array([max(0, i - 1) + int(np.argmax(r[max(0, i - 1):i + 2])) for i in idx], int)
     prom = np.asarray(props["prominences"], float)
     # maxima closer than group_px are one spot (a rod lit by two lasers has two humps)
+    if np.ndim(group_px) == 0:
+        thr = np.full(max(idx.size - 1, 0), float(group_px))
+    else:
+        gu, gv = (np.asarray(v, dtype=float) for v in group_px)
+        thr = np.interp(0.5 * (idx[1:] + idx[:-1]), gu, gv) if gu.size else \
+            np.zeros(max(idx.size - 1, 0))
     groups = []
     for j in range(idx.size):
-        if groups and idx[j] - idx[groups[-1][-1]] < group_px:
+        if groups and idx[j] - idx[groups[-1][-1]] < thr[j - 1]:
             groups[-1].append(j)
         else:
             groups.append([j])

@@ -234,8 +234,10 @@ def detect_profile(cam: CameraParams, line, X_w, Y_w, rod_diameter_mm: float,
     X_w, Y_w = np.asarray(X_w, float), np.asarray(Y_w, float)
     pred = project(cam, X_w, Y_w)
     occ = occluded_rods(cam, X_w, Y_w, rod_diameter_mm) if len(X_w) > 1 else None
-    peaks = detect_line(np.asarray(line, float), None, estimator,
-                        group_px=group_px_for(cam, X_w, Y_w, rod_diameter_mm))
+    group = group_px_for(cam, X_w, Y_w, rod_diameter_mm)
+    if np.ndim(group) != 0:                       # to the line's own pixel index
+        group = (group[0] - offset_px, group[1])
+    peaks = detect_line(np.asarray(line, float), None, estimator, group_px=group)
     peaks["u_px"] += offset_px
     return match_rods(peaks, len(X_w), pred, width_px=cam.width_px, occluded=occ)
 

@@ -88,7 +88,8 @@ def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u_px=None, orientatio
     -------
     DataFrame
         One row per rod: ``rod, found, u_px, u_pred_px, amplitude, width_px, saturated,
-        ambiguous, reason`` (reason "" when found, else "not_found", "occluded",
+        ambiguous, reason`` (ambiguous also when another rod's predicted centre lies in
+        the spot's estimation window: two rods taken as one) (reason "" when found, else "not_found", "occluded",
         "outside_field" or "unidentified"); ``attrs["extra_peaks"]`` counts unmatched
         peaks, ``attrs["shift_px"]`` the common shift.
     """
@@ -159,6 +160,16 @@ def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u_px=None, orientatio
             close[rod] = False
             if close.any() or occ[rod]:
                 col["ambiguous"][rod] = True
+        # a spot whose estimation window holds another rod's predicted centre is two rods
+        # taken as one (the window never runs past the valley towards a neighbour)
+        if pairs and {"window_lo", "window_hi"} <= set(pk.columns):
+            lo, hi = pk["window_lo"].to_numpy(float), pk["window_hi"].to_numpy(float)
+            q = pred + shift
+            for i, rod in zip(i_pk, i_rod):
+                inside = (q >= lo[i] - 0.5) & (q <= hi[i] + 0.5)
+                inside[rod] = False
+                if inside.any():
+                    col["ambiguous"][rod] = True
     return _rod_table(col, reason, dict(extra_peaks=int(max(extra, 0)), shift_px=shift))
 
 
@@ -236,22 +247,37 @@ def occluded_rods(cam: CameraParams, X_w, Y_w, rod_diameter_mm: float) -> np.nda
     return hit.any(axis=-1)
 
 
-def group_px_for(cam: CameraParams, X_w, Y_w, rod_diameter_mm: float) -> float:
+def group_px_for(cam: CameraParams, X_w, Y_w, rod_diameter_mm: float):
     """``group_px`` of :func:`calib.detect.detect_line` for one image of rods at (X_w, Y_w).
 
-    Maxima closer than the largest predicted apparent rod diameter ``alpha d / Z_c``
-    (and than 0.8 × the smallest predicted spacing) belong to one rod, e.g. the two
-    humps of a rod lit by two lasers (``docs/detection.md``). px; 0 when no rod is in
-    front of the camera.
+    Two maxima belong to one rod (the two humps of a rod lit by two lasers,
+    ``docs/detection.md``) when they are closer than that rod's predicted apparent
+    diameter ``alpha d / Z_c``, and than 0.8 × its predicted distance to the nearest
+    other rod. Both vary along the line (a far rod looks thinner), so the threshold is
+    local: one value per rod at its predicted ``u``, interpolated between rods.
+
+    Returns
+    -------
+    (u_px (k,), px (k,)) or 0.0
+        The rods' predicted ``u`` (sorted) and the threshold at each, px; 0.0 when no
+        rod is in front of the camera (nothing grouped).
     """
     pred = project(cam, X_w, Y_w)
     _, Z_c = camera_coords(cam, X_w, Y_w)
     with np.errstate(divide="ignore", invalid="ignore"):
         diam = cam.alpha_px * rod_diameter_mm / Z_c
-    diam = diam[np.isfinite(diam) & (diam > 0)]
-    gaps = np.diff(np.sort(pred[np.isfinite(pred)]))
-    return min(float(diam.max()) if diam.size else 0.0,
-               0.8 * float(gaps.min()) if gaps.size else np.inf)
+    keep = np.isfinite(pred) & np.isfinite(diam) & (diam > 0)
+    if not keep.any():
+        return 0.0
+    u, diam = pred[keep], diam[keep]
+    order = np.argsort(u)
+    u, diam = u[order], diam[order]
+    gap = np.full(u.size, np.inf)
+    if u.size > 1:
+        d = np.diff(u)
+        gap[:-1] = d
+        gap[1:] = np.minimum(gap[1:], d)
+    return u, np.minimum(diam, 0.8 * gap)
 
 
 def detect_rods(image, cam: CameraParams | None, X_w, Y_w, *,

@@ -147,6 +147,45 @@ def test_rod_lit_by_two_lasers_is_one_spot(betas_deg):
     assert len(split) == 1 or split["ambiguous"].all()
 
 
+def test_grouping_is_local_two_thin_far_rods_stay_apart():
+    """Two thin far rods 11.7 px apart whose maxima face each other (9 px apart), beside a
+    near rod that looks 10.4 px wide: a grouping threshold for the whole line (the largest
+    diameter, capped at 0.8 x the smallest spacing: 9.4 px) takes them as one spot in the
+    middle; each rod's own diameter (~7-8.5 px, ``group_px_for``) keeps them apart, and
+    still takes a rod's two humps (4.5 px apart) as one. The default rig's camera 1 on a row at
+    Y_w = -360 mm, where render trial 29 lost rod 7 and put rod 6 5.5 px off."""
+    W = 200
+    prof = (gauss_px(W, 28.2, 1.2, 500.0) + gauss_px(W, 31.2, 1.2, 650.0)      # far rod 7
+            + gauss_px(W, 39.9, 1.2, 700.0) + gauss_px(W, 42.9, 1.2, 600.0)    # far rod 6
+            + gauss_px(W, 150.0, 2.5, 3000.0))                                  # a near rod
+    merged = detect_line(prof, group_px=9.4)
+    assert len(merged) == 2 and 33 < merged["u_px"][0] < 38
+    local = (np.array([29.7, 41.4, 150.0]), np.array([7.0, 7.2, 10.4]))
+    apart = detect_line(prof, group_px=local)
+    assert len(apart) == 3
+    np.testing.assert_allclose(apart["u_px"][:2], [29.9, 41.3], atol=0.3)
+    hump = gauss_px(W, 98.0, 1.0, 600.0) + gauss_px(W, 102.5, 1.0, 500.0)    # one rod, 2 lasers
+    assert len(detect_line(hump, group_px=(np.array([100.0]), np.array([7.0])))) == 1
+    assert len(detect_line(hump)) == 2
+    # and were they taken as one, the matcher says so: the merged spot's window holds the
+    # other rod's predicted centre, so the rod it is matched to is ambiguous (dropped), not
+    # silently 5 px off
+    m = match_rods(merged, 3, predicted_u_px=np.array([29.7, 41.4, 150.0]))
+    assert m["ambiguous"][m["found"] & (m["rod"] < 2)].all()
+    assert not m["ambiguous"][2]
+    # the threshold group_px_for predicts there, against the old single value
+    from calib.model import camera_coords
+    from calib.rod_matching import group_px_for
+    cam = TABLE1[0]
+    X, Y = -200.0 + 100.0 * np.arange(8), np.full(8, -360.0)       # translation 5
+    gu, gv = group_px_for(cam, X, Y, 10.0)
+    u = project(cam, X, Y)
+    old = min(float((cam.alpha_px * 10.0 / camera_coords(cam, X, Y)[1]).max()),
+              0.8 * float(np.diff(np.sort(u)).min()))
+    far = np.interp(0.5 * (gu[0] + gu[1]), gu, gv)          # between rods 7 and 6
+    assert far < 9.0 < old, (far, old)         # 9 px: the two maxima of trial 29
+
+
 # -- noisy: unbiased, spread as predicted -----------------------------------------------------
 
 SHAPES = {

@@ -62,9 +62,11 @@ def score(data_dir=DATA) -> dict:
     -------
     dict
         ``{"detection": {"rms_px", "n_obs"}, "u_px": {"wang2022": [...], "ma2014": [...],
-        "test_cam1": [...], "test_cam2": [...]}, "wang2022": {metric: value, "sigma_px": [...]},
-        "ma2014": {...}}`` with :data:`METRICS` per method (mm, px) and every
-        detected u (NaN written as None), so that a change anywhere shows.
+        "test_cam1": [...], "test_cam2": [...]}, "wang2022": {metric: value, "sigma_px": [...],
+        "sd": {...}}, "ma2014": {...}}`` with :data:`METRICS` per method (mm, px), every
+        detected u (NaN written as None), so that a change anywhere shows, and ``sd``:
+        the fit's standard errors of α and u0 per camera (its covariance) and the RMS
+        predicted σ of the measured points (``x_mm, y_mm``).
     """
     from calib.detect_dir import detect_directory, read_rig_cameras
     from calib.stereo import calibrate
@@ -89,6 +91,12 @@ def score(data_dir=DATA) -> dict:
         row = metrics.summarise(model, pts, true)
         out[method] = {k: float(row[k]) for k in METRICS}
         out[method]["sigma_px"] = [float(s) for s in model.sigma_px]
+        # the fit's own standard errors: the scale of the exact test's fit tolerance
+        names = model.covariance_names
+        sd = {f"cam{k + 1}_{p}": float(np.sqrt(C[names.index(p), names.index(p)]))
+              for k, C in enumerate(model.covariance) for p in ("alpha_px", "u0_px")}
+        sd.update(x_mm=float(row["pred_sigma_x_mm"]), y_mm=float(row["pred_sigma_y_mm"]))
+        out[method]["sd"] = sd
     return out
 
 

@@ -3,7 +3,14 @@
 Two kinds of test (``tests/regression/dataset.py`` describes the data):
 
 * **exact**: :func:`score` on the committed images is deterministic, so every detected
-  u and every score must equal ``expected.json`` to ``REL`` (1e-9 relative). A change
+  u, the detection and reprojection RMS and σ̂ must equal ``expected.json`` to ``REL``
+  (1e-9 relative). What the fit then puts along Eq. 14's weak direction is not fixed by
+  the data to that precision: the same u on two x86-64 CPUs (different BLAS kernels) gave
+  wang2022 parameters 3.7e-4 px apart in u0 (2e-7 of its standard error of 1808 px on
+  these 16-row images) and measured points 6e-9 mm apart (2e-8 of their predicted σ), with
+  identical residuals. So the fit's outputs (parameter errors, mm scores) are compared to
+  ``FIT_SD`` (1e-5) of their own standard error (``score``'s ``sd``): 50x the measured
+  difference, and still ~1e-3 of what moving the detector window by 1 px does. A change
   meant to move them regenerates it (``make regen-regression``) and says why.
 * **statistical**: the same scores must be a plausible draw from the spread over render
   seeds recorded in ``metadata.json`` (``python -m tests.regression.regenerate --render``):
@@ -22,6 +29,13 @@ from tests.regression.dataset import DATA, EXPECTED, METRICS, score
 META = DATA / "metadata.json"
 #: Relative tolerance of the exact comparison (float64 round-off across BLAS builds).
 REL = 1e-9
+#: Tolerance of the fit's outputs, in units of their own standard error (module docstring).
+FIT_SD = 1e-5
+#: Which standard error (``score``'s ``sd``) scales each fit output.
+SD_OF = {"rms_x_mm": "x_mm", "max_abs_dx_mm": "x_mm", "rms_y_mm": "y_mm",
+         "max_abs_dy_mm": "y_mm", "err_cam1_alpha_px": "cam1_alpha_px",
+         "err_cam1_u0_px": "cam1_u0_px", "err_cam2_alpha_px": "cam2_alpha_px",
+         "err_cam2_u0_px": "cam2_u0_px"}
 #: Family-wise false-alarm rate of the statistical test.
 ALPHA = 0.01
 U_KEYS = ("wang2022", "ma2014", "test_cam1", "test_cam2")
@@ -71,7 +85,11 @@ def test_detected_u_exact(scored, expected, key):
 @pytest.mark.parametrize("metric", METRICS + ("sigma_px",))
 def test_scores_exact(scored, expected, method, metric):
     got, want = np.atleast_1d(scored[method][metric]), np.atleast_1d(expected[method][metric])
-    assert all(_same(float(a), float(b)) for a, b in zip(got, want)), (got, want)
+    if metric in SD_OF:
+        sd = expected[method]["sd"][SD_OF[metric]]
+        assert np.all(np.abs(got - want) <= FIT_SD * sd), (got, want, FIT_SD * sd)
+    else:
+        assert all(_same(float(a), float(b)) for a, b in zip(got, want)), (got, want)
 
 
 def test_detection_exact(scored, expected):
