@@ -108,8 +108,10 @@ def wide(summ: pd.DataFrame) -> pd.DataFrame:
                 q = q.iloc[0]
                 r[f"RMS {axis} {lay} (mm)"] = f"{q['mean_mm']:.3f} ± {q['sd_mm']:.3f}"
                 if lay != OWN and np.isfinite(q.get("diff_vs_rig_mm", np.nan)):
-                    r[f"{axis}: {lay} − rig (mm)"] = (f"{q['diff_vs_rig_mm']:+.3f} ± "
-                                                      f"{q['diff_sd_mm']:.3f}")
+                    se = q["diff_sd_mm"] / np.sqrt(q["n_paired"])
+                    r[f"{axis}: {lay} − rig (mm)"] = (
+                        f"{q['diff_vs_rig_mm']:+.3f} ± {se:.3f}"
+                        + ("" if abs(q["diff_vs_rig_mm"]) > 2 * se else " (n.s.)"))
         out.append(r)
     return pd.DataFrame(out)
 
@@ -156,7 +158,9 @@ def write(rows: pd.DataFrame, out_dir, described: dict, variance: str, note: str
              "Table 2's RMS over the 21 test points, mean ± sd over trials, per layout and "
              "arm (both methods, without and with the detection-bias correction). The "
              "difference columns are paired: same trial index, hence the same render and "
-             "sensor seeds, layout − rig's own (mean ± sd of the per-trial difference). "
+             "sensor seeds, layout − rig's own: the mean per-trial difference ± its standard "
+             "error, marked (n.s.) where it is within 2 standard errors of zero (not "
+             "resolved by these trials). "
              "ma2014 calibrates on its own 15 special locations, not on the target, so the "
              "layout should not move it; what differs there is measured, not explained.\n",
              *[f"- `{k}`: {v}" for k, v in described.items()], "",

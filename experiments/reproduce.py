@@ -32,6 +32,7 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
@@ -305,7 +306,9 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
         ls = layouts.summary(rows_all)
         for _, r in ls[ls["layout"] != layouts.OWN].iterrows():
             verdict.append(f"layout {r['layout']} − rig's own, {r['arm']}, RMS {r['axis']}: "
-                           f"{r['diff_vs_rig_mm']:+.3f} ± {r['diff_sd_mm']:.3f} mm")
+                           f"{r['diff_vs_rig_mm']:+.3f} mm (sd {r['diff_sd_mm']:.3f} mm, "
+                           f"standard error "
+                           f"{r['diff_sd_mm'] / np.sqrt(r['n_paired']):.3f} mm)")
     if data == "rendered" and accuracy_trials and int(accuracy_trials) > 0:
         from . import corrected_accuracy as ca
 

@@ -240,8 +240,13 @@ def test_layout_summary_pairs_trials():
     z = s[(s["layout"] == "zigzag") & (s["axis"] == "X")].set_index("arm")
     assert z.loc["wang2022", "diff_vs_rig_mm"] == pytest.approx(0.7)
     assert z.loc["wang2022 corrected", "diff_sd_mm"] == pytest.approx(0.0, abs=1e-12)
-    w = layouts.wide(s)
+    w = layouts.wide(s).set_index("arm")
     assert "RMS X zigzag (mm)" in w.columns and "X: zigzag − rig (mm)" in w.columns
+    assert w.loc["wang2022", "X: zigzag − rig (mm)"] == "+0.700 ± 0.000"   # mean ± its SE
+    noisy = rows.copy()
+    noisy.loc[(noisy.layout == "zigzag") & noisy.corrected, "rms_x_mm"] = [0.1, 0.3, 0.0]
+    wn = layouts.wide(layouts.summary(noisy)).set_index("arm")
+    assert wn.loc["wang2022 corrected", "X: zigzag − rig (mm)"].endswith("(n.s.)")
     assert layouts.overrides("zigzag") == {"target": {"placement": "zigzag"}}
     from calib.errors import InputError
     with pytest.raises(InputError, match="neither 'zigzag'"):
@@ -274,7 +279,8 @@ def test_rendered_reproduce_four_arms_and_two_layouts(tmp_path):
     assert set(zip(t1["method"], t1["corrected"])) == set(trial.arms())
     lay = (out / "layouts.md").read_text()
     assert "RMS X zigzag (mm)" in lay and "explicit list of 4 placements" in lay
-    assert "sensor noise" in lay
+    assert "sensor noise" in lay and "The planner's prediction" in lay
+    assert lay.count("| zigzag | wang2022") == 2 and lay.count("| rig | wang2022") == 2
     acc = (out / "corrected_accuracy.md").read_text()
     assert "random part of the detection error" in acc
     man = json.loads((out / "reproduce.json").read_text())
