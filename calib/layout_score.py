@@ -77,6 +77,8 @@ REFERENCE_FIGURES = ("mean_sigma_X_mm", "max_sigma_X_mm", "mean_sigma_Y_mm", "ma
 #: through. On the default rig it rules out the band of rows the far laser grazes
 #: (Y_w <~ -370 mm for the 10 mm rods) while leaving the rest of the field open.
 BIAS_BOUND_PX = PLAN_BIAS_BOUND_PX
+
+
 def predicted_sigma(cameras, X_cal, Y_cal, X_w, Y_w, sigma_px: float = 0.43):
     """Predicted 1σ (σ_X, σ_Y) mm of points measured at ``(X_w, Y_w)`` after calibrating on
     ``(X_cal, Y_cal)`` with i.i.d. pixel noise ``sigma_px`` (Cramér–Rao bound, Eq. 14).

@@ -89,9 +89,10 @@ def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u_px=None, orientatio
     DataFrame
         One row per rod: ``rod, found, u_px, u_pred_px, amplitude, width_px, saturated,
         ambiguous, reason`` (ambiguous also when another rod's predicted centre lies in
-        the spot's estimation window: two rods taken as one) (reason "" when found, else "not_found", "occluded",
-        "outside_field" or "unidentified"); ``attrs["extra_peaks"]`` counts unmatched
-        peaks, ``attrs["shift_px"]`` the common shift.
+        the spot's estimation window: two rods taken as one; reason "" when found, else
+        "not_found", "occluded", "outside_field" or "unidentified");
+        ``attrs["extra_peaks"]`` counts unmatched peaks, ``attrs["shift_px"]`` the common
+        shift.
     """
     n_rods = int(n_rods)
     if n_rods < 1:

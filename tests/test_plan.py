@@ -235,7 +235,20 @@ def test_default_rig_layout_is_feasible_and_no_worse_than_the_zigzag():
 
 @pytest.mark.slow
 def test_default_layout_is_what_linescan_plan_writes(tmp_path):
-    """Deterministic (seed 0): regenerating it gives the default rig's placement exactly."""
+    """Regenerating the default rig's layout with the command it names gives a plan as good.
+
+    The search is deterministic on one machine (seeded; ``test_plan_is_deterministic...``),
+    but its path through 500 generations turns on comparisons of objectives that differ in
+    the last bits between CPUs (BLAS kernels), so another machine may end at another
+    optimum of the same quality. So the check is the quality: an objective within 2 % of the
+    default's (single starts of this budget spread by ~3 %, docs/method.md) and no predicted
+    figure worse than the zigzag's. (On the machine that planned it: the same placement.)"""
     out = tmp_path / "PLAN.toml"
     assert main(["plan", "--gap-px", "10", "--bias-bound-px", "1", "--out", str(out)]) == 0
-    assert read_rig(out).placement == RIG.placement
+    new = read_rig(out)
+    kw = dict(gap_px=10.0, bias_limit_px=1.0)
+    mine = score_layout(RIG, rig_placement(RIG), **kw)
+    theirs = score_layout(new, rig_placement(new), **kw)
+    zz = score_layout(RIG, zigzag_placement(RIG), **kw)
+    assert theirs.feasible and max(theirs.versus(zz.figures).values()) <= 1.0
+    assert theirs.objective <= 1.02 * mine.objective, (theirs.objective, mine.objective)
