@@ -39,6 +39,9 @@ from .lasers import Illumination
 from .model import CameraParams
 from .rod_bias import predict_image
 
+#: Pairs above which :func:`measure_corrected` reads the lone-rod bias from a table.
+TABLE_ABOVE = 256
+
 #: Stop when no predicted bias changes by more than this between iterations, px.
 TOL_PX = 1e-3
 #: Re-calibrations at most.
@@ -218,7 +221,7 @@ def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, fit,
 
 def measure_corrected(model, u1_px, u2_px, ill: Illumination | None = None, *,
                       tol_px: float = TOL_PX, max_iterations: int = MAX_ITERATIONS,
-                      on_invalid: str = "raise"):
+                      on_invalid: str = "raise", table_above: int = TABLE_ABOVE):
     """Triangulate pixel pairs of single rods with their detection bias removed.
 
     Parameters
@@ -230,6 +233,11 @@ def measure_corrected(model, u1_px, u2_px, ill: Illumination | None = None, *,
         Default: the one stored in ``model.fit_info["bias_correction"]``.
     tol_px, max_iterations :
         Stop when the predicted biases change by less than ``tol_px``.
+    table_above : int
+        Above this many pairs the lone-rod bias is read from a
+        :class:`calib.layout_bias.LoneTable` over the measured points (bilinear, within
+        ~0.002 px of the model, ``docs/method.md``) instead of one model call per pair,
+        camera and iteration; at or below it, the model itself.
 
     Returns
     -------
@@ -249,19 +257,34 @@ def measure_corrected(model, u1_px, u2_px, ill: Illumination | None = None, *,
     X, Y = model.measure(u1, u2, on_invalid=on_invalid)
     b = np.zeros((2, len(u1)))
     n_iter = 0
+    ok = np.isfinite(X) & np.isfinite(Y)
+    table = _lone_table(cams, ill, X[ok], Y[ok]) if ok.sum() > int(table_above) else None
     while n_iter < int(max_iterations):
         n_iter += 1
         new = np.zeros_like(b)
-        for i in np.flatnonzero(np.isfinite(X) & np.isfinite(Y)):
-            for k, cam in enumerate(cams):
-                v = predict_image(cam, [X[i]], [Y[i]], ill).bias_px[0]   # a lone rod
-                new[k, i] = v if np.isfinite(v) else 0.0
+        ok = np.isfinite(X) & np.isfinite(Y)
+        if table is not None:
+            new[:, ok] = table(X[ok], Y[ok])
+        else:
+            for i in np.flatnonzero(ok):
+                for k, cam in enumerate(cams):
+                    v = predict_image(cam, [X[i]], [Y[i]], ill).bias_px[0]   # a lone rod
+                    new[k, i] = v if np.isfinite(v) else 0.0
         change = float(np.max(np.abs(new - b))) if b.size else 0.0
         b = new
         X, Y = model.measure(u1 - b[0], u2 - b[1], on_invalid=on_invalid)
         if change < tol_px:
             break
     return X, Y, n_iter
+
+
+def _lone_table(cams, ill, X, Y):
+    from .layout_bias import LONE_STEP_MM, LoneTable
+
+    pad = LONE_STEP_MM[0]        # the corrected points move by well under a node
+    lo, hi = np.array([X.min(), Y.min()]) - pad, np.array([X.max(), Y.max()]) + pad
+    step = np.maximum(LONE_STEP_MM, (hi - lo) / 100.0)          # at most ~101 x 101 nodes
+    return LoneTable(cams, ill, (lo[0], hi[0]), (lo[1], hi[1]), step_mm=tuple(step))
 
 
 def illumination_from_model(model):

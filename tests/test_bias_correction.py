@@ -83,6 +83,24 @@ def test_corrected_measurement(wang, ill):
     assert np.max(err) < 0.01
 
 
+def test_many_pairs_read_the_bias_from_a_table(wang, ill):
+    """Above ``table_above`` pairs the lone-rod bias comes from a LoneTable: the same
+    points as the per-pair model to what its interpolation (<~0.002 px) moves them."""
+    _, _, fixed = wang
+    rng = np.random.default_rng(5)
+    P = np.column_stack([rng.uniform(-500, 500, 40), rng.uniform(-400, 400, 40)])
+    single = pd.DataFrame({"camera": np.repeat([1, 2], len(P)), "X_w": np.tile(P[:, 0], 2),
+                           "Y_w": np.tile(P[:, 1], 2), "u": 0.0})
+    b = observation_bias(TRUE, single, ill)
+    u1, u2 = project(TABLE1[0], *P.T) + b[:len(P)], project(TABLE1[1], *P.T) + b[len(P):]
+    Xe, Ye, _ = measure_corrected(fixed, u1, u2)                      # 40 pairs: the model
+    Xt, Yt, n = measure_corrected(fixed, u1, u2, table_above=10)      # the table
+    assert 1 <= n <= 5
+    d = np.hypot(Xt - Xe, Yt - Ye)
+    assert 0 < d.max() < 0.01, d.max()          # mm; measured ~0.002
+    assert np.hypot(Xt - P[:, 0], Yt - P[:, 1]).max() < 0.02
+
+
 def test_ma2014_loop_converges_and_helps(ill):
     obs = biased_observations("ma2014", ill)
     clean = calibrate(synthetic.observe(TABLE1, protocol.calibration_points("ma2014")),
