@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import traceback
 from importlib import import_module
 from pathlib import Path
 
@@ -149,6 +150,15 @@ def run(parser: argparse.ArgumentParser, argv=None) -> int:
     except KeyboardInterrupt:
         print(f"linescan {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # a bug, not bad input: one line, the traceback on request
+        if os.environ.get("LINESCAN_DEBUG"):
+            raise
+        where = traceback.extract_tb(exc.__traceback__)[-1]
+        print(f"linescan {args.command}: internal error: {type(exc).__name__}: {exc} (at "
+              f"{Path(where.filename).name}:{where.lineno}; a bug, please report it; "
+              "LINESCAN_DEBUG=1 prints the traceback; what was written is kept)",
+              file=sys.stderr)
+        return 1
     return int(rc or 0)
 
 

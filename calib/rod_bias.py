@@ -266,6 +266,10 @@ def _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill, window_rel=0.02, margin_p
             # detector finds or groups them is the detector's call (the caller runs it)
             return None
         a, b = int(sup[0]), int(sup[-1])
+        if not a <= i <= b:
+            # the line's maximum over this rod's faint tail is a neighbour's spot (a rod
+            # half out of a laser sheet beside a bright one): the detector's call too
+            return None
         left = peak[order[k - 1]] if k > 0 else None
         right = peak[order[k + 1]] if k < len(order) - 1 else None
         lim_lo = 0 if left is None else left + int(np.argmin(prof[left:i + 1]))
@@ -276,6 +280,8 @@ def _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill, window_rel=0.02, margin_p
         while b < lim_hi and prof[b + 1] > t:
             b += 1
         a, b = max(lim_lo, a - margin_px), min(lim_hi, b + margin_px)
+        if a > b:
+            return None
         u[j] = lo + estimate_centre(prof[a:b + 1], np.arange(a, b + 1), ill.estimator, i - a)
         for q in (k - 1, k + 1):
             if 0 <= q < len(order):

@@ -492,3 +492,23 @@ def test_render_errors_name_the_users_folder(tmp_path):
         with render_folder(out) as st:
             raise OSError(28, "No space left on device", str(st / "truth.csv"))
     assert info.value.filename == str(out / "truth.csv")
+
+
+def test_a_bug_is_one_line_exit_1_and_its_traceback_on_request(monkeypatch, capsys):
+    """Not bad input but a bug (an exception that is no LinescanError): one line naming
+    it and where, status 1; LINESCAN_DEBUG=1 lets the traceback through."""
+    import calib.cli_plan
+    from calib.cli import main
+
+    def boom(args):
+        raise IndexError("index -3 is out of bounds for axis 0 with size 0")
+
+    monkeypatch.setattr(calib.cli_plan, "cmd_plan", boom)
+    monkeypatch.delenv("LINESCAN_DEBUG", raising=False)
+    assert main(["plan", "--score"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "internal error: IndexError" in err
+    assert "test_reliability.py:" in err and "Traceback" not in err
+    monkeypatch.setenv("LINESCAN_DEBUG", "1")
+    with pytest.raises(IndexError):
+        main(["plan", "--score"])

@@ -206,3 +206,26 @@ def test_model_matches_a_rendered_placement_of_the_shadowed_row():
     assert len(err) >= 14 and np.max(np.abs(rendered)) > 0.5   # the effect is there
     assert np.sqrt(np.mean(err**2)) < 0.03
     assert np.max(np.abs(err)) < 0.1
+
+
+def test_a_faint_rod_beside_a_bright_one_goes_to_the_detector_not_an_index_error():
+    """The misalignment sweep's case (laser 1's sheet 1 mm off the plane, point 9 trial 1):
+    rods half out of the sheet have faint tails under their bright neighbours' spots, so
+    the line's maximum over a rod's tail is the neighbour's and the fast path's window came
+    out empty (IndexError). Such a rod is now the detector's call (the predicted line run
+    through ``detect_line``), as split or sliver spots already were."""
+    cam = CameraParams(id=1, alpha_px=1428.2913615020645, u0_px=1105.7286559208853,
+                       theta_deg=29.994573778131883, tx_mm=-141.27488575482988,
+                       tz_mm=1445.1377859592856, k0=0.039261580459257484,
+                       k1=0.021654793420429575, k2=-0.6101738761031943, width_px=2048)
+    ill = Illumination(lasers=(
+        Laser(id=1, position_mm=(-1370.0, -510.0, 0.0), aim_mm=(0.0, 0.0, 0.0), fan_deg=60.0,
+              thickness_mm=1.0, power=1.0, offset_mm=1.0),
+        Laser(id=2, position_mm=(1275.0, -515.0, 0.0), aim_mm=(0.0, 0.0, 0.0), fan_deg=60.0,
+              thickness_mm=1.0, power=1.0, offset_mm=0.0)),
+        rod_diameter_mm=10.0, psf_sigma_px=0.8, estimator="centroid")
+    X, Y = -200.0 + 100.0 * np.arange(8), np.full(8, -360.0)
+    fast = predict_image(cam, X, Y, ill)
+    slow = predict_image(cam, X, Y, ill, path="detect")
+    np.testing.assert_array_equal(fast.bias_px, slow.bias_px)      # the fallback is that path
+    assert np.isfinite(fast.bias_px).sum() >= 4
