@@ -34,7 +34,9 @@ from .parametrisation import Parametrisation, joint_reduced, parse
 
 #: Typical size of each parameter (PARAM_NAMES order), the solver's ``x_scale``.
 X_SCALE = np.array([100.0, 10.0, 0.01, 10.0, 10.0, 0.01, 0.01, 0.01])
-MAX_NFEV = 1000
+#: Evaluation budget of each LM fit. A fold of 3 translations of the planned layout (rows
+#: between Y_w -377 and -95 mm only) needs ~2200 along the flat direction; 1000 stopped it.
+MAX_NFEV = 5000
 #: Stopping tolerances of both fits: 1e-15, so that LM does not stop short along the flat
 #: u0–θ–tx–k0 direction (docs/method.md, "Pipeline" and "Conditioning").
 LM_TOL = dict(ftol=1e-15, xtol=1e-15, gtol=1e-15)
