@@ -240,9 +240,10 @@ def test_default_layout_is_what_linescan_plan_writes(tmp_path):
     The search is deterministic on one machine (seeded; ``test_plan_is_deterministic...``),
     but its path through 500 generations turns on comparisons of objectives that differ in
     the last bits between CPUs (BLAS kernels), so another machine may end at another
-    optimum of the same quality. So the check is the quality: an objective within 2 % of the
-    default's (single starts of this budget spread by ~3 %, docs/method.md) and no predicted
-    figure worse than the zigzag's. (On the machine that planned it: the same placement.)"""
+    optimum of the same quality. So the check is the quality: an objective within 4 % of the
+    default's (single starts of this budget end 3.06–3.16, a 3.2 % spread, docs/method.md;
+    the default is the best of two) and no predicted figure worse than the zigzag's. (On the
+    machine that planned it: the same placement.)"""
     out = tmp_path / "PLAN.toml"
     assert main(["plan", "--gap-px", "10", "--bias-bound-px", "1", "--out", str(out)]) == 0
     new = read_rig(out)
@@ -251,4 +252,4 @@ def test_default_layout_is_what_linescan_plan_writes(tmp_path):
     theirs = score_layout(new, rig_placement(new), **kw)
     zz = score_layout(RIG, zigzag_placement(RIG), **kw)
     assert theirs.feasible and max(theirs.versus(zz.figures).values()) <= 1.0
-    assert theirs.objective <= 1.02 * mine.objective, (theirs.objective, mine.objective)
+    assert theirs.objective <= 1.04 * mine.objective, (theirs.objective, mine.objective)
