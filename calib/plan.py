@@ -116,15 +116,16 @@ def _search(job):
                                  vectorized=True)
     x, fx, nfev = res.x, float(res.fun), (res.nit + 1) * len(init)   # res.nfev counts calls
     if polish_fev > 0:     # DE ends near, not at, a corner of the penalised landscape
-        x, nfev = _polish(f, x, fx, bounds, polish_fev, nfev)
-        fx = f(x)
+        x, fx, nfev = _polish(f, x, fx, bounds, polish_fev, nfev)
     return x, fx, nfev
 
 
 def _polish(f, x, fx, bounds, maxfev, nfev):
     pol = minimize(f, x, method="Nelder-Mead", bounds=bounds,
                    options={"maxfev": maxfev, "xatol": 0.05, "fatol": 1e-6})
-    return (pol.x if pol.fun <= fx else x), nfev + pol.nfev
+    if pol.fun <= fx:
+        return pol.x, float(pol.fun), nfev + pol.nfev
+    return x, fx, nfev + pol.nfev
 
 
 def plan_layout(rig: PlanRig, n_translations: int | None = None, *, seed: int = 0,
@@ -181,10 +182,12 @@ def plan_layout(rig: PlanRig, n_translations: int | None = None, *, seed: int = 
     if "field" not in score_kw:
         search_kw["field"] = field_grid(rig, score_kw.get("grid", (11, 9)),
                                         biased=score_kw.get("bias_fn", "model") == "model")
+    # the plan and the reference are scored with the model itself, on the search's field
+    exact_kw = {**{k: v for k, v in score_kw.items() if k != "reference"},
+                "field": search_kw["field"]}
+    ref_score = score_layout(rig, ref, **exact_kw)
     if hold:
-        figs = score_layout(rig, ref, with_tables=False,
-                            **{k: v for k, v in score_kw.items() if k != "reference"}).figures
-        search_kw["reference"] = {k: _REF_MARGIN * v for k, v in figs.items()}
+        search_kw["reference"] = {k: _REF_MARGIN * v for k, v in ref_score.figures.items()}
     f = _Objective(rig, n, search_kw)
     lo, hi = np.array(bounds).T
     jobs = []
@@ -203,15 +206,15 @@ def plan_layout(rig: PlanRig, n_translations: int | None = None, *, seed: int = 
         found = [_search(j) for j in jobs]
     x, fx, _ = min(found, key=lambda r: r[1])       # first of equals: deterministic
     nfev = sum(r[2] for r in found)
-    best = score_layout(rig, x.reshape(n, 2), **score_kw)
+    best = score_layout(rig, x.reshape(n, 2), **exact_kw)
     for _ in range(2):     # the tables put a rod a hair over the bound: search inside it
         if best.feasible or "bias_table" not in search_kw or best.rods.min_gap_px.min() < \
                 score_kw.get("gap_px", 15.0) or best.rods.occluded.any():
             break
         search_kw["bias_limit_px"] -= TABLE_TOL_PX
         f = _Objective(rig, n, search_kw)
-        x, nfev = _polish(f, x, f(x), bounds, max(polish_fev, 500), nfev)
-        best = score_layout(rig, x.reshape(n, 2), **score_kw)
+        x, _, nfev = _polish(f, x, f(x), bounds, max(polish_fev, 500), nfev)
+        best = score_layout(rig, x.reshape(n, 2), **exact_kw)
     if not best.feasible:
         r = best.rods
         gap_bad = int((r.min_gap_px < score_kw.get("gap_px", 15.0)).sum())
@@ -221,7 +224,7 @@ def plan_layout(rig: PlanRig, n_translations: int | None = None, *, seed: int = 
                        f"{int(r.occluded.sum())} hidden, the rest over the bias bound)"
                        + (": the rods cannot fit the gap" if gap_bad else ""))
     return PlanResult(placement=best.placement, score=best,
-                      reference=score_layout(rig, ref, **score_kw), reference_name=ref_name,
+                      reference=ref_score, reference_name=ref_name,
                       held=hold, nfev=int(nfev))
 
 

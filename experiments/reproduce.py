@@ -241,7 +241,7 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
     if workers is not None and int(workers) < 1:
         raise InputError(f"--workers must be >= 1, got {workers}")
     jobs = [(layouts.OWN, None, t) for t in range(int(trials))]
-    described, rig = {}, None
+    described, rig, positions = {}, None, {}
     if data == "rendered":
         from . import rendered
 
@@ -256,6 +256,7 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
             else:
                 lay = layouts.name(compare_layout)
                 described[lay] = layouts.describe(other)
+                positions[lay] = other.target.positions()
                 n_c = int(trials) if compare_trials is None else int(compare_trials)
                 jobs += [(lay, ov, t) for t in range(n_c)]
         n_workers = default_workers(len(jobs)) if workers is None else int(workers)
@@ -297,10 +298,7 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
         from . import corrected_accuracy as ca  # only rendered data compare layouts
 
         sig = ca.random_part_px(own_obs)["sigma_px"]
-        others = {lay: ov for lay, ov, _ in jobs if lay != layouts.OWN}
-        pos = {layouts.OWN: rig.target.positions(),
-               **{lay: rendered.load_rig(rig_path, ov).target.positions()
-                  for lay, ov in others.items()}}
+        pos = {layouts.OWN: rig.target.positions(), **positions}
         files.append(layouts.write(rows_all, out, described, VARIANCE[data], note,
                                    layouts.predictions(rig_path, pos, sig), sig))
         ls = layouts.summary(rows_all)
