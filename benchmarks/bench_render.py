@@ -36,7 +36,7 @@ import time, numpy as np
 t0 = time.perf_counter()
 from sim.mitsuba_env import mitsuba
 mi = mitsuba()
-from sim.rig import load_rig
+from calib.rig import load_rig
 from sim.scene import RigScene, rod_transforms
 rig = load_rig()
 sc = RigScene(rig)
@@ -150,9 +150,9 @@ def bench_noise(rig, sc) -> None:
 def main(argv=None) -> None:
     import argparse
 
+    from calib.rig import load_rig
     from sim.mitsuba_env import mitsuba, thread_count, versions
     from sim.render import get_scene
-    from sim.rig import load_rig
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", default="1,2,3,4", help="sections to run, e.g. 3,4")
     only = set(ap.parse_args(argv).only.split(","))

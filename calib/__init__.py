@@ -32,7 +32,7 @@ _LAZY = {
     "CameraParams": "calib.model",
     "project": "calib.model",
     "calibrate": "calib.stereo",
-    "StereoModel": "calib.stereo",
+    "StereoModel": "calib.stereo_model",
     "load_model": "calib.modelfile",
     "save_model": "calib.modelfile",
     "detect_line": "calib.detect",

@@ -36,6 +36,7 @@ import pandas as pd
 from .errors import InputError, ModelFileError
 from .frozen import thaw
 from .lasers import Illumination
+from .methods import lens_model
 from .model import CameraParams
 from .rod_bias import predict_image
 
@@ -51,13 +52,15 @@ MAX_ITERATIONS = 10
 def bias_camera(model, camera_id: int) -> CameraParams:
     """The camera of ``model`` as :class:`CameraParams` with its lens as Eq. 7.
 
-    wang2022 models are Eq. 7 already; the ma2014 cubic ``(0, 1, c2, c3, 0, 0)`` is
-    ``k0 = c2, k1 = c3`` (a lens polynomial with ``c0 != 0``, ``c1 != 1`` or
-    ``c4 != 0`` cannot be written so and raises :class:`~calib.errors.InputError`).
+    A lens model that rebuilds its polynomial from k (Eq. 7: wang2022, truth; the
+    registry's ``lens.stores_coeffs`` is False) is Eq. 7 already; a stored polynomial such as
+    ma2014's cubic ``(0, 1, c2, c3, 0, 0)`` is ``k0 = c2, k1 = c3`` (one with ``c0 != 0``,
+    ``c1 != 1`` or ``c4 != 0`` cannot be written so and raises
+    :class:`~calib.errors.InputError`).
     """
     cam = model.cameras[camera_id - 1]
     c = np.asarray(model.lens_coeffs[camera_id - 1], float)
-    if model.method in ("wang2022", "truth"):
+    if not lens_model(model.method).stores_coeffs:
         return cam
     if c[0] != 0.0 or c[1] != 1.0 or c[4] != 0.0:
         raise InputError(f"camera {camera_id}: lens polynomial {c.tolist()} is not of the "

@@ -13,6 +13,7 @@ import sys
 
 from .errors import InputError, MeasurementError
 from .fileio import write_atomic
+from .methods import names as method_names
 
 # numpy, pandas and the fitting code are imported inside the commands: `linescan --help`
 # must not pay for them.
@@ -48,6 +49,7 @@ def cmd_calibrate(args) -> int:
     from .observations import read_observations_csv, validate_observations
     from .parametrisation import parse
     from .stereo import calibrate
+    from .stereo_model import bias_correction_line
     par = parse(args.parametrisation)        # a bad name fails before the CSV is read
     inputs = [("observations file", args.obs)]
     inputs += [(f"--{k} file", v) for k in ("rig", "targets") if (v := getattr(args, k, None))]
@@ -55,9 +57,13 @@ def cmd_calibrate(args) -> int:
     df = read_observations_csv(args.obs)
     validate_observations(df, source=str(args.obs))  # CSV line numbers in messages
     model = calibrate(df, method=args.method, sigma_px=args.sigma_px, parametrisation=par,
-                      **_bias_options(args))
+                      **bias_options(args))
     save_model(model, args.out)
     print(model.summary())
+    block = model.fit_info.get("bias_correction")
+    if block is not None and not block["converged"]:
+        print(f"warning: {bias_correction_line(block)}; the model is kept, but its bias "
+              "correction is not self-consistent", file=sys.stderr)
     from .identifiability import identifiability_report
     print(identifiability_report(model, df).text())
     print(f"wrote {args.out}")
@@ -133,14 +139,16 @@ def add_bias_options(p, what: str) -> None:
     """``--correct-bias``, ``--rig`` and ``--targets``: what the bias correction needs."""
     p.add_argument("--correct-bias", action="store_true", help=f"{what}; needs --rig")
     p.add_argument("--rig", metavar="RIG", default=None,
-                   help="rig TOML or a render folder's rig.json: lasers, rod diameter, PSF")
+                   help="lasers, rod diameter, PSF: a rig TOML over scenes/default.toml, read "
+                        "as `render` reads it, or a render folder (or its rig.json)")
     p.add_argument("--targets", metavar="TARGETS.csv", default=None,
                    help="every rod of each placement (translation, rod, X_w, Y_w), so rods "
                         "left out of OBS.csv still shade the others")
 
 
-def _bias_options(args) -> dict:
-    """``calibrate``'s keyword arguments for ``--correct-bias`` (checked before any fit)."""
+def bias_options(args) -> dict:
+    """The keyword arguments of ``--correct-bias`` for ``calibrate`` and ``crossval``,
+    checked before any fit; the rig is read as ``render`` reads it (:mod:`calib.rig`)."""
     rig, targets = getattr(args, "rig", None), getattr(args, "targets", None)
     if not getattr(args, "correct_bias", False):
         if rig or targets:
@@ -165,7 +173,7 @@ def add_parsers(subparsers) -> None:
         epilog=CALIBRATE_EPILOG, formatter_class=fmt)
     p.add_argument("obs", metavar="OBS.csv", help="observations table")
     p.add_argument("--out", metavar="MODEL.json", required=True, help="model file to write")
-    p.add_argument("--method", choices=("wang2022", "ma2014"), default="wang2022",
+    p.add_argument("--method", choices=method_names(), default="wang2022",
                    help="calibration method (default: wang2022)")
     p.add_argument("--sigma-px", type=float, default=None, metavar="S",
                    help="known pixel noise for the covariance (default: from the residuals)")

@@ -12,9 +12,10 @@ import io
 import json
 from pathlib import Path
 
-from .cli_calib import add_bias_options
+from .cli_calib import add_bias_options, bias_options
 from .errors import InputError
 from .fileio import write_atomic
+from .methods import names as method_names
 
 EPILOG = """examples:
   linescan crossval obs.csv --out out/crossval
@@ -68,17 +69,7 @@ def cmd_crossval(args) -> int:
     validate_observations(df, source=str(args.obs))
     if args.folds < 2:
         raise InputError(f"--folds must be >= 2, got {args.folds}")
-    bias_kw = {}
-    if args.correct_bias:
-        from .detect_dir import read_targets
-        from .lasers import read_illumination
-        if not args.rig:
-            raise InputError("--correct-bias needs the lasers: give --rig RIG (a rig TOML or "
-                             "a render folder's rig.json)")
-        bias_kw = {"correct_bias": True, "rig": read_illumination(args.rig),
-                   "targets": read_targets(args.targets) if args.targets else None}
-    elif args.rig or args.targets:
-        raise InputError("--rig and --targets are only used with --correct-bias")
+    bias_kw = bias_options(args)
     res = crossval(df, method=args.method, folds=args.folds, sigma_px=args.sigma_px,
                    grid=tuple(args.grid), **bias_kw)
     buf = io.StringIO()
@@ -106,7 +97,7 @@ def add_parsers(subparsers) -> None:
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("obs", metavar="OBS.csv", help="observations table with a translation column")
     p.add_argument("--out", metavar="DIR", required=True, help="folder for the outputs")
-    p.add_argument("--method", choices=("wang2022", "ma2014"), default="wang2022",
+    p.add_argument("--method", choices=method_names(), default="wang2022",
                    help="calibration method (default: wang2022)")
     p.add_argument("--folds", type=int, default=2, metavar="K", help="number of folds (default 2)")
     p.add_argument("--sigma-px", type=float, default=None, metavar="S",

@@ -144,15 +144,14 @@ def cmd_plan(args) -> int:
 
 def _reference_placement(path):
     """The ``[target] placement`` list of the rig TOML ``path`` (InputError without one)."""
-    import tomllib
-
-    from .errors import InputError
+    from .errors import InputError, RigError
     from .plan_rig import read_rig, rig_placement
+    from .rig_toml import read_rig_source
     try:
-        target = tomllib.loads(Path(path).read_text()).get("target", {})
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise InputError(f"--reference {path}: unreadable TOML ({exc})") from None
-    if "placement" not in target:
+        target = read_rig_source(path).get("target", {})
+    except RigError as exc:
+        raise InputError(f"--reference {path}: {exc}") from None
+    if not isinstance(target, dict) or "placement" not in target:
         raise InputError(f"--reference {path}: no [target] placement")
     return rig_placement(read_rig(path))
 
@@ -187,8 +186,9 @@ def add_parsers(subparsers) -> None:
                     "measurement error (random part and detection bias) under the per-rod "
                     "constraints, no worse than a reference layout, or score a layout.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--rig", metavar="RIG.toml", default=None,
-                   help="rig file over scenes/default.toml (default: the default rig)")
+    p.add_argument("--rig", metavar="RIG", default=None,
+                   help="rig TOML over scenes/default.toml, read as `render` reads it, or a "
+                        "render folder (default: the default rig)")
     p.add_argument("--translations", type=int, default=None, metavar="N",
                    help="number of translations (default: the rig's)")
     p.add_argument("--out", metavar="PLAN.toml", default=None, help="placement block to write")

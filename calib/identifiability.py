@@ -37,7 +37,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import DegenerateDataError, InputError
-from .model import jacobian_params, jacobian_world
+from .methods import get as get_method
+from .methods import lens_model
 from .observations import validate_observations
 
 #: Default limit on the variance inflation factor above which a parameter is "poorly determined".
@@ -47,16 +48,14 @@ VIF_LIMIT = 100.0
 def camera_jacobians(model, camera_id: int, X_w, Y_w):
     """∂u/∂p (N, m) and ∂u/∂(X_w, Y_w) (N, 2) of one camera of a model.
 
-    wang2022: Eq. 7 (:func:`calib.model.jacobian_params`, m = 8); ma2014: its
-    polynomial lens (:func:`calib.baselines.ma2014.jacobians`, m = 5 + d − 1),
-    columns in ``model.covariance_names`` order (θ in rad).
+    The method's lens model (:func:`calib.methods.lens_model`): wang2022, Eq. 7
+    (:func:`calib.model.jacobian_params`, m = 8); ma2014, its polynomial lens
+    (:func:`calib.baselines.ma2014.jacobians`, m = 5 + d − 1); columns in
+    ``model.covariance_names`` order (θ in rad).
     """
-    cam = model.cameras[camera_id - 1]
-    if model.method == "ma2014":
-        from .baselines.ma2014 import jacobians
-        degree = len(model.covariance_names) - 4
-        return jacobians(cam, model.lens_coeffs[camera_id - 1], X_w, Y_w, degree)
-    return jacobian_params(cam, X_w, Y_w), jacobian_world(cam, X_w, Y_w)
+    return lens_model(model.method).jacobians(model.cameras[camera_id - 1],
+                                              model.lens_coeffs[camera_id - 1], X_w, Y_w,
+                                              model.covariance_names)
 
 
 @dataclass(frozen=True)
@@ -214,23 +213,18 @@ def identifiability_report(model, observations, *, n_directions: int = 2,
     -------
     IdentifiabilityReport
     """
-    if model.method not in ("wang2022", "ma2014"):
+    if not get_method(model.method).calibrates:
         raise InputError(f"identifiability needs a calibrated model, got method {model.method!r}")
     per_camera = validate_observations(observations, width_px=None)
     out = []
     for cid in (1, 2):
         X, Y, _ = per_camera[cid]
         J, _ = camera_jacobians(model, cid, X, Y)
-        names = model.covariance_names if model.method == "ma2014" else _wang_names()
+        names = model.covariance_names
         s = model.sigma_px[cid - 1]
         out.append(camera_identifiability(J, s if math.isfinite(s) else 1.0, names, cid,
                                           n_directions=n_directions, vif_limit=vif_limit))
     return IdentifiabilityReport(cameras=tuple(out))
-
-
-def _wang_names():
-    from .model import PARAM_NAMES
-    return PARAM_NAMES
 
 
 __all__ = ["VIF_LIMIT", "CameraIdentifiability", "IdentifiabilityReport", "camera_identifiability",

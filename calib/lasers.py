@@ -8,22 +8,17 @@ SYNOPSIS::
     ill.to_dict(); Illumination.from_dict(d)             # the model file's "bias_correction"
 
 A plain description a user fills in from a tape measure (units:
-``docs/conventions.md``, section "Lasers"). It is what :mod:`calib.rod_bias` needs; it
-uses the rig file's own keys (``[[lasers]]``: ``id, position_mm, aim_mm, fan_deg,
-thickness_mm, power``; ``[target] rod_diameter_mm``; ``[sensor] psf_sigma_px``;
-``[misalignment] laser_offset_mm``; ``[plate] z_mm`` for the check that no laser sits
-behind the plate), so ``scenes/default.toml`` and a render folder's ``manifest.json``
-(next to its ``rig.json``) are read as they are. ``calib`` cannot import ``sim``: this
-module reads the files itself and does not merge them over the default rig.
+``docs/conventions.md``, section "Lasers"). It is what :mod:`calib.rod_bias` needs, taken
+from a rig (``[[lasers]]``: ``id, position_mm, aim_mm, fan_deg, thickness_mm, power``;
+``[target] rod_diameter_mm``; ``[sensor] psf_sigma_px``; ``[misalignment]
+laser_offset_mm``). Rig files are read by the one rig reader, :func:`calib.rig.load_rig`,
+with the merge rules of ``docs/rig.md``: a file that renders gives the same lasers here.
 """
 
 from __future__ import annotations
 
-import json
 import math
-import tomllib
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -179,70 +174,32 @@ class Illumination:
                    estimator=str(d.get("estimator", "centroid")))
 
 
-def illumination_from_rig_dict(d: dict, where: str = "rig",
-                               estimator: str = "centroid") -> Illumination:
-    """:class:`Illumination` from a rig table (the TOML's or manifest.json's ``rig``).
+def illumination_from_rig(rig, estimator: str = "centroid") -> Illumination:
+    """:class:`Illumination` of a :class:`calib.rig.Rig`: its lasers (with the sheet
+    offsets of ``[misalignment]``), ``target.rod_diameter_mm`` and ``sensor.psf_sigma_px``.
 
-    Raises :class:`~calib.errors.InputError` when the lasers or the rod diameter are
-    missing, a value is out of range, or a laser stands at or below the plate's top face.
+    Raises :class:`~calib.errors.InputError` when the rig has no lasers or a laser is
+    out of the bias model's range (a vertical aim, say).
     """
-    lasers = d.get("lasers")
-    if not isinstance(lasers, list) or not lasers:
-        raise InputError(f"{where}: no [[lasers]]: the bias correction needs each laser's "
-                         "position_mm, aim_mm, fan_deg and thickness_mm")
-    target = d.get("target")
-    if not isinstance(target, dict) or "rod_diameter_mm" not in target:
-        raise InputError(f"{where}: missing [target] rod_diameter_mm")
-    offsets = (d.get("misalignment") or {}).get("laser_offset_mm")
-    las = []
-    for i, x in enumerate(lasers):
-        off = None
-        if isinstance(offsets, list) and i < len(offsets):
-            off = _num({"o": offsets[i]}, "o", f"{where}: misalignment.laser_offset_mm")
-        las.append(Laser.from_dict(x, off))
-    plate = d.get("plate")
-    if isinstance(plate, dict) and "z_mm" in plate:
-        z_plate = _num(plate, "z_mm", f"{where}: plate")
-        for la in las:
-            if la.position_mm[2] + la.offset_mm <= z_plate:
-                raise InputError(f"{where}: lasers[{la.id}] is behind the plate (Z_w = "
-                                 f"{la.position_mm[2] + la.offset_mm:g} mm <= plate z_mm = "
-                                 f"{z_plate:g} mm)")
-    sensor = d.get("sensor") if isinstance(d.get("sensor"), dict) else {}
-    return Illumination(lasers=tuple(las),
-                        rod_diameter_mm=_num(target, "rod_diameter_mm", f"{where}: target"),
-                        psf_sigma_px=_num(sensor, "psf_sigma_px", f"{where}: sensor",
-                                          DEFAULT_PSF_SIGMA_PX),
-                        estimator=estimator)
+    lasers = tuple(Laser(id=la.id, position_mm=la.position_mm, aim_mm=la.aim_mm,
+                         fan_deg=la.fan_deg, thickness_mm=la.thickness_mm, power=la.power,
+                         offset_mm=la.offset_mm) for la in rig.lasers)
+    return Illumination(lasers=lasers, rod_diameter_mm=rig.target.rod_diameter_mm,
+                        psf_sigma_px=rig.sensor.psf_sigma_px, estimator=estimator)
 
 
-def read_illumination(path, estimator: str = "centroid") -> Illumination:
-    """:class:`Illumination` from a rig TOML, a render folder, its ``rig.json`` or its
-    ``manifest.json`` (``rig.json`` holds only cameras: the rig comes from the
-    ``manifest.json`` beside it).
+def read_illumination(path=None, estimator: str = "centroid") -> Illumination:
+    """:class:`Illumination` of a rig file read as ``linescan render`` reads it.
+
+    ``path``: a rig TOML (merged over ``scenes/default.toml``), a render folder, its
+    ``manifest.json`` or its ``rig.json`` (the rig the render was made with), or None for
+    the default rig. One reader: :func:`calib.rig.load_rig`.
 
     Raises
     ------
     InputError
-        Missing or unreadable file, no lasers, bad values (see
-        :func:`illumination_from_rig_dict`).
+        :class:`~calib.errors.RigError` for an unreadable or invalid rig (the key is
+        named), or no lasers (see :func:`illumination_from_rig`).
     """
-    p = Path(path)
-    if p.is_dir():
-        p = p / "manifest.json"
-    if not p.is_file():
-        raise InputError(f"{p}: no such file (a rig TOML or a render folder's rig.json)")
-    try:
-        if p.suffix.lower() == ".toml":
-            return illumination_from_rig_dict(tomllib.loads(p.read_text()), str(p), estimator)
-        doc = json.loads(p.read_text())
-    except (OSError, UnicodeDecodeError, ValueError) as exc:
-        raise InputError(f"{p}: not a readable rig file ({str(exc).splitlines()[0]})") from None
-    if isinstance(doc, dict) and "lasers" in doc:
-        return illumination_from_rig_dict(doc, str(p), estimator)
-    if isinstance(doc, dict) and isinstance(doc.get("rig"), dict):
-        return illumination_from_rig_dict(doc["rig"], str(p), estimator)
-    manifest = p.with_name("manifest.json")
-    if p.name != "manifest.json" and manifest.is_file():
-        return read_illumination(manifest, estimator)
-    raise InputError(f"{p}: no lasers in it (nor a manifest.json beside it with the rig)")
+    from .rig import load_rig
+    return illumination_from_rig(load_rig(path), estimator)

@@ -53,7 +53,7 @@ import pandas as pd
 
 from . import uncertainty as unc
 from .defaults import PLAN_BIAS_BOUND_PX
-from .errors import RigError
+from .errors import InputError, RigError
 from .layout_bias import row_bias
 from .model import project
 from .plan_rig import PlanRig, field_points, layout_points
@@ -263,7 +263,7 @@ def score_layout(rig: PlanRig, placement, *, sigma_px: float = 0.43, gap_px: flo
     n, m = P.shape[1], rig.rods
     model = isinstance(bias_fn, str)
     if model and bias_fn != "model":
-        raise ValueError(f"bias_fn must be 'model', a callable or None, got {bias_fn!r}")
+        raise InputError(f"bias_fn must be 'model', a callable or None, got {bias_fn!r}")
     if model and rig.illumination is None:
         raise RigError("rig: the bias model needs the rig's [[lasers]]")
     field = field_grid(rig, grid, biased=model) if field is None else field

@@ -2,7 +2,7 @@
 
 SYNOPSIS::
 
-    from calib.lens_models import lens_model
+    from calib.methods import lens_model             # the registry maps a method to its lens
     lm = lens_model("ma2014")
     names = lm.covariance_names(model.covariance)     # rows of the covariance
     J_params, J_world = lm.jacobians(cam, coeffs, X_w_mm, Y_w_mm, names)
@@ -124,16 +124,3 @@ class PolynomialLens:
     def lens_lines(self, lens_coeffs) -> list[str]:
         return [f"lens {k}: " + ", ".join(f"c{j}={v:.6g}" for j, v in enumerate(c))
                 for k, c in enumerate(lens_coeffs, 1)]
-
-
-#: The lens model of each method name a model (file) can carry.
-LENS_MODELS = {"wang2022": Eq7Lens(), "truth": Eq7Lens(), "ma2014": PolynomialLens()}
-
-
-def lens_model(method: str):
-    """The lens model of ``method`` (a key of :data:`LENS_MODELS`); InputError otherwise."""
-    try:
-        return LENS_MODELS[method]
-    except (KeyError, TypeError):
-        raise InputError(f"unknown model method {method!r}; expected one of "
-                         f"{', '.join(LENS_MODELS)}") from None

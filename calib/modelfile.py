@@ -49,10 +49,10 @@ import numpy as np
 from .errors import InputError, ModelFileError
 from .fileio import write_atomic
 from .frozen import thaw
-from .lens_models import LENS_MODELS, lens_model
+from .methods import METHODS, lens_model
 from .model import DEFAULT_WIDTH_PX, FIELD_NAMES, PARAM_NAMES, PARAM_UNITS, CameraParams
 from .parametrisation import from_dict
-from .stereo import StereoModel
+from .stereo_model import StereoModel
 
 FORMAT_NAME = "linescan-stereo-model"
 FORMAT_VERSION = 1
@@ -252,9 +252,9 @@ def load_model(path):
     """
     d = _read_json(path)
     method = _get(d, "method", str(path), str)
-    if method not in LENS_MODELS:
+    if method not in METHODS:
         raise ModelFileError(f"{path}: unknown method {method!r}; expected one of "
-                             f"{', '.join(LENS_MODELS)}")
+                             f"{', '.join(METHODS)}")
     lm = lens_model(method)
     cams = _get(d, "cameras", str(path), list)
     parsed = [_parse_camera(c, i, path, method) for i, c in enumerate(cams)]

@@ -32,7 +32,7 @@ import numpy as np
 import pandas as pd
 from scipy.optimize import differential_evolution, minimize
 
-from .errors import RigError
+from .errors import InputError, RigError
 from .layout_bias import LoneTable, ShadowTable
 from .layout_score import (
     BIAS_BOUND_PX,
@@ -164,7 +164,7 @@ def plan_layout(rig: PlanRig, n_translations: int | None = None, *, seed: int = 
     zz = zigzag_placement(rig, n)
     if isinstance(reference, str):
         if reference != "zigzag":
-            raise ValueError(f"reference must be 'zigzag' or a placement, got {reference!r}")
+            raise InputError(f"reference must be 'zigzag' or a placement, got {reference!r}")
         ref, ref_name = zz, "zigzag"
     else:
         ref, ref_name = np.asarray(reference, dtype=float).reshape(-1, 2), "reference"

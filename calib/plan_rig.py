@@ -7,28 +7,22 @@ SYNOPSIS::
     P = zigzag_placement(rig)              # (n, 2): rod 0's (X_w, Y_w) per translation, mm
     pts = layout_points(rig, P)            # translation, rod, X_w, Y_w
 
-``calib`` cannot import ``sim`` (the layering is experiments → sim → calib), so the
-keys the planner and the bias model need are read here with ``tomllib``; ``sim.rig``
-validates the whole file when it renders. Units and frames: ``docs/conventions.md``.
+The rig file is read by the one rig reader, :func:`calib.rig.load_rig`, and validated
+whole, as ``linescan render`` reads it. Units and frames: ``docs/conventions.md``.
 """
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from .errors import RigError
-from .lasers import Illumination, illumination_from_rig_dict
-from .model import CameraParams
+from .lasers import Illumination, illumination_from_rig
+from .rig import load_rig
 
-#: The project's default rig file.
-DEFAULT_RIG = Path(__file__).resolve().parents[1] / "scenes" / "default.toml"
-_CAM_KEYS = ("id", "alpha_px", "u0_px", "theta_deg", "tx_mm", "tz_mm", "k0", "k1", "k2",
-             "width_px")
+
 @dataclass(frozen=True)
 class PlanRig:
     """What the planner needs of a rig (read by :func:`read_rig`).
@@ -52,68 +46,24 @@ class PlanRig:
     illumination: Illumination | None = None
 
 
-def _load(path) -> dict:
-    try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise RigError(f"{path}: not a valid TOML rig file: {exc}") from None
-
-
 def read_rig(path=None, translations: int | None = None) -> PlanRig:
-    """The planner's view of a rig file (``docs/rig.md``) over the default rig.
+    """The planner's view of a rig file, read by the one rig reader (:func:`calib.rig.load_rig`:
+    merged over the default rig as ``linescan render`` reads it; a render folder gives the
+    rig it was made with).
 
-    Only the keys the planner needs are read: ``[[cameras]]`` (merged by id),
-    ``[[lasers]]`` (by id) and ``[target]``. ``translations`` overrides the
-    file's (and then the placement is the zigzag unless the file lists n pairs).
+    ``translations`` overrides the file's (and then the placement is the zigzag unless
+    the file lists that many pairs).
 
     Raises
     ------
     RigError
-        An unreadable file, an unknown ``[target]`` key, a bad placement (``"zigzag"`` or a list of
-        ``[x0_mm, y0_mm]``), fewer than 2 translations, a field the target
-        cannot fit in.
+        What :func:`calib.rig.load_rig` refuses; fewer than 2 translations; fewer than 2
+        rods; a field the target cannot fit in.
     """
-    d = _load(DEFAULT_RIG)
-    if path is not None:
-        user = _load(path)
-        for key in ("cameras", "lasers"):
-            by_id = {e["id"]: dict(e) for e in d.get(key, [])}
-            for e in user.get(key, []):
-                if "id" not in e:
-                    raise RigError(f"{path}: every [[{key}]] entry needs an id")
-                by_id.setdefault(e["id"], {}).update(e)
-            d[key] = list(by_id.values())
-        unknown = sorted(set(user.get("target", {})) - set(d["target"]))
-        if unknown:   # the default rig names every [target] key
-            raise RigError(f"{path}: unknown key(s) in [target]: {', '.join(unknown)}; known: "
-                           f"{', '.join(d['target'])}")
-        d["target"] = {**d["target"], **user.get("target", {})}
-        for key in ("sensor", "misalignment", "plate"):     # what the bias model reads
-            if isinstance(user.get(key), dict):
-                d[key] = {**d.get(key, {}), **user[key]}
-    t = d["target"]
-    try:
-        cams = tuple(CameraParams(**{k: c[k] for k in _CAM_KEYS if k in c})
-                     for c in sorted(d["cameras"], key=lambda c: c["id"]))
-        fx, fy = (tuple(float(v) for v in t[k]) for k in ("field_x_mm", "field_y_mm"))
-        rods, spacing = int(t["rods"]), float(t["spacing_mm"])
-        diameter = float(t["rod_diameter_mm"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise RigError(f"rig: bad or missing key: {exc}") from None
-    placement = t.get("placement", "zigzag")
-    n = int(t.get("translations", 7))
-    if isinstance(placement, str):
-        if placement != "zigzag":
-            raise RigError(f"rig: target.placement must be 'zigzag' or a list of [x0_mm, y0_mm], "
-                           f"got {placement!r}")
-    else:
-        try:
-            placement = tuple((float(x), float(y)) for x, y in placement)
-        except (TypeError, ValueError):
-            raise RigError("rig: target.placement must be 'zigzag' or a list of "
-                           "[x0_mm, y0_mm] pairs") from None
-        n = len(placement)
+    rig = load_rig(path)
+    t = rig.target
+    placement = t.placement
+    n = t.translations if isinstance(placement, str) else len(placement)
     if translations is not None:
         n = int(translations)
         if placement != "zigzag" and len(placement) != n:
@@ -121,18 +71,16 @@ def read_rig(path=None, translations: int | None = None) -> PlanRig:
     if n < 2:
         raise RigError(f"need at least 2 translations, got {n}: one placement of the straight "
                        "target is collinear and cannot calibrate a camera")
-    if rods < 2 or not (spacing > 0 and diameter > 0):
-        raise RigError(f"rig: need rods >= 2, spacing_mm > 0, rod_diameter_mm > 0, got "
-                       f"{rods}, {spacing}, {diameter}")
-    if fx[1] - fx[0] < (rods - 1) * spacing or fy[1] <= fy[0]:
+    if t.rods < 2:
+        raise RigError(f"rig: the planner needs target.rods >= 2, got {t.rods}")
+    fx, fy = t.field_x_mm, t.field_y_mm
+    if fx[1] - fx[0] < (t.rods - 1) * t.spacing_mm:
         raise RigError(f"impossible field: X_w {fx[0]:g}..{fx[1]:g}, Y_w {fy[0]:g}..{fy[1]:g} mm "
-                       f"cannot hold a target of {rods} rods {spacing:g} mm apart")
-    if len(cams) != 2 or [c.id for c in cams] != [1, 2]:
-        raise RigError("rig: need cameras with ids 1 and 2")
-    ill = illumination_from_rig_dict(d, str(path or DEFAULT_RIG))
-    return PlanRig(cameras=cams, lasers=tuple(d.get("lasers", [])), rods=rods, spacing_mm=spacing,
-                   rod_diameter_mm=diameter, translations=n, placement=placement,
-                   field_mm=(fx, fy), illumination=ill)
+                       f"cannot hold a target of {t.rods} rods {t.spacing_mm:g} mm apart")
+    return PlanRig(cameras=rig.cameras, lasers=tuple(rig.to_dict()["lasers"]), rods=t.rods,
+                   spacing_mm=t.spacing_mm, rod_diameter_mm=t.rod_diameter_mm, translations=n,
+                   placement=placement, field_mm=(fx, fy),
+                   illumination=illumination_from_rig(rig))
 
 
 def zigzag_placement(rig: PlanRig, n: int | None = None) -> np.ndarray:

@@ -58,14 +58,14 @@ def compare_rig(name: str, overrides: dict, spp: int, progress: bool = True) -> 
     """One row per (camera, image, rod): rendered and predicted bias, px."""
     from tqdm import tqdm
 
-    from calib.lasers import illumination_from_rig_dict
+    from calib.lasers import illumination_from_rig
+    from calib.rig import load_rig
     from calib.rod_bias import detect_profile, predict_image
     from sim.render import render_cameras
-    from sim.rig import load_rig
     from sim.truth import ground_truth
 
     rig = load_rig(overrides=overrides)
-    ill = illumination_from_rig_dict(rig.to_dict(), name)
+    ill = illumination_from_rig(rig)
     sets = image_sets(rig)
     rows = []
     bar = tqdm(total=len(sets), desc=f"{name} {spp} spp", disable=not progress, leave=False)
@@ -115,13 +115,13 @@ def correction_on_rendered(df: pd.DataFrame, rig_name: str) -> pd.DataFrame:
     correction; RMS error of the 21 test points (measured from their rendered
     detections, corrected or not), mm, and the loop's iteration count."""
     from calib.bias_correction import calibrate_corrected, measure_corrected
-    from calib.lasers import illumination_from_rig_dict
+    from calib.lasers import illumination_from_rig
+    from calib.rig import load_rig
     from calib.stereo import calibrate
     from experiments import protocol
-    from sim.rig import load_rig
 
     rig = load_rig(overrides=RIGS[rig_name])
-    ill = illumination_from_rig_dict(rig.to_dict(), rig_name)
+    ill = illumination_from_rig(rig)
     d = df[(df["rig"] == rig_name) & df["found"] & ~df["flagged"]]
     P = np.asarray(protocol.TEST_POINTS_MM, float)
     test = d[d["set"] == "test"].pivot(index="image", columns="camera", values="u_detected_px")

@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 
 from calib.errors import LinescanError
+from calib.methods import lens_model
 from calib.model import FIELD_NAMES, N_PROJECTIVE
 
 #: Long-format columns of ``table2.csv``.
@@ -122,7 +123,7 @@ def param_errors(model, true_cameras) -> dict:
         e = est.to_vector() - true.to_vector()
         e[2] = np.degrees(e[2])
         for i, (name, v) in enumerate(zip(FIELD_NAMES, e)):
-            if model.method != "wang2022" and i >= N_PROJECTIVE:   # no Eq. 7 k in the model
+            if lens_model(model.method).stores_coeffs and i >= N_PROJECTIVE:  # no Eq. 7 k
                 v = np.nan
             out[f"err_cam{true.id}_{name}"] = float(v)
     return out

@@ -17,11 +17,11 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from calib import synthetic
+from calib import methods, synthetic
 from calib.model import project
 
-#: Both calibration methods, in the order the reports list them.
-METHODS = ("wang2022", "ma2014")
+#: The calibration methods of the registry (:mod:`calib.methods`), in report order.
+METHODS = methods.names()
 
 #: Table 1 of Wang et al. (2022): the default (true) rig.
 DEFAULT_CAMERAS = synthetic.table1_rig()
@@ -50,13 +50,15 @@ def calibration_points(method: str, n_translations: int = N_TRANSLATIONS, rods: 
 
     Parameters
     ----------
-    method : {"wang2022", "ma2014"}
-        ``wang2022``: ``n_translations`` placements of the ``rods``-rod target
-        (paper, "Calibration Experiment"). ``ma2014``: one rod at each of the
-        baseline's 15 special locations (``calib.baselines.ma2014.special_locations``;
-        Wang et al. say Ma et al. place rods "at some special locations").
+    method : str
+        A method of the registry; its ``calibration_points`` places the rods
+        (:class:`calib.methods.Method`). ``wang2022``: ``n_translations`` placements of
+        the ``rods``-rod target (paper, "Calibration Experiment"). ``ma2014``: one rod at
+        each of the baseline's 15 special locations
+        (``calib.baselines.ma2014.special_locations``; Wang et al. say Ma et al. place
+        rods "at some special locations").
     n_translations, rods, spacing_mm
-        The target of the ``wang2022`` protocol (ignored for ``ma2014``).
+        The target's zigzag placements given to the method (ignored by ``ma2014``).
 
     Returns
     -------
@@ -64,16 +66,9 @@ def calibration_points(method: str, n_translations: int = N_TRANSLATIONS, rods: 
         Columns ``translation, rod, X_w, Y_w`` (mm). For ``ma2014`` each
         location is its own ``translation`` with ``rod = 0``.
     """
-    if method == "wang2022":
-        return synthetic.target_points(n_translations=n_translations, rods=rods,
-                                       spacing_mm=spacing_mm)
-    if method == "ma2014":
-        from calib.baselines import ma2014
-
-        loc = ma2014.special_locations()[["X_w", "Y_w"]].to_numpy(float)
-        return pd.DataFrame({"translation": np.arange(len(loc)), "rod": 0,
-                             "X_w": loc[:, 0], "Y_w": loc[:, 1]})
-    raise ValueError(f"unknown method {method!r}")
+    target = synthetic.target_points(n_translations=n_translations, rods=rods,
+                                     spacing_mm=spacing_mm)
+    return methods.calibration_method(method).calibration_points(target)
 
 
 def analytic_calibration(cameras, method: str, sigma_px: float, rng,

@@ -37,13 +37,15 @@ import warnings
 import numpy as np
 import pandas as pd
 
+from calib import methods
+
 from . import protocol, seeds
 from .trial import TrialData, detection_rms
 
 
 def load_rig(path=None, overrides=None):
     """The rig (``scenes/default.toml`` + optional file + overrides)."""
-    from sim.rig import load_rig as _load
+    from calib.rig import load_rig as _load
 
     return _load(path, overrides)
 
@@ -144,7 +146,7 @@ def rendered_data(rig, spp: int | None, seed: int, point: int, trial: int,
 
     Parameters
     ----------
-    rig : sim.rig.Rig
+    rig : calib.rig.Rig
         The true rig (its cameras are the truth, its target the wang2022 protocol).
     spp : int or None
         Samples per pixel (None: ``rig.sensor.spp``).
@@ -179,19 +181,18 @@ def rendered_data(rig, spp: int | None, seed: int, point: int, trial: int,
     from sim.truth import ground_truth
 
     if isinstance(illumination, str) and illumination == "rig":
-        from calib.lasers import illumination_from_rig_dict
-        illumination = illumination_from_rig_dict(rig.to_dict())
+        from calib.lasers import illumination_from_rig
+        illumination = illumination_from_rig(rig)
 
     set_render_threads(threads)
     render_seed = render_seed_for(seed, point, trial, vary_render_seed)
     rng = seeds.rng(seed, point, trial, "sensor")
     obs, profiles, miss, targets = {}, [], 0, {}
-    for method in protocol.METHODS:
-        pos = (rig.target.positions() if method == "wang2022"
-               else protocol.calibration_points("ma2014"))
+    for i, method in enumerate(protocol.METHODS):
+        pos = methods.calibration_method(method).calibration_points(rig.target.positions())
         targets[method] = pos[["translation", "rod", "X_w", "Y_w"]].reset_index(drop=True)
         o, prof, m = _observe_sets(rig, _sets(pos), render_seed, spp, rng,
-                                   keep_profiles and method == "wang2022")
+                                   keep_profiles and i == 0)   # the paper's method: profiles
         obs[method], miss = o, miss + m
         profiles += prof
     P = np.asarray(points_mm, float)

@@ -55,16 +55,9 @@ TINY_RIG = {"sensor.rows": 8}
 SEED_COLUMNS = ("seed", "seed_calib", "seed_test", "seed_render", "seed_sensor")
 
 
-def _rig_for(point: cfgmod.SweepPoint, need_render: bool):
-    """The rig of a point (rendered), or its cameras alone (analytic)."""
-    try:
-        from sim.rig import load_rig
-    except ImportError:
-        if need_render:
-            raise
-        if any(k.startswith("cameras") for k in point.overrides):
-            raise InputError("camera overrides need sim.rig") from None
-        return None, protocol.DEFAULT_CAMERAS
+def _rig_for(point: cfgmod.SweepPoint):
+    """The rig of a point and its cameras (:func:`calib.rig.load_rig`)."""
+    from calib.rig import load_rig
     rig = load_rig(overrides=point.overrides)
     return rig, rig.cameras
 
@@ -78,9 +71,9 @@ def supplied_illumination(rig, point: cfgmod.SweepPoint):
     """``(exact, supplied)`` Illuminations of a rendered point: the rig's own, and what the
     correction is told (:func:`experiments.config.apply_supplied`; None without
     ``[sweep.supplied]``). Raises InputError on a bad rig or a bad override."""
-    from calib.lasers import illumination_from_rig_dict
+    from calib.lasers import illumination_from_rig
 
-    exact = illumination_from_rig_dict(rig.to_dict())
+    exact = illumination_from_rig(rig)
     return exact, (cfgmod.apply_supplied(exact, point.supplied) if point.supplied else None)
 
 
@@ -118,7 +111,7 @@ def run_chunk(spec: dict, point: cfgmod.SweepPoint, trials) -> pd.DataFrame:
     seed = spec["seed"]
     vary = bool(spec.get("vary_render_seed", True))
     render = spec["data"] == "rendered" and not point.analytic_only
-    rig, cameras = _rig_for(point, render)
+    rig, cameras = _rig_for(point)
     if render:
         exact, supplied = supplied_illumination(rig, point)
     rows = []
@@ -320,8 +313,8 @@ def check_points(points, need_render: bool) -> None:
     """
     for pt in points:
         try:
-            rig, _ = _rig_for(pt, need_render and not pt.analytic_only)
-            if rig is not None and (pt.supplied or (need_render and not pt.analytic_only)):
+            rig, _ = _rig_for(pt)
+            if (pt.supplied or (need_render and not pt.analytic_only)):
                 supplied_illumination(rig, pt)     # the lasers and [sweep.supplied] too
         except LinescanError as exc:
             raise InputError(f"sweep {pt.sweep!r} at {pt.param} = {pt.x:g} (point {pt.index}): "

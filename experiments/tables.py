@@ -18,6 +18,7 @@ import pandas as pd
 
 from calib import synthetic
 from calib.fileio import write_atomic
+from calib.methods import lens_model
 from calib.model import FIELD_NAMES, N_PROJECTIVE, PARAMS
 
 from . import protocol, trial
@@ -38,7 +39,7 @@ def _sigmas(model, k: int) -> dict:
     if C is None:
         return out
     d = np.sqrt(np.clip(np.diag(np.asarray(C, float)), 0, None))
-    n = len(d) if model.method == "wang2022" else N_PROJECTIVE   # ma2014: then its lens
+    n = N_PROJECTIVE if lens_model(model.method).stores_coeffs else len(d)  # then its lens
     for i, (name, _) in enumerate(TABLE1_ROWS[:n]):
         out[name] = float(np.degrees(d[i]) if name == "theta_deg" else d[i])
     return out

@@ -98,21 +98,19 @@ def analytic_data(cameras, sigma_px: float, seed: int, point: int, trial: int,
     rig's ``target.positions()``) replaces wang2022's zigzag target (then
     ``n_translations`` is ignored).
     """
-    from calib import synthetic
+    from calib import methods, synthetic
 
-    obs = {m: protocol.analytic_calibration(cameras, m, sigma_px,
-                                            seeds.rng(seed, point, trial, f"calib_{m}"),
-                                            n_translations=n_translations)
-           if placements is None or m != "wang2022" else
-           synthetic.observe(cameras, placements, sigma_px=sigma_px,
-                             rng=seeds.rng(seed, point, trial, f"calib_{m}"))
+    target = (synthetic.target_points(n_translations=n_translations) if placements is None
+              else placements)
+    pos = {m: methods.calibration_method(m).calibration_points(target)
+           for m in protocol.METHODS}
+    obs = {m: synthetic.observe(cameras, pos[m], sigma_px=sigma_px,
+                                rng=seeds.rng(seed, point, trial, f"calib_{m}"))
            for m in protocol.METHODS}
     u1, u2 = protocol.analytic_test_pixels(cameras, points_mm, sigma_px,
                                            seeds.rng(seed, point, trial, "test"))
-    det = detection_rms(cameras, obs["wang2022"])
-    targets = None if illumination is None else {
-        m: protocol.calibration_points(m, n_translations=n_translations)
-        if placements is None or m != "wang2022" else placements for m in protocol.METHODS}
+    det = detection_rms(cameras, obs[protocol.METHODS[0]])
+    targets = None if illumination is None else pos
     return TrialData("analytic", obs, (u1, u2), np.asarray(points_mm, float), float(sigma_px),
                      det, illumination=illumination, targets=targets)
 

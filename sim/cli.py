@@ -29,9 +29,10 @@ _seed = int_at_least(0)
 
 
 def cmd_render(args) -> int:
+    from calib.rig import load_rig
+
     from .cache import RenderCache
     from .outdir import render_folder
-    from .rig import load_rig
     rig = load_rig(args.rig)
     if args.variant is not None:          # an unknown variant is refused before the folder
         from .mitsuba_env import choose_variant

@@ -177,7 +177,7 @@ def rod_axes(rig, X_w, Y_w=None) -> tuple[np.ndarray, np.ndarray]:
 
     Parameters
     ----------
-    rig : sim.rig.Rig
+    rig : calib.rig.Rig
     X_w, Y_w : array-like, shape (N,)
         Map positions, mm; or ``X_w`` a DataFrame with columns ``X_w, Y_w``.
 
@@ -273,7 +273,7 @@ class LaserSheet(NamedTuple):
 
 
 def laser_sheet(laser) -> LaserSheet:
-    """The sheet of one ``sim.rig.Laser``, misalignment included.
+    """The sheet of one ``calib.rig.Laser``, misalignment included.
 
     The nominal sheet contains the aim line and is as close to horizontal as the aim
     allows (normal ``+Z_w`` when the laser and its aim point lie in ``Z_w = 0``).

@@ -59,7 +59,7 @@ def apply_sensor(radiance_line, sensor, rng: np.random.Generator) -> np.ndarray:
     radiance_line : array-like, shape (W,) or (rows, W)
         Rendered radiance per pixel (Mitsuba units, ≥ 0). A (W,) line is repeated over
         ``sensor.rows`` rows; a 2-D input gives each row its own mean.
-    sensor : sim.rig.Sensor
+    sensor : calib.rig.Sensor
         Exposure, gain, full well, read noise, dark offset, bit depth, rows.
     rng : numpy.random.Generator
         Source of all randomness: the same generator state gives the same frame.

@@ -2,7 +2,7 @@
 
 SYNOPSIS::
 
-    from sim.rig import load_rig
+    from calib.rig import load_rig
     from sim.render import render_dataset, render_lines, render_points
     rig = load_rig()
     render_dataset(rig, "out/render")                  # PNGs, targets/truth CSV, rig/manifest JSON
@@ -107,7 +107,7 @@ def render_lines(rig, positions, camera_id: int, spp: int | None = None, seed: i
 
     Parameters
     ----------
-    rig : sim.rig.Rig
+    rig : calib.rig.Rig
     positions : DataFrame(translation, rod, X_w, Y_w) or sequence of arrays (K_i, 2)
         Map positions of the rods of each image, mm. Images are taken in order of
         ``translation`` (or of the sequence); that index also labels the seed.
@@ -239,7 +239,7 @@ def render_dataset(rig, out_dir, n_translations: int | None = None, spp: int | N
 
     Parameters
     ----------
-    rig : sim.rig.Rig
+    rig : calib.rig.Rig
     out_dir : str or Path
     n_translations : int, optional
         Number of target placements (default ``rig.target.translations``, the rig
@@ -294,7 +294,7 @@ def render_points(rig, points_mm, spp: int | None = None, seed: int | None = Non
 
     Parameters
     ----------
-    rig : sim.rig.Rig
+    rig : calib.rig.Rig
     points_mm : array-like, shape (N, 2)
         Map positions ``(X_w, Y_w)`` of the rod, mm (e.g. Table 2's test points).
     spp, seed : int, optional

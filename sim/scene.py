@@ -2,7 +2,7 @@
 
 SYNOPSIS::
 
-    from sim.rig import load_rig
+    from calib.rig import load_rig
     from sim.scene import RigScene
     rs = RigScene(load_rig())                     # loads once; kernels compile on first render
     rs.place_rods(X_w_mm, Y_w_mm)                 # map positions (N,), N <= rs.max_rods
@@ -218,7 +218,7 @@ class RigScene:
 
     Parameters
     ----------
-    rig : sim.rig.Rig
+    rig : calib.rig.Rig
     max_rods : int, optional
         Number of rod instances (default ``rig.target.rods``).
     rod_shape : {"mesh", "cylinder"}

@@ -2,7 +2,7 @@
 
 SYNOPSIS::
 
-    from sim.rig import load_rig
+    from calib.rig import load_rig
     from sim.truth import ground_truth, rod_meshes
     rig = load_rig()
     truth = ground_truth(rig)     # DataFrame(camera, translation, rod, X_w, Y_w,
@@ -59,7 +59,7 @@ def rod_meshes(rig, translation_positions: pd.DataFrame) -> list:
 
     Parameters
     ----------
-    rig : sim.rig.Rig
+    rig : calib.rig.Rig
     translation_positions : DataFrame with ``X_w, Y_w`` (mm), one row per rod
 
     Returns
@@ -170,7 +170,7 @@ def ground_truth(rig, positions_df: pd.DataFrame | None = None) -> pd.DataFrame:
 
     Parameters
     ----------
-    rig : sim.rig.Rig
+    rig : calib.rig.Rig
     positions_df : DataFrame, optional
         ``translation, rod, X_w, Y_w`` map positions (default ``rig.target.positions()``).
 

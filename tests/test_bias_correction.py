@@ -190,7 +190,9 @@ def _rig_file(d, change):
 
 @pytest.mark.parametrize("change, args, match", [
     (None, [], "needs the lasers"),
-    (lambda r: r.pop("lasers"), None, "no lasers"),
+    (lambda r: r["lasers"][0].update(positon_mm=[0.0, 0.0, 0.0]), None,
+     "unknown key 'lasers\\[1\\].positon_mm'"),
+    (lambda r: r["target"].update(rod_diameter_mm=1000.0), None, "must be < spacing_mm"),
     (lambda r: r["lasers"][1].update(position_mm=[1275.0, -515.0, -80.0]), None,
      "behind the plate"),
     (lambda r: r["target"].update(rod_diameter_mm=0.0), None, "rod_diameter_mm must be > 0"),
@@ -218,3 +220,25 @@ def test_cli_measure_correct_bias_needs_a_corrected_model(files, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert "no bias-correction block" in err[-1] and len(err) >= 1
     assert not out.exists()
+
+
+def test_loop_convergence_is_printed_and_kept_in_the_summary(wang, ill, tmp_path):
+    from calib.bias_correction import calibrate_corrected
+    from calib.modelfile import load_model, save_model
+    obs, _, corrected = wang
+    block = corrected.fit_info["bias_correction"]
+    line = next(x for x in corrected.summary().splitlines() if x.startswith("bias correction"))
+    assert f"converged in {block['iterations']} iteration" in line and "NOT" not in line
+    save_model(corrected, tmp_path / "m.json")
+    assert line in load_model(tmp_path / "m.json").summary()
+    short = calibrate_corrected(obs, ill, calibrate, max_iterations=1)
+    assert not short.fit_info["bias_correction"]["converged"]
+    assert "bias correction: NOT converged after 1 iterations" in short.summary()
+
+
+def test_cli_prints_the_loop_state(files, capsys):
+    d, obs_csv, _, _ = files
+    assert main(["calibrate", str(obs_csv), "--correct-bias", "--rig", RIG,
+                 "--out", str(d / "m.json")]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"^bias correction: converged in \d+ iterations? \(last change", out, re.M)

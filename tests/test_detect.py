@@ -469,8 +469,8 @@ def test_experiments_and_linescan_detect_give_identical_u():
     """experiments.rendered (in memory) and detect_directory (``linescan detect``) run the
     same per-image function: on the committed regression images they give the same u,
     bit for bit, rod for rod (group_px, occlusions and the saturation level included)."""
+    from calib.rig import load_rig
     from experiments.rendered import detect_u
-    from sim.rig import load_rig
     from tests.regression.dataset import DATA
 
     d = DATA / "calib_wang2022"

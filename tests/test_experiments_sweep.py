@@ -245,7 +245,7 @@ values = [10.0]
 ])
 def test_cli_bad_supplied_exits_2_writes_nothing(tmp_path, capsys, line, match):
     """A bad [sweep.supplied] fails in one line, exit 2, before the out folder exists."""
-    pytest.importorskip("sim.rig")
+    pytest.importorskip("calib.rig")
     from experiments.cli_main import main
 
     p = tmp_path / "sup.toml"

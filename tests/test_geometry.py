@@ -8,8 +8,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from calib.model import TABLE1, project
+from calib.rig import load_rig
 from sim import geometry as geo
-from sim.rig import load_rig
 
 RIG = load_rig()
 angles = st.floats(-5.0, 5.0)

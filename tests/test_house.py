@@ -14,7 +14,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("calib", "sim", "experiments")
-#: Most lines a module of the packages may have (GUIDE.md: "<= ~400").
+#: Most lines a module of the packages may have (docs/GUIDE.md, "The house rules": "≤ ~400").
 MAX_LINES = 400
 
 
@@ -158,3 +158,28 @@ def test_makefile_llvm_path_is_the_python_one():
     lines = [ln for ln in (ROOT / "Makefile").read_text(encoding="utf-8").splitlines()
              if ln.replace(" ", "").startswith("LLVM:=")]
     assert [ln.split(":=", 1)[1].strip() for ln in lines] == [LLVM_LIBRARY]
+
+
+def test_the_guide_names_files_and_names_that_exist():
+    """docs/GUIDE.md walks through the files a change touches: each one it names exists, and
+    each ``module.name`` it cites is defined there."""
+    import importlib
+    import re
+
+    text = (ROOT / "docs" / "GUIDE.md").read_text(encoding="utf-8")
+    assert "≤ ~400" in text and str(MAX_LINES) == "400"
+    paths = set(re.findall(r"`((?:calib|sim|experiments|tests|scenes|docs|benchmarks)/"
+                           r"[\w/.]+\.(?:py|toml|md))`", text))
+    assert len(paths) > 15
+    missing = sorted(p for p in paths if "<" not in p and not (ROOT / p).exists())
+    assert not missing, f"GUIDE.md names files that do not exist: {missing}"
+    dotted = set(re.findall(r"`((?:calib|experiments)\.[a-z_0-9]+(?:\.[a-z_0-9]+)?)"
+                            r"\.([A-Za-z_][A-Za-z_0-9]*)`", text))
+    assert len(dotted) > 8
+    for module, name in sorted(dotted):
+        try:
+            mod = importlib.import_module(module)
+        except ImportError:     # ``calib.methods.METHODS`` style: module is one level up
+            mod_name, _, attr = module.rpartition(".")
+            mod = getattr(importlib.import_module(mod_name), attr)
+        assert hasattr(mod, name), f"GUIDE.md cites {module}.{name}, which does not exist"

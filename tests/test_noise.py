@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from calib.errors import InputError
+from calib.rig import load_rig
 from sim.noise import apply_sensor, expected_mean_var, exposure_for, saturation_dn
-from sim.rig import load_rig
 
 SENSOR = load_rig().sensor
 W = 2048

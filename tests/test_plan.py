@@ -167,8 +167,8 @@ def test_cli_writes_a_placement_block_a_rig_file_takes(tmp_path, capsys):
 
 @pytest.mark.parametrize("rig_text, args, what", [
     ("[target]\nplacement = \"spiral\"\n", [], "placement must be 'zigzag'"),
-    ("[target]\nplacement = [[0.0, 1.0, 2.0]]\n", [], "placement must be 'zigzag'"),
-    ("[target]\nplacment = \"zigzag\"\n", [], "unknown key(s) in [target]: placment"),
+    ("[target]\nplacement = [[0.0, 1.0, 2.0]]\n", [], "placement must be an array of 2"),
+    ("[target]\nplacment = \"zigzag\"\n", [], "unknown key 'target.placment'"),
     ("[target]\nfield_x_mm = [-300.0, 300.0]\n", [], "impossible field"),
     ("", ["--translations", "1"], "at least 2 translations"),
     ("", ["--bias-bound-px", "0"], "--bias-bound-px must be > 0"),

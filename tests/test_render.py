@@ -16,10 +16,10 @@ import pytest
 from calib import distortion
 from calib.errors import RenderError
 from calib.model import TABLE1
+from calib.rig import load_rig
 from sim import geometry
 from sim.cache import CacheWarning, RenderCache
 from sim.mitsuba_env import LLVM_LIBRARY
-from sim.rig import load_rig
 
 pytestmark = pytest.mark.render
 

@@ -15,10 +15,10 @@ from scipy import stats
 
 from calib.detect import detect_line
 from calib.model import project, ray_world
+from calib.rig import load_rig
 from calib.rod_matching import detect_image
 from sim.cache import RenderCache
 from sim.render import noisy_image, render_lines, render_points
-from sim.rig import load_rig
 from sim.truth import ground_truth
 
 pytestmark = pytest.mark.render

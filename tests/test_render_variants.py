@@ -17,8 +17,8 @@ import pandas as pd
 import pytest
 
 from calib.detect_dir import detect_directory
+from calib.rig import load_rig
 from sim.cache import RenderCache
-from sim.rig import load_rig
 
 pytestmark = pytest.mark.render
 ROOT = Path(__file__).resolve().parents[1]

@@ -125,10 +125,10 @@ def test_auto_does_not_hide_a_renderer_failure(tmp_path, monkeypatch):
 
 @pytest.fixture(scope="module")
 def rig_illumination():
-    from calib.lasers import illumination_from_rig_dict
-    from sim.rig import load_rig
+    from calib.lasers import illumination_from_rig
+    from calib.rig import load_rig
 
-    return illumination_from_rig_dict(load_rig().to_dict())
+    return illumination_from_rig(load_rig())
 
 
 def _biased(d, ill, cams):

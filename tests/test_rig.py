@@ -1,4 +1,4 @@
-"""sim.rig: the default rig is the paper's set-up; precedence; validation errors."""
+"""calib.rig: the default rig is the paper's set-up; precedence; validation errors."""
 
 import dataclasses
 import json
@@ -12,8 +12,8 @@ import pytest
 
 from calib.errors import LinescanError, RigError
 from calib.model import TABLE1
+from calib.rig import DEFAULT_RIG_PATH, load_rig, rig_from_dict
 from calib.synthetic import target_points
-from sim.rig import DEFAULT_RIG_PATH, load_rig, rig_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -194,7 +194,7 @@ def test_camera_lookup():
 
 
 #: ``content_hash`` of the default rig: render-cache keys and manifests depend on it, so a
-#: refactor of ``sim.rig`` must leave it alone. Changing ``scenes/default.toml`` on purpose
+#: refactor of ``calib.rig`` must leave it alone. Changing ``scenes/default.toml`` on purpose
 #: changes it (and invalidates every cached render): then update it here.
 DEFAULT_RIG_HASH = "dbb857ce87a30663eae915ae02747a46dc5345a0572666b284c7e509845c5578"
 ZIGZAG_RIG_HASH = "bfc2e1473a545feefe5f187fe0af368ed1cd0d1a5eb7b0056c5ba89baaaf26cd"

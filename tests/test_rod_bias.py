@@ -11,9 +11,10 @@ import math
 import numpy as np
 import pytest
 
-from calib.errors import InputError
-from calib.lasers import Illumination, Laser, illumination_from_rig_dict, read_illumination
+from calib.errors import InputError, RigError
+from calib.lasers import Illumination, Laser, illumination_from_rig, read_illumination
 from calib.model import TABLE1, CameraParams
+from calib.rig import rig_from_dict
 from calib.rod_bias import predict_image, predict_profile
 from calib.synthetic import target_points
 
@@ -96,12 +97,10 @@ def test_no_neighbour_limit_is_the_lit_arc_centroid(beta_deg):
 def moved_lasers_illumination():
     # the validation's "lasers_moved" rig (experiments/bias_validation.py): each laser
     # moved by ~300 mm; its translation 0 has a rod whose spot splits into two humps
-    import tomllib
-    with open("scenes/default.toml", "rb") as f:
-        d = tomllib.load(f)
-    d["lasers"][0]["position_mm"] = [-1200.0, -760.0, 0.0]
-    d["lasers"][1]["position_mm"] = [1475.0, -300.0, 0.0]
-    return illumination_from_rig_dict(d)
+    from calib.rig import load_rig
+    return illumination_from_rig(load_rig(overrides={"lasers": [
+        {"id": 1, "position_mm": [-1200.0, -760.0, 0.0]},
+        {"id": 2, "position_mm": [1475.0, -300.0, 0.0]}]}))
 
 
 @pytest.mark.parametrize("which", ["default", "lasers_moved"])
@@ -145,7 +144,9 @@ def test_default_rig_round_trips_through_the_model_file_block():
 
 
 @pytest.mark.parametrize("change, match", [
-    (lambda d: d.pop("lasers"), "no \\[\\[lasers\\]\\]"),
+    (lambda d: (d.update(lasers=[]), d["misalignment"].update(laser_offset_mm=[],
+                                                              laser_tilt_deg=[])),
+     "no lasers given"),
     (lambda d: d["target"].update(rod_diameter_mm=0.0), "rod_diameter_mm must be > 0"),
     (lambda d: d["target"].update(rod_diameter_mm=-3.0), "rod_diameter_mm must be > 0"),
     (lambda d: d["lasers"][0].update(position_mm=[-1370.0, -510.0, -60.0]), "behind the plate"),
@@ -160,7 +161,7 @@ def test_bad_rig_is_one_clear_error(change, match):
         d = tomllib.load(f)
     change(d)
     with pytest.raises(InputError, match=match):
-        illumination_from_rig_dict(d)
+        illumination_from_rig(rig_from_dict(d))
 
 
 def test_render_folder_rig_json_reads_the_manifest_beside_it(tmp_path):
@@ -168,11 +169,12 @@ def test_render_folder_rig_json_reads_the_manifest_beside_it(tmp_path):
     import tomllib
     with open("scenes/default.toml", "rb") as f:
         rig = tomllib.load(f)
-    (tmp_path / "rig.json").write_text(json.dumps({"cameras": []}))
+    from calib.modelfile import cameras_to_json
+    cameras_to_json(TABLE1, tmp_path / "rig.json")          # as `linescan render` writes it
     (tmp_path / "manifest.json").write_text(json.dumps({"rig": rig}))
     assert read_illumination(tmp_path / "rig.json") == read_illumination("scenes/default.toml")
     (tmp_path / "manifest.json").unlink()
-    with pytest.raises(InputError, match="no lasers"):
+    with pytest.raises(RigError, match="no rig in it"):
         read_illumination(tmp_path / "rig.json")
 
 
@@ -184,13 +186,13 @@ def test_model_matches_a_rendered_placement_of_the_shadowed_row():
     # drives the bias to ~1 px. At 4096 spp the Monte Carlo noise of one rendered centre is
     # ~0.0125 px (0.05 px at 256 spp, / sqrt(16)), so 16 rods give an RMS near that and a
     # max below ~4 sigma; the bounds are our targets for the model (0.03 px RMS, 0.1 px max).
+    from calib.rig import load_rig
     from calib.rod_bias import detect_profile
     from sim.render import render_cameras
-    from sim.rig import load_rig
     from sim.truth import ground_truth
 
     rig = load_rig()
-    ill = illumination_from_rig_dict(rig.to_dict())
+    ill = illumination_from_rig(rig)
     g = rig.target.positions().query("translation == 0").reset_index(drop=True)
     lines = render_cameras(rig, [g[["X_w", "Y_w"]].to_numpy()], (1, 2), spp=4096)
     truth = ground_truth(rig, g)

@@ -5,8 +5,8 @@ import pandas as pd
 import pytest
 
 from calib.model import project
+from calib.rig import load_rig
 from sim import geometry as geo
-from sim.rig import load_rig
 from sim.truth import REASONS, ground_truth, rod_mesh_local, rod_meshes
 
 RIG = load_rig()

@@ -38,9 +38,9 @@ TOL_SIGMAS = 4.0
 
 def render_set(out: Path, seed: int) -> None:
     """Render the three folders of one data set into ``out``."""
+    from calib.rig import load_rig
     from experiments import protocol
     from sim.render import render_dataset, render_points
-    from sim.rig import load_rig
 
     rig = load_rig(overrides={"sensor.rows": ROWS})
     render_dataset(rig, out / "calib_wang2022", spp=SPP, seed=seed, progress=False)

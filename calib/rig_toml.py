@@ -1,25 +1,28 @@
 """Reading a rig TOML: parse, deep-merge over the defaults, typed checks of values.
 
-The generic half of :mod:`sim.rig`: nothing here knows the rig's sections.
-:mod:`sim.rig` builds its value objects with these and is the public API
+The generic half of :mod:`calib.rig`: nothing here knows the rig's sections.
+:mod:`calib.rig` builds its value objects with these and is the public API
 (``load_rig``). Every check raises :class:`calib.errors.RigError` naming the
 key, e.g. ``rig: sensor.spp must be >= 1, got 0``.
 
 Merge rules: tables merge key by key, ``[[cameras]]`` and ``[[lasers]]`` merge
 element-wise by ``id`` (lasers without ``id`` by position), other arrays and
-scalars are replaced whole; a key the base lacks is an error.
+scalars are replaced whole; a key the base lacks is an error, and so are two entries
+with the same ``id``.
 """
 
 from __future__ import annotations
 
 import copy
+import json
 import math
 import tomllib
+from pathlib import Path
 
-from calib.errors import RigError
+from .errors import RigError
 
-__all__ = ["read_toml", "expand_dotted", "merge", "merge_by_id", "number", "vector",
-           "check_keys"]
+__all__ = ["RIG_SECTIONS", "read_toml", "read_rig_source", "expand_dotted", "merge",
+           "merge_by_id", "number", "vector", "check_keys"]
 
 
 def read_toml(path) -> dict:
@@ -31,6 +34,45 @@ def read_toml(path) -> dict:
         raise RigError(f"rig file {str(path)!r}: cannot read: {exc.strerror or exc}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise RigError(f"rig file {str(path)!r}: malformed TOML: {exc}") from None
+
+
+#: The sections of a rig table (the TOML file's top-level tables).
+RIG_SECTIONS = ("cameras", "target", "plate", "lasers", "sensor", "misalignment")
+
+
+def _read_json(p: Path, path) -> object:
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise RigError(f"rig {str(path)!r}: cannot read {p.name}: "
+                       f"{exc.strerror or exc}") from None
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise RigError(f"rig {str(path)!r}: {p.name} is not valid JSON: "
+                       f"{str(exc).splitlines()[0]}") from None
+
+
+def read_rig_source(path) -> dict:
+    """The user's rig table from ``path``: a rig TOML, a rig table in JSON, or a render's rig.
+
+    A render folder, its ``manifest.json`` or its ``rig.json`` (which holds only the
+    cameras) give the ``rig`` table of the folder's ``manifest.json``: the resolved rig
+    the render was made with. Raises RigError naming the file.
+    """
+    p = Path(path)
+    if p.is_dir():
+        p = p / "manifest.json"
+    if p.suffix.lower() != ".json":
+        return read_toml(p)
+    doc = _read_json(p, path)
+    if isinstance(doc, dict) and isinstance(doc.get("rig"), dict):
+        return doc["rig"]                                   # a render's manifest.json
+    if isinstance(doc, dict) and doc and set(doc) <= set(RIG_SECTIONS):
+        return doc                                          # a rig table written as JSON
+    manifest = p.with_name("manifest.json")
+    if p.name != "manifest.json" and manifest.is_file():    # rig.json: its manifest's rig
+        return read_rig_source(manifest)
+    raise RigError(f"rig {str(path)!r}: no rig in it (neither a rig table nor a linescan "
+                   "render manifest, and no manifest.json beside it)")
 
 
 def expand_dotted(overrides: dict) -> dict:
@@ -76,8 +118,12 @@ def merge_by_id(base: list, user, where: str) -> list:
         raise RigError(f"rig: {where} must be an array of tables ([[{where}]])")
     out = [dict(e) for e in base]
     ids = [e["id"] for e in base]
+    seen = set()
     for pos, elem in enumerate(user):
         if "id" in elem:
+            if repr(elem["id"]) in seen:
+                raise RigError(f"rig: two [[{where}]] entries with id = {elem['id']!r}")
+            seen.add(repr(elem["id"]))
             if elem["id"] not in ids:
                 raise RigError(f"rig: {where}.id = {elem['id']!r} is not one of {ids}")
             i = ids.index(elem["id"])

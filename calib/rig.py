@@ -2,17 +2,21 @@
 
 SYNOPSIS::
 
-    from sim.rig import load_rig
+    from calib.rig import load_rig
     rig = load_rig()                                   # scenes/default.toml: the paper's set-up
     rig = load_rig("my_rig.toml")                      # overrides only the keys it sets
+    rig = load_rig("out/render")                       # the rig a render was made with
     rig2 = rig.with_overrides({"sensor": {"read_noise_e": 30}})
     rig3 = rig.with_overrides({"misalignment.laser_offset_mm": [2.0, 0.0]})
     pts = rig.target.positions()                       # DataFrame(translation, rod, X_w, Y_w)
     rig.to_dict(); rig.content_hash()
 
-A user file (or ``overrides`` dict) is deep-merged over ``scenes/default.toml``
-(merge rules and the generic value checks: :mod:`sim.rig_toml`); this module holds
-the rig's value objects and one validating builder per section.
+The one reader of rig files: rendering (``sim``), the planner (:mod:`calib.plan_rig`),
+the bias correction (:func:`calib.lasers.read_illumination`) and every ``--rig`` option
+read a rig through :func:`load_rig`, so a file that renders is accepted everywhere and
+gives the same lasers. A user file (or ``overrides`` dict) is deep-merged over
+``scenes/default.toml`` (merge rules and the generic value checks: :mod:`calib.rig_toml`);
+this module holds the rig's value objects and one validating builder per section.
 Every key, its default and its source: ``docs/rig.md``. Units and frames:
 ``docs/conventions.md``.
 """
@@ -29,11 +33,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from calib.distortion import check_invertible
-from calib.errors import LinescanError, RigError
-from calib.model import CameraParams
-
-from .rig_toml import check_keys, expand_dotted, merge, number, read_toml, vector
+from .distortion import check_invertible
+from .errors import LinescanError, RigError
+from .model import CameraParams
+from .rig_toml import check_keys, expand_dotted, merge, number, read_rig_source, read_toml, vector
 
 __all__ = ["Rig", "Target", "Plate", "PlateMap", "Laser", "Sensor", "Misalignment",
            "load_rig", "rig_from_dict", "default_rig_dict", "DEFAULT_RIG_PATH"]
@@ -69,7 +72,7 @@ class Target:
             an explicit placement gives rod 0 of each translation, rods along ``+X_w``.
         """
         if self.placement == "zigzag":
-            from calib.synthetic import target_points
+            from .synthetic import target_points
             return target_points(self.translations, self.rods, self.spacing_mm,
                                  (self.field_x_mm, self.field_y_mm))
         rod = np.arange(self.rods)
@@ -225,7 +228,9 @@ def load_rig(path=None, overrides: dict | None = None) -> Rig:
     Parameters
     ----------
     path : str or Path, optional
-        A user rig TOML; it overrides only the keys it sets.
+        A user rig TOML, which overrides only the keys it sets; or a render folder (its
+        ``manifest.json`` or ``rig.json``), whose recorded rig is read
+        (:func:`calib.rig_toml.read_rig_source`).
     overrides : dict, optional
         Further overrides, same structure as a rig file; top-level keys may be
         dotted (``{"sensor.seed": 3}``).
@@ -238,13 +243,13 @@ def load_rig(path=None, overrides: dict | None = None) -> Rig:
     """
     d = default_rig_dict()
     if path is not None:
-        d = merge(d, read_toml(path), "")
+        d = merge(d, read_rig_source(path), "")
     if overrides:
         d = merge(d, expand_dotted(overrides), "")
     return rig_from_dict(d)
 
 
-# -- validation: one builder per section (generic checks: sim.rig_toml) ---------------------
+# -- validation: one builder per section (generic checks: calib.rig_toml) ---------------------
 def _camera(d: dict) -> CameraParams:
     names = [f.name for f in fields(CameraParams)]
     where = f"cameras[{d.get('id')}]"
@@ -378,5 +383,11 @@ def rig_from_dict(d: dict) -> Rig:
     if [las.id for las in lasers] != list(range(1, len(lasers) + 1)):
         raise RigError(f"rig: lasers ids must be 1..{len(lasers)} in order, "
                        f"got {[las.id for las in lasers]}")
-    return Rig(cameras=cameras, target=_target(d["target"]), plate=_plate(d["plate"]),
+    plate = _plate(d["plate"])
+    for las in lasers:      # a laser at or below the plate's top face lights no rod
+        if las.position_mm[2] + las.offset_mm <= plate.z_mm:
+            raise RigError(f"rig: lasers[{las.id}] is behind the plate (Z_w = "
+                           f"{las.position_mm[2] + las.offset_mm:g} mm <= plate.z_mm = "
+                           f"{plate.z_mm:g} mm)")
+    return Rig(cameras=cameras, target=_target(d["target"]), plate=plate,
                lasers=lasers, sensor=_sensor(d["sensor"]), misalignment=mis)
