@@ -254,7 +254,8 @@ def crossval(observations: pd.DataFrame, method: str = "wang2022", folds: int = 
     ----------
     observations : pandas.DataFrame
         The observations table (``docs/conventions.md``) with ``translation``.
-    method : {"wang2022", "ma2014"}
+    method : str
+        A calibratable method of the registry (:func:`calib.methods.names`).
     folds : int
         K ≥ 2 (:func:`split_by_translation`).
     sigma_px : float or (float, float), optional
@@ -283,11 +284,7 @@ def crossval(observations: pd.DataFrame, method: str = "wang2022", folds: int = 
     InputError
         Bad observations or a fold too small to calibrate.
     """
-    if sigma_px is not None:
-        sv = np.atleast_1d(np.asarray(sigma_px, dtype=float))
-        if sv.size not in (1, 2) or not np.all(np.isfinite(sv) & (sv > 0)):
-            raise InputError(f"sigma_px must be finite and > 0 (one value or one per camera), "
-                             f"got {sigma_px!r}")
+    _check_sigma(sigma_px)
     parts = split_by_translation(observations, folds)
     bias_kw = {"correct_bias": True, "rig": rig, "targets": targets} if correct_bias else {}
     ref = _calibrate_fold(observations, "all data", method, 1.0, bias_kw)
@@ -297,45 +294,14 @@ def crossval(observations: pd.DataFrame, method: str = "wang2022", folds: int = 
     m = [len(models[0].covariance_names)] * 2
     if any(len(md.covariance_names) != m[0] for md in models):
         raise InputError("the folds' models have different numbers of parameters")
-    if sigma_px is None:       # pool σ̂_k over the folds: SSR / (N − m)
-        ssr = [sum(md.rms_px[k] ** 2 * md.n_points[k] for md in models) for k in (0, 1)]
-        nu = [sum(md.n_points[k] for md in models) - folds * m[k] for k in (0, 1)]
-        sig = tuple(math.sqrt(ssr[k] / nu[k]) for k in (0, 1))
-    else:
-        sig, nu = tuple(np.broadcast_to(np.asarray(sigma_px, float), (2,))), None
-    X, Y = field_grid(parts, *grid)
-    u1, u2 = ref.project(1, X, Y), ref.project(2, X, Y)
-    meas = [md.measure(u1, u2, on_invalid="nan") for md in models]
-    ok = np.isfinite(u1) & np.isfinite(u2) & (u1 > -0.5) & (u2 > -0.5)
-    ok &= (u1 < ref.cameras[0].width_px - 0.5) & (u2 < ref.cameras[1].width_px - 0.5)
-    for mx, my in meas:
-        ok &= np.isfinite(mx) & np.isfinite(my)
-    if ok.sum() < 2:
-        raise InputError("fewer than 2 field points can be measured by every fold")
-    X, Y, u1, u2 = X[ok], Y[ok], u1[ok], u2[ok]
-    M = np.stack([np.column_stack([mx[ok], my[ok]]) for mx, my in meas])   # (K, n, 2)
-    factors = []
-    for md, Mj in zip(models, M):
-        Lk = []
-        for k in (0, 1):
-            scale = (sig[k] / md.sigma_px[k]) if md.sigma_px[k] > 0 else 0.0
-            C = md.covariance[k] * scale**2
-            Lk.append(_factor(C) if scale > 0 else np.zeros_like(C))
-        Gj = measurement_jacobian(md, Mj[:, 0], Mj[:, 1]).reshape(2 * X.size, -1)
-        factors.append(np.concatenate([Gj[:, :m[0]] @ Lk[0], Gj[:, m[0]:] @ Lk[1]], axis=1))
+    sig, nu = _pooled_sigma(models, m, sigma_px)
+    X, Y, u1, u2, M = _compared_points(parts, grid, ref, models)
+    factors = [_fold_factor(md, Mj, sig, m[0]) for md, Mj in zip(models, M)]
     diffs = (M[1:] - M[0]).reshape(folds - 1, -1)
     chi2, dof, p, blocks = difference_test(factors, diffs, nu,
                                            (slice(0, m[0]), slice(m[0], sum(m))))
-    rows = []
-    for j in range(folds - 1):
-        d = M[j + 1] - M[0]
-        B = blocks[j * X.size:(j + 1) * X.size]
-        with np.errstate(all="ignore"):
-            c2 = np.einsum("ni,nij,nj->n", d, np.linalg.pinv(B), d)
-        rows.append(pd.DataFrame({"fold": j + 2, "X_w": X, "Y_w": Y, "u1": u1, "u2": u2,
-                                  "dX": d[:, 0], "dY": d[:, 1],
-                                  "sigma_dX": np.sqrt(B[:, 0, 0]), "sigma_dY": np.sqrt(B[:, 1, 1]),
-                                  "chi2_point": c2}))
+    rows = [_fold_rows(j + 2, M[j + 1] - M[0], blocks[j * X.size:(j + 1) * X.size], X, Y, u1, u2)
+            for j in range(folds - 1)]
     trans = tuple(tuple(int(t) for t in np.unique(p_["translation"])) for p_ in parts)
     return CrossvalResult(consistent=bool(p >= ALPHA), chi2=chi2, dof=dof, p_value=p,
                           test="chi2" if nu is None else "F", method=method, folds=folds,
@@ -345,6 +311,63 @@ def crossval(observations: pd.DataFrame, method: str = "wang2022", folds: int = 
                           models=tuple([ref, *models]),
                           fold_points=tuple(p_[["X_w", "Y_w"]].drop_duplicates().to_numpy(float)
                                             for p_ in parts))
+
+
+def _check_sigma(sigma_px) -> None:
+    if sigma_px is not None:
+        sv = np.atleast_1d(np.asarray(sigma_px, dtype=float))
+        if sv.size not in (1, 2) or not np.all(np.isfinite(sv) & (sv > 0)):
+            raise InputError(f"sigma_px must be finite and > 0 (one value or one per camera), "
+                             f"got {sigma_px!r}")
+
+
+def _pooled_sigma(models, m, sigma_px):
+    """``(σ per camera, degrees of freedom ν per camera or None)``: the given σ, or σ̂_k
+    pooled over the folds' residuals, SSR / (N − K m)."""
+    if sigma_px is not None:
+        return tuple(np.broadcast_to(np.asarray(sigma_px, float), (2,))), None
+    ssr = [sum(md.rms_px[k] ** 2 * md.n_points[k] for md in models) for k in (0, 1)]
+    nu = [sum(md.n_points[k] for md in models) - len(models) * m[k] for k in (0, 1)]
+    return tuple(math.sqrt(ssr[k] / nu[k]) for k in (0, 1)), nu
+
+
+def _compared_points(parts, grid, ref, models):
+    """The field points every fold measures: ``X, Y`` (mm), their axis projections
+    ``u1, u2`` (px) through ``ref``, and each fold's measurement ``M`` (K, n, 2) mm."""
+    X, Y = field_grid(parts, *grid)
+    u1, u2 = ref.project(1, X, Y), ref.project(2, X, Y)
+    meas = [md.measure(u1, u2, on_invalid="nan") for md in models]
+    ok = np.isfinite(u1) & np.isfinite(u2) & (u1 > -0.5) & (u2 > -0.5)
+    ok &= (u1 < ref.cameras[0].width_px - 0.5) & (u2 < ref.cameras[1].width_px - 0.5)
+    for mx, my in meas:
+        ok &= np.isfinite(mx) & np.isfinite(my)
+    if ok.sum() < 2:
+        raise InputError("fewer than 2 field points can be measured by every fold")
+    M = np.stack([np.column_stack([mx[ok], my[ok]]) for mx, my in meas])
+    return X[ok], Y[ok], u1[ok], u2[ok], M
+
+
+def _fold_factor(md, Mj, sig, m0):
+    """``G L`` of one fold: the measurement Jacobian at its points ``Mj`` (n, 2) times a
+    factor of its covariance rescaled to the pooled σ ``sig``, shape (2n, m1 + m2)."""
+    Lk = []
+    for k in (0, 1):
+        scale = (sig[k] / md.sigma_px[k]) if md.sigma_px[k] > 0 else 0.0
+        C = md.covariance[k] * scale**2
+        Lk.append(_factor(C) if scale > 0 else np.zeros_like(C))
+    Gj = measurement_jacobian(md, Mj[:, 0], Mj[:, 1]).reshape(Mj.size, -1)
+    return np.concatenate([Gj[:, :m0] @ Lk[0], Gj[:, m0:] @ Lk[1]], axis=1)
+
+
+def _fold_rows(fold, d, B, X, Y, u1, u2) -> pd.DataFrame:
+    """The points table of one fold: its difference ``d`` (n, 2) from fold 1, mm, and the
+    predicted covariance ``B`` (n, 2, 2) of that difference, mm²."""
+    with np.errstate(all="ignore"):
+        c2 = np.einsum("ni,nij,nj->n", d, np.linalg.pinv(B), d)
+    return pd.DataFrame({"fold": fold, "X_w": X, "Y_w": Y, "u1": u1, "u2": u2,
+                         "dX": d[:, 0], "dY": d[:, 1],
+                         "sigma_dX": np.sqrt(B[:, 0, 0]), "sigma_dY": np.sqrt(B[:, 1, 1]),
+                         "chi2_point": c2})
 
 
 __all__ = ["ALPHA", "CrossvalResult", "crossval", "difference_test", "field_grid",

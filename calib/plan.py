@@ -162,26 +162,9 @@ def plan_layout(rig: PlanRig, n_translations: int | None = None, *, seed: int = 
     x_max = x_hi - (rig.rods - 1) * rig.spacing_mm
     bounds = [(x_lo, x_max), (y_lo, y_hi)] * n
     zz = zigzag_placement(rig, n)
-    if isinstance(reference, str):
-        if reference != "zigzag":
-            raise InputError(f"reference must be 'zigzag' or a placement, got {reference!r}")
-        ref, ref_name = zz, "zigzag"
-    else:
-        ref, ref_name = np.asarray(reference, dtype=float).reshape(-1, 2), "reference"
-    search_kw = dict(score_kw)
+    ref, ref_name = _reference(reference, zz)
     workers = min(starts, os.cpu_count() or 1) if workers is None else int(workers)
-    if score_kw.get("bias_fn", "model") == "model":
-        search_kw["bias_table"] = ShadowTable(rig.cameras, rig.illumination, rig.rods,
-                                              rig.spacing_mm, (x_lo, x_max), (y_lo, y_hi),
-                                              workers=workers)
-        search_kw["lone_table"] = LoneTable(rig.cameras, rig.illumination, (x_lo, x_hi),
-                                            (y_lo, y_hi))
-        # the table is within TABLE_TOL_PX of the model: search inside the bound by as much
-        lim = score_kw.get("bias_limit_px", BIAS_BOUND_PX)
-        search_kw["bias_limit_px"] = max(lim - TABLE_TOL_PX, 0.5 * lim)
-    if "field" not in score_kw:
-        search_kw["field"] = field_grid(rig, score_kw.get("grid", (11, 9)),
-                                        biased=score_kw.get("bias_fn", "model") == "model")
+    search_kw = _search_kw(rig, score_kw, workers, (x_lo, x_max))
     # the plan and the reference are scored with the model itself, on the search's field
     exact_kw = {**{k: v for k, v in score_kw.items() if k != "reference"},
                 "field": search_kw["field"]}
@@ -189,43 +172,89 @@ def plan_layout(rig: PlanRig, n_translations: int | None = None, *, seed: int = 
     if hold:
         search_kw["reference"] = {k: _REF_MARGIN * v for k, v in ref_score.figures.items()}
     f = _Objective(rig, n, search_kw)
-    lo, hi = np.array(bounds).T
-    jobs = []
-    for i in range(starts):
-        rng = np.random.default_rng([seed, i])
-        init = lo + rng.random((popsize * 2 * n, 2 * n)) * (hi - lo)
-        init[0] = zz.ravel()
-        if ref.shape == zz.shape:
-            init[1] = np.clip(ref.ravel(), lo, hi)
-        jobs.append((f, bounds, init, [seed, i], maxiter, polish_fev))
-    if workers > 1 and starts > 1:
-        ctx = multiprocessing.get_context("fork")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            found = list(pool.map(_search, jobs))
-    else:
-        found = [_search(j) for j in jobs]
+    found = _run_starts(f, bounds, zz, ref, seed=seed, starts=starts, popsize=popsize,
+                        maxiter=maxiter, polish_fev=polish_fev, workers=workers)
     x, fx, _ = min(found, key=lambda r: r[1])       # first of equals: deterministic
     nfev = sum(r[2] for r in found)
     best = score_layout(rig, x.reshape(n, 2), **exact_kw)
     for _ in range(2):     # the tables put a rod a hair over the bound: search inside it
         if best.feasible or "bias_table" not in search_kw or best.rods.min_gap_px.min() < \
-                score_kw.get("gap_px", 15.0) or best.rods.occluded.any():
+                _gap_px(score_kw) or best.rods.occluded.any():
             break
         search_kw["bias_limit_px"] -= TABLE_TOL_PX
         f = _Objective(rig, n, search_kw)
         x, _, nfev = _polish(f, x, f(x), bounds, max(polish_fev, 500), nfev)
         best = score_layout(rig, x.reshape(n, 2), **exact_kw)
     if not best.feasible:
-        r = best.rods
-        gap_bad = int((r.min_gap_px < score_kw.get("gap_px", 15.0)).sum())
-        raise RigError(f"no layout of {n} translations of {rig.rods} rods satisfies the "
-                       f"constraints in this field ({int((~r.ok).sum())} rods violate them: "
-                       f"{gap_bad} closer than the gap (least {r.min_gap_px.min():.3g} px), "
-                       f"{int(r.occluded.sum())} hidden, the rest over the bias bound)"
-                       + (": the rods cannot fit the gap" if gap_bad else ""))
+        raise _infeasible(best, n, rig.rods, _gap_px(score_kw))
     return PlanResult(placement=best.placement, score=best,
                       reference=ref_score, reference_name=ref_name,
                       held=hold, nfev=int(nfev))
+
+
+def _gap_px(score_kw) -> float:
+    """The least image distance between two rods the plan asks for, px."""
+    return score_kw.get("gap_px", 15.0)
+
+
+def _reference(reference, zigzag):
+    """``(placement (k, 2) mm, name)`` of the layout the plan is compared with."""
+    if isinstance(reference, str):
+        if reference != "zigzag":
+            raise InputError(f"reference must be 'zigzag' or a placement, got {reference!r}")
+        return zigzag, "zigzag"
+    return np.asarray(reference, dtype=float).reshape(-1, 2), "reference"
+
+
+def _search_kw(rig: PlanRig, score_kw: dict, workers: int, x_range) -> dict:
+    """The search's scoring options: with the bias model, its tables (built once) and a
+    bound inside the model's by the tables' error; the field grid of the scores."""
+    search_kw = dict(score_kw)
+    (x_lo, x_hi), (y_lo, y_hi) = rig.field_mm
+    model = score_kw.get("bias_fn", "model") == "model"
+    if model:
+        search_kw["bias_table"] = ShadowTable(rig.cameras, rig.illumination, rig.rods,
+                                              rig.spacing_mm, x_range, (y_lo, y_hi),
+                                              workers=workers)
+        search_kw["lone_table"] = LoneTable(rig.cameras, rig.illumination, (x_lo, x_hi),
+                                            (y_lo, y_hi))
+        # the table is within TABLE_TOL_PX of the model: search inside the bound by as much
+        lim = score_kw.get("bias_limit_px", BIAS_BOUND_PX)
+        search_kw["bias_limit_px"] = max(lim - TABLE_TOL_PX, 0.5 * lim)
+    if "field" not in score_kw:
+        search_kw["field"] = field_grid(rig, score_kw.get("grid", (11, 9)), biased=model)
+    return search_kw
+
+
+def _run_starts(f, bounds, zigzag, ref, *, seed, starts, popsize, maxiter, polish_fev,
+                workers) -> list:
+    """``[(x, f(x), nfev)]`` of ``starts`` seeded searches, in ``workers`` processes; each
+    initial population holds the zigzag and (same shape) the reference."""
+    lo, hi = np.array(bounds).T
+    n2 = len(bounds)
+    jobs = []
+    for i in range(starts):
+        rng = np.random.default_rng([seed, i])
+        init = lo + rng.random((popsize * n2, n2)) * (hi - lo)
+        init[0] = zigzag.ravel()
+        if ref.shape == zigzag.shape:
+            init[1] = np.clip(ref.ravel(), lo, hi)
+        jobs.append((f, bounds, init, [seed, i], maxiter, polish_fev))
+    if workers > 1 and starts > 1:
+        ctx = multiprocessing.get_context("fork")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            return list(pool.map(_search, jobs))
+    return [_search(j) for j in jobs]
+
+
+def _infeasible(best: LayoutScore, n: int, rods: int, gap_px: float) -> RigError:
+    r = best.rods
+    gap_bad = int((r.min_gap_px < gap_px).sum())
+    return RigError(f"no layout of {n} translations of {rods} rods satisfies the "
+                    f"constraints in this field ({int((~r.ok).sum())} rods violate them: "
+                    f"{gap_bad} closer than the gap (least {r.min_gap_px.min():.3g} px), "
+                    f"{int(r.occluded.sum())} hidden, the rest over the bias bound)"
+                    + (": the rods cannot fit the gap" if gap_bad else ""))
 
 
 __all__ = ["BIAS_BOUND_PX", "DEFAULT_RIG", "REFERENCE_FIGURES", "TABLE_TOL_PX", "FieldGrid",

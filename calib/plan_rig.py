@@ -20,7 +20,10 @@ import pandas as pd
 
 from .errors import RigError
 from .lasers import Illumination, illumination_from_rig
-from .rig import load_rig
+from .rig import DEFAULT_RIG_PATH, load_rig
+
+#: The project's default rig file (``scenes/default.toml``).
+DEFAULT_RIG = DEFAULT_RIG_PATH
 
 
 @dataclass(frozen=True)
