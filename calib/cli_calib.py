@@ -56,8 +56,10 @@ def cmd_calibrate(args) -> int:
     refuse_overwrite([("--out", args.out)], inputs)
     df = read_observations_csv(args.obs)
     validate_observations(df, source=str(args.obs))  # CSV line numbers in messages
+    bias_kw = bias_options(args)
+    print_bias_notes(df, bias_kw, str(args.obs))
     model = calibrate(df, method=args.method, sigma_px=args.sigma_px, parametrisation=par,
-                      **bias_options(args))
+                      **bias_kw)
     save_model(model, args.out)
     print(model.summary())
     block = model.fit_info.get("bias_correction")
@@ -137,13 +139,16 @@ def cmd_measure(args) -> int:
 
 def add_bias_options(p, what: str) -> None:
     """``--correct-bias``, ``--rig`` and ``--targets``: what the bias correction needs."""
-    p.add_argument("--correct-bias", action="store_true", help=f"{what}; needs --rig")
+    p.add_argument("--correct-bias", action="store_true",
+                   help=f"{what}; needs --rig. Without a translation column every "
+                        "observation is corrected as a rod standing alone")
     p.add_argument("--rig", metavar="RIG", default=None,
                    help="lasers, rod diameter, PSF: a rig TOML over scenes/default.toml, read "
                         "as `render` reads it, or a render folder (or its rig.json)")
     p.add_argument("--targets", metavar="TARGETS.csv", default=None,
                    help="every rod of each placement (translation, rod, X_w, Y_w), so rods "
-                        "left out of OBS.csv still shade the others")
+                        "left out of OBS.csv still shade the others; refused if a rod of "
+                        "OBS.csv stands elsewhere in it")
 
 
 def bias_options(args) -> dict:
@@ -161,6 +166,19 @@ def bias_options(args) -> dict:
                          "render folder's rig.json)")
     return {"correct_bias": True, "rig": read_illumination(rig),
             "targets": read_targets(targets) if targets else None}
+
+
+def print_bias_notes(df, bias_kw: dict, source: str) -> None:
+    """Say on stderr how ``--correct-bias`` treats observations without translation/rod,
+    and refuse ``--targets`` that disagree with them (before any fit)."""
+    if not bias_kw.get("correct_bias"):
+        return
+    from .observations import check_targets, standing_alone_note
+    if bias_kw.get("targets") is not None:
+        check_targets(df, bias_kw["targets"], source="--targets")
+    note = standing_alone_note(df)
+    if note:
+        print(f"note: {source}: {note}", file=sys.stderr)
 
 
 def add_parsers(subparsers) -> None:

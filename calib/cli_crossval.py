@@ -12,7 +12,7 @@ import io
 import json
 from pathlib import Path
 
-from .cli_calib import add_bias_options, bias_options
+from .cli_calib import add_bias_options, bias_options, print_bias_notes
 from .errors import InputError
 from .fileio import write_atomic
 from .methods import names as method_names
@@ -70,6 +70,7 @@ def cmd_crossval(args) -> int:
     if args.folds < 2:
         raise InputError(f"--folds must be >= 2, got {args.folds}")
     bias_kw = bias_options(args)
+    print_bias_notes(df, bias_kw, str(args.obs))
     res = crossval(df, method=args.method, folds=args.folds, sigma_px=args.sigma_px,
                    grid=tuple(args.grid), **bias_kw)
     buf = io.StringIO()

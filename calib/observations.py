@@ -214,3 +214,56 @@ def _header(path) -> list[str]:
             return [c.strip() for c in next(csv.reader(fh, skipinitialspace=True), [])]
     except (TypeError, ValueError, csv.Error):    # a buffer or an odd file: pandas read it
         return []
+
+
+#: How far an observation's map position may be from its rod's in the targets, mm
+#: (ours: far below any printing or placement error, far above float rounding).
+TARGETS_TOL_MM = 1e-6
+
+
+def check_targets(obs: pd.DataFrame, targets: pd.DataFrame, source: str = "targets") -> None:
+    """Refuse targets that disagree with the observations they are to complete.
+
+    Every observation with ``translation`` and ``rod`` must find that rod in ``targets``
+    at its own ``(X_w, Y_w)`` (within :data:`TARGETS_TOL_MM`): a ``targets.csv`` from
+    another render would otherwise give the bias correction the wrong neighbours.
+
+    Raises
+    ------
+    InputError
+        Observations without ``translation``/``rod`` (the targets cannot be matched), a
+        rod missing from the targets, or one at another position; the first is named.
+    """
+    if not {"translation", "rod"} <= set(obs.columns):
+        raise InputError(f"{source}: the observations have no 'translation' and 'rod' "
+                         "columns, so their rods cannot be matched to the targets")
+    key = ["translation", "rod"]
+    m = obs[key + ["X_w", "Y_w"]].merge(targets[key + ["X_w", "Y_w"]], on=key, how="left",
+                                         suffixes=("", "_target"), indicator=True)
+    missing = np.flatnonzero((m["_merge"] == "left_only").to_numpy())
+    if missing.size:
+        r = m.iloc[missing[0]]
+        raise InputError(f"{source}: translation {int(r['translation'])}, rod {int(r['rod'])} "
+                         f"of the observations is not in the targets ({missing.size} "
+                         "observation(s) unmatched)")
+    d = np.hypot(m["X_w"] - m["X_w_target"], m["Y_w"] - m["Y_w_target"]).to_numpy(float)
+    bad = np.flatnonzero(~(d <= TARGETS_TOL_MM))
+    if bad.size:
+        r = m.iloc[bad[0]]
+        raise InputError(f"{source}: translation {int(r['translation'])}, rod {int(r['rod'])} "
+                         f"stands at ({r['X_w_target']:g}, {r['Y_w_target']:g}) mm in the "
+                         f"targets but at ({r['X_w']:g}, {r['Y_w']:g}) mm in the observations "
+                         f"({bad.size} observation(s) disagree): targets from another "
+                         "layout?")
+
+
+def standing_alone_note(obs: pd.DataFrame) -> str | None:
+    """The line that says how the bias correction treats observations without
+    ``translation`` or ``rod`` (None when both are there)."""
+    if "translation" not in obs.columns:
+        return ("no 'translation' column: every observation is corrected as a rod "
+                "standing alone (no neighbour shadows or hides it)")
+    if "rod" not in obs.columns:
+        return ("no 'rod' column: the rods of a translation are told apart by their "
+                "(X_w, Y_w)")
+    return None

@@ -22,7 +22,7 @@ from __future__ import annotations
 from . import methods
 from .errors import InputError
 from .model import DEFAULT_WIDTH_PX, PARAM_NAMES
-from .observations import validate_observations
+from .observations import check_targets, validate_observations
 from .parametrisation import parse as parse_parametrisation
 from .stereo_model import StereoModel
 from .wang2022 import calibrate_arrays
@@ -53,7 +53,10 @@ def calibrate(observations, method: str = "wang2022", sigma_px=None,
         With ``correct_bias``, remove the detection bias of thick rods by
         :func:`calib.bias_correction.calibrate_corrected`; ``rig`` is a
         :class:`calib.lasers.Illumination` (or a path for
-        :func:`calib.lasers.read_illumination`), ``targets`` every rod of each placement.
+        :func:`calib.lasers.read_illumination`), ``targets`` every rod of each placement
+        (refused when they disagree with the observations:
+        :func:`calib.observations.check_targets`). Observations without ``translation``
+        are corrected as rods standing alone.
     parametrisation : str or calib.parametrisation.Parametrisation, optional
         wang2022's unknowns and priors: ``"eq14"`` (default, the paper's),
         ``"fix_k0"``, ``"u0_prior[:SIGMA_PX]"``, ``"centre"`` (:mod:`calib.parametrisation`).
@@ -78,6 +81,8 @@ def calibrate(observations, method: str = "wang2022", sigma_px=None,
         raise InputError(f"parametrisation {par.label()!r} applies to method {takes} only")
     if correct_bias:
         from .bias_correction import calibrate_corrected
+        if targets is not None:
+            check_targets(observations, targets)
         from .lasers import read_illumination
         ill = read_illumination(rig) if isinstance(rig, str | bytes) or hasattr(
             rig, "__fspath__") else rig

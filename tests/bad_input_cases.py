@@ -120,6 +120,15 @@ def obs(name: str = "obs.csv", edit: Callable | None = None) -> Builder:
     return build
 
 
+def targets_csv(name: str = "targets.csv", dx_mm: float = 0.0) -> Builder:
+    """The targets of the good observations (``obs()``), every X_w moved by ``dx_mm``."""
+    def build(d: Path) -> None:
+        from calib import synthetic
+        t = synthetic.target_points(7)
+        t.assign(X_w=t["X_w"] + dx_mm).to_csv(d / name, index=False)
+    return build
+
+
 def _set(row: int, col: str, value):
     def edit(df):
         df[col] = df[col].astype(object)
@@ -695,6 +704,24 @@ CASES: list[Case] = [
           "--out", "{d}/m.json"),
          (obs(), text("rig.toml", "[[lasers]]\nid = 1\nposition_mm = [-1300.0, -520.0, 0.0]\n")),
          exit=0, phrase=r"bias correction: converged", rule="other"),
+    Case("calibrate --correct-bias: --targets of another layout",
+         ("calibrate", "{d}/obs.csv", "--correct-bias", "--rig", "{d}/rig.toml",
+          "--targets", "{d}/targets.csv", "--out", "{d}/m.json"),
+         (obs(), targets_csv(dx_mm=2.0), text("rig.toml", "")),
+         phrase=r"--targets: translation 0, rod 0 stands at \(-498, .* targets from another",
+         rule="other"),
+    Case("calibrate --correct-bias: --targets that match (accepted)",
+         ("calibrate", "{d}/obs.csv", "--correct-bias", "--rig", "{d}/rig.toml",
+          "--targets", "{d}/targets.csv", "--out", "{d}/m.json"),
+         (obs(), targets_csv(), text("rig.toml", "")), exit=0,
+         phrase=r"bias correction: converged", rule="other"),
+    Case("calibrate --correct-bias: observations without translation (accepted, said)",
+         ("calibrate", "{d}/obs.csv", "--correct-bias", "--rig", "{d}/rig.toml",
+          "--out", "{d}/m.json"),
+         (obs(edit=lambda df: df.drop(columns=["translation", "rod"])), text("rig.toml", "")),
+         exit=0,
+         phrase=r"note: .*obs\.csv: no 'translation' column: every observation is corrected "
+                r"as a rod standing alone", rule="other"),
     Case("crossval --correct-bias: --rig with two cameras of one id",
          ("crossval", "{d}/obs.csv", "--correct-bias", "--rig", "{d}/rig.toml",
           "--out", "{d}/cv"),
