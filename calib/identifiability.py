@@ -37,8 +37,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import DegenerateDataError, InputError
-from .model import jacobian_params, jacobian_world
 from .observations import validate_observations
+from .projection import project
 
 #: Default limit on the variance inflation factor above which a parameter is "poorly determined".
 VIF_LIMIT = 100.0
@@ -47,7 +47,7 @@ VIF_LIMIT = 100.0
 def camera_jacobians(model, camera_id: int, X_w, Y_w):
     """∂u/∂p (N, m) and ∂u/∂(X_w, Y_w) (N, 2) of one camera of a model.
 
-    wang2022: Eq. 7 (:func:`calib.model.jacobian_params`, m = 8); ma2014: its
+    wang2022: Eq. 7 (:func:`calib.projection.project`, m = 8); ma2014: its
     polynomial lens (:func:`calib.baselines.ma2014.jacobians`, m = 5 + d − 1),
     columns in ``model.covariance_names`` order (θ in rad).
     """
@@ -56,7 +56,7 @@ def camera_jacobians(model, camera_id: int, X_w, Y_w):
         from .baselines.ma2014 import jacobians
         degree = len(model.covariance_names) - 4
         return jacobians(cam, model.lens_coeffs[camera_id - 1], X_w, Y_w, degree)
-    return jacobian_params(cam, X_w, Y_w), jacobian_world(cam, X_w, Y_w)
+    return project(cam, X_w, Y_w, get_gradients=True)[1:]
 
 
 @dataclass(frozen=True)

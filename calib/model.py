@@ -19,7 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import distortion, lens
+from . import distortion, projection
 from .defaults import DEFAULT_WIDTH_PX
 from .errors import InputError
 
@@ -230,6 +230,9 @@ def camera_coords(cam: CameraParams, X_w, Y_w):
 def project(cam: CameraParams, X_w, Y_w, lens_coeffs=None):
     """Distorted pixel coordinate u′ of world points (Eq. 2, 7, 8).
 
+    :func:`calib.projection.project` without gradients (arguments and NaN behind
+    the camera as there).
+
     Parameters
     ----------
     cam : CameraParams
@@ -244,46 +247,20 @@ def project(cam: CameraParams, X_w, Y_w, lens_coeffs=None):
         Observed (distorted) pixel coordinate, px. Points behind the camera
         (``Z_c <= 0``) give NaN.
     """
-    x = lens.normalised(*camera_coords(cam, X_w, Y_w))
-    xd = distortion.distort(x, cam.k) if lens_coeffs is None else lens.evaluate(lens_coeffs, x)
-    return cam.alpha_px * xd + cam.u0_px
+    return projection.project(cam, X_w, Y_w, lens_coeffs)
 
 
 def jacobian_params(cam: CameraParams, X_w, Y_w) -> np.ndarray:
-    """∂u′/∂p of :func:`project`, shape (N, 8), columns in :data:`PARAM_NAMES` order."""
-    X_w = np.asarray(X_w, dtype=float).ravel()
-    Y_w = np.asarray(Y_w, dtype=float).ravel()
-    s, c = math.sin(cam.theta_rad), math.cos(cam.theta_rad)
-    g = cam.sign
-    X_c, Z_c = camera_coords(cam, X_w, Y_w)
-    x = X_c / Z_c
-    k = cam.k
-    a = cam.alpha_px
-    du_dx = a * distortion.d_distort_dx(x, k)
-    dXc_dth = -c * X_w - s * Y_w
-    dZc_dth = g * (-s * X_w + c * Y_w)
-    J = np.empty((X_w.size, N_PARAMS))
-    J[:, 0] = distortion.distort(x, k)
-    J[:, 1] = 1.0
-    J[:, 2] = du_dx * (dXc_dth * Z_c - X_c * dZc_dth) / Z_c**2
-    J[:, 3] = du_dx / Z_c
-    J[:, 4] = -du_dx * X_c / Z_c**2
-    J[:, 5:8] = a * distortion.d_distort_dk(x)
-    return J
+    """∂u′/∂p of :func:`project`, shape (N, 8), columns in :data:`PARAM_NAMES` order.
+
+    From :func:`calib.projection.project` (``get_gradients=True``).
+    """
+    return projection.project(cam, X_w, Y_w, get_gradients=True)[1]
 
 
 def jacobian_world(cam: CameraParams, X_w, Y_w) -> np.ndarray:
-    """∂u′/∂(X_w, Y_w) of :func:`project`, shape (N, 2), px/mm."""
-    X_w = np.asarray(X_w, dtype=float).ravel()
-    Y_w = np.asarray(Y_w, dtype=float).ravel()
-    X_c, Z_c = camera_coords(cam, X_w, Y_w)
-    A = R_cam_world(cam)
-    du_dx = cam.alpha_px * distortion.d_distort_dx(X_c / Z_c, cam.k)
-    # dx/dXw = (A00 Z_c - X_c A10) / Z_c², dx/dYw likewise
-    J = np.empty((X_w.size, 2))
-    J[:, 0] = du_dx * (A[0, 0] * Z_c - X_c * A[1, 0]) / Z_c**2
-    J[:, 1] = du_dx * (A[0, 1] * Z_c - X_c * A[1, 1]) / Z_c**2
-    return J
+    """∂u′/∂(X_w, Y_w) of :func:`project`, shape (N, 2), px/mm (:mod:`calib.projection`)."""
+    return projection.project(cam, X_w, Y_w, get_gradients=True)[2]
 
 
 def undistorted_x(cam: CameraParams, u_px):

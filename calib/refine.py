@@ -9,9 +9,10 @@ SYNOPSIS::
     joint.cameras, joint.rms_px, joint.phi_rad, joint.T_mm
 
 Both fits are ``scipy.optimize.least_squares(method="lm")`` with the analytic
-Jacobian of :func:`calib.model.jacobian_params`, re-implemented here as small
-numba kernels on plain vectors (no ``CameraParams`` per evaluation) because this
-is the hot path (``benchmarks/bench_calibrate.py``).
+Jacobian of the one projection, :func:`calib.projection.eq7_point`, looped by
+the numba kernels :func:`calib.projection.residuals_eq7` and
+:func:`calib.projection.jacobian_eq7` on plain vectors (no ``CameraParams`` per
+evaluation) because this is the hot path (``benchmarks/bench_calibrate.py``).
 Parameters are scaled by ``x_scale`` since they span seven orders of
 magnitude (α ≈ 1400 px, k ≈ 0.1). Why Eq. 15 changes nothing when the
 viewing planes are coplanar, and the optional baseline constraint that does:
@@ -24,13 +25,14 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from .errors import ConvergenceError, InputError
 from .frozen import readonly
 from .lm import least_squares_lm
 from .model import N_PARAMS, CameraParams, camera_coords
 from .parametrisation import Parametrisation, joint_reduced, parse
+from .projection import jacobian_eq7 as _jacobian
+from .projection import residuals_eq7 as _residual
 
 #: Typical size of each parameter (PARAM_NAMES order), the solver's ``x_scale``.
 X_SCALE = np.array([100.0, 10.0, 0.01, 10.0, 10.0, 0.01, 0.01, 0.01])
@@ -47,38 +49,6 @@ def _lm(fun, jac, q0, x_scale, max_nfev):
     guard column itself, shape ``(n_residuals, q0.size + 1)``."""
     return least_squares_lm(fun, q0, jac, x_scale=x_scale, guard_in_jac=True,
                             max_nfev=max_nfev, **LM_TOL)
-
-
-@njit(cache=True)
-def _residual(p, g, X, Y, u, out):
-    a, u0, th, tx, tz, k0, k1, k2 = p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7]
-    s, c = math.sin(th), math.cos(th)
-    for i in range(X.size):
-        x = (-s * X[i] + c * Y[i] + tx) / (g * (c * X[i] + s * Y[i]) + tz)
-        x2 = x * x
-        out[i] = a * (x + x2 * (k0 + x * (k1 + k2 * x2))) + u0 - u[i]
-
-
-@njit(cache=True)
-def _jacobian(p, g, X, Y, J):
-    a, th, tx, tz, k0, k1, k2 = p[0], p[2], p[3], p[4], p[5], p[6], p[7]
-    s, c = math.sin(th), math.cos(th)
-    for i in range(X.size):
-        Xc = -s * X[i] + c * Y[i] + tx
-        iz = 1.0 / (g * (c * X[i] + s * Y[i]) + tz)
-        x = Xc * iz
-        x2 = x * x
-        x3 = x2 * x
-        dz = a * (1.0 + 2.0 * k0 * x + 3.0 * k1 * x2 + 5.0 * k2 * x2 * x2) * iz
-        J[i, 0] = x + k0 * x2 + k1 * x3 + k2 * x3 * x2
-        J[i, 1] = 1.0
-        # dx/dθ = (dXc/dθ − x dZc/dθ) / Zc with dXc/dθ = −c X − s Y, dZc/dθ = g(−s X + c Y)
-        J[i, 2] = dz * ((-c * X[i] - s * Y[i]) - x * (g * (-s * X[i] + c * Y[i])))
-        J[i, 3] = dz
-        J[i, 4] = -dz * x
-        J[i, 5] = a * x2
-        J[i, 6] = a * x3
-        J[i, 7] = a * x3 * x2
 
 
 def residual_jacobian(p, g, X, Y, u, want_jac=True):
@@ -100,7 +70,7 @@ def residual_jacobian(p, g, X, Y, u, want_jac=True):
     r : ndarray, shape (N,)
         Reprojection residuals, px.
     J : ndarray, shape (N, 8) or None
-        ∂r/∂p, equal to :func:`calib.model.jacobian_params`.
+        ∂r/∂p, equal (bit for bit) to :func:`calib.model.jacobian_params`.
     """
     p = np.asarray(p, dtype=float)
     r = np.empty(X.size)

@@ -28,7 +28,8 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import DegenerateDataError, InputError
-from .model import N_PARAMS, jacobian_params, jacobian_world
+from .model import N_PARAMS, jacobian_params
+from .projection import project
 
 
 def parameter_covariance(jacobian, residuals_px=None, sigma_px=None):
@@ -153,7 +154,7 @@ def point_jacobians(cameras, X_w, Y_w, lens_jacobians=None):
     Jps = []
     for k, cam in enumerate(cameras):
         if lens_jacobians is None:
-            Jp, Jw[:, k, :] = jacobian_params(cam, X, Y), jacobian_world(cam, X, Y)
+            _, Jp, Jw[:, k, :] = project(cam, X, Y, get_gradients=True)
         else:
             Jp, Jw[:, k, :] = lens_jacobians(k + 1, X, Y)
         Jps.append(Jp)

@@ -52,6 +52,7 @@ from ..model import (
     project,
 )
 from ..observations import validate_observations
+from ..projection import project as project_with_gradients
 from ..triangulate import triangulate
 from ..uncertainty import parameter_covariance, per_camera
 
@@ -151,7 +152,7 @@ def param_names(degree: int) -> tuple:
 
 
 def jacobians(cam, coeffs, X_w, Y_w, degree: int = 3):
-    """Analytic ∂u′/∂p and ∂u′/∂(X_w, Y_w) of the ma2014 projection.
+    """Analytic ∂u′/∂p and ∂u′/∂(X_w, Y_w) of the ma2014 projection (:mod:`calib.projection`).
 
     ``u′ = alpha · p(x̃) + u0`` with ``x̃ = X_c / Z_c`` (Eq. 2) and the lens
     polynomial ``p(x̃) = x̃ + Σ_{j=2..d} c_j x̃^j`` (gauge c0 = 0, c1 = 1 pinned).
@@ -174,22 +175,11 @@ def jacobians(cam, coeffs, X_w, Y_w, degree: int = 3):
     J_world : ndarray, shape (N, 2)
         px/mm.
     """
-    X_w = np.asarray(X_w, dtype=float).ravel()
-    Y_w = np.asarray(Y_w, dtype=float).ravel()
-    s, c, g = math.sin(cam.theta_rad), math.cos(cam.theta_rad), cam.sign
-    X_c, Z_c = camera_coords(cam, X_w, Y_w)
-    x = X_c / Z_c
-    poly = np.polynomial.polynomial
-    coeffs = np.asarray(coeffs, dtype=float)
-    du_dx = cam.alpha_px * poly.polyval(x, poly.polyder(coeffs))      # alpha p′(x̃)
-    # ∂x̃/∂q = (∂X_c/∂q Z_c − X_c ∂Z_c/∂q) / Z_c², from Eq. 2
-    dx_dth = ((-c * X_w - s * Y_w) * Z_c - X_c * g * (-s * X_w + c * Y_w)) / Z_c**2
-    J = np.column_stack([poly.polyval(x, coeffs), np.ones_like(x), du_dx * dx_dth,
-                         du_dx / Z_c, -du_dx * X_c / Z_c**2,
-                         cam.alpha_px * x[:, None] ** np.arange(2, degree + 1)])
-    Jw = np.column_stack([du_dx * (-s * Z_c - X_c * g * c) / Z_c**2,
-                          du_dx * (c * Z_c - X_c * g * s) / Z_c**2])
-    return J, Jw
+    _, J, Jw = project_with_gradients(cam, np.ravel(X_w), np.ravel(Y_w),
+                                      lens_coeffs=coeffs, get_gradients=True)
+    # columns alpha, u0, θ, tx, tz, c0 … c5 of calib.projection: keep c2 … c_d
+    return np.concatenate([J[:, :N_PROJECTIVE], J[:, N_PROJECTIVE + 2:N_PROJECTIVE + degree + 1]],
+                          axis=1), Jw
 
 
 def _covariance(cam, coeffs, X, Y, u, degree, sigma_px=None):
