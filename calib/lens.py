@@ -6,8 +6,9 @@ SYNOPSIS::
     c = lens.eq7_coeffs((k0, k1, k2))            # Eq. 7 as (0, 1, k0, k1, 0, k2)
     x = lens.normalised(X_c_mm, Z_c_mm)          # x̃ = X_c / Z_c (Eq. 1), NaN behind
     xd = lens.evaluate(c, x)                     # x̃' = p(x̃)
-    x_lo, x_hi = lens.monotonic_interval(c)      # where p' > 0 around the axis
+    x_lo, x_hi = lens.invertible_interval(c)     # THE interval where p is inverted
     x_back = lens.undistort(cam, u_px, c)        # x̃ of observed pixels (NaN off range)
+    x_back = lens.invert(c, xd)                  # x̃ of x̃' (NaN outside p(x_lo) … p(x_hi))
 
 A lens maps the undistorted normalised coordinate x̃ = X_c / Z_c to the
 observed one x̃' = (u' − u0) / alpha (Eq. 8)::
@@ -20,12 +21,20 @@ Ma et al. (2014) baseline is a cubic ``(0, 1, c2, c3, 0, 0)``
 (:mod:`calib.baselines.ma2014`). :mod:`calib.lens_models` gives each of them
 the small interface the stereo model uses.
 
-The inverse is found inside the lens's *usable* interval: around the axis,
-up to where the slope p' falls below :data:`MIN_SLOPE` times its value c1 on
-the axis (at a fold, p' = 0, the inverse does not exist; near one it amplifies
-pixel errors without bound). :func:`inverse_setup` prepares, once per lens and
-sensor, the bracket and a table of the inverse that :mod:`calib.triangulate`'s
-kernel starts Newton from. Units and signs: ``docs/conventions.md``.
+**One inversion, one interval.** A lens is inverted only inside
+:func:`invertible_interval`: around the axis, up to where the slope p' falls
+below :data:`MIN_SLOPE` times its value c1 on the axis (at a fold, p' = 0
+(:func:`monotonic_interval`), the inverse does not exist; near one it amplifies
+pixel errors without bound), and within ``|x̃| <=`` :data:`X_MAX`.
+:func:`inverse_setup` prepares, once per lens and range of x̃', the bracket and
+a table of the inverse; :func:`invert_point` (numba) starts Newton from the table
+and falls back to Newton safeguarded by bisection. It is the only inversion:
+:func:`undistort` (pixels of a camera), :func:`invert` (x̃' alone, what
+:func:`calib.distortion.undistort` runs) and :mod:`calib.triangulate`'s kernel
+call it; :func:`check_invertible` is the one test of a lens over a sensor
+(:func:`calib.distortion.check_invertible`, :mod:`sim.rig`, :mod:`sim.sensor`).
+The Dr.Jit copy in :mod:`sim.sensor` is pinned to it by ``tests/test_render.py``.
+Units and signs: ``docs/conventions.md``.
 """
 
 from __future__ import annotations
@@ -35,6 +44,7 @@ from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 from scipy.optimize import brentq
 
 from .errors import DistortionNotInvertibleError, InputError
@@ -59,6 +69,10 @@ NEGLIGIBLE = 1e-30
 #: A complex root of p' with |imag| below this (relative) counts as real: the slope nearly
 #: vanishes there, so it bounds the monotonic interval.
 REAL_ROOT_TOL = 1e-9
+#: Newton tolerance of the inversion on x̃ (normalised units).
+UNDISTORT_TOL = 1e-12
+#: Iterations of the safeguarded Newton of :func:`invert_point` before it reports failure.
+MAX_ITER = 100
 
 
 def eq7_coeffs(k) -> np.ndarray:
@@ -130,8 +144,13 @@ def monotonic_interval(coeffs) -> tuple[float, float]:
             float(pos.min()) if pos.size else math.inf)
 
 
-def usable_interval(coeffs) -> tuple[float, float]:
-    """Interval around 0 where p' >= :data:`MIN_SLOPE` · c1 (and |x̃| <= :data:`X_MAX`)."""
+def invertible_interval(coeffs) -> tuple[float, float]:
+    """The interval ``(x_lo, x_hi)`` around 0 where p is inverted (module docstring).
+
+    Where ``p' >= MIN_SLOPE · c1`` (:data:`MIN_SLOPE`) and ``|x̃| <=`` :data:`X_MAX`;
+    inside :func:`monotonic_interval`. ``coeffs`` shape (6,); raises
+    DistortionNotInvertibleError if ``c1 <= 0``.
+    """
     c = np.asarray(coeffs, dtype=float)
     m_lo, m_hi = monotonic_interval(c)
     m_lo, m_hi = max(m_lo, -X_MAX), min(m_hi, X_MAX)
@@ -147,6 +166,29 @@ def usable_interval(coeffs) -> tuple[float, float]:
         f = lambda x: float(derivative(c, x)) - thr  # noqa: E731
         out.append(brentq(f, xs[j - 1], xs[j], xtol=1e-15))
     return out[0], out[1]
+
+
+#: The former name of :func:`invertible_interval`.
+usable_interval = invertible_interval
+
+
+def check_invertible(coeffs, xd_lo: float, xd_hi: float, what: str = "lens") -> tuple:
+    """Raise DistortionNotInvertibleError unless p is invertible over all of ``[xd_lo, xd_hi]``.
+
+    That is, unless ``p(invertible_interval)`` contains the range of x̃' (for a camera
+    :meth:`calib.model.CameraParams.xd_range`): then :func:`usable_u_range` is the whole
+    sensor. Returns :func:`invertible_interval`.
+    """
+    c = np.asarray(coeffs, dtype=float)
+    x_lo, x_hi = invertible_interval(c)
+    img_lo, img_hi = float(evaluate(c, x_lo)), float(evaluate(c, x_hi))
+    if not (img_lo <= xd_lo and xd_hi <= img_hi):
+        raise DistortionNotInvertibleError(
+            f"{what} is not invertible over the field of view: its slope dx'/dx falls below "
+            f"{MIN_SLOPE:g} of its value on the axis (or it folds, dx'/dx <= 0) at "
+            f"x={x_lo if img_lo > xd_lo else x_hi:.4g} (distorted range [{xd_lo:.4g}, "
+            f"{xd_hi:.4g}], invertible range [{img_lo:.4g}, {img_hi:.4g}])")
+    return x_lo, x_hi
 
 
 def preimage(coeffs, xd: float, m_lo: float, m_hi: float) -> float:
@@ -211,7 +253,7 @@ def inverse_setup(coeffs: tuple, xd_lo: float, xd_hi: float, camera_id: int) -> 
     c = np.array(coeffs)
     if coeffs == IDENTITY:
         return InverseSetup(True, xd_lo, xd_hi, 0.0, np.zeros((2, 2)), xd_lo, xd_hi)
-    m_lo, m_hi = usable_interval(c)
+    m_lo, m_hi = invertible_interval(c)
     img_lo = float(evaluate(c, m_lo))
     img_hi = float(evaluate(c, m_hi))
     xd_lo, xd_hi = max(xd_lo, img_lo), min(xd_hi, img_hi)
@@ -259,35 +301,98 @@ def usable_u_range(cam, coeffs) -> tuple[float, float]:
     return u_limits(cam, camera_setup(cam, coeffs))
 
 
+@njit(cache=True, inline="always")
+def invert_point(xd, c0, c1, c2, c3, c4, c5, b_lo, b_hi, identity, xd_lo, inv_h, K, M, tab):
+    """The inversion: x̃ with p(x̃) = xd (scalar, numba); returns (x̃, converged).
+
+    ``c0 … c5``: the lens; the rest from :class:`InverseSetup` (``inv_h = M / (xd_hi −
+    xd_lo)``, ``identity`` and ``M`` as floats, ``tab`` its table); ``xd`` in ``[xd_lo,
+    xd_hi]``. Cubic Hermite start from the table, one Newton step δ, accepted where the
+    predicted error ``K δ²`` is far below :data:`UNDISTORT_TOL`; else Newton safeguarded
+    by bisection in ``[b_lo, b_hi]`` to ``|Δx̃| <= UNDISTORT_TOL``. (numba caches a kernel
+    by its own file: after editing this, touch ``calib/triangulate.py``, which inlines it.)
+    """
+    if identity != 0.0:
+        return xd, True
+    t = (xd - xd_lo) * inv_h
+    j = min(max(int(t), 0), int(M) - 1)
+    t -= j
+    s = 1.0 - t
+    x = ((1.0 + 2.0 * t) * tab[j, 0] + t * tab[j, 1]) * s * s \
+        + ((3.0 - 2.0 * t) * tab[j + 1, 0] - s * tab[j + 1, 1]) * t * t
+    f = ((((c5 * x + c4) * x + c3) * x + c2) * x + c1) * x + c0 - xd
+    d = (((5.0 * c5 * x + 4.0 * c4) * x + 3.0 * c3) * x + 2.0 * c2) * x + c1
+    step = f / d
+    x -= step
+    if K * step * step <= 1e-3 * UNDISTORT_TOL and b_lo <= x <= b_hi:
+        return x, True
+    lo, hi = b_lo, b_hi
+    x = min(max(x, lo), hi)
+    for _ in range(MAX_ITER):
+        f = ((((c5 * x + c4) * x + c3) * x + c2) * x + c1) * x + c0 - xd
+        if f == 0.0:
+            return x, True
+        if f > 0.0:
+            hi = x
+        else:
+            lo = x
+        d = (((5.0 * c5 * x + 4.0 * c4) * x + 3.0 * c3) * x + 2.0 * c2) * x + c1
+        xn = x - f / d
+        if not (lo < xn < hi):                      # keep the bracket: bisect
+            xn = 0.5 * (lo + hi)
+        if abs(xn - x) <= UNDISTORT_TOL:
+            return xn, True
+        x = xn
+    return x, False
+
+
+@njit(cache=True)
+def _invert_all(xd, on, c, b_lo, b_hi, identity, xd_lo, inv_h, K, M, tab, xd_mid, out):
+    for i in range(xd.size):
+        x, ok = invert_point(xd[i] if on[i] else xd_mid, c[0], c[1], c[2], c[3], c[4], c[5],
+                             b_lo, b_hi, identity, xd_lo, inv_h, K, M, tab)
+        out[i] = x if on[i] and ok else np.nan
+
+
+def solve(coeffs, setup: InverseSetup, xd, on):
+    """:func:`invert_point` over an array ``xd`` (any shape) where ``on``; NaN elsewhere."""
+    xd = np.asarray(xd, dtype=float)
+    flat = np.ascontiguousarray(xd).reshape(-1)
+    mask = np.ascontiguousarray(np.broadcast_to(on, xd.shape)).reshape(-1)
+    out = np.empty(flat.size)
+    M = setup.table.shape[0] - 1
+    _invert_all(flat, mask, np.asarray(coeffs, dtype=float), setup.b_lo, setup.b_hi,
+                float(setup.identity), setup.xd_lo, M / (setup.xd_hi - setup.xd_lo), setup.K,
+                float(M), setup.table, 0.5 * (setup.xd_lo + setup.xd_hi), out)
+    return out.reshape(xd.shape)
+
+
+def invert(coeffs, xd, bounds=None) -> np.ndarray:
+    """x̃ with p(x̃) = x̃' for an array ``xd`` (any shape), inside :func:`invertible_interval`.
+
+    ``bounds`` ``(x_lo, x_hi)`` narrows that interval. NaN where ``xd`` is NaN or outside
+    the image ``p(x_lo) … p(x_hi)``; converged to ``|Δx̃| <=`` :data:`UNDISTORT_TOL`.
+    """
+    c = check_coeffs(coeffs, 0)
+    lo, hi = invertible_interval(c)
+    if bounds is not None:
+        lo, hi = max(lo, float(bounds[0])), min(hi, float(bounds[1]))
+    setup = inverse_setup(tuple(float(v) for v in c), float(evaluate(c, lo)),
+                          float(evaluate(c, hi)), 0)
+    xd = np.asarray(xd, dtype=float)
+    return solve(c, setup, xd, (xd >= setup.xd_lo) & (xd <= setup.xd_hi))
+
+
 def undistort(cam, u_px, coeffs) -> np.ndarray:
-    """Undistorted x̃ of observed pixels through lens ``coeffs`` (plain numpy, bisection).
+    """Undistorted x̃ (shape of ``u_px``) of observed pixels u' (px) through lens ``coeffs`` (6,).
 
-    Parameters
-    ----------
-    cam : CameraParams
-        Gives alpha, u0 and the sensor width.
-    u_px : array-like, shape (...)
-        Observed pixels u', px.
-    coeffs : array-like, shape (6,)
-        The lens polynomial.
-
-    Returns
-    -------
-    ndarray, shape (...)
-        x̃ with ``p(x̃) = (u' − u0) / alpha``; NaN where ``u'`` is NaN, off the sensor
-        or outside :func:`usable_u_range`.
-
-    Raises
-    ------
-    DistortionNotInvertibleError
-        If the polynomial has no usable range on the sensor.
+    ``cam`` (CameraParams) gives alpha, u0 and the sensor. x̃ solves ``p(x̃) = (u' − u0) /
+    alpha`` (:func:`invert_point`), bit for bit the x̃ that :func:`calib.triangulate.
+    triangulate` intersects; NaN where ``u'`` is NaN, off the sensor or outside
+    :func:`usable_u_range`. DistortionNotInvertibleError if no pixel is invertible.
     """
     c = check_coeffs(coeffs, cam.id)
     u = np.asarray(u_px, dtype=float)
     setup = camera_setup(cam, c)
     u_lo, u_hi = u_limits(cam, setup)
-    xd_lo, xd_hi = cam.xd_range()
-    on = (u >= u_lo) & (u <= u_hi)
-    xd = np.where(on, (u - cam.u0_px) / cam.alpha_px, 0.5 * (xd_lo + xd_hi))
-    x = xd if setup.identity else invert_bisect(c, xd, setup.b_lo, setup.b_hi)
-    return np.where(on, x, np.nan)
+    return solve(c, setup, (u - cam.u0_px) / cam.alpha_px, (u >= u_lo) & (u <= u_hi))

@@ -10,12 +10,11 @@ SYNOPSIS::
 
 Each camera's lens is a polynomial x̃ → x̃' (:mod:`calib.lens`; Eq. 7 by
 default, the Ma et al. (2014) cubic for that baseline). Once per call and
-camera the lens is checked to be increasing over the whole sensor and its
-inverse is tabulated there (:func:`calib.lens.inverse_setup`: 512 intervals,
-cubic Hermite). Each pair then starts from the table (within ~1e-11) and takes
-one Newton step; where that step δ does not give a predicted error ``K δ²``
-far below ``1e-12`` (``K = max|p''| / 2 min p'``) the pair goes on with Newton
-safeguarded by bisection inside the sensor's preimage, to ``|Δx̃| ≤ 1e-12``.
+camera the lens's invertible range on the sensor is found and its inverse is
+tabulated there (:func:`calib.lens.inverse_setup`: 512 intervals, cubic
+Hermite); each pixel is then inverted by the one inversion,
+:func:`calib.lens.invert_point` (table start, one Newton step, safeguarded
+Newton where that step's predicted error is not far below ``1e-12``).
 The two lines ``X_ck − x̃_k Z_ck = 0`` (Eq. 2) are then intersected. That is
 Eq. 16 with the undistorted ``u_k = alpha_k x̃_k + u0_k`` (Eq. 8); the tests
 check it against Eq. 16 evaluated literally in plain numpy.
@@ -58,16 +57,17 @@ from enum import IntEnum
 import numpy as np
 from numba import njit, prange
 
-from . import distortion, lens
+from . import lens
 from .errors import InputError, MeasurementError
+from .lens import invert_point
 from .model import CameraParams, R_cam_world
 
 #: Rays whose ``|sin(angle)|`` is below this are treated as parallel (Status.PARALLEL).
 PARALLEL_SIN_TOL = 1e-6
-#: Newton tolerance on x̃ (normalised units), as for :func:`calib.distortion.undistort`.
-UNDISTORT_TOL = distortion.UNDISTORT_TOL
-#: Iterations of the safeguarded Newton before Status.NO_CONVERGENCE.
-MAX_ITER = 100
+#: Newton tolerance on x̃ (normalised units) of the inversion (:data:`calib.lens.UNDISTORT_TOL`).
+UNDISTORT_TOL = lens.UNDISTORT_TOL
+#: Iterations of the safeguarded Newton before Status.NO_CONVERGENCE (:data:`calib.lens.MAX_ITER`).
+MAX_ITER = lens.MAX_ITER
 #: Below this many pairs the single-threaded kernel is used (thread start-up dominates).
 PARALLEL_MIN = 20_000
 
@@ -116,50 +116,12 @@ def camera_pack(cam: CameraParams, lens_coeffs) -> tuple[tuple, np.ndarray]:
     return tuple(float(v) for v in geo), s.table
 
 
-@njit(cache=True)
-def _newton_safeguarded(xd, x, g):
-    """Bracketed Newton (bisection fallback) for p(x̃) = xd from x; (x̃, converged)."""
-    c0, c1, c2, c3, c4, c5 = g[G_C], g[G_C + 1], g[G_C + 2], g[G_C + 3], g[G_C + 4], g[G_C + 5]
-    lo, hi = g[G_B_LO], g[G_B_HI]
-    x = min(max(x, lo), hi)
-    for _ in range(MAX_ITER):
-        f = ((((c5 * x + c4) * x + c3) * x + c2) * x + c1) * x + c0 - xd
-        if f == 0.0:
-            return x, True
-        if f > 0.0:
-            hi = x
-        else:
-            lo = x
-        d = (((5.0 * c5 * x + 4.0 * c4) * x + 3.0 * c3) * x + 2.0 * c2) * x + c1
-        xn = x - f / d
-        if not (lo < xn < hi):                      # keep the bracket: bisect
-            xn = 0.5 * (lo + hi)
-        if abs(xn - x) <= UNDISTORT_TOL:
-            return xn, True
-        x = xn
-    return x, False
-
-
 @njit(cache=True, inline="always")
 def _invert(xd, g, tab):
-    """x̃ with p(x̃) = xd: cubic Hermite start from the table, one Newton step; (x̃, ok)."""
-    if g[G_IDENTITY] != 0.0:
-        return xd, True
-    t = (xd - g[G_XD_LO]) * g[G_INV_H]
-    j = min(max(int(t), 0), int(g[G_M]) - 1)
-    t -= j
-    s = 1.0 - t
-    x = ((1.0 + 2.0 * t) * tab[j, 0] + t * tab[j, 1]) * s * s \
-        + ((3.0 - 2.0 * t) * tab[j + 1, 0] - s * tab[j + 1, 1]) * t * t
-    c0, c1, c2, c3, c4, c5 = g[G_C], g[G_C + 1], g[G_C + 2], g[G_C + 3], g[G_C + 4], g[G_C + 5]
-    f = ((((c5 * x + c4) * x + c3) * x + c2) * x + c1) * x + c0 - xd
-    d = (((5.0 * c5 * x + 4.0 * c4) * x + 3.0 * c3) * x + 2.0 * c2) * x + c1
-    step = f / d
-    x -= step
-    # error after the step ≈ K step²; accept far below the tolerance, else iterate
-    if g[G_K] * step * step <= 1e-3 * UNDISTORT_TOL and g[G_B_LO] <= x <= g[G_B_HI]:
-        return x, True
-    return _newton_safeguarded(xd, x, g)
+    """x̃ with p(x̃) = xd: the one inversion, :func:`calib.lens.invert_point`; (x̃, ok)."""
+    return invert_point(xd, g[G_C], g[G_C + 1], g[G_C + 2], g[G_C + 3], g[G_C + 4], g[G_C + 5],
+                        g[G_B_LO], g[G_B_HI], g[G_IDENTITY], g[G_XD_LO], g[G_INV_H], g[G_K],
+                        g[G_M], tab)
 
 
 @njit(cache=True, inline="always")

@@ -67,3 +67,68 @@ def test_inverse_table_is_the_inverse():
 def test_bad_coefficients(bad):
     with pytest.raises(InputError, match="6 finite numbers"):
         lens.check_coeffs(bad, 1)
+
+
+# -- the one inversion and its one interval ----------------------------------------------------
+FOLDING = CAM1.replace(k1=0.0, k2=-1.2)           # folds inside the sensor on both sides
+
+
+def _lines_intersection(cams, x1, x2):
+    """Eq. 2's two lines X_c − x̃ Z_c = 0 intersected with the kernel's own arithmetic."""
+    from calib.model import R_cam_world
+    out = []
+    for cam, x in zip(cams, (x1, x2)):
+        A = R_cam_world(cam)
+        out.append((A[0, 0] - x * A[1, 0], A[0, 1] - x * A[1, 1], x * cam.tz_mm - cam.tx_mm))
+    (p1, s1, r1), (p2, s2, r2) = out
+    inv = 1.0 / (p1 * s2 - s1 * p2)
+    return (r1 * s2 - s1 * r2) * inv, (p1 * r2 - r1 * p2) * inv
+
+
+@pytest.mark.parametrize("coeffs", [None, CUBIC])
+def test_triangulate_inverts_each_pixel_exactly_as_undistort(coeffs):
+    """triangulate's kernel and lens.undistort run the same inversion: equal bit for bit."""
+    from calib.triangulate import triangulate
+    cams = TABLE1
+    X, Y = np.meshgrid(np.linspace(-500, 500, 41), np.linspace(-400, 400, 33))
+    cs = [lens.eq7_coeffs(c.k) if coeffs is None else coeffs for c in cams]
+    u1, u2 = (project(c, X.ravel(), Y.ravel(), lens_coeffs=coeffs) for c in cams)
+    Xm, Ym = triangulate(*cams, u1, u2, coeffs, coeffs)
+    Xr, Yr = _lines_intersection(cams, lens.undistort(cams[0], u1, cs[0]),
+                                 lens.undistort(cams[1], u2, cs[1]))
+    np.testing.assert_array_equal(Xm, Xr)
+    np.testing.assert_array_equal(Ym, Yr)
+
+
+def test_every_inversion_agrees_on_the_invertible_range():
+    """lens.undistort, lens.invert, distortion.undistort, triangulate and check_invertible:
+    a pixel is invertible exactly where p(invertible_interval) contains its x̃'."""
+    from calib import distortion
+    from calib.triangulate import Status, triangulate
+    cam, c = FOLDING, lens.eq7_coeffs(FOLDING.k)
+    lo, hi = lens.invertible_interval(c)
+    img_lo, img_hi = lens.evaluate(c, [lo, hi])
+    u = np.linspace(-0.5, cam.width_px - 0.5, 20001)
+    xd = (u - cam.u0_px) / cam.alpha_px
+    inside = (xd >= img_lo) & (xd <= img_hi)
+    assert 0 < inside.sum() < u.size
+    for x in (lens.undistort(cam, u, c), lens.invert(c, xd), distortion.undistort(xd, cam.k)):
+        np.testing.assert_array_equal(np.isfinite(x), inside)
+        np.testing.assert_allclose(lens.evaluate(c, x[inside]), xd[inside], rtol=0, atol=1e-15)
+    _, _, st = triangulate(cam, TABLE1[1], u, 1000.0, on_invalid="nan", return_status=True)
+    np.testing.assert_array_equal(st == Status.NOT_INVERTIBLE, ~inside)
+    u_lo, u_hi = lens.usable_u_range(cam, c)
+    np.testing.assert_array_equal((u >= u_lo) & (u <= u_hi), inside)
+    with pytest.raises(DistortionNotInvertibleError, match="not invertible"):
+        distortion.check_invertible(cam.k, *cam.xd_range())
+    # a sensor cut to the invertible range passes
+    assert distortion.check_invertible(cam.k, img_lo, img_hi) == (lo, hi)
+
+
+def test_invert_round_trips_inside_the_interval_and_is_nan_outside():
+    lo, hi = lens.invertible_interval(CUBIC)
+    x = np.linspace(lo, hi, 1001)
+    np.testing.assert_allclose(lens.invert(CUBIC, lens.evaluate(CUBIC, x)), x, rtol=0, atol=1e-12)
+    beyond = lens.evaluate(CUBIC, [lo - 1e-3, hi + 1e-3])
+    assert np.isnan(lens.invert(CUBIC, beyond)).all() and np.isnan(lens.invert(CUBIC, np.nan))
+    assert lens.invert(CUBIC, np.zeros((2, 3))).shape == (2, 3)

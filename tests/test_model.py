@@ -91,7 +91,7 @@ def _coef(lim):
 @given(st.floats(-0.75, 0.75), _coef(0.02), _coef(0.1), _coef(0.25))
 def test_distort_undistort_round_trip(x, k0, k1, k2):
     k = (k0, k1, k2)
-    lo, hi = lens.monotonic_interval(lens.eq7_coeffs(k))
+    lo, hi = lens.invertible_interval(lens.eq7_coeffs(k))     # the one invertible interval
     assume(lo < x < hi)
     xd = distortion.distort(x, k)
     assert abs(distortion.undistort(xd, k) - x) <= 1e-12
