@@ -13,7 +13,11 @@ For a film sample at ``p ∈ [0, 1)²`` the sensor
    of standard deviation ``psf_sigma_px`` (the lens point-spread function along
    the line, applied *before* the film's box filter integrates the pixel);
 2. turns ``u'`` into the distorted normalised ``x̃' = (u' − u0) / alpha``
-   (Eq. 8) and inverts Eq. 7 by :data:`NEWTON_STEPS` vectorised Newton steps;
+   (Eq. 8) and inverts Eq. 7 by :data:`NEWTON_STEPS` vectorised Newton steps
+   (:func:`undistort_dr`: Dr.Jit's traced kernels cannot call numba, so this is
+   the one copy of :func:`calib.lens.invert_point`, for lenses that
+   :func:`calib.lens.check_invertible` — the one invertible interval — accepts
+   over the whole sensor; any other lens is refused, RenderError);
 3. gives the ray the pixel's physical height: ``ỹ = (p_y − 0.5) / alpha``
    (square pixels), so a laser sheet must fall inside that footprint;
 4. emits the world ray from the 3-D camera pose ``(R, t)`` (world → camera,
@@ -31,8 +35,9 @@ import math
 
 import numpy as np
 
+from calib import lens
 from calib.defaults import DEFAULT_PSF_SIGMA_PX
-from calib.errors import RenderError
+from calib.errors import DistortionNotInvertibleError, RenderError
 
 from .mitsuba_env import mitsuba
 
@@ -46,6 +51,12 @@ _classes: dict[str, type] = {}
 
 def undistort_dr(xd, k0, k1, k2, steps: int = NEWTON_STEPS):
     """Invert Eq. 7 on Dr.Jit arrays by ``steps`` fixed Newton steps from ``x = x̃'``.
+
+    The Dr.Jit copy of :func:`calib.lens.invert_point`. ``tests/test_render.py`` pins
+    the two over the whole sensor for lenses that :func:`calib.lens.check_invertible`
+    accepts, up to those at the edge of the invertible interval: ``|Δx̃| · p'(x̃) <=
+    1e-6`` (the ray lands within 1e-6 of the pixel's x̃', 0.0014 px at alpha = 1428;
+    float32 rounding divided by the slope).
 
     Parameters
     ----------
@@ -126,6 +137,12 @@ def _build_class(mi, dr):
                 raise RenderError(f"bad linescan camera alpha={alpha_px}, u0={u0_px}")
             if not (psf_sigma_px >= 0 and math.isfinite(psf_sigma_px)):
                 raise RenderError(f"psf_sigma_px must be >= 0, got {psf_sigma_px}")
+            xd_range = ((-0.5 - u0_px) / alpha_px, (self.width_px - 0.5 - u0_px) / alpha_px)
+            try:                        # the one invertible interval (calib.lens)
+                lens.check_invertible(lens.eq7_coeffs(k), *xd_range,
+                                      f"linescan camera {self.camera_id}'s distortion {tuple(k)}")
+            except DistortionNotInvertibleError as e:
+                raise RenderError(str(e)) from None
             origin, axes = pose_axes(R, t)
             self.alpha = dr.opaque(mi.Float, float(alpha_px))
             self.u0 = dr.opaque(mi.Float, float(u0_px))

@@ -99,6 +99,64 @@ def test_sensor_newton_matches_calib_undistort(mi, k):
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-6)
 
 
+def _edge_lens(k0, k1):
+    """The most negative k2 that calib.lens still inverts over camera 1's whole sensor."""
+    from calib import lens
+    a, b = -3.0, 0.0
+    for _ in range(50):
+        m = 0.5 * (a + b)
+        try:
+            lens.check_invertible(lens.eq7_coeffs((k0, k1, m)), *TABLE1[0].xd_range())
+            b = m
+        except Exception:
+            a = m
+    return (k0, k1, b)
+
+
+def _pinned_lenses():
+    """Table 1, random draws that calib.lens accepts over the sensor, and edge lenses."""
+    from calib import lens
+    from calib.errors import DistortionNotInvertibleError
+    rng, out = np.random.default_rng(11), [TABLE1[0].k, TABLE1[1].k]
+    while len(out) < 14:
+        k = (rng.uniform(-0.05, 0.05), rng.uniform(-0.5, 0.5), rng.uniform(-1.5, 1.5))
+        try:
+            lens.check_invertible(lens.eq7_coeffs(k), *TABLE1[0].xd_range())
+            out.append(k)
+        except DistortionNotInvertibleError:
+            pass
+    return out + [_edge_lens(0.0, 0.0), _edge_lens(0.02, -0.1)]
+
+
+#: Pin of the sensor's Dr.Jit inversion to calib.lens: |Δx̃| p'(x̃) (the miss in x̃'), float32.
+SENSOR_PIN_XD = 1e-6
+
+
+@pytest.mark.parametrize("k", _pinned_lenses())
+def test_sensor_inversion_is_pinned_to_calib_lens_over_the_whole_sensor(mi, k):
+    """sim.sensor.undistort_dr (Dr.Jit) against calib.lens.undistort (the one inversion) at
+    every pixel edge and centre, up to lenses at the edge of the invertible interval
+    (slope MIN_SLOPE there): float32 rounding divided by the slope."""
+    from calib import lens
+    from sim.sensor import undistort_dr
+    cam, c = TABLE1[0], lens.eq7_coeffs(k)
+    u = np.arange(-0.5, cam.width_px, 0.5)
+    ref = lens.undistort(cam, u, c)
+    assert np.all(np.isfinite(ref))
+    got = np.array(undistort_dr(mi.Float((u - cam.u0_px) / cam.alpha_px), *k), dtype=float)
+    assert np.all(np.abs(got - ref) * lens.derivative(c, ref) <= SENSOR_PIN_XD)
+
+
+def test_sensor_refuses_exactly_the_lenses_calib_lens_cannot_invert(mi):
+    from sim.sensor import sensor_dict
+    k0, k1, k2 = _edge_lens(0.0, 0.0)
+    R, t = geometry.camera_pose_3d(TABLE1[0])
+    mi.load_dict(sensor_dict(TABLE1[0].replace(k0=k0, k1=k1, k2=k2), R, t))      # accepted
+    beyond = TABLE1[0].replace(k0=k0, k1=k1, k2=k2 * (1 + 1e-9))
+    with pytest.raises(RuntimeError, match="not invertible"):
+        mi.load_dict(sensor_dict(beyond, R, t))
+
+
 def test_k1_alone_at_minus_0_3_is_not_invertible_over_the_sensor():
     """Why the distortion tests use k1 = -0.3 only together with k2 = 0.3: alone, Eq. 7
     folds over at |x| = 1.054, whose image 0.703 is inside the sensor's range 0.72."""
