@@ -15,6 +15,24 @@ Jacobians, how the summary shows them, whether the model file must store the
 polynomial — is answered by its lens model: :class:`Eq7Lens` (the paper's
 k0, k1, k2; also the ground-truth rigs, ``"truth"``) or :class:`PolynomialLens`
 (Ma et al. 2014, ``c2 … c_d``). Parameter names: ``docs/conventions.md``.
+
+The lens triplet
+----------------
+Every lens model has the same three methods, with one signature (as Kornia's
+``distort_points_X`` / ``undistort_points_X`` / ``dx_distort_points_X``)::
+
+    xd = lm.distort(x, lens_coeffs)               # x̃ -> x̃'  (Eq. 7, or the polynomial)
+    x = lm.undistort(xd, lens_coeffs)             # x̃' -> x̃  (calib.lens.invert)
+    dxd_dx, dxd_dlens = lm.jacobian(x, lens_coeffs)
+
+``x``, ``xd``: normalised coordinates (dimensionless), any shape S;
+``lens_coeffs``: the camera's lens polynomial, shape (6,) (:meth:`lens_coeffs`).
+``distort`` returns shape S; ``undistort`` shape S, NaN outside the image of
+:func:`calib.lens.invertible_interval` (the one inversion and its one
+interval); ``jacobian`` returns ∂x̃'/∂x̃, shape S, and ∂x̃'/∂(lens parameters),
+shape S + (len(lens_params),), columns named by :attr:`lens_params`
+(Eq7Lens: k0, k1, k2; PolynomialLens: c2 … c5). The projection's own Jacobians
+(Eq. 2, 7, 8, through :mod:`calib.projection`) are :meth:`jacobians`.
 """
 
 from __future__ import annotations
@@ -24,10 +42,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import lens
+from . import distortion, lens
 from .baselines.ma2014 import MAX_DEGREE, jacobians, param_names
 from .errors import InputError
-from .model import N_PARAMS, N_PROJECTIVE, PARAM_NAMES, PARAMS, jacobian_params, jacobian_world
+from .model import N_PARAMS, N_PROJECTIVE, PARAM_NAMES, PARAMS
+from .projection import project
 
 
 class SummaryRow(NamedTuple):
@@ -44,10 +63,32 @@ class Eq7Lens:
     """Eq. 7: the lens is ``(0, 1, k0, k1, 0, k2)`` of the camera's own k; 8 parameters."""
 
     stores_coeffs = False           # the model file rebuilds the polynomial from k
+    lens_params = ("k0", "k1", "k2")
 
     def lens_coeffs(self, cam) -> np.ndarray:
         """The lens polynomial of ``cam`` (shape (6,))."""
         return lens.eq7_coeffs(cam.k)
+
+    @staticmethod
+    def _k(lens_coeffs):
+        c = lens.check_coeffs(lens_coeffs, 0)
+        if c[0] != 0 or c[1] != 1 or c[4] != 0:
+            raise InputError(f"an Eq. 7 lens is (0, 1, k0, k1, 0, k2), got {tuple(c)}")
+        return c[2], c[3], c[5]
+
+    def distort(self, x, lens_coeffs):
+        """x̃' of x̃ by Eq. 7 (:func:`calib.distortion.distort`); the triplet (module doc)."""
+        return distortion.distort(x, self._k(lens_coeffs))
+
+    def undistort(self, xd, lens_coeffs):
+        """x̃ of x̃' (:func:`calib.lens.invert`); the triplet (module doc)."""
+        self._k(lens_coeffs)
+        return lens.invert(lens_coeffs, xd)
+
+    def jacobian(self, x, lens_coeffs):
+        """∂x̃'/∂x̃ (shape of x) and ∂x̃'/∂(k0, k1, k2) (shape + (3,)) of Eq. 7."""
+        k = self._k(lens_coeffs)
+        return distortion.d_distort_dx(x, k), distortion.d_distort_dk(x)
 
     def covariance_orders(self) -> tuple:
         """The parameter orders a model file's covariance may have (first: the default)."""
@@ -64,7 +105,7 @@ class Eq7Lens:
 
     def jacobians(self, cam, coeffs, X_w, Y_w, names):
         """∂u′/∂p (N, 8) and ∂u′/∂(X_w, Y_w) (N, 2) of Eq. 2, 7, 8 at world points (mm)."""
-        return jacobian_params(cam, X_w, Y_w), jacobian_world(cam, X_w, Y_w)
+        return project(cam, X_w, Y_w, get_gradients=True)[1:]
 
     def summary_rows(self, names, lens_coeffs) -> list[SummaryRow]:
         """Rows of :meth:`StereoModel.summary`, one per parameter of :data:`PARAMS`."""
@@ -80,9 +121,24 @@ class PolynomialLens:
     """Ma et al. (2014): ``(0, 1, c2, …, c_d, 0…)`` fitted per camera; 5 + d − 1 parameters."""
 
     stores_coeffs = True
+    lens_params = tuple(f"c{j}" for j in range(2, lens.N_COEFFS))
 
     def lens_coeffs(self, cam) -> np.ndarray:
         raise InputError("an ma2014 model needs its lens coefficients (they are not in k)")
+
+    def distort(self, x, lens_coeffs):
+        """x̃' = p(x̃) (:func:`calib.lens.evaluate`); the triplet (module doc)."""
+        return lens.evaluate(lens.check_coeffs(lens_coeffs, 0), x)
+
+    def undistort(self, xd, lens_coeffs):
+        """x̃ of x̃' (:func:`calib.lens.invert`); the triplet (module doc)."""
+        return lens.invert(lens_coeffs, xd)
+
+    def jacobian(self, x, lens_coeffs):
+        """p'(x̃) (shape of x) and ∂x̃'/∂(c2, …, c5) = x̃^j (shape + (4,))."""
+        c = lens.check_coeffs(lens_coeffs, 0)
+        x = np.asarray(x, dtype=float)
+        return lens.derivative(c, x), x[..., None] ** np.arange(2, lens.N_COEFFS)
 
     def covariance_orders(self) -> tuple:
         return tuple(param_names(d) for d in range(1, MAX_DEGREE + 1))
