@@ -30,7 +30,7 @@ from .errors import (  # noqa: F401
 _LAZY = {
     "TABLE1": "calib.model",          # numpy: not needed by `linescan --help`
     "CameraParams": "calib.model",
-    "project": "calib.model",
+    "project": "calib.projection",    # the one projection; get_gradients=True for J
     "calibrate": "calib.stereo",
     "StereoModel": "calib.stereo",
     "load_model": "calib.modelfile",
