@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 from scipy import special
 
-from calib import distortion, lens
+from calib import lens
 from calib.model import TABLE1, H_from_params, project
 from calib.triangulate import (
     PARALLEL_SIN_TOL,
@@ -27,12 +27,10 @@ MA_TRUE_COEFFS = (np.array([0.0, 1.0, 0.004, -0.05, 0.0, 0.0]),
 
 
 def undistort_reference(cam, coeffs, xd):
-    """Plain-numpy lens inverse: calib.distortion for Eq. 7, else bisection + Newton polish."""
+    """Plain-numpy lens inverse, independent of calib.lens.invert_point: bisection + Newton
+    polish (:func:`calib.lens.invert_bisect`) in the sensor's bracket."""
     c = lens.eq7_coeffs(cam.k) if coeffs is None else np.asarray(coeffs, dtype=float)
     s = lens.camera_setup(cam, c)
-    if c[0] == 0.0 and c[1] == 1.0 and c[4] == 0.0:
-        # bracket: the usable range's preimage (undistort's own bounds can be ~1e15 wide)
-        return distortion.undistort(xd, (c[2], c[3], c[5]), bounds=(s.b_lo, s.b_hi))
     return lens.invert_bisect(c, xd, s.b_lo, s.b_hi)
 
 

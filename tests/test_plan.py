@@ -72,7 +72,8 @@ def test_zigzag_score_reports_the_grazed_rows_shadow_bias():
     r = sc.rods
     row0 = r.translation == 0
     sh = r[["shadow_cam1_px", "shadow_cam2_px"]].to_numpy()
-    assert -1.3 < sh[row0].min() < -0.9 and sh[row0].max() <= 0.0
+    # an unshadowed rod of the row: 0 up to the rounding of total − alone (1e-13 px seen)
+    assert -1.3 < sh[row0].min() < -0.9 and sh[row0].max() <= 1e-9
     assert np.abs(sh[~row0]).max() == 0.0          # the screen clears every other row
     assert not r.ok[row0].all() and r.ok[~row0].all() and not sc.feasible
     assert sc.summary()["max_abs_shadow_px"] == pytest.approx(np.abs(sh).max())
