@@ -8,7 +8,8 @@ import pytest
 
 from calib import distortion, lens
 from calib.errors import InputError
-from calib.lens_models import LENS_MODELS, Eq7Lens, PolynomialLens
+from calib.lens_models import Eq7Lens, PolynomialLens
+from calib.methods import METHODS
 from calib.model import TABLE1, camera_coords
 from calib.projection import project
 
@@ -22,7 +23,7 @@ IDS = ["eq7-cam1", "eq7-cam2", "poly-cubic", "poly-quintic", "poly-eq7"]
 
 def test_every_lens_model_has_the_triplet_with_one_signature():
     for name in ("distort", "undistort", "jacobian"):
-        sigs = {str(inspect.signature(getattr(type(m), name))) for m in LENS_MODELS.values()}
+        sigs = {str(inspect.signature(getattr(type(m), name))) for m in (e.lens for e in METHODS.values())}
         assert len(sigs) == 1, (name, sigs)
 
 
