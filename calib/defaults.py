@@ -15,3 +15,22 @@ DEFAULT_ROD_DIAMETER_MM = 10.0
 #: Default bound on a rod's predicted shadow bias in ``linescan plan``, px: twice the Monte
 #: Carlo floor of a detected centre (0.05 px RMS at 256 spp, docs/rendering.md).
 PLAN_BIAS_BOUND_PX = 0.1
+# -- the detector (calib.detector_params.DetectorParams; meaning: docs/detection.md) --------
+#: A peak's least height and prominence above the background, in noise sigmas.
+DETECT_MIN_SNR = 6.0
+#: ... and as a fraction of the highest peak of the line (what matters on noise-free lines).
+DETECT_MIN_REL_PROMINENCE = 0.02
+#: The estimation window runs while the residual exceeds this many noise sigmas ...
+DETECT_WINDOW_SNR = 3.0
+#: ... and this fraction of the spot's height ...
+DETECT_WINDOW_REL = 0.02
+#: ... plus this many pixels on each side, px.
+DETECT_WINDOW_MARGIN_PX = 2
+#: Spots (or predicted rods) closer than this are flagged ambiguous ("close"), px.
+DETECT_MIN_SEPARATION_PX = 6.0
+#: Two spots whose valley stays above this fraction of the lower one are "merged".
+DETECT_MERGE_VALLEY = 0.5
+#: With three spots or more, a FWHM above this times the median is "wide" (two in one).
+DETECT_MAX_WIDTH_RATIO = 1.6
+#: Window of the background's running median and local line fit, px.
+DETECT_BACKGROUND_WINDOW_PX = 101
