@@ -19,11 +19,14 @@ from __future__ import annotations
 
 import math
 import warnings
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
 from scipy import ndimage, signal, special
 
+from .defaults import DETECT_BACKGROUND_WINDOW_PX
+from .detector_params import DEFAULT_DETECTOR, DetectorParams
 from .errors import InputError
 from .line_image import LineImage
 from .lm import least_squares_lm
@@ -59,8 +62,8 @@ def _local_linear(p, w, half):
     return bg
 
 
-def subtract_background(profile, window_px: int = 101, mask_snr: float = 3.0,
-                        mask_margin_px: int = 5, n_iter: int = 3):
+def subtract_background(profile, window_px: int = DETECT_BACKGROUND_WINDOW_PX,
+                        mask_snr: float = 3.0, mask_margin_px: int = 5, n_iter: int = 3):
     """Background-subtracted profile and the noise estimate.
 
     A running median gives a first background; pixels more than ``mask_snr`` noise
@@ -125,52 +128,124 @@ def estimate_centre(y, x, estimator: str = "centroid", i_peak: int | None = None
         Their pixel indices (pixel convention of ``docs/conventions.md``).
     estimator : {"centroid", "gaussian", "parabola"}
         ``centroid``: first moment of ``y`` over the window. ``gaussian``: least-squares
-        fit of a pixel-integrated Gaussian plus a constant (exact for such a spot).
+        fit of a pixel-integrated Gaussian plus a constant (exact for such a spot; the
+        centroid where the fit fails, see :func:`estimate_centre_with_fallback`).
         ``parabola``: 3-point Gaussian interpolation (parabola through log values; plain
         values if one is not positive) around the highest sample.
     i_peak : int, optional
         Index into ``y`` of the maximum (default: argmax).
     """
+    return estimate_centre_with_fallback(y, x, estimator, i_peak)[0]
+
+
+def estimate_centre_with_fallback(y, x, estimator: str = "centroid",
+                                  i_peak: int | None = None) -> tuple[float, bool]:
+    """:func:`estimate_centre` and whether it fell back to the centroid.
+
+    Returns ``(u_px, fell_back)``: the centre, px, and True when ``estimator`` is
+    ``"gaussian"`` and the fit could not be used (fewer than 5 samples, a singular or
+    failed fit, a centre outside the window or a non-positive area): ``u_px`` is then
+    the centroid.
+    """
     y = np.asarray(y, dtype=float)
     x = np.asarray(x, dtype=float)
     k = int(np.argmax(y)) if i_peak is None else int(i_peak)
-    if estimator == "centroid":
-        s = y.sum()
-        return float((x * y).sum() / s) if s > 0 else float(x[k])
-    if estimator == "parabola":
-        if k == 0 or k == y.size - 1:
-            return float(x[k])
-        a, b, c = y[k - 1], y[k], y[k + 1]
-        if min(a, b, c) > 0:
-            a, b, c = math.log(a), math.log(b), math.log(c)
-        den = a - 2 * b + c
-        return float(x[k] + (0.5 * (a - c) / den if den < 0 else 0.0))
+    if estimator in ("centroid", "parabola"):
+        return (_centroid if estimator == "centroid" else _parabola)(y, x, k), False
     if estimator == "gaussian":
-        c0 = estimate_centre(y, x, "centroid", k)
-        w = np.clip(y, 0, None)
-        s0 = math.sqrt(max((w * (x - c0) ** 2).sum() / max(w.sum(), 1e-300) - 1 / 12, 0.09))
-        p0 = [max(y.sum(), 1e-300), c0, s0, 0.0]
-        if y.size < 5:
-            return c0
-        try:
-            res = least_squares_lm(lambda q: _pixel_gauss(x, *q) - y, p0,
-                                   lambda q: _pixel_gauss_jac(x, *q),
-                                   xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=200)
-        except (ValueError, np.linalg.LinAlgError):
-            return c0
-        c = float(res.x[1])
-        return c if (res.success and x[0] <= c <= x[-1] and res.x[0] > 0) else c0
+        c0 = _centroid(y, x, k)
+        c = _gaussian_fit(y, x, c0)
+        return (c0, True) if c is None else (c, False)
     raise InputError(f"unknown estimator {estimator!r}; choose one of {', '.join(ESTIMATORS)}")
+
+
+def _centroid(y, x, k) -> float:
+    s = y.sum()
+    return float((x * y).sum() / s) if s > 0 else float(x[k])
+
+
+def _parabola(y, x, k) -> float:
+    if k == 0 or k == y.size - 1:
+        return float(x[k])
+    a, b, c = y[k - 1], y[k], y[k + 1]
+    if min(a, b, c) > 0:
+        a, b, c = math.log(a), math.log(b), math.log(c)
+    den = a - 2 * b + c
+    return float(x[k] + (0.5 * (a - c) / den if den < 0 else 0.0))
+
+
+def _gaussian_fit(y, x, c0: float) -> float | None:
+    # centre of the pixel-integrated Gaussian fit started at the centroid c0; None: no fit
+    w = np.clip(y, 0, None)
+    s0 = math.sqrt(max((w * (x - c0) ** 2).sum() / max(w.sum(), 1e-300) - 1 / 12, 0.09))
+    p0 = [max(y.sum(), 1e-300), c0, s0, 0.0]
+    if y.size < 5:
+        return None
+    try:
+        res = least_squares_lm(lambda q: _pixel_gauss(x, *q) - y, p0,
+                               lambda q: _pixel_gauss_jac(x, *q),
+                               xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=200)
+    except (ValueError, np.linalg.LinAlgError):
+        return None
+    c = float(res.x[1])
+    return c if (res.success and x[0] <= c <= x[-1] and res.x[0] > 0) else None
+
+
+# -- the rules of one spot (shared with the bias model, calib.rod_bias) -----------------------
+def valley_index(r, i: int, k: int) -> int:
+    """Index of the lowest sample of ``r`` between maxima at ``i <= k`` (inclusive): the
+    limit that a spot's window never passes towards a neighbour."""
+    return i + int(np.argmin(r[i:k + 1]))
+
+
+def window_threshold(sigma_dn: float, height_dn: float,
+                     params: DetectorParams = DEFAULT_DETECTOR) -> float:
+    """Level the residual must exceed to extend a spot's window: ``window_snr`` noise
+    sigmas and ``window_rel`` times the spot's height (DN; ``sigma_dn = 0``: noise-free)."""
+    return max(params.window_snr * sigma_dn, params.window_rel * height_dn)
+
+
+def spot_window(r, start_lo: int, start_hi: int, limit_lo: int, limit_hi: int,
+                threshold_dn: float, margin_px: int) -> tuple[int, int]:
+    """Estimation window of one spot, inclusive pixel indices ``(a, b)`` into ``r``.
+
+    From ``start_lo`` down and ``start_hi`` up while ``r`` (DN, background-subtracted)
+    exceeds ``threshold_dn`` (:func:`window_threshold`), plus ``margin_px`` each side,
+    never past ``limit_lo`` / ``limit_hi`` (:func:`valley_index` towards each neighbour).
+    """
+    a = start_lo
+    while a > limit_lo and r[a - 1] > threshold_dn:
+        a -= 1
+    b = start_hi
+    while b < limit_hi and r[b + 1] > threshold_dn:
+        b += 1
+    return max(limit_lo, a - margin_px), min(limit_hi, b + margin_px)
+
+
+def neighbour_flag(r, i: int, m: int, params: DetectorParams = DEFAULT_DETECTOR) -> str:
+    """Why the spot whose maximum is at ``i`` is ambiguous because of its neighbour at
+    ``m``: "close" (nearer than ``min_separation_px``), "merged" (the valley between them
+    stays above ``merge_valley`` times the lower maximum of ``r``) or "" (neither)."""
+    if abs(m - i) < params.min_separation_px:
+        return "close"
+    if r[min(i, m):max(i, m) + 1].min() > params.merge_valley * min(r[i], r[m]):
+        return "merged"
+    return ""
+
+
+def wide_spots(fwhm_px, params: DetectorParams = DEFAULT_DETECTOR) -> np.ndarray:
+    """Spots wider than ``max_width_ratio`` times the median FWHM (px, shape (n,)): two
+    spots merged into one maximum; judged only with three spots or more, shape (n,) bool."""
+    w = np.asarray(fwhm_px, dtype=float)
+    if w.size < 3:
+        return np.zeros(w.size, bool)
+    return w > params.max_width_ratio * float(np.median(w))
 
 
 # -- one line -----------------------------------------------------------------------------
 def detect_line(profile_or_image, n_expected: int | None = None, estimator: str = "centroid",
-                *, saturation_level: float | None = None, min_snr: float = 6.0,
-                min_rel_prominence: float = 0.02, window_snr: float = 3.0,
-                window_rel: float = 0.02, window_margin_px: int = 2,
-                min_separation_px: float = 6.0, merge_valley: float = 0.5,
-                max_width_ratio: float = 1.6, group_px=0.0,
-                background_window_px: int = 101) -> pd.DataFrame:
+                *, saturation_level: float | None = None, group_px=0.0,
+                params: DetectorParams = DEFAULT_DETECTOR) -> pd.DataFrame:
     """Find the bright spots of one line and their sub-pixel centres.
 
     Parameters
@@ -183,25 +258,14 @@ def detect_line(profile_or_image, n_expected: int | None = None, estimator: str 
         See :func:`estimate_centre`.
     saturation_level : float, optional
         Clipping level, DN (a LineImage brings its own). Without it nothing is flagged.
-    min_snr, min_rel_prominence : float
-        A peak needs a height above the background and a prominence of ``min_snr`` noise
-        sigmas and of ``min_rel_prominence`` times the highest peak.
-    window_snr, window_rel, window_margin_px :
-        The estimation window runs while the residual exceeds ``window_snr`` sigmas and
-        ``window_rel`` times the peak height, plus ``window_margin_px`` on each side,
-        never past the valley towards a neighbouring peak.
-    min_separation_px, merge_valley : float
-        Peaks closer than ``min_separation_px``, or whose valley stays above
-        ``merge_valley`` times the lower one, are flagged ambiguous.
     group_px : float or (ndarray (k,), ndarray (k,))
         Maxima closer than this are taken as one spot (window over all of them, note
         "multi"), e.g. the two humps of a rod lit by two lasers; 0 (default) groups none.
         A pair ``(u_px, px)`` gives it along the line, interpolated at the midpoint of
         the two maxima (constant beyond the ends): what
         :func:`calib.rod_matching.group_px_for` predicts (each rod's apparent diameter).
-    max_width_ratio : float
-        With three peaks or more, a peak wider (FWHM) than this times the median width
-        is flagged ambiguous: two spots merged into one maximum.
+    params : DetectorParams
+        Thresholds of peaks, windows and flags (:mod:`calib.detector_params`).
 
     Returns
     -------
@@ -214,6 +278,17 @@ def detect_line(profile_or_image, n_expected: int | None = None, estimator: str 
     """
     if estimator not in ESTIMATORS:
         raise InputError(f"unknown estimator {estimator!r}; choose one of {', '.join(ESTIMATORS)}")
+    prof, clipped = _line_profile(profile_or_image, saturation_level)
+    r, _, sigma = subtract_background(prof, params.background_window_px)
+    idx, prom = _find_maxima(r, sigma, n_expected, params)
+    spots = _group_maxima(r, idx, group_px)
+    rows = [_spot_row(r, sigma, spots, j, prom, clipped, estimator, params)
+            for j in range(len(spots.members))]
+    return _peak_table(rows, sigma, params)
+
+
+def _line_profile(profile_or_image, saturation_level):
+    # the row-averaged profile (W,) and the clipped columns (W,) bool, or None
     clipped = None
     if isinstance(profile_or_image, LineImage):
         clipped = profile_or_image.saturated.any(axis=0)
@@ -232,21 +307,36 @@ def detect_line(profile_or_image, n_expected: int | None = None, estimator: str 
         raise InputError(f"a line must be 1-D or 2-D (rows, width), got shape {data.shape}")
     if prof.size < 3 or not np.all(np.isfinite(prof)):
         raise InputError("a line needs at least 3 finite pixel values")
-    r, _, sigma = subtract_background(prof, background_window_px)
+    return prof, clipped
+
+
+def _find_maxima(r, sigma, n_expected, params):
+    # maxima of the residual r that pass the height and prominence floors: pixel indices
+    # (snapped to the raw maximum near the smoothed one) and their prominences
     smooth = ndimage.gaussian_filter1d(r, 1.0, mode="nearest")   # steadier peak positions
     top = float(smooth.max(initial=0.0))
-    floor = max(min_snr * sigma, min_rel_prominence * top)
+    floor = max(params.min_snr * sigma, params.min_rel_prominence * top)
     # padded so that a spot at the very first or last pixel is still a local maximum
     low = float(smooth.min())
     idx, props = signal.find_peaks(np.pad(smooth, 1, constant_values=low), height=floor,
                                    prominence=floor)
     idx = idx - 1
+    prom = props["prominences"]
     if n_expected is not None and idx.size > n_expected:
-        keep = np.sort(np.argsort(props["prominences"])[::-1][:n_expected])
-        idx, props = idx[keep], {k: v[keep] for k, v in props.items()}
-    # snap to the raw maximum near the smoothed one
+        keep = np.sort(np.argsort(prom)[::-1][:n_expected])
+        idx, prom = idx[keep], prom[keep]
     idx = np.array([max(0, i - 1) + int(np.argmax(r[max(0, i - 1):i + 2])) for i in idx], int)
-    prom = np.asarray(props["prominences"], float)
+    return idx, np.asarray(prom, float)
+
+
+class _Spots(NamedTuple):     # per spot: indices into idx of its maxima; pixel of its
+    members: list            # first, last and highest maximum
+    first: list
+    last: list
+    top: list
+
+
+def _group_maxima(r, idx, group_px) -> _Spots:
     # maxima closer than group_px are one spot (a rod lit by two lasers has two humps)
     if np.ndim(group_px) == 0:
         thr = np.full(max(idx.size - 1, 0), float(group_px))
@@ -260,50 +350,42 @@ def detect_line(profile_or_image, n_expected: int | None = None, estimator: str 
             groups[-1].append(j)
         else:
             groups.append([j])
-    rows = []
-    n = len(groups)
-    W = r.size
-    first = [idx[g[0]] for g in groups]
-    last = [idx[g[-1]] for g in groups]
-    top_i = [idx[g[int(np.argmax(r[idx[g]]))]] for g in groups]
-    for j, g in enumerate(groups):
-        i = top_i[j]
-        h = r[i]
-        lo_lim = 0 if j == 0 else last[j - 1] + int(np.argmin(r[last[j - 1]:first[j] + 1]))
-        hi_lim = W - 1 if j == n - 1 else last[j] + int(np.argmin(r[last[j]:first[j + 1] + 1]))
-        t = max(window_snr * sigma, window_rel * h)
-        a = first[j]
-        while a > lo_lim and r[a - 1] > t:
-            a -= 1
-        b = last[j]
-        while b < hi_lim and r[b + 1] > t:
-            b += 1
-        a, b = max(lo_lim, a - window_margin_px), min(hi_lim, b + window_margin_px)
-        x = np.arange(a, b + 1)
-        u = estimate_centre(r[a:b + 1], x, estimator, i - a)
-        notes = ["multi"] if len(g) > 1 else []
-        if a == 0 or b == W - 1:
-            notes.append("edge")
-        for k in (j - 1, j + 1):
-            if 0 <= k < n:
-                v = r[min(i, top_i[k]):max(i, top_i[k]) + 1].min()
-                if abs(top_i[k] - i) < min_separation_px:
-                    notes.append("close")
-                elif v > merge_valley * min(h, r[top_i[k]]):
-                    notes.append("merged")
-        sat = bool(clipped is not None and clipped[a:b + 1].any())
-        if sat:
-            notes.append("saturated")
-        with warnings.catch_warnings():     # a plateau-topped spot has "prominence 0" here
-            warnings.filterwarnings("ignore", "some peaks have", RuntimeWarning)
-            width = float(signal.peak_widths(r, [i], rel_height=0.5)[0][0])
-        rows.append([u, float(h), width, float(prom[g].max()), sat, False, notes,
-                     int(a), int(b)])
-    if len(rows) >= 3:
-        med = float(np.median([row[2] for row in rows]))
-        for row in rows:
-            if row[2] > max_width_ratio * med:
-                row[6].append("wide")
+    return _Spots(groups, [idx[g[0]] for g in groups], [idx[g[-1]] for g in groups],
+                  [idx[g[int(np.argmax(r[idx[g]]))]] for g in groups])
+
+
+def _spot_row(r, sigma, spots: _Spots, j, prom, clipped, estimator, params) -> list:
+    # one row of PEAK_COLUMNS for spot j (notes as a list; "wide" and ambiguous come later)
+    n, W = len(spots.members), r.size
+    i, h = spots.top[j], r[spots.top[j]]
+    lo_lim = 0 if j == 0 else valley_index(r, spots.last[j - 1], spots.first[j])
+    hi_lim = W - 1 if j == n - 1 else valley_index(r, spots.last[j], spots.first[j + 1])
+    a, b = spot_window(r, spots.first[j], spots.last[j], lo_lim, hi_lim,
+                       window_threshold(sigma, h, params), params.window_margin_px)
+    u = estimate_centre(r[a:b + 1], np.arange(a, b + 1), estimator, i - a)
+    notes = ["multi"] if len(spots.members[j]) > 1 else []
+    if a == 0 or b == W - 1:
+        notes.append("edge")
+    for k in (j - 1, j + 1):
+        if 0 <= k < n and (flag := neighbour_flag(r, i, spots.top[k], params)):
+            notes.append(flag)
+    sat = bool(clipped is not None and clipped[a:b + 1].any())
+    if sat:
+        notes.append("saturated")
+    return [u, float(h), _fwhm(r, i), float(prom[spots.members[j]].max()), sat, False, notes,
+            int(a), int(b)]
+
+
+def _fwhm(r, i) -> float:
+    with warnings.catch_warnings():     # a plateau-topped spot has "prominence 0" here
+        warnings.filterwarnings("ignore", "some peaks have", RuntimeWarning)
+        return float(signal.peak_widths(r, [i], rel_height=0.5)[0][0])
+
+
+def _peak_table(rows, sigma, params) -> pd.DataFrame:
+    for row, wide in zip(rows, wide_spots([row[2] for row in rows], params)):
+        if wide:
+            row[6].append("wide")
     for row in rows:
         row[5] = any(s in row[6] for s in ("edge", "close", "merged", "wide"))
         row[6] = ";".join(dict.fromkeys(row[6]))
