@@ -24,6 +24,7 @@ import pandas as pd
 
 from .defaults import DEFAULT_ROD_DIAMETER_MM
 from .detect import detect_line
+from .detector_params import DEFAULT_DETECTOR, DetectorParams
 from .errors import InputError
 from .line_image import LineImage, load_line_image
 from .model import CameraParams, camera_coords, project
@@ -60,7 +61,7 @@ def _align(pu, qu, gate, shift):
 
 def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u_px=None, orientation: int = +1, *,
                width_px: int | None = None, occluded=None, max_offset_px: float | None = None,
-               min_separation_px: float = 6.0) -> pd.DataFrame:
+               params: DetectorParams = DEFAULT_DETECTOR) -> pd.DataFrame:
     """Assign detected peaks to rods by their order along the line.
 
     Parameters
@@ -83,6 +84,9 @@ def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u_px=None, orientatio
     max_offset_px : float, optional
         Largest accepted |u − u_pred| after the common shift; default half the smallest
         predicted spacing, at least 3 px.
+    params : DetectorParams
+        The detector's parameters (:mod:`calib.detector_params`); a found rod whose
+        predicted neighbour is nearer than ``params.min_separation_px`` is ambiguous.
 
     Returns
     -------
@@ -109,9 +113,7 @@ def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u_px=None, orientatio
     occ = np.zeros(n_rods, bool) if occluded is None else np.asarray(occluded, bool)
     shift = 0.0
     if predicted_u_px is None:
-        if len(pk) > n_rods:
-            pk = pk.loc[np.sort(np.argsort(pk["prominence"].to_numpy())[::-1][:n_rods])]
-            pk = pk.reset_index(drop=True)
+        pk = _most_prominent(pk, n_rods)
         if len(pk) < n_rods:               # which rods are missing cannot be told from order
             reason[:] = "unidentified"
             return _rod_table(col, reason, dict(extra_peaks=0, shift_px=0.0,
@@ -119,59 +121,96 @@ def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u_px=None, orientatio
         pairs = [(i, i if orientation == 1 else n_rods - 1 - i) for i in range(n_rods)]
         extra = len(peaks) - n_rods
     else:
-        pred = np.asarray(predicted_u_px, dtype=float)
-        if pred.shape != (n_rods,):
-            raise InputError(f"predicted_u_px must have {n_rods} entries, got shape {pred.shape}")
-        col["u_pred_px"] = pred.copy()
-        inside = np.isfinite(pred)
-        if width_px is not None:
-            inside &= (pred >= -0.5) & (pred <= width_px - 0.5)
-        reason[~inside] = "outside_field"
-        reason[inside & occ] = "occluded"
-        rods = np.flatnonzero(inside)
-        rods = rods[np.argsort(pred[rods])]
-        qu, pu = pred[rods], pk["u_px"].to_numpy()
-        if max_offset_px is None:
-            gaps = np.diff(qu)
-            gaps = gaps[gaps > 0]
-            max_offset_px = max(0.5 * float(gaps.min()), 3.0) if gaps.size else 50.0
-        pairs = []
-        for _ in range(5):
-            new = _align(pu, qu, max_offset_px, shift)
-            if new == pairs:
-                break
-            pairs = new
-            if pairs:
-                shift = float(np.median([pu[i] - qu[j] for i, j in pairs]))
-        pairs = [(i, int(rods[j])) for i, j in pairs]
+        col["u_pred_px"] = _predictions(predicted_u_px, n_rods)
+        rods = _visible_rods(col["u_pred_px"], occ, width_px, reason)
+        pairs, shift = _align_to_predictions(pk["u_px"].to_numpy(), col["u_pred_px"], rods,
+                                             max_offset_px)
         extra = len(pk) - len(pairs)
-    if pairs:
-        i_pk, i_rod = (np.array(v) for v in zip(*pairs))
-        col["found"][i_rod] = True
-        for c in ("u_px", "amplitude", "width_px"):
-            col[c][i_rod] = pk[c].to_numpy(float)[i_pk]
-        for c in ("saturated", "ambiguous"):
-            col[c][i_rod] = pk[c].to_numpy(bool)[i_pk]
-        reason[i_rod] = ""
+    _copy_matched(col, reason, pk, pairs)
     if predicted_u_px is not None:
-        # a found rod whose predicted neighbour is close, missing or not, may be merged with it
-        pred = col["u_pred_px"]
-        for rod in np.flatnonzero(col["found"]):
-            close = np.abs(pred - pred[rod]) < max(min_separation_px, 1.0)
-            close[rod] = False
-            if close.any() or occ[rod]:
-                col["ambiguous"][rod] = True
-        # a spot whose estimation window holds another rod's predicted centre is two rods
-        # taken as one (the window never runs past the valley towards a neighbour)
-        if pairs and {"window_lo", "window_hi"} <= set(pk.columns):
-            lo, hi = pk["window_lo"].to_numpy(float), pk["window_hi"].to_numpy(float)
-            q = pred + shift
-            for i, rod in zip(i_pk, i_rod):
-                inside = (q >= lo[i] - 0.5) & (q <= hi[i] + 0.5)
-                inside[rod] = False
-                if inside.any():
-                    col["ambiguous"][rod] = True
+        _flag_crowded(col, occ, params)
+        _flag_shared_windows(col, pk, pairs, shift)
     return _rod_table(col, reason, dict(extra_peaks=int(max(extra, 0)), shift_px=shift))
+
+
+def _most_prominent(pk: pd.DataFrame, n: int) -> pd.DataFrame:
+    # the n most prominent peaks, in their order along the line
+    if len(pk) <= n:
+        return pk
+    return pk.loc[np.sort(np.argsort(pk["prominence"].to_numpy())[::-1][:n])].reset_index(drop=True)
+
+
+def _predictions(predicted_u_px, n_rods: int) -> np.ndarray:
+    pred = np.asarray(predicted_u_px, dtype=float)
+    if pred.shape != (n_rods,):
+        raise InputError(f"predicted_u_px must have {n_rods} entries, got shape {pred.shape}")
+    return pred.copy()
+
+
+def _visible_rods(pred, occ, width_px, reason) -> np.ndarray:
+    # rods predicted on the sensor, sorted by predicted u; the others' reason is set
+    inside = np.isfinite(pred)
+    if width_px is not None:
+        inside &= (pred >= -0.5) & (pred <= width_px - 0.5)
+    reason[~inside] = "outside_field"
+    reason[inside & occ] = "occluded"
+    rods = np.flatnonzero(inside)
+    return rods[np.argsort(pred[rods])]
+
+
+def _align_to_predictions(pu, pred, rods, max_offset_px):
+    # (peak, rod) pairs of the alignment of sorted peaks pu to the sorted predictions of
+    # rods, repeated with the median residual as the common shift; and that shift, px
+    qu = pred[rods]
+    if max_offset_px is None:
+        gaps = np.diff(qu)
+        gaps = gaps[gaps > 0]
+        max_offset_px = max(0.5 * float(gaps.min()), 3.0) if gaps.size else 50.0
+    pairs, shift = [], 0.0
+    for _ in range(5):
+        new = _align(pu, qu, max_offset_px, shift)
+        if new == pairs:
+            break
+        pairs = new
+        if pairs:
+            shift = float(np.median([pu[i] - qu[j] for i, j in pairs]))
+    return [(i, int(rods[j])) for i, j in pairs], shift
+
+
+def _copy_matched(col, reason, pk, pairs) -> None:
+    if not pairs:
+        return
+    i_pk, i_rod = (np.array(v) for v in zip(*pairs))
+    col["found"][i_rod] = True
+    for c in ("u_px", "amplitude", "width_px"):
+        col[c][i_rod] = pk[c].to_numpy(float)[i_pk]
+    for c in ("saturated", "ambiguous"):
+        col[c][i_rod] = pk[c].to_numpy(bool)[i_pk]
+    reason[i_rod] = ""
+
+
+def _flag_crowded(col, occ, params) -> None:
+    # a found rod whose predicted neighbour is close, missing or not, may be merged with it
+    pred = col["u_pred_px"]
+    for rod in np.flatnonzero(col["found"]):
+        close = np.abs(pred - pred[rod]) < max(params.min_separation_px, 1.0)
+        close[rod] = False
+        if close.any() or occ[rod]:
+            col["ambiguous"][rod] = True
+
+
+def _flag_shared_windows(col, pk, pairs, shift) -> None:
+    # a spot whose estimation window holds another rod's predicted centre is two rods
+    # taken as one (the window never runs past the valley towards a neighbour)
+    if not pairs or not {"window_lo", "window_hi"} <= set(pk.columns):
+        return
+    lo, hi = pk["window_lo"].to_numpy(float), pk["window_hi"].to_numpy(float)
+    q = col["u_pred_px"] + shift
+    for i, rod in pairs:
+        inside = (q >= lo[i] - 0.5) & (q <= hi[i] + 0.5)
+        inside[rod] = False
+        if inside.any():
+            col["ambiguous"][rod] = True
 
 
 def _rod_table(col: dict, reason, attrs: dict) -> pd.DataFrame:
@@ -182,7 +221,8 @@ def _rod_table(col: dict, reason, attrs: dict) -> pd.DataFrame:
 
 def detect_image(path_or_array, n_rods: int, *, predicted_u_px=None, orientation: int = +1,
                  estimator: str = "centroid", saturation_level: float | None = None,
-                 occluded=None, **detect_kw) -> pd.DataFrame:
+                 occluded=None, group_px=0.0,
+                 params: DetectorParams = DEFAULT_DETECTOR) -> pd.DataFrame:
     """Per-rod centres of one line image: :func:`~calib.detect.detect_line` then :func:`match_rods`.
 
     Parameters
@@ -191,8 +231,8 @@ def detect_image(path_or_array, n_rods: int, *, predicted_u_px=None, orientation
     n_rods : int
     predicted_u_px, orientation, occluded :
         See :func:`match_rods`.
-    estimator, saturation_level, **detect_kw :
-        See :func:`calib.detect.detect_line`.
+    estimator, saturation_level, group_px, params :
+        See :func:`calib.detect.detect_line` (``params`` goes to both functions).
 
     Returns
     -------
@@ -203,9 +243,10 @@ def detect_image(path_or_array, n_rods: int, *, predicted_u_px=None, orientation
     if isinstance(img, str | Path):
         img = load_line_image(img, saturation_level)
     width = (img.pixels if isinstance(img, LineImage) else np.asarray(img)).shape[-1]
-    peaks = detect_line(img, None, estimator, saturation_level=saturation_level, **detect_kw)
+    peaks = detect_line(img, None, estimator, saturation_level=saturation_level,
+                        group_px=group_px, params=params)
     return match_rods(peaks, n_rods, predicted_u_px, orientation, width_px=width, occluded=occluded,
-                      min_separation_px=detect_kw.get("min_separation_px", 6.0))
+                      params=params)
 
 
 def silhouette_clearance_rad(center_w_mm, X_w, Y_w, rod_diameter_mm: float):
@@ -283,8 +324,8 @@ def group_px_for(cam: CameraParams, X_w, Y_w, rod_diameter_mm: float):
 
 def detect_rods(image, cam: CameraParams | None, X_w, Y_w, *,
                 rod_diameter_mm: float = DEFAULT_ROD_DIAMETER_MM, estimator: str = "centroid",
-                orientation: int = +1,
-                saturation_level: float | None = None, **detect_kw) -> pd.DataFrame:
+                orientation: int = +1, saturation_level: float | None = None,
+                group_px=None, params: DetectorParams = DEFAULT_DETECTOR) -> pd.DataFrame:
     """Per-rod centres of one image of rods at known map positions: THE detection path.
 
     ``linescan detect`` (:func:`calib.detect_dir.detect_directory`), the experiments
@@ -298,12 +339,15 @@ def detect_rods(image, cam: CameraParams | None, X_w, Y_w, *,
     cam : CameraParams or None
         Nominal camera. With it: predicted positions (:func:`calib.model.project`),
         occlusions (:func:`occluded_rods`) and ``group_px`` (:func:`group_px_for`, unless
-        given in ``detect_kw``). Without it: rods by order and ``orientation`` alone.
+        given). Without it: rods by order and ``orientation`` alone.
     X_w, Y_w : array-like, shape (n_rods,)
         Map positions of rods 0 … n_rods−1, mm (NaN for an index not on the target).
     rod_diameter_mm : float
-    estimator, saturation_level, **detect_kw :
+    estimator, saturation_level, params :
         See :func:`calib.detect.detect_line`.
+    group_px : optional
+        As :func:`calib.detect.detect_line`; default :func:`group_px_for` with ``cam``,
+        else 0 (nothing grouped).
     orientation : {+1, -1}
         Rod order without ``cam`` (see :func:`match_rods`).
 
@@ -314,14 +358,15 @@ def detect_rods(image, cam: CameraParams | None, X_w, Y_w, *,
     """
     X_w, Y_w = np.asarray(X_w, float), np.asarray(Y_w, float)
     pred = occ = None
-    kw = dict(detect_kw)
     if cam is not None:
         pred = project(cam, X_w, Y_w)                    # NaN behind the camera
         occ = occluded_rods(cam, X_w, Y_w, rod_diameter_mm)
-        kw.setdefault("group_px", group_px_for(cam, X_w, Y_w, rod_diameter_mm))
+        if group_px is None:
+            group_px = group_px_for(cam, X_w, Y_w, rod_diameter_mm)
     return detect_image(image, len(X_w), predicted_u_px=pred, estimator=estimator,
                         orientation=orientation, saturation_level=saturation_level,
-                        occluded=occ, **kw)
+                        occluded=occ, group_px=0.0 if group_px is None else group_px,
+                        params=params)
 
 
 def usable_u(rods: pd.DataFrame, keep_flagged: bool = False) -> np.ndarray:
