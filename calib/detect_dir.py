@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 
 from .defaults import DEFAULT_ROD_DIAMETER_MM
+from .detector_params import DEFAULT_DETECTOR, DetectorParams
 from .errors import ImageError, InputError
 from .line_image import load_line_image
 from .model import CameraParams
@@ -114,7 +115,7 @@ def detect_directory(directory, *, estimator: str = "centroid",
                      orientation: dict[int, int] | None = None,
                      saturation_level: float | None = None,
                      rod_diameter_mm: float = DEFAULT_ROD_DIAMETER_MM,
-                     keep_flagged: bool = False, **detect_kw):
+                     keep_flagged: bool = False, params: DetectorParams = DEFAULT_DETECTOR):
     """Observations from a directory of line images ``camK_tNN.png`` and ``targets.csv``.
 
     Parameters
@@ -135,6 +136,8 @@ def detect_directory(directory, *, estimator: str = "centroid",
         shares).
     keep_flagged : bool
         Also output saturated and ambiguous rods (default: report them, leave them out).
+    params : DetectorParams
+        The detector's parameters (:mod:`calib.detector_params`).
 
     Returns
     -------
@@ -151,6 +154,31 @@ def detect_directory(directory, *, estimator: str = "centroid",
     if not directory.is_dir():
         raise InputError(f"{directory}: no such directory")
     targets = read_targets(directory / "targets.csv")
+    images = _find_images(directory)
+    rig = directory / "rig.json"
+    cams = read_rig_cameras(rig) if rig.is_file() else {}
+    cam_ids = sorted({k for k, _ in images} | set(cams))
+    _check_cameras(directory, cam_ids, cams, orientation)
+    translations = sorted(targets["translation"].unique())
+    _check_views(directory, images, cam_ids, translations)
+    level = saturation_level if saturation_level is not None else manifest_saturation(directory)
+    obs, report = [], []
+    for k in cam_ids:
+        for t in translations:
+            tg = targets[targets["translation"] == t].reset_index(drop=True)
+            o, r = _detect_view(images[(k, t)], k, t, tg, cams.get(k), level, estimator,
+                                (orientation or {}).get(k, 1), rod_diameter_mm, keep_flagged,
+                                params)
+            obs += o
+            report += r
+    obs_df = pd.DataFrame(obs, columns=["camera", "translation", "rod", "X_w", "Y_w", "u"])
+    rep_df = pd.DataFrame(report, columns=["camera", "translation", "rod", "image", "problem",
+                                           "detail"])
+    return obs_df, rep_df
+
+
+def _find_images(directory: Path) -> dict[tuple[int, int], Path]:
+    # {(camera, translation): image path} of the folder's camK_tNN images
     images: dict[tuple[int, int], Path] = {}
     for f in sorted(directory.iterdir()):
         m = _IMAGE_RE.match(f.name)
@@ -163,16 +191,21 @@ def detect_directory(directory, *, estimator: str = "centroid",
         images[key] = f
     if not images:
         raise InputError(f"{directory}: no line images named camK_tNN.png (or .tif)")
-    rig = directory / "rig.json"
-    cams = read_rig_cameras(rig) if rig.is_file() else {}
-    cam_ids = sorted({k for k, _ in images} | set(cams))
+    return images
+
+
+def _check_cameras(directory: Path, cam_ids, cams, orientation) -> None:
+    # cameras are 1 and 2, each with a rig.json camera or an orientation
     for k in cam_ids:
         if k not in (1, 2):
             raise InputError(f"{directory}: camera {k} in the image names; cameras are 1 and 2")
         if k not in cams and (orientation is None or k not in orientation):
             raise InputError(f"{directory}: no rig.json to orient camera {k}'s rod order; "
                              f"give an orientation for it (e.g. --orientation 1:+1,2:-1)")
-    translations = sorted(targets["translation"].unique())
+
+
+def _check_views(directory: Path, images, cam_ids, translations) -> None:
+    # one image per camera and translation of targets.csv, and no other
     for k, t in images:
         if t not in translations:
             raise InputError(f"{images[(k, t)].name}: translation {t} is not in targets.csv")
@@ -181,50 +214,57 @@ def detect_directory(directory, *, estimator: str = "centroid",
             if (k, t) not in images:
                 raise InputError(f"{directory}: missing image cam{k}_t{t:02d}.png "
                                  f"(translation {t} is in targets.csv)")
-    level = saturation_level if saturation_level is not None else manifest_saturation(directory)
-    obs, report = [], []
-    for k in cam_ids:
-        cam = cams.get(k)
-        for t in translations:
-            tg = targets[targets["translation"] == t].reset_index(drop=True)
-            n_rods = int(tg["rod"].max()) + 1
-            X = np.full(n_rods, np.nan)
-            Y = np.full(n_rods, np.nan)
-            X[tg["rod"]], Y[tg["rod"]] = tg["X_w"], tg["Y_w"]
-            img = load_line_image(images[(k, t)], level)
-            if cam is not None and img.pixels.shape[1] != cam.width_px:
-                raise ImageError(f"{images[(k, t)]}: {img.pixels.shape[1]} px wide, but "
-                                 f"rig.json gives camera {k} {cam.width_px} px")
-            res = detect_rods(img, cam, X, Y, rod_diameter_mm=rod_diameter_mm,
-                              estimator=estimator, orientation=(orientation or {}).get(k, 1),
-                              **detect_kw)
-            name = images[(k, t)].name
-            # a rod lost in a clipped image is reported as saturated, not as not found
-            sat_pct = 100.0 * float(np.mean(img.saturated))
-            for extra in ("extra_peaks", "unidentified_peaks"):
-                if res.attrs.get(extra):
-                    detail = (f"{res.attrs[extra]} peak(s) not matched to a rod" if
-                              extra == "extra_peaks" else f"only {res.attrs[extra]} of {n_rods}"
-                              " peaks and no predicted positions: rods not identified")
-                    report.append((k, t, -1, name, extra.replace("_peaks", ""), detail))
-            listed = set(tg["rod"])
-            for r in res.itertuples():
-                if r.rod not in listed:
-                    continue
-                if not r.found:
-                    if r.reason != "unidentified" and sat_pct >= SATURATED_IMAGE_PCT:
-                        report.append((k, t, r.rod, name, "saturated", f"not found; {sat_pct:.0f}%"
-                                       f" of the image at the clipping level "
-                                       f"{img.saturation_level:g} DN"))
-                    elif r.reason != "unidentified":
-                        report.append((k, t, r.rod, name, "missing", r.reason))
-                    continue
-                for flag in ("saturated", "ambiguous"):
-                    if getattr(r, flag):
-                        report.append((k, t, r.rod, name, flag, f"u = {r.u_px:.2f} px"))
-                if keep_flagged or not (r.saturated or r.ambiguous):
-                    obs.append((k, t, r.rod, X[r.rod], Y[r.rod], r.u_px))
-    obs_df = pd.DataFrame(obs, columns=["camera", "translation", "rod", "X_w", "Y_w", "u"])
-    rep_df = pd.DataFrame(report, columns=["camera", "translation", "rod", "image", "problem",
-                                           "detail"])
-    return obs_df, rep_df
+
+
+def _detect_view(path: Path, k: int, t: int, tg: pd.DataFrame, cam, level, estimator,
+                 orientation: int, rod_diameter_mm, keep_flagged, params):
+    # observation rows and report rows of one image (camera k, translation t; tg: its targets)
+    n_rods = int(tg["rod"].max()) + 1
+    X = np.full(n_rods, np.nan)
+    Y = np.full(n_rods, np.nan)
+    X[tg["rod"]], Y[tg["rod"]] = tg["X_w"], tg["Y_w"]
+    img = load_line_image(path, level)
+    if cam is not None and img.pixels.shape[1] != cam.width_px:
+        raise ImageError(f"{path}: {img.pixels.shape[1]} px wide, but "
+                         f"rig.json gives camera {k} {cam.width_px} px")
+    res = detect_rods(img, cam, X, Y, rod_diameter_mm=rod_diameter_mm, estimator=estimator,
+                      orientation=orientation, params=params)
+    name = path.name
+    report = [(k, t, -1, name, problem, detail) for problem, detail in _image_problems(res, n_rods)]
+    # a rod lost in a clipped image is reported as saturated, not as not found
+    sat_pct = 100.0 * float(np.mean(img.saturated))
+    obs = []
+    listed = set(tg["rod"])
+    for r in res.itertuples():
+        if r.rod not in listed:
+            continue
+        report += [(k, t, r.rod, name, problem, detail)
+                   for problem, detail in _rod_problems(r, sat_pct, img.saturation_level)]
+        if r.found and (keep_flagged or not (r.saturated or r.ambiguous)):
+            obs.append((k, t, r.rod, X[r.rod], Y[r.rod], r.u_px))
+    return obs, report
+
+
+def _rod_problems(r, sat_pct: float, level_dn: float) -> list[tuple[str, str]]:
+    # (problem, detail) of one rod row of detect_rods; sat_pct: % of the image clipped
+    if not r.found:
+        if r.reason == "unidentified":          # reported once for the image
+            return []
+        if sat_pct >= SATURATED_IMAGE_PCT:
+            return [("saturated", f"not found; {sat_pct:.0f}% of the image at the clipping "
+                                  f"level {level_dn:g} DN")]
+        return [("missing", r.reason)]
+    return [(flag, f"u = {r.u_px:.2f} px") for flag in ("saturated", "ambiguous")
+            if getattr(r, flag)]
+
+
+def _image_problems(res: pd.DataFrame, n_rods: int) -> list[tuple[str, str]]:
+    # (problem, detail) of the image as a whole: peaks left over, or rods not identified
+    out = []
+    for extra in ("extra_peaks", "unidentified_peaks"):
+        if res.attrs.get(extra):
+            detail = (f"{res.attrs[extra]} peak(s) not matched to a rod" if
+                      extra == "extra_peaks" else f"only {res.attrs[extra]} of {n_rods}"
+                      " peaks and no predicted positions: rods not identified")
+            out.append((extra.replace("_peaks", ""), detail))
+    return out
