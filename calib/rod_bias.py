@@ -47,7 +47,16 @@ import numba
 import numpy as np
 from scipy import signal, special
 
-from .detect import detect_line, estimate_centre
+from .detect import (
+    detect_line,
+    estimate_centre,
+    neighbour_flag,
+    spot_window,
+    valley_index,
+    wide_spots,
+    window_threshold,
+)
+from .detector_params import DEFAULT_DETECTOR, DetectorParams
 from .errors import InputError
 from .lasers import Illumination
 from .model import CameraParams, camera_coords, jacobian_world, project
@@ -221,11 +230,13 @@ def predict_profile(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int =
 
 
 def detect_profile(cam: CameraParams, line, X_w, Y_w, rod_diameter_mm: float,
-                   estimator: str = "centroid", offset_px: int = 0):
+                   estimator: str = "centroid", offset_px: int = 0,
+                   params: DetectorParams = DEFAULT_DETECTOR):
     """Per-rod detection on one line (a rendered or a predicted one), as ``linescan detect``:
     :func:`calib.detect.detect_line` with :func:`calib.rod_matching.group_px_for`, then
     :func:`calib.rod_matching.match_rods` against the axes' projections, with the
-    predicted occlusions. ``offset_px`` is the pixel index of ``line[0]``.
+    predicted occlusions. ``offset_px`` is the pixel index of ``line[0]``; ``params``: the
+    detector's (:mod:`calib.detector_params`).
 
     Returns
     -------
@@ -237,16 +248,14 @@ def detect_profile(cam: CameraParams, line, X_w, Y_w, rod_diameter_mm: float,
     group = group_px_for(cam, X_w, Y_w, rod_diameter_mm)
     if np.ndim(group) != 0:                       # to the line's own pixel index
         group = (group[0] - offset_px, group[1])
-    peaks = detect_line(np.asarray(line, float), None, estimator, group_px=group)
+    peaks = detect_line(np.asarray(line, float), None, estimator, group_px=group, params=params)
     peaks["u_px"] += offset_px
-    return match_rods(peaks, len(X_w), pred, width_px=cam.width_px, occluded=occ)
+    return match_rods(peaks, len(X_w), pred, width_px=cam.width_px, occluded=occ, params=params)
 
 
-def _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill, window_rel=0.02, margin_px=2,
-                  min_separation_px=6.0, merge_valley=0.5, max_width_ratio=1.6):
-    # The window rule of calib.detect.detect_line on a noise-free line (threshold
-    # window_rel x the spot's height, margin, never past the valley towards a neighbour),
-    # one spot per rod, then the detector's own estimator on it.
+def _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill, params):
+    # The window and flag rules of calib.detect.detect_line (its own functions) on a
+    # noise-free line, one spot per rod, then the detector's own estimator on it.
     prof = own.sum(axis=0)
     n = len(own)
     u = np.full(n, np.nan)
@@ -259,7 +268,7 @@ def _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill, window_rel=0.02, margin_p
     for k, j in enumerate(order):
         i = peak[j]
         h = prof[i]
-        t = window_rel * h
+        t = window_threshold(0.0, h, params)          # noise-free: the relative threshold
         sup = np.flatnonzero(own[j] >= t)
         if sup.size == 0 or np.any(np.diff(sup) > 1):
             # a sliver under a neighbour's spot, or humps split by a dark gap: whether the
@@ -272,37 +281,30 @@ def _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill, window_rel=0.02, margin_p
             return None
         left = peak[order[k - 1]] if k > 0 else None
         right = peak[order[k + 1]] if k < len(order) - 1 else None
-        lim_lo = 0 if left is None else left + int(np.argmin(prof[left:i + 1]))
-        lim_hi = W - 1 if right is None else i + int(np.argmin(prof[i:right + 1]))
-        a, b = max(a, lim_lo), min(b, lim_hi)
-        while a > lim_lo and prof[a - 1] > t:
-            a -= 1
-        while b < lim_hi and prof[b + 1] > t:
-            b += 1
-        a, b = max(lim_lo, a - margin_px), min(lim_hi, b + margin_px)
+        lim_lo = 0 if left is None else valley_index(prof, left, i)
+        lim_hi = W - 1 if right is None else valley_index(prof, i, right)
+        a, b = spot_window(prof, max(a, lim_lo), min(b, lim_hi), lim_lo, lim_hi, t,
+                           params.window_margin_px)
         if a > b:
             return None
         u[j] = lo + estimate_centre(prof[a:b + 1], np.arange(a, b + 1), ill.estimator, i - a)
         for q in (k - 1, k + 1):
-            if 0 <= q < len(order):
-                m = peak[order[q]]
-                valley = prof[min(i, m):max(i, m) + 1].min()
-                if abs(m - i) < min_separation_px or valley > merge_valley * min(h, prof[m]):
-                    amb[j] = True
+            if 0 <= q < len(order) and neighbour_flag(prof, i, peak[order[q]], params):
+                amb[j] = True
         if lo + a <= 0 or lo + b >= cam.width_px - 1:
             amb[j] = True
     if len(order) >= 3:               # two spots merged into one maximum ("wide")
         with warnings.catch_warnings():   # a zero-width sliver: width 0, never "wide"
             warnings.filterwarnings("ignore", message="some peaks have a (prominence|width) of 0")
             fwhm = signal.peak_widths(prof, peak[order], rel_height=0.5)[0]
-        amb[np.asarray(order)] |= fwhm > max_width_ratio * np.median(fwhm)
+        amb[np.asarray(order)] |= wide_spots(fwhm, params)
     gaps = np.abs(u_axis[:, None] - u_axis[None, :]) + np.diag(np.full(n, np.inf))
-    amb |= occ | (gaps.min(axis=1, initial=np.inf) < min_separation_px)
+    amb |= occ | (gaps.min(axis=1, initial=np.inf) < params.min_separation_px)
     return u, has & np.isfinite(u), amb
 
 
 def predict_image(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int = N_ARC,
-                  path: str = "fast") -> ImageBias:
+                  path: str = "fast", params: DetectorParams = DEFAULT_DETECTOR) -> ImageBias:
     """Predicted detection bias of every rod of one image (one camera, one placement).
 
     Parameters
@@ -323,6 +325,8 @@ def predict_image(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int = N
         where a rod's spot is split by a dark gap (two humps: whether the detector
         groups them depends on its peak finder) goes the ``"detect"`` way. Both agree
         to ~1e-12 px (centroid) on the validation images (``tests/test_rod_bias.py``).
+    params : DetectorParams
+        The detector's parameters (:mod:`calib.detector_params`), on both paths.
 
     Returns
     -------
@@ -342,7 +346,7 @@ def predict_image(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int = N
     if own.size == 0 or own.max() <= 0:
         return ImageBias(u_axis, nan, nan, np.zeros(n, bool), np.zeros(n, bool))
     if path == "fast":
-        fast = _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill)
+        fast = _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill, params)
         if fast is not None:
             u, found, amb = fast
             return ImageBias(u_axis, u, u - u_axis, found, amb)
@@ -354,7 +358,7 @@ def predict_image(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int = N
     line = np.zeros(b - a)
     i0, i1 = max(lo, a), min(lo + prof.size, b)
     line[i0 - a:i1 - a] = prof[i0 - lo:i1 - lo]
-    res = detect_profile(cam, line, X_w, Y_w, ill.rod_diameter_mm, ill.estimator, a)
+    res = detect_profile(cam, line, X_w, Y_w, ill.rod_diameter_mm, ill.estimator, a, params)
     u = res["u_px"].to_numpy(float)
     return ImageBias(u_axis, u, u - u_axis, res["found"].to_numpy(bool),
                      res["ambiguous"].to_numpy(bool))
