@@ -272,9 +272,10 @@ def detect_line(profile_or_image, n_expected: int | None = None, estimator: str 
     DataFrame
         Columns ``u_px, amplitude`` (height above background, DN), ``width_px`` (FWHM),
         ``prominence, saturated, ambiguous, note`` (why: edge, close, merged, wide,
-        saturated; "multi" is informative only) and ``window_lo, window_hi`` (the
-        estimation window, inclusive pixel indices), sorted by ``u_px``;
-        ``attrs["noise_sigma"]`` is the noise of the averaged profile, DN.
+        saturated; "multi" and "centroid_fallback", a Gaussian fit that failed, are
+        informative only) and ``window_lo, window_hi`` (the estimation window, inclusive
+        pixel indices), sorted by ``u_px``; ``attrs["noise_sigma"]`` is the noise of the
+        averaged profile, DN.
     """
     if estimator not in ESTIMATORS:
         raise InputError(f"unknown estimator {estimator!r}; choose one of {', '.join(ESTIMATORS)}")
@@ -362,7 +363,8 @@ def _spot_row(r, sigma, spots: _Spots, j, prom, clipped, estimator, params) -> l
     hi_lim = W - 1 if j == n - 1 else valley_index(r, spots.last[j], spots.first[j + 1])
     a, b = spot_window(r, spots.first[j], spots.last[j], lo_lim, hi_lim,
                        window_threshold(sigma, h, params), params.window_margin_px)
-    u = estimate_centre(r[a:b + 1], np.arange(a, b + 1), estimator, i - a)
+    u, fell_back = estimate_centre_with_fallback(r[a:b + 1], np.arange(a, b + 1), estimator,
+                                                 i - a)
     notes = ["multi"] if len(spots.members[j]) > 1 else []
     if a == 0 or b == W - 1:
         notes.append("edge")
@@ -372,6 +374,8 @@ def _spot_row(r, sigma, spots: _Spots, j, prom, clipped, estimator, params) -> l
     sat = bool(clipped is not None and clipped[a:b + 1].any())
     if sat:
         notes.append("saturated")
+    if fell_back:
+        notes.append("centroid_fallback")
     return [u, float(h), _fwhm(r, i), float(prom[spots.members[j]].max()), sat, False, notes,
             int(a), int(b)]
 

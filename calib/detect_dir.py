@@ -254,8 +254,11 @@ def _rod_problems(r, sat_pct: float, level_dn: float) -> list[tuple[str, str]]:
             return [("saturated", f"not found; {sat_pct:.0f}% of the image at the clipping "
                                   f"level {level_dn:g} DN")]
         return [("missing", r.reason)]
-    return [(flag, f"u = {r.u_px:.2f} px") for flag in ("saturated", "ambiguous")
-            if getattr(r, flag)]
+    out = [(flag, f"u = {r.u_px:.2f} px") for flag in ("saturated", "ambiguous")
+           if getattr(r, flag)]
+    if "centroid_fallback" in r.note.split(";"):       # kept, but never silently
+        out.append(("fallback", f"u = {r.u_px:.2f} px: the Gaussian fit failed, centroid used"))
+    return out
 
 
 def _image_problems(res: pd.DataFrame, n_rods: int) -> list[tuple[str, str]]:

@@ -30,7 +30,7 @@ from .line_image import LineImage, load_line_image
 from .model import CameraParams, camera_coords, project
 
 ROD_COLUMNS = ("rod", "found", "u_px", "u_pred_px", "amplitude", "width_px", "saturated",
-               "ambiguous", "reason")
+               "ambiguous", "reason", "note")
 
 
 def _align(pu, qu, gate, shift):
@@ -92,9 +92,10 @@ def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u_px=None, orientatio
     -------
     DataFrame
         One row per rod: ``rod, found, u_px, u_pred_px, amplitude, width_px, saturated,
-        ambiguous, reason`` (ambiguous also when another rod's predicted centre lies in
-        the spot's estimation window: two rods taken as one; reason "" when found, else
-        "not_found", "occluded", "outside_field" or "unidentified");
+        ambiguous, reason, note`` (ambiguous also when another rod's predicted centre lies
+        in the spot's estimation window: two rods taken as one; reason "" when found, else
+        "not_found", "occluded", "outside_field" or "unidentified"; note: that of the
+        matched spot, :func:`calib.detect.detect_line`, "" for a rod not found);
         ``attrs["extra_peaks"]`` counts unmatched peaks, ``attrs["shift_px"]`` the common
         shift.
     """
@@ -110,14 +111,15 @@ def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u_px=None, orientatio
            "width_px": np.full(n_rods, np.nan), "saturated": np.zeros(n_rods, bool),
            "ambiguous": np.zeros(n_rods, bool)}
     reason = np.full(n_rods, "not_found", dtype=object)
+    note = np.full(n_rods, "", dtype=object)
     occ = np.zeros(n_rods, bool) if occluded is None else np.asarray(occluded, bool)
     shift = 0.0
     if predicted_u_px is None:
         pk = _most_prominent(pk, n_rods)
         if len(pk) < n_rods:               # which rods are missing cannot be told from order
             reason[:] = "unidentified"
-            return _rod_table(col, reason, dict(extra_peaks=0, shift_px=0.0,
-                                                unidentified_peaks=len(pk)))
+            return _rod_table(col, reason, note, dict(extra_peaks=0, shift_px=0.0,
+                                                      unidentified_peaks=len(pk)))
         pairs = [(i, i if orientation == 1 else n_rods - 1 - i) for i in range(n_rods)]
         extra = len(peaks) - n_rods
     else:
@@ -126,11 +128,11 @@ def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u_px=None, orientatio
         pairs, shift = _align_to_predictions(pk["u_px"].to_numpy(), col["u_pred_px"], rods,
                                              max_offset_px)
         extra = len(pk) - len(pairs)
-    _copy_matched(col, reason, pk, pairs)
+    _copy_matched(col, reason, note, pk, pairs)
     if predicted_u_px is not None:
         _flag_crowded(col, occ, params)
         _flag_shared_windows(col, pk, pairs, shift)
-    return _rod_table(col, reason, dict(extra_peaks=int(max(extra, 0)), shift_px=shift))
+    return _rod_table(col, reason, note, dict(extra_peaks=int(max(extra, 0)), shift_px=shift))
 
 
 def _most_prominent(pk: pd.DataFrame, n: int) -> pd.DataFrame:
@@ -177,7 +179,7 @@ def _align_to_predictions(pu, pred, rods, max_offset_px):
     return [(i, int(rods[j])) for i, j in pairs], shift
 
 
-def _copy_matched(col, reason, pk, pairs) -> None:
+def _copy_matched(col, reason, note, pk, pairs) -> None:
     if not pairs:
         return
     i_pk, i_rod = (np.array(v) for v in zip(*pairs))
@@ -187,6 +189,8 @@ def _copy_matched(col, reason, pk, pairs) -> None:
     for c in ("saturated", "ambiguous"):
         col[c][i_rod] = pk[c].to_numpy(bool)[i_pk]
     reason[i_rod] = ""
+    if "note" in pk.columns:
+        note[i_rod] = pk["note"].to_numpy(object)[i_pk]
 
 
 def _flag_crowded(col, occ, params) -> None:
@@ -213,8 +217,8 @@ def _flag_shared_windows(col, pk, pairs, shift) -> None:
             col["ambiguous"][rod] = True
 
 
-def _rod_table(col: dict, reason, attrs: dict) -> pd.DataFrame:
-    out = pd.DataFrame({"rod": np.arange(len(reason)), **col, "reason": reason})
+def _rod_table(col: dict, reason, note, attrs: dict) -> pd.DataFrame:
+    out = pd.DataFrame({"rod": np.arange(len(reason)), **col, "reason": reason, "note": note})
     out.attrs.update(attrs)
     return out
 

@@ -491,3 +491,45 @@ def test_experiments_and_linescan_detect_give_identical_u():
                 else:
                     assert np.isnan(v)
     assert n_compared == len(obs) > 50
+
+
+# -- nothing silent: a Gaussian fit that falls back to the centroid says so ------------------
+
+
+def test_gaussian_fallback_to_the_centroid_leaves_a_note():
+    from calib.detect import estimate_centre_with_fallback, subtract_background
+
+    # a narrow spot on the first pixel: its window holds 4 samples, too few for the fit
+    prof = gauss_px(300, 0.2, 0.5, 1000.0) + gauss_px(300, 150.3, 1.0, 1000.0)
+    d = detect_line(prof, estimator="gaussian")
+    assert len(d) == 2
+    edge, inner = d.iloc[0], d.iloc[1]
+    assert edge["note"] == "edge;centroid_fallback"
+    assert "centroid_fallback" not in inner["note"]
+    x = np.arange(int(edge["window_lo"]), int(edge["window_hi"]) + 1)
+    r = subtract_background(prof)[0][x]
+    assert x.size < 5 and edge["u_px"] == estimate_centre(r, x, "centroid")
+    assert estimate_centre_with_fallback(r, x, "gaussian") == (edge["u_px"], True)
+    assert estimate_centre_with_fallback(r, x, "centroid") == (edge["u_px"], False)
+    # the other estimators never fall back, so never note it
+    for est in ("centroid", "parabola"):
+        assert not detect_line(prof, estimator=est)["note"].str.contains("fallback").any()
+
+
+def test_gaussian_fallback_is_reported_by_detect_directory(tmp_path, monkeypatch):
+    import calib.detect
+
+    make_dir(tmp_path / "d", n_translations=2)
+    fitted, fit_report = detect_directory(tmp_path / "d", estimator="gaussian")
+    assert not (fit_report["problem"] == "fallback").any()
+
+    def fail(*args, **kw):
+        raise np.linalg.LinAlgError("singular")
+
+    monkeypatch.setattr(calib.detect, "least_squares_lm", fail)
+    obs, report = detect_directory(tmp_path / "d", estimator="gaussian")
+    centroid, _ = detect_directory(tmp_path / "d", estimator="centroid")
+    fb = report[report["problem"] == "fallback"]
+    assert len(obs) == len(fitted) and len(fb) == len(obs)       # kept, and each one said
+    assert fb["detail"].str.contains("centroid used").all()
+    np.testing.assert_array_equal(obs["u"], centroid["u"])
