@@ -24,6 +24,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from calib import calibrate, synthetic
+from calib.defaults import DEFAULT_SIGMA_PX
 from calib.init_linear import init_camera
 from calib.observations import validate_observations
 from calib.refine import LM_TOL, residual_jacobian
@@ -60,7 +61,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=300)
     args = ap.parse_args(argv)
-    obs = synthetic.observe(synthetic.table1_rig(), synthetic.target_points(), 0.43,
+    obs = synthetic.observe(synthetic.table1_rig(), synthetic.target_points(),
+                            DEFAULT_SIGMA_PX,
                             np.random.default_rng(20220621))
     per = validate_observations(obs)
     model = calibrate_arrays(per)

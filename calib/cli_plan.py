@@ -11,7 +11,7 @@ import dataclasses
 import io
 from pathlib import Path
 
-from .defaults import PLAN_BIAS_BOUND_PX
+from .defaults import DEFAULT_SIGMA_PX, PLAN_BIAS_BOUND_PX, PLAN_GAP_PX
 from .fileio import write_atomic
 
 EPILOG = """examples:
@@ -193,16 +193,17 @@ def add_parsers(subparsers) -> None:
                    help="number of translations (default: the rig's)")
     p.add_argument("--out", metavar="PLAN.toml", default=None, help="placement block to write")
     p.add_argument("--score", action="store_true", help="score the rig's own placement")
-    p.add_argument("--gap-px", type=float, default=15.0, metavar="G",
-                   help="least distance between two rods' images, px (default 15)")
+    p.add_argument("--gap-px", type=float, default=PLAN_GAP_PX, metavar="G",
+                   help=f"least distance between two rods' images, px (default {PLAN_GAP_PX:g})")
     p.add_argument("--bias-bound-px", type=float, default=PLAN_BIAS_BOUND_PX, metavar="B",
                    help="largest predicted lit-arc shadow bias per rod, px (default "
                         f"{PLAN_BIAS_BOUND_PX:g}: twice the 0.05 px Monte Carlo floor of a "
                         "detected centre at 256 spp)")
     p.add_argument("--no-bias", action="store_true",
                    help="count no bias (gap and occlusion constraints only)")
-    p.add_argument("--sigma-px", type=float, default=0.43, metavar="S",
-                   help="pixel noise of the calibration observations, px (default 0.43)")
+    p.add_argument("--sigma-px", type=float, default=DEFAULT_SIGMA_PX, metavar="S",
+                   help="pixel noise of the calibration observations, px (default "
+                        f"{DEFAULT_SIGMA_PX:g})")
     p.add_argument("--reference", default="zigzag", metavar="REF",
                    help="layout to compare with and hold the plan to: 'zigzag' (default) or a "
                         "rig TOML whose placement is taken")

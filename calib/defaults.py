@@ -15,6 +15,11 @@ DEFAULT_ROD_DIAMETER_MM = 10.0
 #: Default bound on a rod's predicted shadow bias in ``linescan plan``, px: twice the Monte
 #: Carlo floor of a detected centre (0.05 px RMS at 256 spp, docs/rendering.md).
 PLAN_BIAS_BOUND_PX = 0.1
+#: Pixel noise of Table 1's observations, px: the i.i.d. sigma whose expected reprojection
+#: RMS is Table 1's 0.40 px (sigma sqrt((56 - 8) / 56) = 0.398 px; docs/experiments.md).
+DEFAULT_SIGMA_PX = 0.43
+#: Default least distance in ``linescan plan`` between two rods' images, px.
+PLAN_GAP_PX = 15.0
 # -- the detector (calib.detector_params.DetectorParams; meaning: docs/detection.md) --------
 #: A peak's least height and prominence above the background, in noise sigmas.
 DETECT_MIN_SNR = 6.0

@@ -52,7 +52,7 @@ import numpy as np
 import pandas as pd
 
 from . import uncertainty as unc
-from .defaults import PLAN_BIAS_BOUND_PX
+from .defaults import DEFAULT_SIGMA_PX, PLAN_BIAS_BOUND_PX, PLAN_GAP_PX
 from .errors import RigError
 from .layout_bias import row_bias
 from .model import project
@@ -79,7 +79,7 @@ REFERENCE_FIGURES = ("mean_sigma_X_mm", "max_sigma_X_mm", "mean_sigma_Y_mm", "ma
 BIAS_BOUND_PX = PLAN_BIAS_BOUND_PX
 
 
-def predicted_sigma(cameras, X_cal, Y_cal, X_w, Y_w, sigma_px: float = 0.43):
+def predicted_sigma(cameras, X_cal, Y_cal, X_w, Y_w, sigma_px: float = DEFAULT_SIGMA_PX):
     """Predicted 1σ (σ_X, σ_Y) mm of points measured at ``(X_w, Y_w)`` after calibrating on
     ``(X_cal, Y_cal)`` with i.i.d. pixel noise ``sigma_px`` (Cramér–Rao bound, Eq. 14).
 
@@ -198,7 +198,7 @@ def _objective(rig, X, Y, gap, occ, shadow, total, field: FieldGrid, *, sigma_px
 
 
 def score_batch(rig: PlanRig, placements, *, bias_table, lone_table, field: FieldGrid,
-                sigma_px: float = 0.43, gap_px: float = 15.0,
+                sigma_px: float = DEFAULT_SIGMA_PX, gap_px: float = PLAN_GAP_PX,
                 bias_limit_px: float = BIAS_BOUND_PX, bias_weight: float = 1.0,
                 reference: dict | None = None) -> np.ndarray:
     """The objective of many layouts at once, the bias from the tables (the search).
@@ -221,7 +221,8 @@ def score_batch(rig: PlanRig, placements, *, bias_table, lone_table, field: Fiel
                       reference=reference, field_biased=bias_table is not None)[-1]
 
 
-def score_layout(rig: PlanRig, placement, *, sigma_px: float = 0.43, gap_px: float = 15.0,
+def score_layout(rig: PlanRig, placement, *, sigma_px: float = DEFAULT_SIGMA_PX,
+                 gap_px: float = PLAN_GAP_PX,
                  bias_fn="model", bias_limit_px: float = BIAS_BOUND_PX, bias_weight: float = 1.0,
                  reference: dict | None = None, grid=(11, 9), field: FieldGrid | None = None,
                  with_tables: bool = True) -> LayoutScore:

@@ -32,6 +32,7 @@ import numpy as np
 import pandas as pd
 from scipy.optimize import differential_evolution, minimize
 
+from .defaults import PLAN_GAP_PX
 from .errors import RigError
 from .layout_bias import LoneTable, ShadowTable
 from .layout_score import (
@@ -209,7 +210,7 @@ def plan_layout(rig: PlanRig, n_translations: int | None = None, *, seed: int = 
     best = score_layout(rig, x.reshape(n, 2), **exact_kw)
     for _ in range(2):     # the tables put a rod a hair over the bound: search inside it
         if best.feasible or "bias_table" not in search_kw or best.rods.min_gap_px.min() < \
-                score_kw.get("gap_px", 15.0) or best.rods.occluded.any():
+                score_kw.get("gap_px", PLAN_GAP_PX) or best.rods.occluded.any():
             break
         search_kw["bias_limit_px"] -= TABLE_TOL_PX
         f = _Objective(rig, n, search_kw)
@@ -217,7 +218,7 @@ def plan_layout(rig: PlanRig, n_translations: int | None = None, *, seed: int = 
         best = score_layout(rig, x.reshape(n, 2), **exact_kw)
     if not best.feasible:
         r = best.rods
-        gap_bad = int((r.min_gap_px < score_kw.get("gap_px", 15.0)).sum())
+        gap_bad = int((r.min_gap_px < score_kw.get("gap_px", PLAN_GAP_PX)).sum())
         raise RigError(f"no layout of {n} translations of {rig.rods} rods satisfies the "
                        f"constraints in this field ({int((~r.ok).sum())} rods violate them: "
                        f"{gap_bad} closer than the gap (least {r.min_gap_px.min():.3g} px), "

@@ -18,6 +18,7 @@ import numpy as np
 import pandas as pd
 
 from calib import synthetic
+from calib.defaults import DEFAULT_SIGMA_PX
 from calib.model import project
 
 #: Both calibration methods, in the order the reports list them.
@@ -35,7 +36,7 @@ SPACING_MM = 100.0
 #: i.i.d. Gaussian pixel noise of the analytic observations, px. Chosen so that
 #: the reprojection RMS is near Table 1's 0.40 px. With N = 56 points and p = 8
 #: parameters per camera, E[RMS] = σ·sqrt((N − p)/N) = 0.43 · 0.926 = 0.398 px.
-SIGMA_PX = 0.43
+SIGMA_PX = DEFAULT_SIGMA_PX
 
 #: The 21 test points of Table 2, shape (21, 2), mm.
 TEST_POINTS_MM = np.asarray(synthetic.TABLE2_POINTS)
