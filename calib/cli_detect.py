@@ -16,6 +16,7 @@ from .fileio import write_atomic
 EXAMPLES = """examples:
   linescan detect out/render --out obs.csv
   linescan detect grabbed/ --orientation 1:-1,2:+1 --saturation-level 4095 --out obs.csv
+  linescan detect out/render --detector min_separation_px=8,window_margin_px=3 --out obs.csv
 """
 
 
@@ -72,6 +73,7 @@ def summarise(obs, report, max_lines: int = 20) -> str:
 def run_detect(args) -> int:
     from .cli import refuse_overwrite
     from .detect_dir import detect_directory
+    from .detector_params import DEFAULT_DETECTOR, parse_detector_params
 
     out = Path(args.out)
     refuse_overwrite([("--out", out), ("--report", args.report)], detect_inputs(args.dir))
@@ -79,10 +81,11 @@ def run_detect(args) -> int:
         if path is not None and not Path(path).parent.is_dir():
             raise InputError(f"{opt}: directory {Path(path).parent} does not exist")
     orientation = parse_orientation(args.orientation) if args.orientation else None
+    params = parse_detector_params(args.detector) if args.detector else DEFAULT_DETECTOR
     obs, report = detect_directory(args.dir, estimator=args.estimator, orientation=orientation,
                                    saturation_level=args.saturation_level,
                                    rod_diameter_mm=args.rod_diameter_mm,
-                                   keep_flagged=args.keep_flagged)
+                                   keep_flagged=args.keep_flagged, params=params)
     if obs.empty:
         counts = report["problem"].value_counts()
         found = f" ({', '.join(f'{v} {k}' for k, v in counts.items())})" if len(counts) else ""
@@ -116,4 +119,7 @@ def add_parsers(subparsers) -> None:
                    help="rod diameter, only to predict occlusions (default: %(default)g)")
     p.add_argument("--keep-flagged", action="store_true",
                    help="also write saturated and ambiguous rods")
+    p.add_argument("--detector", metavar="NAME=VALUE,...",
+                   help="detector parameters other than the defaults, e.g. min_separation_px=8 "
+                        "(names: calib.detector_params.DetectorParams, docs/detection.md)")
     p.set_defaults(func=run_detect)

@@ -2,11 +2,12 @@
 
 SYNOPSIS::
 
-    from calib.detector_params import DEFAULT_DETECTOR, DetectorParams
+    from calib.detector_params import DEFAULT_DETECTOR, DetectorParams, parse_detector_params
     params = DetectorParams(min_separation_px=8.0)     # the others from calib.defaults
     peaks = detect_line(img, params=params)            # calib.detect
     rods = match_rods(peaks, 8, u_pred_px, params=params)   # calib.rod_matching
     wider = params.replace(window_margin_px=3)         # a new value; params is unchanged
+    params = parse_detector_params("min_separation_px=8")   # linescan detect --detector
 
 :func:`calib.detect.detect_line`, :func:`calib.rod_matching.match_rods` (and the functions
 above them: ``detect_image``, ``detect_rods``, ``detect_directory``) and the bias model's
@@ -109,3 +110,23 @@ class DetectorParams:
 
 #: The detector as ``linescan detect`` runs it.
 DEFAULT_DETECTOR = DetectorParams()
+
+
+def parse_detector_params(text: str, base: DetectorParams = DEFAULT_DETECTOR) -> DetectorParams:
+    """``"min_separation_px=8,window_margin_px=3"`` → ``base`` with those values
+    (``linescan detect --detector``); a malformed item, an unknown name or an impossible
+    value is an InputError."""
+    changes = {}
+    for item in text.split(","):
+        name, sep, value = (part.strip() for part in item.partition("="))
+        if not sep or not name:
+            raise InputError(f"--detector: expected NAME=VALUE items like min_separation_px=8, "
+                             f"got {item.strip()!r}")
+        try:
+            changes[name] = int(value)
+        except ValueError:
+            try:
+                changes[name] = float(value)
+            except ValueError:
+                raise InputError(f"--detector: {name} must be a number, got {value!r}") from None
+    return base.replace(**changes)

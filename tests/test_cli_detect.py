@@ -116,3 +116,16 @@ def test_corrupt_manifest_does_not_switch_off_the_saturation_check(tmp_path, cap
     # the user's explicit level makes the manifest unnecessary
     assert main(["detect", str(tmp_path / "d"), "--out", str(out),
                  "--saturation-level", "4095"]) == 0
+
+
+def test_cli_detect_detector_option(tmp_path):
+    make_dir(tmp_path / "d", n_translations=2)
+    runs = {}
+    for name, extra in (("default", []),
+                        ("explicit", ["--detector", "min_snr=6,window_margin_px=2"]),
+                        ("margin0", ["--detector", "window_margin_px=0"])):
+        out = tmp_path / f"{name}.csv"
+        assert main(["detect", str(tmp_path / "d"), "--out", str(out), *extra]) == 0
+        runs[name] = out.read_bytes()
+    assert runs["explicit"] == runs["default"]
+    assert runs["margin0"] != runs["default"]

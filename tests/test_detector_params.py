@@ -98,3 +98,16 @@ def test_bias_model_fast_path_follows_the_detector_parameters(change):
             base = predict_image(cam, g["X_w"], g["Y_w"], ill)
             moved = max(moved, float(np.nanmax(np.abs(fast.bias_px - base.bias_px))))
     assert moved > 1e-6
+
+
+def test_parse_detector_params():
+    from calib.detector_params import parse_detector_params
+
+    p = parse_detector_params(" min_separation_px = 8, window_margin_px=3")
+    assert p == DEFAULT_DETECTOR.replace(min_separation_px=8.0, window_margin_px=3)
+    assert isinstance(p.window_margin_px, int)
+    for text, match in (("min_snr", "NAME=VALUE"), ("=3", "NAME=VALUE"),
+                        ("min_snr=x", "must be a number"), ("nope=1", "unknown detector"),
+                        ("merge_valley=2", "merge_valley must be")):
+        with pytest.raises(InputError, match=match):
+            parse_detector_params(text)
