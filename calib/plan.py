@@ -32,6 +32,7 @@ import numpy as np
 import pandas as pd
 from scipy.optimize import differential_evolution, minimize
 
+from .defaults import PLAN_GAP_PX
 from .errors import InputError, RigError
 from .layout_bias import LoneTable, ShadowTable
 from .layout_score import (
@@ -194,7 +195,7 @@ def plan_layout(rig: PlanRig, n_translations: int | None = None, *, seed: int = 
 
 def _gap_px(score_kw) -> float:
     """The least image distance between two rods the plan asks for, px."""
-    return score_kw.get("gap_px", 15.0)
+    return score_kw.get("gap_px", PLAN_GAP_PX)
 
 
 def _reference(reference, zigzag):

@@ -23,7 +23,8 @@ IDS = ["eq7-cam1", "eq7-cam2", "poly-cubic", "poly-quintic", "poly-eq7"]
 
 def test_every_lens_model_has_the_triplet_with_one_signature():
     for name in ("distort", "undistort", "jacobian"):
-        sigs = {str(inspect.signature(getattr(type(m), name))) for m in (e.lens for e in METHODS.values())}
+        lenses = [e.lens for e in METHODS.values()]
+        sigs = {str(inspect.signature(getattr(type(m), name))) for m in lenses}
         assert len(sigs) == 1, (name, sigs)
 
 
