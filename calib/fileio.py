@@ -4,7 +4,8 @@ SYNOPSIS::
 
     from calib.fileio import write_atomic
     write_atomic("model.json", text)            # str -> UTF-8
-    write_atomic("line.npy", raw_bytes)         # bytes as they are
+    write_atomic("line.npy", raw_bytes)         # bytes (or any buffer) as they are
+    write_atomic_chunks("big.csv", pieces)      # an iterable of bytes, streamed
 
 The data go to a hidden temporary file beside the target, are flushed and
 fsync'ed, then ``os.replace`` d over the target, so a reader sees the old file or
@@ -18,7 +19,7 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["write_atomic", "save_figure", "umask_mode"]
+__all__ = ["write_atomic", "write_atomic_chunks", "save_figure", "umask_mode"]
 
 
 def umask_mode(base: int = 0o666) -> int:
@@ -35,16 +36,27 @@ def write_atomic(path, data: str | bytes) -> Path:
     ----------
     path : str or os.PathLike
         Target file. Its folder must exist.
-    data : str or bytes
-        Text (written as UTF-8) or raw bytes.
+    data : str or bytes-like
+        Text (written as UTF-8) or raw bytes (``bytes``, ``memoryview``, any buffer:
+        written without a copy).
 
     Raises
     ------
     OSError
         With ``filename`` set to ``path`` (not to the temporary file).
     """
+    raw = data.encode("utf-8") if isinstance(data, str) else memoryview(data)
+    return write_atomic_chunks(path, (raw,))
+
+
+def write_atomic_chunks(path, chunks) -> Path:
+    """Write the concatenation of ``chunks`` (an iterable of bytes-like) to ``path`` atomically.
+
+    As :func:`write_atomic`, for output made piece by piece: each chunk is written
+    as it comes, so the whole file is never held in memory. If producing a chunk
+    raises, the target is left as it was.
+    """
     path = Path(path)
-    raw = data.encode("utf-8") if isinstance(data, str) else bytes(data)
     parent = path.parent if str(path.parent) else Path(".")
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
@@ -52,7 +64,8 @@ def write_atomic(path, data: str | bytes) -> Path:
         raise OSError(exc.errno, exc.strerror, str(path)) from None
     try:
         with os.fdopen(fd, "wb") as fh:
-            fh.write(raw)
+            for chunk in chunks:
+                fh.write(chunk)
             fh.flush()
             os.fsync(fh.fileno())
         os.chmod(tmp, umask_mode())          # mkstemp makes 0600; a plain open() would not
