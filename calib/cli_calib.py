@@ -8,11 +8,9 @@ atomically, and nothing is written when anything fails.
 from __future__ import annotations
 
 import argparse
-import io
 import sys
 
 from .errors import InputError, MeasurementError
-from .fileio import write_atomic
 
 # numpy, pandas and the fitting code are imported inside the commands: `linescan --help`
 # must not pay for them.
@@ -35,10 +33,14 @@ MEASURE_EPILOG = """examples:
   linescan measure model.json pairs.csv --out points.csv
   linescan measure model.json pairs.csv --out points.csv --sigma-px 0.3 --invalid nan
   linescan measure model.json pairs.csv --out points.csv --correct-bias
+  linescan measure model.json pairs.parquet --out points.parquet
 
 PAIRS.csv has columns u1, u2 (px); other columns are copied to POINTS.csv, which
 adds X_w, Y_w (mm) and their 1-sigma sigma_X, sigma_Y (mm) from the calibration's
 covariance plus pixel noise sigma_px on the pairs (default: the calibration's).
+With --correct-bias, bias_unpredicted is 1 where the rod model could not predict
+the bias (left uncorrected; counted on stderr). A .parquet (or .pq) name is read or
+written as Parquet, anything else as CSV (calib/pairs_io.py).
 """
 
 
@@ -66,67 +68,71 @@ def cmd_calibrate(args) -> int:
 
 def cmd_measure(args) -> int:
     import numpy as np
-    import pandas as pd
 
     from .cli import refuse_overwrite
     from .modelfile import load_model
-    from .observations import read_observations_csv
+    from .pairs_io import read_pairs, write_points
     refuse_overwrite([("--out", args.out)], [("model file", args.model),
                                              ("pairs file", args.pairs)])
     model = load_model(args.model)
-    df = read_observations_csv(args.pairs)
-    if df.empty:
-        raise InputError(f"{args.pairs}: no pairs (only a header line)")
-    missing = [c for c in ("u1", "u2") if c not in df.columns]
-    if missing:
-        raise InputError(f"{args.pairs}: missing column(s) {', '.join(missing)}; "
-                         f"found: {', '.join(map(str, df.columns))}")
-    clash = [c for c in ("X_w", "Y_w", "sigma_X", "sigma_Y") if c in df.columns]
+    pairs = read_pairs(args.pairs)                 # CSV or Parquet; checked (calib.pairs_io)
+    correct = getattr(args, "correct_bias", False)
+    outputs = ("X_w", "Y_w", "sigma_X", "sigma_Y") + (("bias_unpredicted",) if correct else ())
+    clash = [c for c in outputs if c in pairs.table.column_names]
     if clash:
         raise InputError(f"{args.pairs}: already has output column(s) {', '.join(clash)}; "
                          "rename them first")
-    u = {}
-    for c in ("u1", "u2"):
-        v = pd.to_numeric(df[c], errors="coerce")
-        bad = v.isna() & df[c].notna()
-        if bad.any():
-            i = int(np.flatnonzero(bad.to_numpy())[0])
-            raise InputError(f"{args.pairs} line {i + 2}: column {c!r} is not numeric: "
-                             f"{df[c].iloc[i]!r}")
-        u[c] = v.to_numpy(dtype=float)
+    u1, u2 = pairs.u1, pairs.u2
     on_invalid = args.invalid
+    new = {}
     try:
-        if getattr(args, "correct_bias", False):
+        if correct:
             from .bias_correction import measure_corrected
-            X, Y, _ = measure_corrected(model, u["u1"], u["u2"], on_invalid=on_invalid)
+            X, Y, _, unpredicted = measure_corrected(model, u1, u2, on_invalid=on_invalid,
+                                                     return_unpredicted=True)
         else:
-            X, Y = model.measure(u["u1"], u["u2"], on_invalid=on_invalid)
+            X, Y = model.measure(u1, u2, on_invalid=on_invalid)
     except MeasurementError as exc:       # name the file and its 1-based line, not "pair i"
         if not isinstance(exc.index, int):
             raise
         detail = str(exc).removeprefix(f"pair {exc.index}: ").replace("on_invalid='nan'",
                                                                       "--invalid nan")
-        raise MeasurementError(f"{args.pairs} line {exc.index + 2}: {detail}",
+        raise MeasurementError(f"{args.pairs} {pairs.where(exc.index)}: {detail}",
                                index=exc.index) from None
-    out = df.copy()
-    out["X_w"], out["Y_w"] = X, Y
+    new["X_w"], new["Y_w"] = X, Y
     if model.covariance[0] is not None:
-        ok = np.isfinite(X) & np.isfinite(Y)
-        sX = np.full(X.shape, np.nan)
-        sY = np.full(X.shape, np.nan)
-        if ok.any():
-            sX[ok], sY[ok] = model.uncertainty(u["u1"][ok], u["u2"][ok], sigma_px=args.sigma_px)
-        out["sigma_X"], out["sigma_Y"] = sX, sY
+        new["sigma_X"], new["sigma_Y"] = _sigma_xy(model, u1, u2, X, Y, args.sigma_px)
     else:
         print(f"note: model {args.model} ({model.method}) has no parameter covariance; "
               "sigma_X, sigma_Y not written", file=sys.stderr)
-    buf = io.StringIO()
-    out.to_csv(buf, index=False)  # shortest round-trip repr; input columns unchanged
-    write_atomic(args.out, buf.getvalue())
+    if correct:
+        new["bias_unpredicted"] = unpredicted.astype(np.int8)
+        n_un = int(unpredicted.sum())
+        if n_un:
+            print(f"note: {n_un} of {len(u1)} pairs: bias not predictable (the rod model "
+                  "finds no spot there), left uncorrected; flagged in column "
+                  "bias_unpredicted", file=sys.stderr)
+    write_points(args.out, pairs, new)
     n_bad = int((~np.isfinite(X)).sum())
-    print(f"measured {len(out)} pairs ({n_bad} invalid, NaN)" if n_bad
-          else f"measured {len(out)} pairs", f"-> {args.out}")
+    print(f"measured {len(X)} pairs ({n_bad} invalid, NaN)" if n_bad
+          else f"measured {len(X)} pairs", f"-> {args.out}")
     return 0
+
+
+#: Pairs per block of the uncertainty (bounds its (N, 8) Jacobians' memory).
+SIGMA_BLOCK = 1 << 14
+
+
+def _sigma_xy(model, u1, u2, X, Y, sigma_px):
+    """1-sigma of the measured points, block by block; NaN where X, Y are not finite."""
+    import numpy as np
+
+    ok = np.flatnonzero(np.isfinite(X) & np.isfinite(Y))
+    sX, sY = np.full(X.shape, np.nan), np.full(X.shape, np.nan)
+    for i in range(0, ok.size, SIGMA_BLOCK):
+        j = ok[i:i + SIGMA_BLOCK]
+        sX[j], sY[j] = model.uncertainty(u1[j], u2[j], sigma_px=sigma_px)
+    return sX, sY
 
 
 def add_bias_options(p, what: str) -> None:
