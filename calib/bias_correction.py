@@ -221,7 +221,8 @@ def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, fit,
 
 def measure_corrected(model, u1_px, u2_px, ill: Illumination | None = None, *,
                       tol_px: float = TOL_PX, max_iterations: int = MAX_ITERATIONS,
-                      on_invalid: str = "raise", table_above: int = TABLE_ABOVE):
+                      on_invalid: str = "raise", table_above: int = TABLE_ABOVE,
+                      return_unpredicted: bool = False):
     """Triangulate pixel pairs of single rods with their detection bias removed.
 
     Parameters
@@ -238,12 +239,19 @@ def measure_corrected(model, u1_px, u2_px, ill: Illumination | None = None, *,
         :class:`calib.layout_bias.LoneTable` over the measured points (bilinear, within
         ~0.002 px of the model, ``docs/method.md``) instead of one model call per pair,
         camera and iteration; at or below it, the model itself.
+    return_unpredicted : bool
+        Also return which pairs had a bias the model could not predict.
 
     Returns
     -------
     X_w, Y_w : ndarray (N,), mm
     iterations : int
         Triangulations after the first.
+    unpredicted : ndarray of bool (N,)
+        Only with ``return_unpredicted``: pairs measured where the model finds no spot
+        for the rod in camera 1 or 2 (on the table path: where a node next to the point
+        has none), so that camera's bias was left uncorrected (0) in the last
+        iteration. Invalid pairs (NaN) are not counted.
     """
 
     if ill is None:
@@ -259,23 +267,28 @@ def measure_corrected(model, u1_px, u2_px, ill: Illumination | None = None, *,
     n_iter = 0
     ok = np.isfinite(X) & np.isfinite(Y)
     table = _lone_table(cams, ill, X[ok], Y[ok]) if ok.sum() > int(table_above) else None
+    unpredicted = np.zeros(len(u1), bool)
     while n_iter < int(max_iterations):
         n_iter += 1
         new = np.zeros_like(b)
+        unpredicted[:] = False
         ok = np.isfinite(X) & np.isfinite(Y)
         if table is not None:
             new[:, ok] = table(X[ok], Y[ok])
+            unpredicted[ok] = table.unpredicted_at(X[ok], Y[ok]).any(axis=0)
         else:
             for i in np.flatnonzero(ok):
                 for k, cam in enumerate(cams):
                     v = predict_image(cam, [X[i]], [Y[i]], ill).bias_px[0]   # a lone rod
                     new[k, i] = v if np.isfinite(v) else 0.0
+                    unpredicted[i] |= not np.isfinite(v)
         change = float(np.max(np.abs(new - b))) if b.size else 0.0
         b = new
         X, Y = model.measure(u1 - b[0], u2 - b[1], on_invalid=on_invalid)
         if change < tol_px:
             break
-    return X, Y, n_iter
+    unpredicted &= np.isfinite(X) & np.isfinite(Y)
+    return (X, Y, n_iter, unpredicted) if return_unpredicted else (X, Y, n_iter)
 
 
 def _lone_table(cams, ill, X, Y):

@@ -133,7 +133,8 @@ class LoneTable:
     The bias of an unshadowed rod (the eccentricity of its lit arc) is a smooth
     function of where it stands; :func:`row_bias`'s ``total`` is this plus the
     neighbour part that :class:`ShadowTable` holds. Computed exactly at the nodes of
-    a grid (steps :data:`LONE_STEP_MM`) and interpolated bilinearly.
+    a grid (steps :data:`LONE_STEP_MM`) and interpolated bilinearly; a node where the
+    model finds no spot holds 0 and is marked in ``missing`` (:meth:`unpredicted_at`).
 
     Parameters
     ----------
@@ -146,10 +147,16 @@ class LoneTable:
                  step_mm=None):
         step = LONE_STEP_MM if step_mm is None else step_mm
         xs, ys = _axis(x_range_mm, step[0]), _axis(y_range_mm, step[1])
-        vals = np.array([[[np.nan_to_num(predict_image(cam, [x], [y], ill).bias_px[0])
+        vals = np.array([[[predict_image(cam, [x], [y], ill).bias_px[0]
                            for cam in cameras] for y in ys] for x in xs])
         self.grid = (xs, ys)
-        self.values = vals                                       # (nx, ny, 2) px
+        self.missing = np.isnan(vals)                            # no spot at the node
+        self.values = np.nan_to_num(vals)                        # (nx, ny, 2) px, 0 there
+
+    def unpredicted_at(self, X_w, Y_w) -> np.ndarray:
+        """Where :meth:`__call__` leans on a node with no spot (read as 0), bool (2, N)."""
+        pts = np.column_stack([np.ravel(X_w), np.ravel(Y_w)])
+        return bilinear(self.grid, self.missing.astype(float), pts).T > 0.0
 
     def __call__(self, X_w, Y_w) -> np.ndarray:
         """Interpolated lone-rod bias at the points ``X_w, Y_w`` (N,), shape (2, N) px."""

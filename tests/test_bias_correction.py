@@ -218,3 +218,57 @@ def test_cli_measure_correct_bias_needs_a_corrected_model(files, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert "no bias-correction block" in err[-1] and len(err) >= 1
     assert not out.exists()
+
+
+def _blind_right(real):
+    """predict_image that finds no spot for a rod at X_w > 0 (an unpredictable bias)."""
+    def predict(cam, X_w, Y_w, ill, *a, **k):
+        res = real(cam, X_w, Y_w, ill, *a, **k)
+        blind = np.asarray(X_w, float) > 0
+        return res._replace(bias_px=np.where(blind, np.nan, res.bias_px))
+    return predict
+
+
+@pytest.mark.parametrize("table_above", [256, 10])
+def test_unpredicted_bias_is_flagged(wang, ill, monkeypatch, table_above):
+    """A bias the model cannot predict is left at 0 and reported, per pair and via the
+    table, never silently."""
+    import calib.bias_correction as bc
+    import calib.layout_bias as lb
+    _, _, fixed = wang
+    P, u1, u2 = biased_pairs(ill)
+    X0, Y0, _ = measure_corrected(fixed, u1, u2, table_above=table_above)
+    monkeypatch.setattr(bc, "predict_image", _blind_right(bc.predict_image))
+    monkeypatch.setattr(lb, "predict_image", _blind_right(lb.predict_image))
+    X, Y, _, un = measure_corrected(fixed, u1, u2, table_above=table_above,
+                                    return_unpredicted=True)
+    assert un.dtype == bool and un.shape == X.shape
+    clear = np.abs(X) > 1.0                 # points on X_w = 0 may fall either side
+    if table_above > len(u1):               # per pair: exactly the rods at X_w > 0
+        np.testing.assert_array_equal(un[clear], X[clear] > 0)
+        left = ~un & clear
+        # the others are corrected as before, to the loop's tolerance (it may stop earlier)
+        np.testing.assert_allclose(X[left], X0[left], rtol=0, atol=1e-3)
+    else:                                   # table: any point leaning on a blind node
+        assert un[X > 50].all() and not un[X < -50].any()
+
+
+def test_cli_measure_counts_unpredicted_bias(files, capsys, monkeypatch):
+    import calib.bias_correction as bc
+    d, obs_csv, pairs, P = files
+    model = d / "model.json"
+    assert main(["calibrate", str(obs_csv), "--correct-bias", "--rig", RIG,
+                 "--out", str(model)]) == 0
+    capsys.readouterr()
+    monkeypatch.setattr(bc, "predict_image", _blind_right(bc.predict_image))
+    out = d / "points.csv"
+    assert main(["measure", str(model), str(pairs), "--correct-bias", "--out", str(out)]) == 0
+    got = pd.read_csv(out)
+    flag = got["bias_unpredicted"].to_numpy()
+    n = int(flag.sum())
+    clear = np.abs(got["X_w"]) > 1.0        # points on X_w = 0 may fall either side
+    assert 0 < n < len(got) and set(flag) == {0, 1}
+    np.testing.assert_array_equal(flag[clear], got["X_w"][clear] > 0)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"note: {n} of {len(got)} pairs: bias not "
+                                               "predictable"), err
