@@ -16,9 +16,12 @@ from __future__ import annotations
 
 import csv
 import difflib
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
+
+if TYPE_CHECKING:   # pandas is imported inside the functions: loading a model never needs it
+    import pandas as pd
 
 from .defaults import DEFAULT_WIDTH_PX
 from .errors import DegenerateDataError, InputError
@@ -56,6 +59,7 @@ def _check_columns(df: pd.DataFrame) -> None:
 def numeric_column(df: pd.DataFrame, col: str, source: str | None) -> np.ndarray:
     """Column ``col`` as finite float64, shape (n,); else InputError naming the first bad row
     (``source``: the CSV's name, rows are then given as 1-based file lines)."""
+    import pandas as pd
     s = df[col]
     if s.dtype == bool:
         raise InputError(f"column {col!r} must be numeric, got booleans")
@@ -105,6 +109,7 @@ def validate_observations(df, *, width_px: int | None = DEFAULT_WIDTH_PX,
         Fewer points than the 8 parameters of a camera; collinear points (a
         single translation of the target, n = 1); constant ``u``; duplicated points.
     """
+    import pandas as pd
     if not isinstance(df, pd.DataFrame):
         raise InputError(f"observations must be a pandas DataFrame, got {type(df).__name__}")
     if len(df) == 0:
@@ -189,6 +194,7 @@ def read_observations_csv(path) -> pd.DataFrame:
     OSError
         If it cannot be opened.
     """
+    import pandas as pd
     try:
         df = pd.read_csv(path, skipinitialspace=True)
     except pd.errors.EmptyDataError:

@@ -45,6 +45,8 @@ NA_TEXT = ("", "#N/A", "#N/A N/A", "#NA", "-1.#IND", "-1.#QNAN", "-NaN", "-nan",
            "1.#QNAN", "<NA>", "N/A", "NA", "NULL", "NaN", "None", "n/a", "nan", "null")
 #: Rows formatted and written per step of a CSV (bounds the memory of the text).
 CSV_CHUNK_ROWS = 1 << 15
+#: |v| where pyarrow writes a non-integral float exactly as ``repr`` (:func:`float_text`).
+POSITIONAL = (1e-4, 1e10)
 #: Text that a CSV field must be quoted for (QUOTE_MINIMAL).
 NEEDS_QUOTES = '[",\r\n]'
 
@@ -107,7 +109,7 @@ def read_pairs(path, columns=("u1", "u2")) -> Pairs:
     pairs = Pairs(table, None, None, str(path), is_parquet(path))
     u = [_numbers(pairs, c) for c in columns]
     for name, v in zip(columns, u):     # the table shares the arrays (one copy in memory)
-        table = table.set_column(names.index(name), name, pa.array(v))
+        table = table.set_column(names.index(name), name, _arrow(v))
     return pairs._replace(table=table, u1=u[0], u2=u[1])
 
 
@@ -170,21 +172,59 @@ def _numbers(pairs: Pairs, name: str) -> np.ndarray:
     """Column ``name`` as float64; NaN where null (or NA text in a CSV)."""
     col = pairs.table.column(name)
     if pa.types.is_floating(col.type) and not pairs.parquet:        # parsed by the reader
-        return col.to_numpy().astype(float, copy=False)
+        return _float64(col)
     if pairs.parquet:
         if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type)):
             raise InputError(f"{pairs.source}: column {name!r} is not numeric "
                              f"(Parquet type {col.type})")
-        return col.cast(pa.float64()).to_numpy(zero_copy_only=False).astype(float, copy=False)
+        return _float64(col.cast(pa.float64()))
     text = pc.utf8_trim_whitespace(col)
-    text = pc.if_else(pc.is_in(text, value_set=pa.array(NA_TEXT)), None, text)
+    text = pc.if_else(pc.is_in(text, value_set=_strings(NA_TEXT)), None, text)
     try:
         v = text.cast(pa.float64())
     except pa.ArrowInvalid:
         i = _first_bad(text)
         raise InputError(f"{pairs.source} {pairs.where(i)}: column {name!r} is not numeric: "
                          f"{col[i].as_py()!r}") from None
-    return v.to_numpy(zero_copy_only=False).astype(float, copy=False)
+    return _float64(v)
+
+
+def _float64(col) -> np.ndarray:
+    """A float64 column as one numpy array, NaN where null (from the buffers: pyarrow's
+    to_numpy would import pandas, 0.5 s and 80 MB that ``measure`` does not need)."""
+    chunks = col.chunks if isinstance(col, pa.ChunkedArray) else [col]
+    parts = []
+    for c in chunks:
+        v = np.frombuffer(c.buffers()[1], np.float64)[c.offset:c.offset + len(c)]
+        if c.null_count:
+            bits = np.unpackbits(np.frombuffer(c.buffers()[0], np.uint8), bitorder="little")
+            v = np.where(bits[c.offset:c.offset + len(c)] == 1, v, np.nan)
+        parts.append(v)
+    return np.concatenate(parts) if parts else np.empty(0)
+
+
+def _arrow(v) -> pa.Array:
+    """A 1-D numpy array of numbers or bools as a pyarrow array (numbers without a copy;
+    ``pa.array`` would import pandas)."""
+    v = np.ascontiguousarray(v)
+    if v.dtype == bool:
+        return pc.cast(_arrow(v.view(np.uint8)), pa.bool_())
+    return pa.Array.from_buffers(pa.from_numpy_dtype(v.dtype), len(v), [None, pa.py_buffer(v)])
+
+
+def _strings(items) -> pa.Array:
+    """A list of str as a pyarrow string array (built from buffers, as :func:`_arrow`)."""
+    raw = [x.encode("utf-8") for x in items]
+    offsets = np.zeros(len(raw) + 1, np.int32)
+    np.cumsum([len(x) for x in raw], out=offsets[1:])
+    return pa.Array.from_buffers(pa.string(), len(raw),
+                                 [None, pa.py_buffer(offsets), pa.py_buffer(b"".join(raw))])
+
+
+def _repeat(text: str, n: int) -> pa.Array:
+    """``text`` n times as a string array (compute functions given a str would make a
+    pyarrow scalar, which imports pandas)."""
+    return _strings([text]) if n == 1 else pc.take(_strings([text]), _arrow(np.zeros(n, np.int32)))
 
 
 def _first_bad(text) -> int:
@@ -203,22 +243,22 @@ def _first_bad(text) -> int:
 def float_text(values) -> pa.Array:
     """float64 values as CSV text exactly as pandas writes them: ``repr``, NaN empty.
 
-    pyarrow formats the shortest round-trip digits as ``repr`` does, but writes
-    integers without ``.0``, some large or small numbers in another notation and NaN
-    as ``nan``; those (rare in measured points) are formatted by ``repr`` one by one.
+    pyarrow formats the shortest round-trip digits as ``repr`` does, in the same
+    positional notation for ``1e-4 <= |v| < 1e10`` (:data:`POSITIONAL`), but writes
+    integers without ``.0``, other magnitudes in another notation and NaN as ``nan``;
+    those (rare in measured points) are formatted by ``repr`` one by one.
+    ``tests/test_pairs_io.py`` holds this to pandas' own output over 10⁴ magnitudes.
     """
     v = np.asarray(values, dtype=np.float64)
-    s = pc.cast(pa.array(v), pa.string())
+    s = pc.cast(_arrow(v), pa.string())
     with np.errstate(invalid="ignore"):
         a = np.abs(v)
-        odd = ~np.isfinite(v) | (a < 1e-4) | (a >= 1e16)
-    odd |= ~pc.match_substring(s, ".").to_numpy(zero_copy_only=False)
-    odd |= pc.match_substring(s, "e").to_numpy(zero_copy_only=False)
+        odd = ~((a >= POSITIONAL[0]) & (a < POSITIONAL[1])) | (v == np.trunc(v))
     idx = np.flatnonzero(odd)
     if idx.size == 0:
         return s
     fix = ["" if math.isnan(x) else repr(x) for x in v[idx].tolist()]
-    return pc.replace_with_mask(s, pa.array(odd), pa.array(fix, pa.string()))
+    return pc.replace_with_mask(s, _arrow(odd), _strings(fix))
 
 
 def quote_text(text) -> pa.Array:
@@ -226,14 +266,16 @@ def quote_text(text) -> pa.Array:
     need = pc.match_substring_regex(text, NEEDS_QUOTES)
     if not pc.any(need).as_py():
         return text
-    quoted = pc.binary_join_element_wise('"', pc.replace_substring(text, '"', '""'), '"', "")
+    n = len(text)
+    quoted = pc.binary_join_element_wise(_repeat('"', n), pc.replace_substring(text, '"', '""'),
+                                         _repeat('"', n), _repeat("", n))
     return pc.if_else(need, quoted, text)
 
 
 def _csv_field(col) -> pa.Array:
     """One column of a CSV chunk as its field text."""
     if pa.types.is_floating(col.type):
-        return float_text(col.to_numpy(zero_copy_only=False))
+        return float_text(_float64(col if col.type == pa.float64() else col.cast(pa.float64())))
     if not pa.types.is_string(col.type):
         col = col.cast(pa.string())
     return quote_text(col.combine_chunks() if isinstance(col, pa.ChunkedArray) else col)
@@ -241,14 +283,14 @@ def _csv_field(col) -> pa.Array:
 
 def _csv_chunks(table: pa.Table):
     """The CSV text of ``table`` as byte buffers: the header line, then rows in chunks."""
-    header = quote_text(pa.array(table.column_names, pa.string())).to_pylist()
+    header = quote_text(_strings(table.column_names)).to_pylist()
     yield (",".join(header) + "\n").encode("utf-8")
     for start in range(0, table.num_rows, CSV_CHUNK_ROWS):
         part = table.slice(start, CSV_CHUNK_ROWS)
         fields = [_csv_field(part.column(i)) for i in range(part.num_columns)]
-        lines = pc.binary_join_element_wise(*fields, ",")
-        lines = pc.binary_join_element_wise(lines, "", "\n")
-        yield _string_data(lines)
+        n = part.num_rows
+        fields[-1] = pc.binary_join_element_wise(fields[-1], _repeat("\n", n), _repeat("", n))
+        yield _string_data(pc.binary_join_element_wise(*fields, _repeat(",", n)))
 
 
 def _string_data(arr) -> memoryview:
@@ -267,8 +309,8 @@ def write_points(path, pairs: Pairs, new_columns: dict) -> Path:
     table = pairs.table
     for name, values in new_columns.items():
         v = np.asarray(values)
-        table = table.append_column(name, pa.array(v if v.dtype.kind in "iub" else
-                                                   v.astype(np.float64, copy=False)))
+        table = table.append_column(name, _arrow(v if v.dtype.kind in "iub" else
+                                                 v.astype(np.float64, copy=False)))
     if is_parquet(path):
         import pyarrow.parquet as pq
 

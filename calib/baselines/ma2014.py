@@ -34,9 +34,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
+
+if TYPE_CHECKING:   # pandas is imported inside the functions: loading a model never needs it
+    import pandas as pd
 
 from .. import lens
 from ..defaults import DEFAULT_ROD_DIAMETER_MM
@@ -355,6 +358,7 @@ def special_locations(field_mm=((-500.0, 500.0), (-400.0, 400.0))) -> pd.DataFra
             (y_hi, np.linspace(x_lo, x_hi, 5))]
     X = np.concatenate([xs for _, xs in rows])
     Y = np.concatenate([np.full(5, y) for y, _ in rows])
+    import pandas as pd
     return pd.DataFrame({"translation": np.arange(15), "rod": 0, "X_w": X, "Y_w": Y})
 
 
