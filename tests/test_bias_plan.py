@@ -1,0 +1,58 @@
+"""calib.bias_correction.image_plan: the numpy grouping gives the plan pandas grouping gave."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from calib import synthetic
+from calib.bias_correction import image_plan
+from calib.errors import InputError
+from calib.model import TABLE1
+
+
+def plan_by_pandas(obs, targets=None):
+    """The plan as the pandas version computed it (groupby, drop_duplicates, sort)."""
+    plan = []
+    rod = obs["rod"].to_numpy()
+    cam_col = obs["camera"].to_numpy()
+    for t, idx in obs.groupby("translation", sort=True).indices.items():
+        src = obs.iloc[idx] if targets is None else targets[targets["translation"] == t]
+        stand = src[["rod", "X_w", "Y_w"]].drop_duplicates("rod").sort_values("rod")
+        idx = np.asarray(idx)
+        for cid in np.unique(cam_col[idx]):
+            rows = idx[cam_col[idx] == cid]
+            lookup = {r: i for i, r in enumerate(stand["rod"])}
+            plan.append((int(cid), rows, stand["X_w"].to_numpy(float),
+                         stand["Y_w"].to_numpy(float), np.array([lookup[r] for r in rod[rows]])))
+    return plan
+
+
+@pytest.mark.parametrize("shuffle", [False, True])
+@pytest.mark.parametrize("drop", [0, 9])
+def test_plan_is_the_pandas_plan(shuffle, drop):
+    pts = synthetic.target_points()
+    obs = synthetic.observe(TABLE1, pts)
+    rng = np.random.default_rng(4)
+    if drop:
+        obs = obs.drop(index=rng.choice(len(obs), drop, replace=False))
+    if shuffle:
+        obs = obs.sample(frac=1.0, random_state=2)
+    for targets in (None, pts):
+        got, want = image_plan(obs, targets), plan_by_pandas(obs, targets)
+        assert len(got) == len(want)
+        for g, w in zip(got, want):
+            assert g[0] == w[0]
+            for a, b in zip(g[1:], w[1:]):
+                assert a.dtype == b.dtype and np.array_equal(a, b)
+
+
+def test_plan_refuses_a_rod_not_in_the_targets():
+    pts = synthetic.target_points()
+    obs = synthetic.observe(TABLE1, pts)
+    with pytest.raises(InputError, match="is observed but not in the targets"):
+        image_plan(obs, pts[pts["rod"] != 3])
+    with pytest.raises(InputError, match="not in the targets"):
+        image_plan(obs, pts[pts["translation"] != 2])
+    assert isinstance(obs, pd.DataFrame)
