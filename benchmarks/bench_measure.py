@@ -11,11 +11,17 @@ hits them alike, and the median of the repeats is printed:
 * ``triangulate`` — :func:`calib.triangulate.triangulate` (the fused numba
   kernel, what ``StereoModel.measure`` runs), Table 1 rig with its Eq. 7
   distortion, outputs freshly allocated as a user gets them;
+* ``model.measure`` — :meth:`calib.stereo.StereoModel.measure` of a model calibrated
+  from Table 1's synthetic observations (its lens passed as ``lens_coeffs``), on the
+  pairs of the same points through that model;
 * ``reference`` — :func:`tests.helpers.triangulate_reference`, the same in
   plain numpy.
 
-Target: ``triangulate`` ≤ 10× the copy pass. Numba is
-warmed up (compiled, or loaded from its cache) before timing.
+Target: ``model.measure`` ≤ 5× the copy pass. Numba is warmed up (compiled, or
+loaded from its cache) before timing. Each ratio is printed against the copy pass
+interleaved with it and against the copy pass run alone; on a shared, loaded machine
+the memory-bound copy pass and the compute-bound kernel slow down differently, so
+read the two together.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
+from calib import calibrate, synthetic  # noqa: E402
 from calib.model import TABLE1, project  # noqa: E402
 from calib.triangulate import triangulate  # noqa: E402
 from tests.helpers import triangulate_reference  # noqa: E402
@@ -60,13 +67,20 @@ def main(argv=None) -> int:
     Y_w = rng.uniform(-400.0, 400.0, args.n)
     u1, u2 = project(cam1, X_w, Y_w), project(cam2, X_w, Y_w)
 
+    obs = synthetic.observe(TABLE1, synthetic.target_points(), 0.43,
+                            np.random.default_rng(20220621))
+    model = calibrate(obs)
+    v1, v2 = model.project(1, X_w, Y_w), model.project(2, X_w, Y_w)
+    model.measure(v1, v2)
+
     t0 = time.perf_counter()
     triangulate(cam1, cam2, u1[:10], u2[:10])
     triangulate(cam1, cam2, u1, u2)                     # both kernels warmed up
     warm = time.perf_counter() - t0
 
     runs = {"copy pass": lambda: copy_pass(u1, u2),
-            "triangulate": lambda: triangulate(cam1, cam2, u1, u2)}
+            "triangulate": lambda: triangulate(cam1, cam2, u1, u2),
+            "model.measure": lambda: model.measure(v1, v2)}
     times = {k: [] for k in runs}
     for _ in range(args.repeats):
         for name, f in runs.items():
@@ -100,7 +114,10 @@ def main(argv=None) -> int:
           "interleaved with triangulate")
     print(f"  copy alone    {base_alone * 1e3:9.2f} ms  [{min(alone) * 1e3:.2f}]   back to back")
     print(f"  triangulate   {fused * 1e3:9.2f} ms  [{min(times['triangulate']) * 1e3:.2f}]   "
-          f"{fused / base:5.1f}x / {fused / base_alone:5.1f}x   (target <= 10x)")
+          f"{fused / base:5.1f}x / {fused / base_alone:5.1f}x")
+    meas = np.median(times["model.measure"])
+    print(f"  model.measure {meas * 1e3:9.2f} ms  [{min(times['model.measure']) * 1e3:.2f}]   "
+          f"{meas / base:5.1f}x / {meas / base_alone:5.1f}x   (target <= 5x)")
     print(f"  reference     {slow * 1e3:9.2f} ms  [{min(ref) * 1e3:.2f}]   "
           f"{slow / base:5.1f}x / {slow / base_alone:5.1f}x   (plain numpy)")
     print(f"  triangulate vs reference: {slow / fused:.1f}x faster")
