@@ -7,7 +7,10 @@ Times, on the default rig (Table 1, scenes/default.toml lasers, 10 mm rods):
   the same through the whole detector (``path="detect"``) for comparison;
 * ``calibrate_corrected`` (the Heikkilä loop, wang2022 and ma2014) against the
   uncorrected ``calibrate`` on the same 2 × 56 (ma2014: 2 × 15) biased observations,
-  run side by side — target: corrected <= 10 × uncorrected.
+  run side by side — target: corrected <= 3 × uncorrected; with the parts of one
+  corrected calibration (its image plan, one bias prediction of every observation)
+  so that the ratio can be read: the loop runs ``iterations + 1`` fits and as many
+  predictions.
 
 Prints medians and ratios.
 
@@ -43,7 +46,7 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=50)
     a = ap.parse_args(argv)
     from calib import synthetic
-    from calib.bias_correction import observation_bias
+    from calib.bias_correction import bias_camera, image_plan, observation_bias
     from calib.lasers import read_illumination
     from calib.model import TABLE1
     from calib.rod_bias import predict_image
@@ -72,11 +75,20 @@ def main(argv=None):
         reps = max(3, a.repeats // 10)
         t_plain, c_plain = both(lambda obs=obs, m=method: calibrate(obs, m), reps)
         t_corr, c_corr = both(lambda obs=obs, m=method: corrected(obs, m), reps)
-        it = corrected(obs, method).fit_info["bias_correction"]["iterations"]
+        model = corrected(obs, method)
+        it = model.fit_info["bias_correction"]["iterations"]
+        plan = image_plan(obs)
+        cams = {k: bias_camera(model, k) for k in (1, 2)}
+        _, c_plan = both(lambda obs=obs: image_plan(obs), reps)
+        _, c_bias = both(lambda obs=obs, p=plan, c=cams: observation_bias(c, obs, ill, plan=p),
+                         reps)
         print(f"{method}: calibrate wall {t_plain * 1e3:7.2f} / CPU {c_plain * 1e3:7.2f} ms, "
               f"corrected wall {t_corr * 1e3:7.2f} / CPU {c_corr * 1e3:7.2f} ms ({it} "
               f"iterations): ratio wall {t_corr / t_plain:.1f}, CPU {c_corr / c_plain:.1f} "
-              "(target <= 10)")
+              "(target <= 3)")
+        print(f"{'':10s}parts (CPU): {it + 1} fits ~ {(it + 1) * c_plain * 1e3:.1f} ms, "
+              f"{it + 1} bias predictions x {c_bias * 1e3:.1f} ms, image plan "
+              f"{c_plan * 1e3:.1f} ms")
     return 0
 
 
