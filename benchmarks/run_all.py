@@ -17,6 +17,7 @@ HERE = Path(__file__).resolve().parent
 BENCHMARKS = {
     "calibrate": "bench_calibrate.py",   # full calibration vs plain least_squares
     "measure": "bench_measure.py",       # 1e6 pairs vs a numpy copy pass
+    "measure_cli": "bench_measure_cli.py",   # linescan measure, 1e6 rows vs bare pyarrow
     "plan": "bench_plan.py",             # plan 7 translations x 8 rods <= 30 s
     "render": "bench_render.py",         # lines and data set vs bare mi.render
     "rod_bias": "bench_rod_bias.py",     # rod-centre model and corrected calibration
