@@ -24,7 +24,8 @@ import traceback
 from importlib import import_module
 from pathlib import Path
 
-from .errors import InputError, LinescanError
+from .errors import LinescanError
+from .outputs import refuse_overwrite, same_file  # noqa: F401 - the verbs' rule
 
 #: The calibration package's verb modules (each defines ``add_parsers``).
 CALIB_VERB_MODULES = ("calib.cli_calib", "calib.cli_detect", "calib.cli_crossval",
@@ -87,43 +88,6 @@ def int_at_least(lo: int):
         return v
     parse.__name__ = f"integer >= {lo}"      # argparse names the type in its message
     return parse
-
-
-def same_file(a, b) -> bool:
-    """True when paths ``a`` and ``b`` name one file (links and ``..`` resolved)."""
-    try:
-        return os.path.samefile(a, b)
-    except OSError:          # one does not exist (yet): compare the resolved names
-        return Path(a).resolve() == Path(b).resolve()
-
-
-def refuse_overwrite(outputs, inputs) -> None:
-    """Refuse, before anything is written, an output that is an input or another output.
-
-    Parameters
-    ----------
-    outputs : sequence of (str, path or None)
-        ``(option, path)`` of each file the command will write, e.g. ``("--out", ...)``;
-        None entries are skipped.
-    inputs : sequence of (str, path or None)
-        ``(what, path)`` of each file the command reads.
-
-    Raises
-    ------
-    InputError
-        Naming the option, the path and the input it would destroy.
-    """
-    outs = [(k, p) for k, p in outputs if p is not None]
-    for i, (opt, out) in enumerate(outs):
-        for what, src in inputs:
-            if src is not None and same_file(out, src):
-                raise InputError(f"{opt} {out} is the {what} ({src}); refusing to overwrite "
-                                 "an input, choose another output file")
-        for opt2, out2 in outs[:i]:
-            if same_file(out, out2):
-                raise InputError(f"{opt} {out} is the same file as {opt2} {out2}")
-        if Path(out).is_dir():
-            raise InputError(f"{opt} {out} is a directory; give a file name")
 
 
 def run(parser: argparse.ArgumentParser, argv=None) -> int:

@@ -62,9 +62,18 @@ def map_png(result) -> bytes:
     return buf.getvalue()
 
 
+#: The files ``crossval --out DIR`` writes into DIR, as one set.
+OUTPUT_NAMES = ("crossval_points.csv", "crossval_map.png", "crossval.json")
+
+
 def cmd_crossval(args) -> int:
     from .crossval import crossval
     from .observations import read_observations_csv, validate_observations
+    from .outputs import OutputSet, refuse_overwrite
+    out = Path(args.out)
+    refuse_overwrite([(f"--out {out}'s", out / name) for name in OUTPUT_NAMES],
+                     [("observations file", args.obs), ("--rig file", args.rig),
+                      ("--targets file", args.targets)])
     df = read_observations_csv(args.obs)
     validate_observations(df, source=str(args.obs))
     if args.folds < 2:
@@ -75,11 +84,11 @@ def cmd_crossval(args) -> int:
     buf = io.StringIO()
     res.points.to_csv(buf, index=False)
     png = map_png(res)
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    write_atomic(out / "crossval_points.csv", buf.getvalue())
-    write_atomic(out / "crossval_map.png", png)
-    write_atomic(out / "crossval.json", json.dumps(res.to_dict(), indent=2) + "\n")
+    with OutputSet(*(out / name for name in OUTPUT_NAMES)):
+        write_atomic(out / "crossval_points.csv", buf.getvalue())
+        write_atomic(out / "crossval_map.png", png)
+        write_atomic(out / "crossval.json", json.dumps(res.to_dict(), indent=2) + "\n")
     print(f"crossval ({res.method}{', bias corrected' if res.correct_bias else ''}, "
           f"{res.folds} folds by translation): chi2 = {res.chi2:.2f}, "
           f"dof = {res.dof}, p = {res.p_value:.3g} ({res.test} test) -> "

@@ -70,11 +70,12 @@ def summarise(obs, report, max_lines: int = 20) -> str:
 
 
 def run_detect(args) -> int:
-    from .cli import refuse_overwrite
     from .detect_dir import detect_directory
+    from .outputs import OutputSet, refuse_overwrite
 
     out = Path(args.out)
-    refuse_overwrite([("--out", out), ("--report", args.report)], detect_inputs(args.dir))
+    refuse_overwrite([("--out", out), ("--report", args.report)],   # a render's truth too
+                     [*detect_inputs(args.dir), ("render folder", args.dir)])
     for opt, path in (("--out", out), ("--report", args.report)):
         if path is not None and not Path(path).parent.is_dir():
             raise InputError(f"{opt}: directory {Path(path).parent} does not exist")
@@ -87,9 +88,10 @@ def run_detect(args) -> int:
         counts = report["problem"].value_counts()
         found = f" ({', '.join(f'{v} {k}' for k, v in counts.items())})" if len(counts) else ""
         raise InputError(f"{args.dir}: no rod centres detected{found}; nothing written")
-    write_atomic(out, obs.to_csv(index=False))
-    if args.report:
-        write_atomic(args.report, report.to_csv(index=False))
+    with OutputSet(out, args.report):
+        write_atomic(out, obs.to_csv(index=False))
+        if args.report:
+            write_atomic(args.report, report.to_csv(index=False))
     print(summarise(obs, report))
     print(f"wrote {len(obs)} observation(s) to {out}")
     return 0

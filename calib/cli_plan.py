@@ -104,6 +104,7 @@ def _csv(df) -> str:
 
 def cmd_plan(args) -> int:
     from .errors import InputError
+    from .outputs import refuse_overwrite
     from .plan import PlanResult, plan_layout, score_layout
     from .plan_rig import read_rig, rig_placement, zigzag_placement
     if not args.bias_bound_px > 0:
@@ -111,6 +112,11 @@ def cmd_plan(args) -> int:
     if args.starts < 1 or args.maxiter < 1:
         raise InputError(f"--starts and --maxiter must be >= 1, got {args.starts} and "
                          f"{args.maxiter}")
+    if args.out:                      # before the search: no output may be an input
+        refuse_overwrite(plan_outputs(args.out),
+                         [("--rig file", args.rig), ("--reference file",
+                                                     None if args.reference == "zigzag"
+                                                     else args.reference)])
     rig = read_rig(args.rig, translations=args.translations)
     if args.reference == "zigzag":
         ref, ref_name = "zigzag", "zigzag"
@@ -163,17 +169,25 @@ def _constraints(args) -> str:
             f"--seed {args.seed} --starts {args.starts} --maxiter {args.maxiter} (linescan plan)")
 
 
-def _write(out, rig, res, scores, titles, constraints="", name="planned"):
+def plan_outputs(out) -> list[tuple[str, Path]]:
+    """``(what, path)`` of the files ``plan --out OUT`` writes: the TOML and its side files."""
     out = Path(out)
     stem = out.with_suffix("")
-    files = {out: plan_toml(res, rig, constraints),
-             Path(f"{stem}.png"): plan_png(rig, scores, titles),
-             Path(f"{stem}_compare.csv"): _csv(res.comparison(name)),
-             Path(f"{stem}_rods.csv"): _csv(res.score.rods)}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    for path, data in files.items():
-        write_atomic(path, data)
-    print("wrote " + ", ".join(str(p) for p in files))
+    return [("--out", out), ("--out's figure", Path(f"{stem}.png")),
+            ("--out's comparison", Path(f"{stem}_compare.csv")),
+            ("--out's rod table", Path(f"{stem}_rods.csv"))]
+
+
+def _write(out, rig, res, scores, titles, constraints="", name="planned"):
+    from .outputs import OutputSet
+    paths = [p for _, p in plan_outputs(out)]
+    data = [plan_toml(res, rig, constraints), plan_png(rig, scores, titles),
+            _csv(res.comparison(name)), _csv(res.score.rods)]
+    paths[0].parent.mkdir(parents=True, exist_ok=True)
+    with OutputSet(*paths):               # the four files as one set
+        for path, text in zip(paths, data):
+            write_atomic(path, text)
+    print("wrote " + ", ".join(str(p) for p in paths))
 
 
 

@@ -10,15 +10,23 @@ The data go to a hidden temporary file beside the target, are flushed and
 fsync'ed, then ``os.replace`` d over the target, so a reader sees the old file or
 the new one, never half of one, and an interrupted write leaves the target as it
 was. Errors name the user's path, not the temporary file.
+
+Inside a :class:`calib.outputs.OutputSet` block, a write to one of the set's files is
+staged instead and moved in with the rest of the set (:data:`ACTIVE_SET`).
 """
 
 from __future__ import annotations
 
+import contextvars
 import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["write_atomic", "save_figure", "umask_mode"]
+__all__ = ["write_atomic", "write_beside", "save_figure", "umask_mode", "ACTIVE_SET"]
+
+#: The :class:`calib.outputs.OutputSet` being written, if any: an object whose
+#: ``stage(path, raw) -> bool`` takes the write (True) or lets it through (False).
+ACTIVE_SET: contextvars.ContextVar = contextvars.ContextVar("linescan_output_set", default=None)
 
 
 def umask_mode(base: int = 0o666) -> int:
@@ -26,6 +34,32 @@ def umask_mode(base: int = 0o666) -> int:
     mask = os.umask(0)
     os.umask(mask)
     return base & ~mask
+
+
+def write_beside(path, raw: bytes) -> Path:
+    """Write ``raw`` to a new hidden temporary file beside ``path``; return its path.
+
+    The file is ``.NAME.XXXX.tmp`` in ``path``'s folder, flushed, fsync'ed and given the
+    umask's mode, ready to be renamed over ``path``. ``OSError`` names ``path``.
+    """
+    path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, str(path)) from None
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(raw)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, umask_mode())          # mkstemp makes 0600; a plain open() would not
+    except BaseException as exc:
+        Path(tmp).unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise OSError(exc.errno, exc.strerror, str(path)) from None
+        raise
+    return Path(tmp)
 
 
 def write_atomic(path, data: str | bytes) -> Path:
@@ -45,23 +79,14 @@ def write_atomic(path, data: str | bytes) -> Path:
     """
     path = Path(path)
     raw = data.encode("utf-8") if isinstance(data, str) else bytes(data)
-    parent = path.parent if str(path.parent) else Path(".")
+    output_set = ACTIVE_SET.get()
+    if output_set is not None and output_set.stage(path, raw):
+        return path                      # moved in with the rest of its set
+    tmp = write_beside(path, raw)
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
-    except OSError as exc:
-        raise OSError(exc.errno, exc.strerror, str(path)) from None
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(raw)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, umask_mode())          # mkstemp makes 0600; a plain open() would not
         os.replace(tmp, path)
     except BaseException as exc:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
+        tmp.unlink(missing_ok=True)
         if isinstance(exc, OSError):
             raise OSError(exc.errno, exc.strerror, str(path)) from None
         raise

@@ -44,7 +44,13 @@ def _reproduce(args) -> int:
 
 
 def _sweep(args) -> int:
+    from pathlib import Path
+
+    from calib.outputs import refuse_overwrite
+
     from . import sweep
+    refuse_overwrite([(f"--out {args.out}'s", Path(args.out) / "sweep.json")],
+                     [("config", args.config)])
 
     result = sweep.run_sweep(args.config, args.out, trials=args.trials, workers=args.workers,
                              scheduler=args.scheduler, tiny=args.tiny, data=args.data,

@@ -30,6 +30,7 @@ from matplotlib.figure import Figure  # OO API: no pyplot, no global backend swi
 
 from calib import synthetic
 from calib.fileio import save_figure, write_atomic
+from calib.outputs import writes_one_set
 
 from . import protocol
 from .sweep import load_results, read_manifest
@@ -198,6 +199,7 @@ def survival_table(df: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+@writes_one_set("reports_dir")     # the .md and .png together, or neither (calib.outputs)
 def write_report(sweep_dir, reports_dir="reports") -> list[Path]:
     """Write ``<reports_dir>/<config>.md`` and ``.png`` from a sweep folder.
 

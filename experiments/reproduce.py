@@ -37,6 +37,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from calib.fileio import write_atomic
+from calib.outputs import writes_one_set
 
 from . import figures, protocol, tables, trial
 
@@ -171,6 +172,8 @@ VARIANCE = {
 }
 
 
+@writes_one_set("reports_dir", inputs={"rig_path": "--rig file",   # all the reports of
+                                       "compare_layout": "--compare-layout file"})  # one run
 def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
         spp: int | None = DEFAULT_SPP, seed: int = DEFAULT_SEED, rig_path=None,
         progress: bool = True, workers: int | None = None,
@@ -236,6 +239,11 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
     t0 = time.perf_counter()
     if data == "analytic" and rig_path is not None:
         raise InputError("--rig applies to rendered data only")
+    if data == "rendered" and int(trials) < 2 and (compare_layout is not None
+                                                   or int(accuracy_trials) > 0):
+        raise InputError(f"--trials {trials}: rendered data need --trials >= 2 (the random "
+                         "part of the detected centres, which corrected_accuracy.md and "
+                         "layouts.md use, is their spread over trials)")
     out = Path(reports_dir)
     out.mkdir(parents=True, exist_ok=True)
     if workers is not None and int(workers) < 1:

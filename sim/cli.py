@@ -8,6 +8,7 @@ exits with status 2.
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from calib.cli import int_at_least
 
@@ -20,7 +21,9 @@ writes DIR/camK_tNN.png (16-bit, rows x 2048), targets.csv, truth.csv, rig.json 
 manifest.json (layout: docs/rendering.md). A rig file overrides only the keys it sets
 (keys: docs/rig.md). Renders are cached in $LINESCAN_CACHE (default ~/.cache/linescan).
 A folder holding other files is refused unless --overwrite; a re-render replaces the
-earlier render's files as a set (no stale images, no mixed seeds).
+earlier render's files as a set (no stale images, no mixed seeds) and prints those
+it removed; --overwrite renders into a folder of other files, keeping them all, and
+refuses to replace a file of the same name that no render wrote.
 """
 
 
@@ -32,12 +35,20 @@ def cmd_render(args) -> int:
     from calib.rig import load_rig
 
     from .cache import RenderCache
-    from .outdir import render_folder
+    from .outdir import render_folder, render_names
     rig = load_rig(args.rig)
     if args.variant is not None:          # an unknown variant is refused before the folder
         from .mitsuba_env import choose_variant
         choose_variant(args.variant)
-    with render_folder(args.out, overwrite=args.overwrite) as staging:
+    from calib.outputs import refuse_overwrite
+    n = (args.translations if args.translations is not None
+         else rig.target.positions()["translation"].nunique())
+    refuse_overwrite([(f"--out {args.out}'s", Path(args.out) / name) for name in render_names(n)],
+                     [("--rig file", args.rig)])
+    with render_folder(args.out, overwrite=args.overwrite, names=render_names(n),
+                       on_removed=lambda gone: print(
+                           f"removed {len(gone)} file(s) of the earlier render that this one "
+                           f"does not write: {', '.join(gone)}")) as staging:
         from .render import render_dataset  # after the folder checks: they need no Mitsuba
         cache = RenderCache(args.cache_dir, enabled=not args.no_cache)
         render_dataset(rig, staging, n_translations=args.translations, spp=args.spp,
@@ -73,5 +84,6 @@ def add_parsers(subparsers) -> None:
                    help="output directory: empty, new, or an earlier render's (its render "
                         "files are replaced as a set; other files are kept)")
     p.add_argument("--overwrite", action="store_true",
-                   help="render into a non-empty DIR that is not an earlier render's output")
+                   help="render into a non-empty DIR that is not an earlier render's output; "
+                        "its files are kept (a clash with a render file's name is refused)")
     p.set_defaults(func=cmd_render)

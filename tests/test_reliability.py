@@ -454,7 +454,7 @@ def test_failed_render_leaves_the_folder_as_it_was(tmp_path, monkeypatch):
 
 
 @pytest.mark.render
-def test_rerender_replaces_the_set(tmp_path, monkeypatch):
+def test_rerender_replaces_the_set(tmp_path, monkeypatch, capsys):
     import json
     monkeypatch.setenv("LINESCAN_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "ds"
@@ -462,7 +462,10 @@ def test_rerender_replaces_the_set(tmp_path, monkeypatch):
     assert main([*base, "--translations", "3", "--seed", "1"]) == 0
     (out / "notes.txt").write_text("mine")
     first = (out / "cam1_t00.png").read_bytes()
+    capsys.readouterr()
     assert main([*base, "--translations", "2", "--seed", "2"]) == 0
+    assert "removed 2 file(s) of the earlier render that this one does not write: " \
+           "cam1_t02.png, cam2_t02.png" in capsys.readouterr().out
     names = sorted(p.name for p in out.iterdir())
     assert names == ["cam1_t00.png", "cam1_t01.png", "cam2_t00.png", "cam2_t01.png",
                      "manifest.json", "notes.txt", "rig.json", "targets.csv", "truth.csv"]
@@ -470,14 +473,16 @@ def test_rerender_replaces_the_set(tmp_path, monkeypatch):
     assert man["seed"] == 2 and man["translations"] == 2
     assert (out / "cam1_t00.png").read_bytes() != first           # seed 2's, not seed 1's
     assert (out / "notes.txt").read_text() == "mine"
-    # a foreign folder with --overwrite: rendered into, other files kept
+    # a foreign folder with --overwrite: rendered into, every file of the user's kept
+    # (issue 17: cam1_t05.png is the user's image, not a render's)
     other = tmp_path / "other"
     other.mkdir()
-    (other / "cam1_t05.png").write_bytes(b"stale image")
+    (other / "cam1_t05.png").write_bytes(b"the user's image")
     (other / "readme.txt").write_text("x")
     assert main(["render", "--spp", "2", "--quiet", "--translations", "2", "--overwrite",
                  "--out", str(other)]) == 0
-    assert not (other / "cam1_t05.png").exists() and (other / "readme.txt").exists()
+    assert (other / "cam1_t05.png").read_bytes() == b"the user's image"
+    assert (other / "readme.txt").exists() and (other / "cam1_t01.png").exists()
 
 
 def test_render_errors_name_the_users_folder(tmp_path):

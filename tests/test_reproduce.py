@@ -118,7 +118,7 @@ def test_auto_does_not_hide_a_renderer_failure(tmp_path, monkeypatch):
     monkeypatch.setattr(reproduce, "missing_renderer", lambda: None)
     monkeypatch.setattr(rendered, "rendered_data", broken)
     with pytest.raises(RenderError, match="boom"):
-        reproduce.run(tmp_path, data="auto", trials=1, seed=5, progress=False, workers=1)
+        reproduce.run(tmp_path, data="auto", trials=2, seed=5, progress=False, workers=1)
 
 
 # --- arms: (method, corrected) -------------------------------------------------------------
