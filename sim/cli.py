@@ -32,6 +32,7 @@ _seed = int_at_least(0)
 
 
 def cmd_render(args) -> int:
+    from calib.outputs import refuse_overwrite
     from calib.rig import load_rig
 
     from .cache import RenderCache
@@ -40,12 +41,12 @@ def cmd_render(args) -> int:
     if args.variant is not None:          # an unknown variant is refused before the folder
         from .mitsuba_env import choose_variant
         choose_variant(args.variant)
-    from calib.outputs import refuse_overwrite
     n = (args.translations if args.translations is not None
          else rig.target.positions()["translation"].nunique())
-    refuse_overwrite([(f"--out {args.out}'s", Path(args.out) / name) for name in render_names(n)],
+    names = render_names(n)               # a --rig inside DIR that the render replaces: refused
+    refuse_overwrite([(f"--out {args.out}'s", Path(args.out) / name) for name in names],
                      [("--rig file", args.rig)])
-    with render_folder(args.out, overwrite=args.overwrite, names=render_names(n),
+    with render_folder(args.out, overwrite=args.overwrite, names=names,
                        on_removed=lambda gone: print(
                            f"removed {len(gone)} file(s) of the earlier render that this one "
                            f"does not write: {', '.join(gone)}")) as staging:
