@@ -11,15 +11,24 @@ The data go to a hidden temporary file beside the target, are flushed and
 fsync'ed, then ``os.replace`` d over the target, so a reader sees the old file or
 the new one, never half of one, and an interrupted write leaves the target as it
 was. Errors name the user's path, not the temporary file.
+
+Inside a :class:`calib.outputs.OutputSet` block, a write to one of the set's files is
+staged instead and moved in with the rest of the set (:data:`ACTIVE_SET`).
 """
 
 from __future__ import annotations
 
+import contextvars
 import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["write_atomic", "write_atomic_chunks", "save_figure", "umask_mode"]
+__all__ = ["write_atomic", "write_atomic_chunks", "write_beside", "save_figure", "umask_mode",
+           "ACTIVE_SET"]
+
+#: The :class:`calib.outputs.OutputSet` being written, if any: an object whose
+#: ``stage(path, raw) -> bool`` takes the write (True) or lets it through (False).
+ACTIVE_SET: contextvars.ContextVar = contextvars.ContextVar("linescan_output_set", default=None)
 
 
 def umask_mode(base: int = 0o666) -> int:
@@ -29,6 +38,36 @@ def umask_mode(base: int = 0o666) -> int:
     return base & ~mask
 
 
+def write_beside(path, raw) -> Path:
+    """Write ``raw`` (bytes-like, or an iterable of bytes-like chunks written as they come)
+    to a new hidden temporary file beside ``path``; return its path.
+
+    The file is ``.NAME.XXXX.tmp`` in ``path``'s folder, flushed, fsync'ed and given the
+    umask's mode, ready to be renamed over ``path``. ``OSError`` names ``path``; if
+    producing a chunk raises, the temporary file is removed.
+    """
+    path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    chunks = (raw,) if isinstance(raw, bytes | bytearray | memoryview) else raw
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, str(path)) from None
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            for chunk in chunks:
+                fh.write(chunk)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, umask_mode())          # mkstemp makes 0600; a plain open() would not
+    except BaseException as exc:
+        Path(tmp).unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise OSError(exc.errno, exc.strerror, str(path)) from None
+        raise
+    return Path(tmp)
+
+
 def write_atomic(path, data: str | bytes) -> Path:
     """Write ``data`` to ``path`` atomically; return the path.
 
@@ -36,9 +75,8 @@ def write_atomic(path, data: str | bytes) -> Path:
     ----------
     path : str or os.PathLike
         Target file. Its folder must exist.
-    data : str or bytes-like
-        Text (written as UTF-8) or raw bytes (``bytes``, ``memoryview``, any buffer:
-        written without a copy).
+    data : str, bytes or any buffer
+        Text (written as UTF-8) or raw bytes (not copied).
 
     Raises
     ------
@@ -53,28 +91,19 @@ def write_atomic_chunks(path, chunks) -> Path:
     """Write the concatenation of ``chunks`` (an iterable of bytes-like) to ``path`` atomically.
 
     As :func:`write_atomic`, for output made piece by piece: each chunk is written
-    as it comes, so the whole file is never held in memory. If producing a chunk
-    raises, the target is left as it was.
+    as it comes, so the whole file is never held in memory (also when an active
+    :class:`calib.outputs.OutputSet` stages it). If producing a chunk raises, the target
+    is left as it was.
     """
     path = Path(path)
-    parent = path.parent if str(path.parent) else Path(".")
+    output_set = ACTIVE_SET.get()
+    if output_set is not None and output_set.stage(path, chunks):
+        return path                      # moved in with the rest of its set
+    tmp = write_beside(path, chunks)
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
-    except OSError as exc:
-        raise OSError(exc.errno, exc.strerror, str(path)) from None
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            for chunk in chunks:
-                fh.write(chunk)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, umask_mode())          # mkstemp makes 0600; a plain open() would not
         os.replace(tmp, path)
     except BaseException as exc:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
+        tmp.unlink(missing_ok=True)
         if isinstance(exc, OSError):
             raise OSError(exc.errno, exc.strerror, str(path)) from None
         raise
