@@ -7,6 +7,7 @@ of ``linescan render`` (``camK_tNN.png``, ``targets.csv``, optional ``rig.json``
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from .defaults import DEFAULT_ROD_DIAMETER_MM
@@ -61,12 +62,32 @@ def summarise(obs, report, max_lines: int = 20) -> str:
                   for p in ("missing", "saturated", "ambiguous", "extra", "unidentified")}
         lines.append(f"camera {k}: {n_img} image(s) with rods, {len(o)} rod centre(s) kept; "
                      + ", ".join(f"{v} {p}" for p, v in counts.items()))
-    for row in report.head(max_lines).itertuples():
+    # every clipped rod is flagged; the other problems up to max_lines
+    sat = report["problem"] == "saturated"
+    shown = report[sat | (~sat).cumsum().le(max_lines) & ~sat]
+    for row in shown.itertuples():
         rod = "" if row.rod < 0 else f" rod {row.rod}"
         lines.append(f"  {row.image}{rod}: {row.problem} ({row.detail})")
-    if len(report) > max_lines:
-        lines.append(f"  ... {len(report) - max_lines} more problem(s); see --report")
+    if len(report) > len(shown):
+        lines.append(f"  ... {len(report) - len(shown)} more problem(s); see --report")
     return "\n".join(lines)
+
+
+def clip_level(args) -> tuple[float | None, str]:
+    """The clipping level detect uses and the line that says where it comes from."""
+    from .saturation import manifest_clip_level
+
+    level = args.saturation_level
+    if level is not None:
+        if not (math.isfinite(level) and level > 0):
+            raise InputError(f"--saturation-level {level:g}: the saturation level must be a "
+                             "positive number of DN")
+        return level, f"clipping level {level:g} DN (--saturation-level)"
+    found = manifest_clip_level(args.dir)
+    if found is None:
+        return None, ("clipping level: the images' sample type (255 or 65535 DN): no "
+                      "manifest.json; give --saturation-level for a sensor of fewer bits")
+    return found[0], f"clipping level {found[0]:g} DN ({found[1]})"
 
 
 def run_detect(args) -> int:
@@ -79,8 +100,9 @@ def run_detect(args) -> int:
         if path is not None and not Path(path).parent.is_dir():
             raise InputError(f"{opt}: directory {Path(path).parent} does not exist")
     orientation = parse_orientation(args.orientation) if args.orientation else None
+    level, level_line = clip_level(args) if Path(args.dir).is_dir() else (None, "")
     obs, report = detect_directory(args.dir, estimator=args.estimator, orientation=orientation,
-                                   saturation_level=args.saturation_level,
+                                   saturation_level=level,
                                    rod_diameter_mm=args.rod_diameter_mm,
                                    keep_flagged=args.keep_flagged)
     if obs.empty:
@@ -90,6 +112,7 @@ def run_detect(args) -> int:
     write_atomic(out, obs.to_csv(index=False))
     if args.report:
         write_atomic(args.report, report.to_csv(index=False))
+    print(level_line)
     print(summarise(obs, report))
     print(f"wrote {len(obs)} observation(s) to {out}")
     return 0
@@ -110,8 +133,9 @@ def add_parsers(subparsers) -> None:
                         "DIR/rig.json")
     p.add_argument("--report", metavar="REPORT.csv", help="write the problems found per image")
     p.add_argument("--saturation-level", type=float, metavar="DN",
-                   help="sensor clipping level (default: manifest.json's bit depth, else the "
-                        "file's: 255 or 65535)")
+                   help="sensor clipping level (default: from manifest.json's sensor, the "
+                        "lower of its full well and its ADC top; without a manifest, the "
+                        "file's sample type: 255 or 65535)")
     p.add_argument("--rod-diameter-mm", type=float, default=DEFAULT_ROD_DIAMETER_MM,
                    help="rod diameter, only to predict occlusions (default: %(default)g)")
     p.add_argument("--keep-flagged", action="store_true",

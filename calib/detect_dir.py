@@ -13,7 +13,6 @@ are described in ``docs/detection.md``; units and frames in ``docs/conventions.m
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from pathlib import Path
@@ -27,6 +26,7 @@ from .line_image import load_line_image
 from .model import CameraParams
 from .observations import numeric_column
 from .rod_matching import detect_rods
+from .saturation import manifest_clip_level
 
 #: Percentage of an image's pixels at the clipping level from which a rod not found in it
 #: is reported as "saturated" rather than "missing".
@@ -83,31 +83,11 @@ def read_rig_cameras(path) -> dict[int, CameraParams]:
 
 
 def manifest_saturation(directory) -> float | None:
-    """Clipping level (DN) from ``directory/manifest.json``'s sensor bit depth, or None.
-
-    The renderer records the ADC bit depth of its sensor; a 12-bit image sits in a 16-bit
-    PNG, so the file's sample type alone would give 65535. A corrupt manifest is an error:
-    it must never switch the saturation check off silently.
-    """
-    path = Path(directory) / "manifest.json"
-    if not path.is_file():
-        return None
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:     # never switch the saturation check off silently
-        raise InputError(f"{path}: corrupt manifest ({exc}); it sets the saturation level: "
-                         "repair it, remove it, or give --saturation-level") from None
-    stack = [doc]
-    while stack:
-        d = stack.pop()
-        if isinstance(d, dict):
-            sensor = d.get("sensor")
-            if isinstance(sensor, dict) and isinstance(sensor.get("bit_depth"), int):
-                return float(2 ** sensor["bit_depth"] - 1)
-            stack.extend(d.values())
-        elif isinstance(d, list):
-            stack.extend(d)
-    return None
+    """Clipping level (DN) of the sensor recorded in ``directory/manifest.json``, or None
+    without a manifest (:func:`calib.saturation.manifest_clip_level`: the full well or the
+    ADC top, whichever is lower; a missing or mistyped sensor block is an error)."""
+    found = manifest_clip_level(directory)
+    return None if found is None else found[0]
 
 
 def detect_directory(directory, *, estimator: str = "centroid",
@@ -127,8 +107,8 @@ def detect_directory(directory, *, estimator: str = "centroid",
         required for every camera when there is no ``rig.json``, and then overrides nothing
         else.
     saturation_level : float, optional
-        Clipping level in DN; default from ``manifest.json``'s sensor bit depth, else the
-        file's sample type.
+        Clipping level in DN; default from ``manifest.json``'s sensor
+        (:func:`manifest_saturation`), else the file's sample type.
     rod_diameter_mm : float
         With ``rig.json``: predicts occlusions and groups maxima into one spot per rod
         (:func:`calib.rod_matching.detect_rods`, the per-image function every caller

@@ -323,6 +323,21 @@ _flat_sat = np.full((30, 2048), 65535, np.uint16)
 _narrow = np.full((30, 2), 100, np.uint16)
 _wide = np.full((30, 1024), 100, np.uint16)
 
+def _manifest_sensor(**edit) -> str:
+    """A render's manifest.json with the default sensor, ``edit`` applied (None: key removed)."""
+    from calib.rig import load_rig
+    sensor = load_rig().to_dict()["sensor"]
+    sensor.update(edit)
+    sensor = {k: v for k, v in sensor.items() if v is not None}
+    return json.dumps({"generator": "linescan render", "rig": {"sensor": sensor}})
+
+
+#: A line of 8 rods clipped at the default sensor's full well (~3964 DN, below 4095).
+_full_well_clipped = np.full((30, 2048), 100, np.uint16)
+for _u in range(300, 1900, 200):
+    _full_well_clipped[:, _u - 3:_u + 4] = 3964
+
+
 def _noninvertible_obs(d: Path) -> None:
     # k1 = -3 folds Eq. 7 at |x| = 1/3, inside camera 1's field (tests/test_bad_input.py)
     from calib import synthetic
@@ -611,6 +626,21 @@ CASES: list[Case] = [
     Case("detect: corrupt manifest.json", DETECT,
          (detect_dir(mutate=_put("manifest.json", "{corrupt")),), phrase=r"manifest\.json",
          rule="corrupt-file"),
+    Case("detect: manifest.json without a sensor block ({})", DETECT,
+         (detect_dir(mutate=_put("manifest.json", "{}")),),
+         phrase=r"manifest\.json: no rig\.sensor table", rule="corrupt-file"),
+    Case("detect: manifest.json bit_depth a string", DETECT,
+         (detect_dir(mutate=_put("manifest.json", _manifest_sensor(bit_depth="12"))),),
+         phrase=r"manifest\.json: rig\.sensor\.bit_depth must be an integer, got '12'",
+         rule="corrupt-file"),
+    Case("detect: manifest.json sensor without full_well_e", DETECT,
+         (detect_dir(mutate=_put("manifest.json", _manifest_sensor(full_well_e=None))),),
+         phrase=r"manifest\.json: missing key rig\.sensor\.full_well_e", rule="corrupt-file"),
+    Case("detect: rods clipped at the full well, below the ADC top", DETECT,
+         (detect_dir(mutate=_all(_put("manifest.json", _manifest_sensor()),
+                                 _write_png("cam1_t00.png", _full_well_clipped))),), exit=0,
+         phrase=r"(?s)clipping level 3956\.2 DN \(full well.*cam1_t00\.png rod 0: saturated",
+         allow_new=("obs.csv",), rule="message"),
     Case("detect: --out = targets.csv", ("detect", "{d}/d", "--out", "{d}/d/targets.csv"),
          (detect_dir(),), phrase=r"targets\.csv", rule="no-overwrite"),
     Case("detect: --out = an image", ("detect", "{d}/d", "--out", "{d}/d/cam1_t00.png"),
