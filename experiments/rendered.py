@@ -97,14 +97,16 @@ def detect_u(rig, cam, image, X, Y):
 
     The per-image function of ``linescan detect`` (:func:`calib.rod_matching.detect_rods`)
     with the rig's nominal camera and rod diameter, and the saturation level that
-    ``detect_directory`` reads from a render's ``manifest.json``.
+    ``detect_directory`` reads from a render's ``manifest.json``
+    (:func:`calib.saturation.clip_level_dn`: the full well or the ADC top).
     """
     from calib.rod_matching import detect_rods, usable_u
+    from calib.saturation import clip_level_dn
 
     with warnings.catch_warnings():      # scipy's notes on flat noise peaks, per image
         warnings.filterwarnings("ignore", message="some peaks have a")
         res = detect_rods(image, cam, X, Y, rod_diameter_mm=rig.target.rod_diameter_mm,
-                          saturation_level=float(rig.sensor.max_dn))
+                          saturation_level=clip_level_dn(rig.sensor))
     return usable_u(res)
 
 
