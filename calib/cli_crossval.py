@@ -13,7 +13,7 @@ import json
 from pathlib import Path
 
 from .cli_calib import add_bias_options, bias_options
-from .errors import InputError
+from .limits import bound_help, bounded_int
 from .fileio import write_atomic
 from .methods import names as method_names
 
@@ -67,8 +67,6 @@ def cmd_crossval(args) -> int:
     from .observations import read_observations_csv, validate_observations
     df = read_observations_csv(args.obs)
     validate_observations(df, source=str(args.obs))
-    if args.folds < 2:
-        raise InputError(f"--folds must be >= 2, got {args.folds}")
     bias_kw = bias_options(args)
     res = crossval(df, method=args.method, folds=args.folds, sigma_px=args.sigma_px,
                    grid=tuple(args.grid), **bias_kw)
@@ -99,11 +97,13 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--out", metavar="DIR", required=True, help="folder for the outputs")
     p.add_argument("--method", choices=method_names(), default="wang2022",
                    help="calibration method (default: wang2022)")
-    p.add_argument("--folds", type=int, default=2, metavar="K", help="number of folds (default 2)")
+    p.add_argument("--folds", type=bounded_int("folds"), default=2, metavar="K",
+                   help=f"number of folds (default 2; {bound_help('folds')})")
     p.add_argument("--sigma-px", type=float, default=None, metavar="S",
                    help="known pixel noise (default: pooled from the folds' residuals, F test)")
     add_bias_options(p, "calibrate every fold with the detection-bias correction "
                         "(calib.bias_correction)")
-    p.add_argument("--grid", type=int, nargs=2, default=(11, 9), metavar=("NX", "NY"),
-                   help="field points compared (default 11 9)")
+    p.add_argument("--grid", type=bounded_int("grid"), nargs=2, default=(11, 9),
+                   metavar=("NX", "NY"),
+                   help=f"field points compared (default 11 9; each {bound_help('grid')})")
     p.set_defaults(func=cmd_crossval)

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from .defaults import PLAN_BIAS_BOUND_PX
 from .fileio import write_atomic
+from .limits import bound_help, bounded_int, real_in
 
 EPILOG = """examples:
   linescan plan --out PLAN.toml
@@ -106,11 +107,6 @@ def cmd_plan(args) -> int:
     from .errors import InputError
     from .plan import PlanResult, plan_layout, score_layout
     from .plan_rig import read_rig, rig_placement, zigzag_placement
-    if not args.bias_bound_px > 0:
-        raise InputError(f"--bias-bound-px must be > 0, got {args.bias_bound_px}")
-    if args.starts < 1 or args.maxiter < 1:
-        raise InputError(f"--starts and --maxiter must be >= 1, got {args.starts} and "
-                         f"{args.maxiter}")
     rig = read_rig(args.rig, translations=args.translations)
     if args.reference == "zigzag":
         ref, ref_name = "zigzag", "zigzag"
@@ -189,29 +185,32 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--rig", metavar="RIG", default=None,
                    help="rig TOML over scenes/default.toml, read as `render` reads it, or a "
                         "render folder (default: the default rig)")
-    p.add_argument("--translations", type=int, default=None, metavar="N",
-                   help="number of translations (default: the rig's)")
+    p.add_argument("--translations", type=bounded_int("translations"), default=None, metavar="N",
+                   help="number of translations (default: the rig's; "
+                        f"{bound_help('translations')})")
     p.add_argument("--out", metavar="PLAN.toml", default=None, help="placement block to write")
     p.add_argument("--score", action="store_true", help="score the rig's own placement")
-    p.add_argument("--gap-px", type=float, default=15.0, metavar="G",
+    p.add_argument("--gap-px", type=real_in(0.0, None), default=15.0, metavar="G",
                    help="least distance between two rods' images, px (default 15)")
-    p.add_argument("--bias-bound-px", type=float, default=PLAN_BIAS_BOUND_PX, metavar="B",
+    p.add_argument("--bias-bound-px", type=real_in(0.0, None, lo_open=True), default=PLAN_BIAS_BOUND_PX, metavar="B",
                    help="largest predicted lit-arc shadow bias per rod, px (default "
                         f"{PLAN_BIAS_BOUND_PX:g}: twice the 0.05 px Monte Carlo floor of a "
                         "detected centre at 256 spp)")
     p.add_argument("--no-bias", action="store_true",
                    help="count no bias (gap and occlusion constraints only)")
-    p.add_argument("--sigma-px", type=float, default=0.43, metavar="S",
+    p.add_argument("--sigma-px", type=real_in(0.0, None, lo_open=True), default=0.43, metavar="S",
                    help="pixel noise of the calibration observations, px (default 0.43)")
     p.add_argument("--reference", default="zigzag", metavar="REF",
                    help="layout to compare with and hold the plan to: 'zigzag' (default) or a "
                         "rig TOML whose placement is taken")
     p.add_argument("--no-hold", action="store_true",
                    help="compare with the reference only; do not hold the search to it")
-    p.add_argument("--seed", type=int, default=0, help="seed of the search (default 0)")
-    p.add_argument("--starts", type=int, default=2, metavar="K",
-                   help="independent searches, the best kept (default 2; run one per core)")
-    p.add_argument("--maxiter", type=int, default=500, metavar="G",
+    p.add_argument("--seed", type=bounded_int("seed"), default=0,
+                   help="seed of the search, an integer >= 0 (default 0)")
+    p.add_argument("--starts", type=bounded_int("starts"), default=2, metavar="K",
+                   help="independent searches, the best kept (default 2; run one per core; "
+                        f"{bound_help('starts')})")
+    p.add_argument("--maxiter", type=bounded_int("maxiter"), default=500, metavar="G",
                    help="generations of each differential evolution (default 500: ~20 s for "
-                        "7 translations of 8 rods on 2 cores)")
+                        f"7 translations of 8 rods on 2 cores; {bound_help('maxiter')})")
     p.set_defaults(func=cmd_plan)

@@ -32,13 +32,12 @@ Units and frames: ``docs/conventions.md``.
 from __future__ import annotations
 
 import math
-import multiprocessing
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
 from .lasers import Illumination
 from .rod_bias import predict_image
+from .workers import process_pool
 
 #: Margin added to the ``2 R`` screen of :func:`may_shadow`, mm (rounding of the model's arc).
 SCREEN_MARGIN_MM = 1.0
@@ -199,8 +198,7 @@ class ShadowTable:
         off = np.arange(rods) * spacing_mm
         jobs = [(cameras, ill, x0 + off, ys) for x0 in xs]
         if workers > 1:
-            ctx = multiprocessing.get_context("fork")
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            with process_pool(workers) as pool:     # workers end with this process
                 cols = list(pool.map(_shadow_column, jobs))
         else:
             cols = [_shadow_column(j) for j in jobs]

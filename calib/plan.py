@@ -23,9 +23,7 @@ Frames and units: ``docs/conventions.md``; rig file keys: ``docs/rig.md``.
 
 from __future__ import annotations
 
-import multiprocessing
 import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,6 +52,7 @@ from .plan_rig import (
     rig_placement,
     zigzag_placement,
 )
+from .workers import process_pool
 
 #: The search holds a plan to this fraction of the reference's figures, so that the
 #: tables' interpolation error does not leave the exactly scored plan a hair above them.
@@ -241,8 +240,7 @@ def _run_starts(f, bounds, zigzag, ref, *, seed, starts, popsize, maxiter, polis
             init[1] = np.clip(ref.ravel(), lo, hi)
         jobs.append((f, bounds, init, [seed, i], maxiter, polish_fev))
     if workers > 1 and starts > 1:
-        ctx = multiprocessing.get_context("fork")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        with process_pool(workers) as pool:     # workers end with this process
             return list(pool.map(_search, jobs))
     return [_search(j) for j in jobs]
 

@@ -7,10 +7,7 @@ from __future__ import annotations
 
 import argparse
 
-from calib.cli import int_at_least
-
-_positive = int_at_least(1)
-_non_negative = int_at_least(0)
+from calib.limits import bound_help, bounded_int
 
 REPRODUCE_EPILOG = """examples:
   linescan reproduce                           # rendered when the renderer works, else analytic
@@ -71,20 +68,24 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--data", choices=("auto", "rendered", "analytic"), default="auto",
                    help="rendered line images or analytic observations (default: auto = "
                    "rendered when the renderer is available)")
-    p.add_argument("--trials", type=_positive, default=None,
-                   help="repeated trials for the spread (default: 10)")
-    p.add_argument("--spp", type=_positive, default=None, help="samples per pixel (rendered)")
-    p.add_argument("--seed", type=_non_negative, default=None, help="seed (default: 20220621)")
+    p.add_argument("--trials", type=bounded_int("trials"), default=None,
+                   help=f"repeated trials for the spread (default: 10; {bound_help('trials')})")
+    p.add_argument("--spp", type=bounded_int("spp"), default=None,
+                   help=f"samples per pixel (rendered; {bound_help('spp')})")
+    p.add_argument("--seed", type=bounded_int("seed"), default=None,
+                   help="seed, an integer >= 0 (default: 20220621)")
     p.add_argument("--rig", default=None, help="rig TOML overriding the default (rendered)")
-    p.add_argument("--workers", type=int, default=None,
-                   help="processes for rendered trials (default: one per core; 1: in this "
-                   "process); the results do not depend on it")
+    p.add_argument("--workers", type=bounded_int("workers"), default=None,
+                   help="processes for rendered trials (default: one per core; 1: in "
+                   "this process); the results do not depend on it; "
+                   f"{bound_help('workers')}")
     p.add_argument("--compare-layout", default="zigzag", metavar="LAYOUT",
                    help="rendered: also run the trials with the target at LAYOUT ('zigzag', or "
                    "a TOML with a [target] placement) and write layouts.md (default: zigzag; "
                    "'none': the rig's own layout only)")
-    p.add_argument("--compare-trials", type=_positive, default=None,
-                   help="trials of the comparison layout (default: --trials)")
+    p.add_argument("--compare-trials", type=bounded_int("trials"), default=None,
+                   help="trials of the comparison layout (default: --trials; "
+                        f"{bound_help('trials')})")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_reproduce)
 
@@ -94,18 +95,19 @@ def add_parsers(subparsers) -> None:
                               epilog=SWEEP_EPILOG, formatter_class=raw)
     s.add_argument("config", help="sweep config TOML (experiments/*.toml)")
     s.add_argument("--out", required=True, help="output folder (results.parquet inside)")
-    s.add_argument("--trials", type=_positive, default=None,
+    s.add_argument("--trials", type=bounded_int("trials"), default=None,
                    help="trials per point (default: the folder's on a resume, else the "
-                        "config's); a resume may only add trials")
-    s.add_argument("--workers", type=_non_negative, default=None,
-                   help="local dask workers (default: one per core); 0 = run in this process")
+                        f"config's); a resume may only add trials; {bound_help('trials')}")
+    s.add_argument("--workers", type=bounded_int("workers"), default=None,
+                   help="local dask workers (default: one per core); 0 = run in this process; "
+                        f"{bound_help('workers')}")
     s.add_argument("--scheduler", default=None, help="address of an existing dask scheduler")
     s.add_argument("--tiny", action="store_true",
                    help="dry run: 1 trial, low spp, first and last value of each sweep")
     s.add_argument("--data", choices=("auto", "rendered", "analytic"), default="auto",
                    help="auto = rendered + analytic when the renderer is available")
-    s.add_argument("--spp", type=_positive, default=None,
-                   help="samples per pixel (default: config)")
+    s.add_argument("--spp", type=bounded_int("spp"), default=None,
+                   help=f"samples per pixel (default: config; {bound_help('spp')})")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=_sweep)
 

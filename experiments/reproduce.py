@@ -134,7 +134,8 @@ def _rendered_trials(rig_path, spp, seed, jobs: list, workers: int):
         return
     import multiprocessing
     import sys
-    from concurrent.futures import ProcessPoolExecutor
+
+    from calib.workers import process_pool
 
     # fork (workers inherit the imports: seconds saved per worker) only while this process
     # has not started Dr.Jit, whose thread pool does not survive a fork; else spawn
@@ -145,8 +146,8 @@ def _rendered_trials(rig_path, spp, seed, jobs: list, workers: int):
         import calib.stereo  # noqa: F401
         import sim.render  # noqa: F401
         import sim.truth  # noqa: F401
-    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
-                             initargs=(1,)) as ex:
+    with process_pool(workers, start_method=ctx.get_start_method(), initializer=_init_worker,
+                      initargs=(1,)) as ex:          # workers end with this process
         futures = [ex.submit(evaluated_trial, rig_path, spp, seed, t, ov) for ov, t in jobs]
         for fut in futures:
             yield fut.result()

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from calib.cli import int_at_least
+from calib.limits import bound_help, bounded_int
 
 RENDER_EPILOG = """examples:
   linescan render --out out/render
@@ -24,8 +24,6 @@ earlier render's files as a set (no stale images, no mixed seeds).
 """
 
 
-_positive_int = int_at_least(1)
-_seed = int_at_least(0)
 
 
 def cmd_render(args) -> int:
@@ -56,11 +54,13 @@ def add_parsers(subparsers) -> None:
                     "cameras, with ground truth.",
         epilog=RENDER_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--rig", metavar="RIG.toml", help="rig file (default: scenes/default.toml)")
-    p.add_argument("--translations", type=_positive_int, metavar="N",
-                   help="number of target placements (default: the rig's)")
-    p.add_argument("--spp", type=_positive_int, metavar="S",
-                   help="samples per pixel (default: the rig's sensor.spp)")
-    p.add_argument("--seed", type=_seed, metavar="K", help="base seed (default: sensor.seed)")
+    p.add_argument("--translations", type=bounded_int("translations"), metavar="N",
+                   help=f"number of target placements (default: the rig's; "
+                        f"{bound_help('translations')})")
+    p.add_argument("--spp", type=bounded_int("spp"), metavar="S",
+                   help=f"samples per pixel (default: the rig's sensor.spp; {bound_help('spp')})")
+    p.add_argument("--seed", type=bounded_int("seed"), metavar="K",
+                   help="base seed, an integer >= 0 (default: sensor.seed)")
     p.add_argument("--variant", metavar="V",
                    help="Mitsuba variant (default llvm_ad_rgb; scalar_rgb if LLVM is missing)")
     p.add_argument("--integrator", choices=("direct", "path"), default="direct",

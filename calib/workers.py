@@ -1,0 +1,75 @@
+"""Worker processes that end with their parent.
+
+SYNOPSIS::
+
+    from calib.workers import process_pool
+    with process_pool(4) as pool:                  # fork context by default
+        results = list(pool.map(f, jobs))
+
+A worker of :func:`process_pool` asks the kernel for SIGKILL when its parent dies
+(Linux ``prctl(PR_SET_PDEATHSIG)``, through ``ctypes``), so a parent ended by SIGKILL,
+by SIGTERM's default action or by a crash leaves no worker behind; a worker that finds
+its parent already gone (the race before ``prctl``) exits at once. On an exception in
+the ``with`` block, KeyboardInterrupt (SIGINT) included, the pending jobs are cancelled
+and the pool's workers terminated instead of waited for. On systems without ``prctl``
+only the last guard applies.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import ctypes.util
+import multiprocessing
+import os
+import signal
+import sys
+from concurrent.futures import ProcessPoolExecutor
+
+#: ``PR_SET_PDEATHSIG`` of ``<linux/prctl.h>``.
+PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent(parent_pid: int) -> bool:
+    """Have the kernel SIGKILL this process when its parent ends; True where it can.
+
+    Exits at once when the parent ``parent_pid`` is already gone."""
+    armed = False
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+            armed = libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) == 0
+        except (OSError, AttributeError):
+            armed = False
+    if os.getppid() != parent_pid:           # the parent died before prctl took effect
+        os._exit(1)
+    return armed
+
+
+def _init_worker(parent_pid: int, initializer, initargs) -> None:
+    die_with_parent(parent_pid)
+    if initializer is not None:
+        initializer(*initargs)
+
+
+@contextlib.contextmanager
+def process_pool(workers: int, *, start_method: str = "fork", initializer=None,
+                 initargs: tuple = ()):
+    """A ``ProcessPoolExecutor`` of ``workers`` processes bound to this one (module docstring).
+
+    ``initializer(*initargs)`` runs in each worker after the binding."""
+    before = set(multiprocessing.active_children())
+    ctx = multiprocessing.get_context(start_method)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                               initargs=(os.getpid(), initializer, initargs))
+    try:
+        yield pool
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in set(multiprocessing.active_children()) - before:   # this pool's workers
+            p.terminate()
+        raise
+    pool.shutdown(wait=True)
+
+
+__all__ = ["PR_SET_PDEATHSIG", "die_with_parent", "process_pool"]

@@ -1,0 +1,119 @@
+"""Worker pools end with their parent (calib.workers): the kill test of issue 17 item 4.
+
+``linescan plan`` runs its searches in a process pool. The test starts it in a session of
+its own, waits for its workers, ends the parent (SIGTERM, SIGKILL or SIGINT) and checks,
+from ``/proc``, that no process of that session is alive 5 s later.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+
+
+def _procs() -> list[tuple[int, int, int, str]]:
+    """``(pid, ppid, pgid, state)`` of every process, from ``/proc/PID/stat``."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+        except OSError:                      # gone meanwhile
+            continue
+        state, ppid, pgid = stat[stat.rindex(")") + 2:].split()[:3]
+        out.append((int(d.name), int(ppid), int(pgid), state))
+    return out
+
+
+def _alive_in_group(pgid: int, but: int | None = None) -> list[int]:
+    return [p for p, _, g, st in _procs() if g == pgid and st != "Z" and p != but]
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_text().replace("\0", " ")[:120]
+    except OSError:
+        return "?"
+
+
+def _children(pid: int) -> list[int]:
+    return [p for p, pp, _, st in _procs() if pp == pid and st != "Z"]
+
+
+def _start(argv) -> subprocess.Popen:
+    """``linescan *argv`` in a process group of its own, once 2 workers run in that group."""
+    cmd = [sys.executable, "-m", "experiments.cli_main", *argv]
+    proc = subprocess.Popen(cmd, cwd=Path(__file__).resolve().parents[1],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True)           # its own process group
+    deadline = time.monotonic() + 120
+    while len(_alive_in_group(proc.pid, but=proc.pid)) < 2:
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            pytest.fail(f"{argv[0]} started no workers (rc {proc.poll()}): "
+                        f"{proc.stderr.read().decode()[-500:]}")
+        time.sleep(0.2)
+    return proc
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL, signal.SIGINT])
+def test_plan_workers_end_with_their_parent(tmp_path, sig):
+    # 2 starts in 2 workers, long enough to be killed mid-search
+    proc = _start(["plan", "--translations", "3", "--starts", "2", "--maxiter", "5000",
+                   "--no-bias", "--out", str(tmp_path / "p.toml")])
+    workers = _children(proc.pid)
+    os.kill(proc.pid, sig)
+    proc.wait(timeout=30)
+    time.sleep(5)
+    left = _alive_in_group(proc.pid)
+    for p in left:                           # do not leave them to the next test
+        os.kill(p, signal.SIGKILL)
+    assert not left, f"after {sig.name} to plan (workers {workers}): {left} still alive"
+    if sig == signal.SIGINT:                 # an interrupt, said as such, not a traceback
+        err = proc.stderr.read().decode()
+        assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err
+
+
+@pytest.mark.slow
+def test_sweep_workers_end_with_their_parent(tmp_path):
+    """dask's local workers watch their parent themselves; SIGKILL is the hard case.
+
+    Killed once its workers run (a part written): a kill while dask starts its cluster
+    is not covered here."""
+    (tmp_path / "cfg.toml").write_text('name = "t"\nseed = 1\ntrials = 1\n[[sweep]]\n'
+                                       'name = "s"\nparam = "pixel_sigma_px"\n'
+                                       'values = [0.1, 0.2]\nanalytic_sigma_px = "$x"\n'
+                                       'analytic_only = true\n')
+    proc = _start(["sweep", str(tmp_path / "cfg.toml"), "--out", str(tmp_path / "sw"),
+                   "--data", "analytic", "--workers", "2", "--trials", "5000", "--quiet"])
+    deadline = time.monotonic() + 120        # running: its workers have written a part
+    while not list((tmp_path / "sw" / "results.parquet").glob("part-*.parquet")):
+        assert time.monotonic() < deadline and proc.poll() is None, "the sweep wrote no part"
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    time.sleep(5)
+    left = _alive_in_group(proc.pid)
+    cmds = [_cmdline(p) for p in left]
+    for p in left:
+        os.kill(p, signal.SIGKILL)
+    assert not left, f"after SIGKILL to sweep: {left} still alive: {cmds}"
+
+
+def test_a_worker_whose_parent_is_gone_exits():
+    """The race before prctl: a worker that finds its parent gone exits at once."""
+    code = ("import os; from calib.workers import die_with_parent; "
+            "die_with_parent(os.getppid() + 10**6); print('still here')")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                       cwd=Path(__file__).resolve().parents[1])
+    assert r.returncode == 1 and "still here" not in r.stdout
