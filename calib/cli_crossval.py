@@ -10,11 +10,13 @@ from __future__ import annotations
 import argparse
 import io
 import json
+import math
 from pathlib import Path
 
 from .cli_calib import add_bias_options, bias_options
-from .limits import bound_help, bounded_int
+from .errors import InputError
 from .fileio import write_atomic
+from .limits import bound_help, bounded_int
 from .methods import names as method_names
 
 EPILOG = """examples:
@@ -65,6 +67,8 @@ def map_png(result) -> bytes:
 def cmd_crossval(args) -> int:
     from .crossval import crossval
     from .observations import read_observations_csv, validate_observations
+    if args.sigma_px is not None and not (math.isfinite(args.sigma_px) and args.sigma_px > 0):
+        raise InputError(f"--sigma-px {args.sigma_px:g}: sigma_px must be finite and > 0 px")
     df = read_observations_csv(args.obs)
     validate_observations(df, source=str(args.obs))
     bias_kw = bias_options(args)

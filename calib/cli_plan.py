@@ -192,7 +192,8 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--score", action="store_true", help="score the rig's own placement")
     p.add_argument("--gap-px", type=real_in(0.0, None), default=15.0, metavar="G",
                    help="least distance between two rods' images, px (default 15)")
-    p.add_argument("--bias-bound-px", type=real_in(0.0, None, lo_open=True), default=PLAN_BIAS_BOUND_PX, metavar="B",
+    p.add_argument("--bias-bound-px", type=real_in(0.0, None, lo_open=True),
+                   default=PLAN_BIAS_BOUND_PX, metavar="B",
                    help="largest predicted lit-arc shadow bias per rod, px (default "
                         f"{PLAN_BIAS_BOUND_PX:g}: twice the 0.05 px Monte Carlo floor of a "
                         "detected centre at 256 spp)")

@@ -37,8 +37,12 @@ def overrides(layout: str) -> dict:
     if layout == "zigzag":
         return {"target": {"placement": "zigzag"}}
     p = Path(layout)
+    if p.is_dir():
+        raise InputError(f"--compare-layout {p}: a folder, not a rig TOML with a [target] "
+                         "placement")
     if not p.is_file():
-        raise InputError(f"--compare-layout: {layout!r} is neither 'zigzag' nor a rig TOML")
+        raise InputError(f"--compare-layout {p}: no such file (LAYOUT is 'zigzag', 'none' or a "
+                         "rig TOML with a [target] placement)")
     try:
         t = tomllib.loads(p.read_text()).get("target", {})
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:

@@ -237,6 +237,11 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
     t0 = time.perf_counter()
     if data == "analytic" and rig_path is not None:
         raise InputError("--rig applies to rendered data only")
+    if data == "analytic" and compare_layout not in (None, "zigzag"):
+        raise InputError(f"--compare-layout {compare_layout}: applies to rendered data only "
+                         "(analytic trials use the rig's own layout)")
+    if compare_layout is not None:
+        layouts.overrides(compare_layout)          # a bad LAYOUT is refused before any output
     out = Path(reports_dir)
     out.mkdir(parents=True, exist_ok=True)
     if workers is not None and int(workers) < 1:

@@ -249,7 +249,7 @@ def test_layout_summary_pairs_trials():
     assert wn.loc["wang2022 corrected", "X: zigzag − rig (mm)"].endswith("(n.s.)")
     assert layouts.overrides("zigzag") == {"target": {"placement": "zigzag"}}
     from calib.errors import InputError
-    with pytest.raises(InputError, match="neither 'zigzag'"):
+    with pytest.raises(InputError, match=r"--compare-layout no/such/layout\.toml: no such file"):
         layouts.overrides("no/such/layout.toml")
 
 
