@@ -35,6 +35,7 @@ import pandas as pd
 
 from .distortion import check_invertible
 from .errors import LinescanError, RigError
+from .limits import LIMITS
 from .model import CameraParams
 from .rig_toml import check_keys, expand_dotted, merge, number, read_rig_source, read_toml, vector
 
@@ -274,7 +275,7 @@ def _target(d: dict) -> Target:
         raise RigError(f"rig: target.rod_diameter_mm ({diam}) must be < spacing_mm ({spacing}): "
                        "rods would overlap")
     placement = d["placement"]
-    translations = number(d, "translations", w, integer=True, lo=1)
+    translations = number(d, "translations", w, integer=True, lo=1, hi=LIMITS["translations"].hi)
     if isinstance(placement, str):
         if placement != "zigzag":
             raise RigError(f"rig: target.placement must be 'zigzag' or a list of [x0_mm, y0_mm], "

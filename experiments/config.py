@@ -52,6 +52,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from calib.errors import InputError
+from calib.limits import LIMITS
 
 from . import protocol
 
@@ -295,10 +296,18 @@ def load_config(path) -> SweepConfig:
     if not isinstance(vary, bool):
         raise ConfigError(f"{where}: vary_render_seed must be true or false")
     trials = raw.get("trials", 8)
-    if not isinstance(trials, int) or trials < 1:
+    lim = LIMITS["trials"]
+    if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
         raise ConfigError(f"{where}: trials must be an integer >= 1")
+    if trials > lim.hi:
+        raise ConfigError(f"{where}: trials must be <= {lim.hi} ({lim.why}), got {trials}")
+    spp = raw.get("spp")
+    if spp is not None and (isinstance(spp, bool) or not isinstance(spp, int)
+                            or not LIMITS["spp"].lo <= spp <= LIMITS["spp"].hi):
+        raise ConfigError(f"{where}: spp must be an integer in 1..{LIMITS['spp'].hi} "
+                          f"({LIMITS['spp'].why}), got {spp!r}")
     cfg = SweepConfig(path=str(p), name=str(raw["name"]), seed=int(raw["seed"]),
-                      trials=trials, spp=raw.get("spp"), rig=raw.get("rig", {}),
+                      trials=trials, spp=spp, rig=raw.get("rig", {}),
                       sweeps=tuple(sweeps), tiny=raw.get("tiny", {}),
                       description=str(raw.get("description", "")), vary_render_seed=vary)
     json.dumps(cfg.identity())      # must be JSON-able for the sweep manifest
