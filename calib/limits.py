@@ -8,8 +8,9 @@ SYNOPSIS::
 
 Every size argument of every verb has an upper bound, so that a typo (an extra digit or
 three) is refused at once instead of running for hours or taking the machine's memory.
-Each bound is one line here: its value and the cost that sets it, measured on this
-project's 2-core development machine (``--help`` prints the reason). A bound well above
+Each bound is one line here: its value and the cost that sets it (timings: the plan's
+``--maxiter`` help, 20 s for 7 translations on 2 cores; the render's 13 ms per line at
+256 spp, ``scenes/default.toml``); ``--help`` prints the reason. A bound well above
 any useful setting is the aim; a study that needs more calls the Python API, which has
 no such bounds.
 """
@@ -34,17 +35,17 @@ LIMITS = {
                            "--maxiter; 64 starts ~ 11 min on 2 cores"),
     "maxiter": Limit(1, 5000, "~0.04 s per generation for 7 translations; 5000 ~ 3.5 min "
                               "per start"),
-    "translations": Limit(1, 100, "the paper uses 7; the plan's search has 2 variables per "
-                                  "translation and a render ~1 s per translation at 256 spp"),
+    "translations": Limit(1, 100, "the paper uses 7; the plan searches 2 variables per "
+                                  "translation and a render writes 2 images per translation"),
     "grid": Limit(2, 201, "points compared per axis; the cost grows with NX x NY, 201 x 201 "
                           "~ 400 times the default 11 x 9"),
     "folds": Limit(2, 100, "one calibration per fold, each needing its own translations"),
-    "trials": Limit(1, 10000, "a rendered trial takes ~10 s per core (10000 ~ 14 h on 2 "
-                              "cores); an analytic one ~0.1 s"),
+    "trials": Limit(1, 10000, "each trial renders or simulates and calibrates its own data "
+                              "set; 10000 is 1000 times reproduce's default 10"),
     "spp": Limit(1, 16384, "render time grows with spp: ~13 ms per line at 256 spp, so "
                            "16384 ~ 0.8 s per line"),
-    "workers": Limit(0, 256, "processes; each holds its own copy of the fitting code "
-                             "(~200 MB)"),
+    "workers": Limit(0, 256, "processes; more than the cores only adds memory and "
+                             "start-up time"),
     "seed": Limit(0, 2**63 - 1, "a numpy SeedSequence entropy: an integer >= 0"),
 }
 
