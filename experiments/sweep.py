@@ -40,6 +40,7 @@ from . import protocol, seeds, trial
 from .sweepdir import (  # noqa: F401  (re-exported: the sweep's public API)
     KEY_COLUMNS,
     CorruptPartWarning,
+    ForeignPartWarning,
     check_manifest,
     done_trials,
     load_results,
@@ -257,20 +258,25 @@ def run_sweep(config_path, out_dir, trials: int | None = None, workers: int | No
             "rig": {**TINY_RIG, **cfg.tiny.get("rig", {})}}})
     points = cfg.points(tiny=tiny)
     check_points(points, need_render=data == "rendered")   # before anything is written
-    out = Path(out_dir)
-    parts = out / "results.parquet"
-    out.mkdir(parents=True, exist_ok=True)
-    with folder_lock(out, what="sweep"):
-        return _run_locked(cfg, out, parts, points, n_trials, data, spp, tiny, workers,
-                           scheduler, progress, chunk_trials, stop_after_chunks, t0)
+    client = connect_scheduler(scheduler) if scheduler is not None else None  # before writing
+    try:
+        out = Path(out_dir)
+        parts = out / "results.parquet"
+        out.mkdir(parents=True, exist_ok=True)
+        with folder_lock(out, what="sweep"):
+            return _run_locked(cfg, out, parts, points, n_trials, data, spp, tiny, workers,
+                               client, progress, chunk_trials, stop_after_chunks, t0)
+    finally:
+        if client is not None:
+            client.close()
 
 
-def _run_locked(cfg, out, parts, points, n_trials, data, spp, tiny, workers, scheduler,
+def _run_locked(cfg, out, parts, points, n_trials, data, spp, tiny, workers, client,
                 progress, chunk_trials, stop_after_chunks, t0) -> dict:
     identity = {**cfg.identity(), "data": data, "spp": spp, "tiny": bool(tiny)}
     n_trials = check_manifest(out, identity, n_trials, cfg.trials)
     parts.mkdir(exist_ok=True)            # after the manifest check: a refusal writes nothing
-    done = done_trials(parts)
+    done = done_trials(parts, identity)
     todo = _chunks(points, n_trials, done, max(1, int(chunk_trials)))
     spec = {"config": cfg.name, "seed": cfg.seed, "data": data, "spp": spp,
             "vary_render_seed": cfg.vary_render_seed, "columns": result_columns(cfg)}
@@ -279,8 +285,8 @@ def _run_locked(cfg, out, parts, points, n_trials, data, spp, tiny, workers, sch
                desc=f"sweep {cfg.name} ({data})", disable=not progress)
     written = 0
     try:
-        for pt, tr, df in _execute(spec, todo, workers, scheduler):
-            write_part(parts, df, pt.index, tr)
+        for pt, tr, df in _execute(spec, todo, workers, client):
+            write_part(parts, df, pt.index, tr, identity=identity)
             written += 1
             bar.update(len(tr))
             if stop_after_chunks is not None and written >= stop_after_chunks:
@@ -321,35 +327,41 @@ def check_points(points, need_render: bool) -> None:
                              f"{exc}") from None
 
 
-def _execute(spec, todo, workers, scheduler):
-    """Yield ``(point, trials, rows)`` as chunks finish (any order)."""
+def connect_scheduler(address: str, timeout_s: float = 10.0):
+    """A dask ``Client`` of the scheduler at ``address`` (InputError naming --scheduler)."""
+    from dask.distributed import Client
+    try:
+        return Client(address, timeout=timeout_s)
+    except (OSError, ValueError, TimeoutError) as exc:
+        raise InputError(f"--scheduler {address}: cannot connect within {timeout_s:g} s: "
+                         f"{exc}") from None
+
+
+def _execute(spec, todo, workers, client):
+    """Yield ``(point, trials, rows)`` as chunks finish (any order); ``client``: a connected
+    scheduler's (None: a local cluster of ``workers``, or this process for 0)."""
     if not todo:
         return
-    if scheduler is None and workers == 0:
+    if client is None and workers == 0:
         for pt, tr in todo:
             yield pt, tr, run_chunk(spec, pt, tr)
         return
     from dask.distributed import Client, LocalCluster, as_completed
 
     cluster = None
-    if scheduler is None:
+    if client is None:
         n = workers or os.cpu_count() or 1
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                dashboard_address=":0", silence_logs=40)
         client = Client(cluster)
-    else:
-        try:
-            client = Client(scheduler)
-        except (OSError, ValueError, TimeoutError) as exc:
-            raise InputError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
     try:
         futs = {client.submit(run_chunk, spec, pt, tr, pure=False): (pt, tr) for pt, tr in todo}
         for fut in as_completed(futs):
             pt, tr = futs[fut]
             yield pt, tr, fut.result()
     finally:
-        client.close()
-        if cluster is not None:
+        if cluster is not None:            # a connected scheduler's client: run_sweep's
+            client.close()
             cluster.close()
 
 

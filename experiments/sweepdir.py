@@ -11,6 +11,14 @@ results, the trials per point), ``OUT/results.parquet/part-pPPPP-tAAAAA-BBBBB-<s
 (one finished chunk each, written by :func:`calib.fileio.write_atomic`; ``<sha>`` is
 the first 16 hex digits of the sha256 of its bytes) and, while a sweep runs,
 ``OUT/.linescan.lock`` (:mod:`calib.dirlock`).
+
+A part carries its sweep's identity inside it, not only in its name: the Parquet
+key-value metadata ``linescan.sweep_part`` holds ``{"sweep": <identity hash>, "point",
+"trials": [first, last]}`` (:func:`identity_hash` of ``sweep.json``'s identity), and its
+rows' ``config``, ``point`` and ``trial`` columns must agree. A part that belongs to
+another sweep, point or trials (copied in, say) is set aside as ``.foreign-<name>`` and
+its trials run again; :func:`load_results` refuses it. Parts written before parts
+carried a stamp are checked by their rows only.
 """
 
 from __future__ import annotations
@@ -42,6 +50,41 @@ class CorruptPartWarning(UserWarning):
     """A result part failed its checksum; it is set aside and its trials run again."""
 
 
+class ForeignPartWarning(UserWarning):
+    """A result part belongs to another sweep; it is set aside and its trials run again."""
+
+
+#: Parquet key-value metadata key of a part's stamp (module docstring).
+STAMP_KEY = b"linescan.sweep_part"
+
+
+def identity_hash(identity: dict) -> str:
+    """sha256 (16 hex digits) of the canonical JSON of a sweep's identity."""
+    text = json.dumps(identity, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def foreign(f: Path, point: int, trials, identity: dict | None) -> str | None:
+    """Why the intact part ``f`` (named for ``point`` and ``trials``) is not a part of the
+    sweep of ``identity`` (None: checked against its name only), or None when it is."""
+    import pyarrow.parquet as pq
+    stamp = (pq.read_schema(f).metadata or {}).get(STAMP_KEY)
+    want = {"point": point, "trials": [min(trials), max(trials)]}
+    if identity is not None:
+        want["sweep"] = identity_hash(identity)
+    if stamp is not None:
+        got = json.loads(stamp)
+        for k, v in want.items():
+            if got.get(k) != v:
+                return f"its stamp gives {k} {got.get(k)!r}, this sweep's is {v!r}"
+    df = pd.read_parquet(f, columns=["config", "point", "trial"])
+    if identity is not None and set(df["config"]) != {identity.get("name")}:
+        return f"its rows are of config {sorted(set(df['config']))}, not {identity.get('name')!r}"
+    if not (set(df["point"]) <= {point} and set(df["trial"]) <= set(trials)):
+        return "its rows hold other points or trials than its name"
+    return None
+
+
 def _part_name(point: int, trials, digest: str) -> str:
     return f"part-p{point:04d}-t{min(trials):05d}-{max(trials):05d}-{digest}.parquet"
 
@@ -71,10 +114,18 @@ def _parts(parts_dir: Path):
     return out
 
 
-def done_trials(parts_dir: Path) -> set:
-    """(point, trial) pairs already written by intact parts; corrupt parts are set aside."""
+def done_trials(parts_dir: Path, identity: dict | None = None) -> set:
+    """(point, trial) pairs already written by intact parts of the sweep of ``identity``;
+    corrupt parts and parts of another sweep are set aside."""
     done = set()
     for f, p, trials, ok in _parts(parts_dir):
+        why = foreign(f, p, trials, identity) if ok else None
+        if why is not None:
+            aside = f.with_name(f".foreign-{f.name}")          # hidden: readers skip it
+            os.replace(f, aside)
+            warnings.warn(f"{f}: result part of another sweep ({why}); moved to {aside.name}, "
+                          "its trials run again", ForeignPartWarning, stacklevel=2)
+            continue
         if not ok:
             aside = f.with_name(f".corrupt-{f.name}")          # hidden: readers skip it
             os.replace(f, aside)
@@ -86,9 +137,18 @@ def done_trials(parts_dir: Path) -> set:
     return done
 
 
-def write_part(parts_dir: Path, df: pd.DataFrame, point: int, trials) -> Path:
+def write_part(parts_dir: Path, df: pd.DataFrame, point: int, trials, *,
+               identity: dict) -> Path:
+    """Write one finished chunk, stamped with the sweep's ``identity``, point and trials."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    table = pa.Table.from_pandas(df, preserve_index=False)
+    stamp = {"sweep": identity_hash(identity), "point": int(point),
+             "trials": [int(min(trials)), int(max(trials))]}
+    table = table.replace_schema_metadata({**(table.schema.metadata or {}),
+                                           STAMP_KEY: json.dumps(stamp).encode()})
     buf = io.BytesIO()
-    df.to_parquet(buf, index=False)
+    pq.write_table(table, buf)
     data = buf.getvalue()
     final = parts_dir / _part_name(point, trials, hashlib.sha256(data).hexdigest()[:16])
     write_atomic(final, data)               # hidden temporary name until complete
@@ -178,6 +238,13 @@ def load_results(out_dir) -> pd.DataFrame:
     if bad:
         raise InputError(f"{parts}: corrupt result part(s) {', '.join(bad)}; run the same "
                          "'linescan sweep' again to recompute them")
+    identity = read_manifest(out_dir)["identity"] if (Path(out_dir) / "sweep.json").is_file() \
+        else None
+    for f, p, trials, _ in found:
+        why = foreign(f, p, trials, identity)
+        if why is not None:
+            raise InputError(f"{f}: result part of another sweep ({why}); run the same "
+                             "'linescan sweep' again to set it aside and recompute its trials")
     frames = [pd.read_parquet(f).assign(_part=f.name) for f, _, _, _ in found]
     df = pd.concat(frames, ignore_index=True)
     arm = ["illumination"] if "illumination" in df.columns else []   # older parts: none
