@@ -138,7 +138,7 @@ def run(parser: argparse.ArgumentParser, argv=None) -> int:
         if exc.code in (0, None):
             raise
         return exc.code if isinstance(exc.code, int) else 2
-    from .numba_cache import ensure_numba_cache     # before any kernel is compiled
+    from .numba_cache import ensure_numba_cache  # before any kernel is compiled
     note = ensure_numba_cache()
     if note:
         print(f"linescan {args.command}: {note}", file=sys.stderr)

@@ -268,6 +268,34 @@ def _corrupt_first_part(sw: Path) -> None:
     part.write_bytes(data[: len(data) // 2])
 
 
+def _swap_in_foreign_part(sw: Path) -> None:
+    """Replace the part of point 0 by the same point's part of another sweep (seed 2)."""
+    from experiments import sweep
+    cfg = sw.parent / "other.toml"
+    cfg.write_text(SWEEP_OK.replace("seed = 1", "seed = 2"))
+    sweep.run_sweep(cfg, sw.parent / "other", trials=2, workers=0, data="analytic",
+                    progress=False)
+    for f in (sw / "results.parquet").glob("part-p0000-*.parquet"):
+        f.unlink()
+    for f in (sw.parent / "other" / "results.parquet").glob("part-p0000-*.parquet"):
+        (sw / "results.parquet" / f.name).write_bytes(f.read_bytes())
+
+
+def _foreign_set_aside(d: Path) -> str | None:
+    """A ``check``: the foreign part is set aside and its trials re-run (one set, 2 trials)."""
+    import pandas as pd
+    if not list((d / "sw" / "results.parquet").glob(".foreign-part-p0000-*.parquet")):
+        return "the part of another sweep was not set aside"
+    problem = sweep_complete(2)(d)
+    if problem:
+        return problem
+    parts = (d / "sw" / "results.parquet").glob("part-*.parquet")
+    df = pd.concat([pd.read_parquet(f) for f in parts])
+    other = pd.concat([pd.read_parquet(f) for f in (d / "other" / "results.parquet").glob("p*")])
+    return "rows of the other sweep are counted" if df["rms_x_mm"].isin(
+        other["rms_x_mm"]).any() else None
+
+
 def _parts_readable(d: Path) -> str | None:
     import pandas as pd
     for f in sorted((d / "sw" / "results.parquet").glob("part-*.parquet")):
@@ -735,6 +763,55 @@ CASES: list[Case] = [
          (text("rig.toml", "[[lasers]]\nid = 2\nposition_mm = [1275.0, -515.0, -80.0]\n"),),
          phrase=r"lasers\[2\] is behind the plate", rule="other"),
 
+    # ---- bounded work: every size argument has an upper bound, its reason in the message
+    Case("plan: --starts 1000000", ("plan", "--starts", "1000000", "--out", "{d}/p.toml"),
+         phrase=r"--starts: must be <= 64 \(each start is one search", rule="argument"),
+    Case("plan: --translations 1000000",
+         ("plan", "--translations", "1000000", "--out", "{d}/p.toml"),
+         phrase=r"--translations: must be <= 100", rule="argument"),
+    Case("plan: --maxiter 10000000", ("plan", "--maxiter", "10000000", "--out", "{d}/p.toml"),
+         phrase=r"--maxiter: must be <= 5000", rule="argument"),
+    Case("plan: --gap-px -5", ("plan", "--gap-px", "-5", "--out", "{d}/p.toml"),
+         phrase=r"--gap-px: must be >= 0, got -5", rule="argument"),
+    Case("plan: --gap-px nan", ("plan", "--gap-px", "nan", "--out", "{d}/p.toml"),
+         phrase=r"--gap-px: must be a finite number", rule="message"),
+    Case("plan: --sigma-px -1", ("plan", "--sigma-px", "-1", "--out", "{d}/p.toml"),
+         phrase=r"--sigma-px: must be > 0, got -1", rule="argument"),
+    Case("plan: --seed -1", ("plan", "--seed", "-1", "--out", "{d}/p.toml"),
+         phrase=r"--seed: must be >= 0, got -1", rule="argument"),
+    Case("crossval: --grid 2000 2000",
+         ("crossval", "{d}/obs.csv", "--grid", "2000", "2000", "--out", "{d}/cv"), (obs(),),
+         phrase=r"--grid: must be <= 201", rule="argument"),
+    Case("crossval: --folds 100000",
+         ("crossval", "{d}/obs.csv", "--folds", "100000", "--out", "{d}/cv"), (obs(),),
+         phrase=r"--folds: must be <= 100", rule="argument"),
+    Case("crossval: --sigma-px -1 (names the option)",
+         ("crossval", "{d}/obs.csv", "--sigma-px", "-1", "--out", "{d}/cv"), (obs(),),
+         phrase=r"--sigma-px -1: sigma_px must be finite and > 0", rule="message"),
+    Case("render: --translations 1000000",
+         ("render", "--translations", "1000000", "--out", "{d}/out"),
+         phrase=r"--translations: must be <= 100", rule="argument"),
+    Case("render: --rig translations 1000000",
+         ("render", "--rig", "{d}/rig.toml", "--out", "{d}/out"),
+         (text("rig.toml", "[target]\ntranslations = 1000000\n"),),
+         phrase=r"target\.translations must be <= 100", rule="argument"),
+    Case("render: --spp 10000000", ("render", "--spp", "10000000", "--out", "{d}/out"),
+         phrase=r"--spp: must be <= 16384 \(render time", rule="argument"),
+    Case("reproduce: --trials 10000000", (*REPRO[:-3], "--trials", "10000000", "--quiet"),
+         phrase=r"--trials: must be <= 10000", rule="argument"),
+    Case("reproduce: --workers 100000", (*REPRO, "--workers", "100000"),
+         phrase=r"--workers: must be <= 256", rule="argument"),
+    Case("sweep: --trials 10000000", (*SWEEP, "--trials", "10000000"), (sweep_cfg(),),
+         phrase=r"--trials: must be <= 10000", rule="argument"),
+    Case("sweep: config trials 10000000", SWEEP,
+         (sweep_cfg(SWEEP_OK.replace("trials = 1", "trials = 10000000")),),
+         phrase=r"trials must be <= 10000", rule="argument"),
+    Case("sweep: config spp 10000000", SWEEP,
+         (sweep_cfg(SWEEP_OK.replace("trials = 1", "trials = 1\nspp = 10000000")),),
+         phrase=r"spp must be an integer in 1\.\.16384", rule="argument"),
+    Case("sweep: --spp 10000000", (*SWEEP, "--spp", "10000000"), (sweep_cfg(),),
+         phrase=r"--spp: must be <= 16384", rule="argument"),
+
     # ---- sweep: configs and arguments
     Case("sweep: config missing", SWEEP, phrase="cannot read"),
     Case("sweep: config is a folder", SWEEP, (folder("cfg.toml"),), phrase="cannot read"),
@@ -807,6 +884,15 @@ CASES: list[Case] = [
          (prior_sweep(mutate=_corrupt_first_part),), exit=0, phrase="sweep t",
          check=sweep_complete(2), may_change=("sw/sweep.json", "sw/results.parquet/*"),
          rule="corrupt-file"),
+    Case("sweep: resume over a part of another sweep", (*SWEEP, "--trials", "2"),
+         (prior_sweep(mutate=_swap_in_foreign_part),), exit=0,
+         phrase=r"sweep t .* 1 chunks run", check=_foreign_set_aside,
+         may_change=("sw/sweep.json", "sw/results.parquet/*"), rule="corrupt-file"),
+    Case("sweep: --scheduler that cannot be reached",
+         ("sweep", "{d}/cfg.toml", "--out", "{d}/sw", "--data", "analytic", "--scheduler",
+          "tcp://127.0.0.1:9", "--quiet"), (sweep_cfg(),),
+         phrase=r"--scheduler tcp://127\.0\.0\.1:9: cannot connect", mode="subprocess",
+         timeout=60, rule="one-owner"),
     Case("sweep: SIGINT mid-run", ("sweep", "{d}/cfg.toml", "--out", "{d}/sw", "--data",
                                    "analytic", "--workers", "0", "--trials", "400", "--quiet"),
          (sweep_cfg(),), exit=130, phrase="interrupted", mode="subprocess", timeout=20,
@@ -817,6 +903,9 @@ CASES: list[Case] = [
          (prior_sweep(mutate=_corrupt_first_part),), phrase="part|parquet", rule="corrupt-file"),
     Case("report: --reports is a file", ("report", "{d}/sw", "--reports", "{d}/rep"),
          (prior_sweep(), text("rep", "a file\n")), phrase="rep"),
+    Case("report: a part of another sweep", ("report", "{d}/sw", "--reports", "{d}/rep"),
+         (prior_sweep(mutate=_swap_in_foreign_part),), phrase=r"part of another sweep",
+         rule="corrupt-file"),
     Case("report: not a sweep folder", ("report", "{d}/x", "--reports", "{d}/rep"), (folder("x"),),
          phrase="not a sweep folder"),
     Case("report: no such folder", ("report", "{d}/x", "--reports", "{d}/rep"),
@@ -837,6 +926,14 @@ CASES: list[Case] = [
     Case("reproduce: --data bogus", ("reproduce", "--data", "bogus"), phrase="invalid choice"),
     Case("reproduce: --rig with analytic data", (*REPRO, "--rig", "{d}/rig.toml"),
          (text("rig.toml", "[sensor]\nrows = 8\n"),), phrase="--rig", rule="other"),
+    Case("reproduce: --compare-layout missing.toml",
+         ("reproduce", "--reports", "{d}/rep", "--data", "rendered", "--trials", "1",
+          "--compare-layout", "{d}/missing.toml", "--quiet"),
+         phrase=r"--compare-layout {d}/missing\.toml: no such file", rule="message"),
+    Case("reproduce: --compare-layout with analytic data",
+         (*REPRO, "--compare-layout", "{d}/plan.toml"),
+         (text("plan.toml", "[target]\nplacement = [[0.0, 0.0]]\n"),),
+         phrase=r"--compare-layout .*applies to rendered data only", rule="other"),
     Case("reproduce: --reports is a file", ("reproduce", "--reports", "{d}/rep", "--data",
                                             "analytic", "--trials", "1", "--quiet"),
          (text("rep", "a file\n"),), phrase="rep"),
