@@ -10,11 +10,13 @@ from __future__ import annotations
 import argparse
 import io
 import json
+import math
 from pathlib import Path
 
 from .cli_calib import add_bias_options, bias_options, print_bias_notes
 from .errors import InputError
 from .fileio import write_atomic
+from .limits import bound_help, bounded_int
 from .methods import names as method_names
 
 EPILOG = """examples:
@@ -74,10 +76,10 @@ def cmd_crossval(args) -> int:
     refuse_overwrite([(f"--out {out}'s", out / name) for name in OUTPUT_NAMES],
                      [("observations file", args.obs), ("--rig file", args.rig),
                       ("--targets file", args.targets)])
+    if args.sigma_px is not None and not (math.isfinite(args.sigma_px) and args.sigma_px > 0):
+        raise InputError(f"--sigma-px {args.sigma_px:g}: sigma_px must be finite and > 0 px")
     df = read_observations_csv(args.obs)
     validate_observations(df, source=str(args.obs))
-    if args.folds < 2:
-        raise InputError(f"--folds must be >= 2, got {args.folds}")
     bias_kw = bias_options(args)
     print_bias_notes(df, bias_kw, str(args.obs))
     res = crossval(df, method=args.method, folds=args.folds, sigma_px=args.sigma_px,
@@ -109,11 +111,13 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--out", metavar="DIR", required=True, help="folder for the outputs")
     p.add_argument("--method", choices=method_names(), default="wang2022",
                    help="calibration method (default: wang2022)")
-    p.add_argument("--folds", type=int, default=2, metavar="K", help="number of folds (default 2)")
+    p.add_argument("--folds", type=bounded_int("folds"), default=2, metavar="K",
+                   help=f"number of folds (default 2; {bound_help('folds')})")
     p.add_argument("--sigma-px", type=float, default=None, metavar="S",
                    help="known pixel noise (default: pooled from the folds' residuals, F test)")
     add_bias_options(p, "calibrate every fold with the detection-bias correction "
                         "(calib.bias_correction)")
-    p.add_argument("--grid", type=int, nargs=2, default=(11, 9), metavar=("NX", "NY"),
-                   help="field points compared (default 11 9)")
+    p.add_argument("--grid", type=bounded_int("grid"), nargs=2, default=(11, 9),
+                   metavar=("NX", "NY"),
+                   help=f"field points compared (default 11 9; each {bound_help('grid')})")
     p.set_defaults(func=cmd_crossval)

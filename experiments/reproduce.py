@@ -135,7 +135,8 @@ def _rendered_trials(rig_path, spp, seed, jobs: list, workers: int):
         return
     import multiprocessing
     import sys
-    from concurrent.futures import ProcessPoolExecutor
+
+    from calib.workers import process_pool
 
     # fork (workers inherit the imports: seconds saved per worker) only while this process
     # has not started Dr.Jit, whose thread pool does not survive a fork; else spawn
@@ -146,8 +147,8 @@ def _rendered_trials(rig_path, spp, seed, jobs: list, workers: int):
         import calib.stereo  # noqa: F401
         import sim.render  # noqa: F401
         import sim.truth  # noqa: F401
-    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
-                             initargs=(1,)) as ex:
+    with process_pool(workers, start_method=ctx.get_start_method(), initializer=_init_worker,
+                      initargs=(1,)) as ex:          # workers end with this process
         futures = [ex.submit(evaluated_trial, rig_path, spp, seed, t, ov) for ov, t in jobs]
         for fut in futures:
             yield fut.result()
@@ -244,6 +245,11 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
         raise InputError(f"--trials {trials}: rendered data need --trials >= 2 (the random "
                          "part of the detected centres, which corrected_accuracy.md and "
                          "layouts.md use, is their spread over trials)")
+    if data == "analytic" and compare_layout not in (None, "zigzag"):
+        raise InputError(f"--compare-layout {compare_layout}: applies to rendered data only "
+                         "(analytic trials use the rig's own layout)")
+    if compare_layout is not None:
+        layouts.overrides(compare_layout)          # a bad LAYOUT is refused before any output
     out = Path(reports_dir)
     out.mkdir(parents=True, exist_ok=True)
     if workers is not None and int(workers) < 1:
