@@ -28,17 +28,21 @@ Rendered runs also repeat the trials with the target at a second layout
 
 from __future__ import annotations
 
+import itertools
 import json
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from calib.errors import InputError
 from calib.fileio import write_atomic
 
-from . import figures, protocol, tables, trial
+from . import corrected_accuracy as ca
+from . import layouts, protocol, tables, trial, trial_pool
 
 #: Paper's seed-free experiment: our default seed is the paper's publication date.
 DEFAULT_SEED = 20220621
@@ -92,73 +96,6 @@ def _spread(rows: pd.DataFrame) -> pd.DataFrame:
                                       "sd_over_trials"])
 
 
-def rendered_trial(rig_path, spp, seed: int, t: int, threads: int | None = None,
-                   overrides: dict | None = None):
-    """Trial ``t``'s rendered data (:func:`experiments.rendered.rendered_data`, render seed
-    per trial, profiles kept) of the rig ``rig_path`` + ``overrides`` (a layout): what each
-    worker of :func:`run` computes."""
-    from . import rendered
-
-    return rendered.rendered_data(rendered.load_rig(rig_path, overrides), spp=spp, seed=seed,
-                                  point=0, trial=t, keep_profiles=True, vary_render_seed=True,
-                                  threads=threads)
-
-
-def evaluated_trial(rig_path, spp, seed: int, t: int, overrides: dict | None = None):
-    """:func:`rendered_trial` and its :func:`experiments.trial.evaluate` against the rig's
-    own cameras, in one call: a worker renders, detects and calibrates every arm, so the
-    calibrations run in parallel too. Returns ``(data, (rows, points, None))``: the models
-    (frozen mappings inside) do not pickle; :func:`run` refits the one trial it shows."""
-    from . import rendered
-
-    d = rendered_trial(rig_path, spp, seed, t, overrides=overrides)
-    rows, points, _ = trial.evaluate(d, rendered.load_rig(rig_path, overrides).cameras)
-    return d, (rows, points, None)
-
-
-def _init_worker(threads: int) -> None:
-    # once per worker process: its share of the cores for Dr.Jit
-    from . import rendered
-    rendered.set_render_threads(threads)
-
-
-def _rendered_trials(rig_path, spp, seed, jobs: list, workers: int):
-    """Rendered, evaluated trials (:func:`evaluated_trial`) of ``jobs`` =
-    ``[(overrides, trial), ...]`` in that order: in
-    this process (``workers == 1``, Dr.Jit on every core) or in ``workers`` processes with
-    one Dr.Jit thread each (all the rendering-side Python — noise, detection — then runs
-    in parallel too)."""
-    if workers <= 1:
-        for ov, t in jobs:
-            yield evaluated_trial(rig_path, spp, seed, t, ov)
-        return
-    import multiprocessing
-    import sys
-    from concurrent.futures import ProcessPoolExecutor
-
-    # fork (workers inherit the imports: seconds saved per worker) only while this process
-    # has not started Dr.Jit, whose thread pool does not survive a fork; else spawn
-    fork_ok = "drjit" not in sys.modules and "fork" in multiprocessing.get_all_start_methods()
-    ctx = multiprocessing.get_context("fork" if fork_ok else "spawn")
-    if fork_ok:                # what every worker needs, imported once here (no Dr.Jit yet)
-        import calib.rod_matching  # noqa: F401
-        import calib.stereo  # noqa: F401
-        import sim.render  # noqa: F401
-        import sim.truth  # noqa: F401
-    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
-                             initargs=(1,)) as ex:
-        futures = [ex.submit(evaluated_trial, rig_path, spp, seed, t, ov) for ov, t in jobs]
-        for fut in futures:
-            yield fut.result()
-
-
-def default_workers(trials: int) -> int:
-    """Worker processes for rendered trials: one per core, at most one per trial."""
-    import os
-
-    return max(1, min(int(trials), os.cpu_count() or 1))
-
-
 #: What the spread over trials includes (the reports say it under each error bar).
 VARIANCE = {
     "rendered": ("sd over trials of the rendered rig; each trial draws its own renderer Monte "
@@ -169,6 +106,130 @@ VARIANCE = {
     "analytic": ("sd over trials of the i.i.d. Gaussian pixel noise (calibration and test "
                  "pairs) only; the rig is exact and fixed."),
 }
+
+
+@dataclass
+class _Plan:
+    """The trials to run: ``jobs`` = ``[(layout, overrides, trial), ...]``, the rig's own
+    layout first; what each layout is (``described``), the rig and its cameras, and the
+    comparison layouts' rod positions."""
+    jobs: list
+    described: dict = field(default_factory=dict)
+    rig: object = None
+    cameras: tuple = protocol.DEFAULT_CAMERAS
+    positions: dict = field(default_factory=dict)
+
+    @property
+    def n_own(self) -> int:
+        return sum(1 for j in self.jobs if j[0] == layouts.OWN)
+
+    @property
+    def compares(self) -> bool:             # a second layout to run
+        return len(self.described) > 1
+
+
+def _check_counts(trials, seed, spp, compare_trials) -> None:
+    if int(trials) < 1:
+        raise InputError(f"--trials must be >= 1, got {trials}")
+    if int(seed) < 0:
+        raise InputError(f"--seed must be >= 0, got {seed}")
+    if spp is not None and int(spp) < 1:
+        raise InputError(f"--spp must be >= 1, got {spp}")
+    if compare_trials is not None and int(compare_trials) < 1:
+        raise InputError(f"--compare-trials must be >= 1, got {compare_trials}")
+
+
+def _resolve_data(data: str) -> str:
+    """``"rendered"`` or ``"analytic"``; ``"auto"`` renders when the renderer is installed."""
+    if data == "auto":
+        missing = missing_renderer()
+        data = "rendered" if missing is None else "analytic"
+        if missing is not None:
+            print(f"linescan reproduce: the renderer is not installed (no module "
+                  f"{missing!r}); using analytic observations", flush=True)
+    if data not in ("rendered", "analytic"):
+        raise InputError(f"--data must be rendered or analytic, got {data!r}")
+    return data
+
+
+def _plan(data, rig_path, trials, compare_layout, compare_trials) -> _Plan:
+    """The rig's own trials and, rendered, those of ``compare_layout`` (unless the same)."""
+    plan = _Plan([(layouts.OWN, None, t) for t in range(int(trials))])
+    if data != "rendered":
+        return plan
+    from . import rendered
+
+    plan.rig = rig = rendered.load_rig(rig_path)        # checks the rig file up front
+    plan.cameras = rig.cameras
+    plan.described[layouts.OWN] = "the rig's own placement: " + layouts.describe(rig)
+    if compare_layout is None:
+        return plan
+    ov = layouts.overrides(compare_layout)
+    other = rendered.load_rig(rig_path, ov)
+    if layouts.same_layout(rig, other):
+        plan.described[layouts.OWN] += f" (the same as {compare_layout!r}: nothing to compare)"
+        return plan
+    lay = layouts.name(compare_layout)
+    plan.described[lay] = layouts.describe(other)
+    plan.positions[lay] = other.target.positions()
+    n_c = int(trials) if compare_trials is None else int(compare_trials)
+    plan.jobs += [(lay, ov, t) for t in range(n_c)]
+    return plan
+
+
+def _results(plan: _Plan, data, rig_path, spp, seed, workers):
+    """``(data, (rows, points, models))`` per job of ``plan``, in order (models None when
+    computed in a worker)."""
+    if data == "rendered":
+        n = trial_pool.default_workers(len(plan.jobs)) if workers is None else int(workers)
+        return trial_pool.evaluated_trials(rig_path, spp, seed,
+                                           [(ov, t) for _, ov, t in plan.jobs], n)
+    return ((d, trial.evaluate(d, plan.cameras)) for d in (
+        trial.analytic_data(plan.cameras, protocol.SIGMA_PX, seed, 0, t)
+        for _, _, t in plan.jobs))
+
+
+def _collect(results, plan: _Plan, first=None):
+    """Trial rows (with ``layout``, ``trial``) of ``results`` = ``[(job, result), ...]``,
+    the rig's own observations, and the shown trial ``(t, data, points, models)``: the
+    first of the rig's own in which every arm calibrated (refitted here when it came from
+    a worker: the same deterministic fit)."""
+    all_rows, own_obs = [], []
+    for (lay, _, t), (d, (rows, points, models)) in results:
+        all_rows += [{"layout": lay, "trial": t, **r} for r in rows]
+        if lay != layouts.OWN:
+            continue
+        own_obs.append(d.obs["wang2022"])
+        n_arms = len(protocol.METHODS) * len(trial.default_arms(d))
+        if first is None and sum(r["status"] == "ok" for r in rows) == n_arms:
+            if models is None:
+                rows, points, models = trial.evaluate(d, plan.cameras)
+            first = (t, d, points, models)
+    return all_rows, own_obs, first
+
+
+def _layout_lines(rows_all: pd.DataFrame) -> list[str]:
+    """Verdict lines: each comparison layout's paired RMS difference from the rig's own."""
+    ls = layouts.summary(rows_all)
+    return [f"layout {r['layout']} − rig's own, {r['arm']}, RMS {r['axis']}: "
+            f"{r['diff_vs_rig_mm']:+.3f} mm (sd {r['diff_sd_mm']:.3f} mm, standard error "
+            f"{r['diff_sd_mm'] / np.sqrt(r['n_paired']):.3f} mm)"
+            for _, r in ls[ls["layout"] != layouts.OWN].iterrows()]
+
+
+def _manifest(data, trials, seed, spp, rig_path, plan, shown, d0, rows_all, seconds, extra,
+              verdict) -> dict:
+    return {"command": "reproduce", "data": data, "trials": int(trials), "seed": int(seed),
+            "spp": spp, "rig": None if rig_path is None else str(rig_path),
+            "sigma_px": protocol.SIGMA_PX if data == "analytic" else None,
+            "n_translations": protocol.N_TRANSLATIONS, "shown_trial": shown,
+            "arms": [trial.arm_label(m, c) for m, c in trial.arms(
+                corrected=trial.default_arms(d0))],
+            "layouts": plan.described, "variance": VARIANCE[data],
+            "render_seed_per_trial": data == "rendered",
+            "failed_calibrations": int((rows_all["status"] != "ok").sum()),
+            "seconds": round(seconds, 2), **extra,
+            "versions": _versions(), "verdict": verdict}
 
 
 def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
@@ -194,9 +255,9 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
     rig_path : path-like, optional
         A rig TOML overriding the default rig (rendered data only).
     workers : int, optional
-        Processes for rendered trials (default :func:`default_workers`: one per core);
-        1 runs them here. The results do not depend on it: each trial's data depends on
-        its seeds only, and renders are bitwise the same for any Dr.Jit thread count.
+        Processes for rendered trials (default
+        :func:`experiments.trial_pool.default_workers`: one per core); 1 runs them here.
+        The results do not depend on it (:mod:`experiments.trial_pool`).
     compare_layout : str or None
         Rendered only: also run the trials with the target at this layout
         (:func:`experiments.layouts.overrides`: ``"zigzag"`` or a TOML with a
@@ -211,28 +272,11 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
     Returns
     -------
     dict
-        ``data``, ``trials``, ``seconds``, ``files`` and the verdict lines.
+        ``data``, ``trials``, ``seconds``, ``files`` and the verdict lines. What needs
+        only the rig's own trials (tables, figures, checks) is done while the workers go on.
     """
-    from calib.errors import InputError
-
-    from . import layouts
-
-    if int(trials) < 1:
-        raise InputError(f"--trials must be >= 1, got {trials}")
-    if int(seed) < 0:
-        raise InputError(f"--seed must be >= 0, got {seed}")
-    if spp is not None and int(spp) < 1:
-        raise InputError(f"--spp must be >= 1, got {spp}")
-    if compare_trials is not None and int(compare_trials) < 1:
-        raise InputError(f"--compare-trials must be >= 1, got {compare_trials}")
-    if data == "auto":
-        missing = missing_renderer()
-        data = "rendered" if missing is None else "analytic"
-        if missing is not None:
-            print(f"linescan reproduce: the renderer is not installed (no module "
-                  f"{missing!r}); using analytic observations", flush=True)
-    if data not in ("rendered", "analytic"):
-        raise InputError(f"--data must be rendered or analytic, got {data!r}")
+    _check_counts(trials, seed, spp, compare_trials)
+    data = _resolve_data(data)
     t0 = time.perf_counter()
     if data == "analytic" and rig_path is not None:
         raise InputError("--rig applies to rendered data only")
@@ -240,100 +284,62 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
     out.mkdir(parents=True, exist_ok=True)
     if workers is not None and int(workers) < 1:
         raise InputError(f"--workers must be >= 1, got {workers}")
-    jobs = [(layouts.OWN, None, t) for t in range(int(trials))]
-    described, rig, positions = {}, None, {}
-    if data == "rendered":
-        from . import rendered
-
-        rig = rendered.load_rig(rig_path)                   # checks the rig file up front
-        cameras = rig.cameras
-        described[layouts.OWN] = "the rig's own placement: " + layouts.describe(rig)
-        if compare_layout is not None:
-            ov = layouts.overrides(compare_layout)
-            other = rendered.load_rig(rig_path, ov)
-            if layouts.same_layout(rig, other):
-                described[layouts.OWN] += f" (the same as {compare_layout!r}: nothing to compare)"
-            else:
-                lay = layouts.name(compare_layout)
-                described[lay] = layouts.describe(other)
-                positions[lay] = other.target.positions()
-                n_c = int(trials) if compare_trials is None else int(compare_trials)
-                jobs += [(lay, ov, t) for t in range(n_c)]
-        n_workers = default_workers(len(jobs)) if workers is None else int(workers)
-        datas = _rendered_trials(rig_path, spp, seed, [(ov, t) for _, ov, t in jobs], n_workers)
-    else:
-        cameras = protocol.DEFAULT_CAMERAS
-        datas = ((d, trial.evaluate(d, cameras)) for d in (
-            trial.analytic_data(cameras, protocol.SIGMA_PX, seed, 0, t)
-            for t in range(int(trials))))
-
-    all_rows, first, own_obs = [], None, []
-    for (lay, _, t), (d, (rows, points, models)) in zip(
-            jobs, tqdm(datas, total=len(jobs), desc=f"reproduce ({data})", unit="trial",
-                       disable=not progress)):
-        all_rows += [{"layout": lay, "trial": t, **r} for r in rows]
-        if lay != layouts.OWN:
-            continue
-        own_obs.append(d.obs["wang2022"])
-        n_arms = len(protocol.METHODS) * len(trial.default_arms(d))
-        if first is None and sum(r["status"] == "ok" for r in rows) == n_arms:
-            if models is None:         # from a worker: the same deterministic fit, here
-                rows, points, models = trial.evaluate(d, cameras)
-            first = (t, d, points, models)
-    rows_all = pd.DataFrame(all_rows)
-    rows = rows_all[rows_all["layout"] == layouts.OWN]
+    plan = _plan(data, rig_path, trials, compare_layout, compare_trials)
+    results = zip(plan.jobs, tqdm(_results(plan, data, rig_path, spp, seed, workers),
+                                  total=len(plan.jobs), desc=f"reproduce ({data})",
+                                  unit="trial", disable=not progress))
+    own_rows, own_obs, first = _collect(itertools.islice(results, plan.n_own), plan)
+    rows = pd.DataFrame(own_rows)
     if first is None:
         raise InputError("calibration failed in every trial: "
                          + "; ".join(sorted(set(rows.loc[rows["status"] != "ok", "detail"]))))
     shown, d0, points, models = first
-    files = _write(out, data, shown, d0, points, models, rows, cameras, trials, seed, spp)
-    write_atomic(out / "trials.csv", rows_all.to_csv(index=False, float_format="%.17g"))
-    summary = tables.trials_summary(rows[rows["status"] == "ok"])
-    verdict = tables.verdict(summary)
-    extra = {}
-    if len(described) > 1:
-        n_c = sum(1 for j in jobs if j[0] != layouts.OWN)
-        note = ("" if n_c == int(trials) else f"The comparison layout ran {n_c} trials, "
-                f"the rig's own {int(trials)}; the paired differences use the common ones.")
-        from . import corrected_accuracy as ca  # only rendered data compare layouts
-
-        sig = ca.random_part_px(own_obs)["sigma_px"]
-        pos = {layouts.OWN: rig.target.positions(), **positions}
-        files.append(layouts.write(rows_all, out, described, VARIANCE[data], note,
-                                   layouts.predictions(rig_path, pos, sig), sig))
-        ls = layouts.summary(rows_all)
-        for _, r in ls[ls["layout"] != layouts.OWN].iterrows():
-            verdict.append(f"layout {r['layout']} − rig's own, {r['arm']}, RMS {r['axis']}: "
-                           f"{r['diff_vs_rig_mm']:+.3f} mm (sd {r['diff_sd_mm']:.3f} mm, "
-                           f"standard error "
-                           f"{r['diff_sd_mm'] / np.sqrt(r['n_paired']):.3f} mm)")
+    files = _write(out, data, shown, d0, points, models, rows, plan.cameras, trials, seed, spp)
+    verdict = tables.verdict(tables.trials_summary(rows[rows["status"] == "ok"]))
+    accuracy = None
     if data == "rendered" and accuracy_trials and int(accuracy_trials) > 0:
-        from . import corrected_accuracy as ca
-
-        res = ca.check(rows, cameras, rig.target.positions(), ca.random_part_px(own_obs),
-                       seed, int(accuracy_trials))
-        files.append(ca.write(res, out, VARIANCE[data]))
-        verdict += ca.lines(res)
-        extra["corrected_accuracy"] = res
+        accuracy = ca.check(rows, plan.cameras, plan.rig.target.positions(),
+                            ca.random_part_px(own_obs), seed, int(accuracy_trials))
+    predicted = _predictions(plan, rig_path, own_obs) if plan.compares else None
+    rest, _, _ = _collect(results, plan, first)
+    rows_all = pd.DataFrame(own_rows + rest)
+    write_atomic(out / "trials.csv", rows_all.to_csv(index=False, float_format="%.17g"))
+    if plan.compares:
+        files.append(_write_layouts(out, rows_all, plan, data, trials, *predicted))
+        verdict += _layout_lines(rows_all)
+    extra = {}
+    if accuracy is not None:
+        files.append(ca.write(accuracy, out, VARIANCE[data]))
+        verdict += ca.lines(accuracy)
+        extra["corrected_accuracy"] = accuracy
     seconds = time.perf_counter() - t0
-    manifest = {"command": "reproduce", "data": data, "trials": int(trials), "seed": int(seed),
-                "spp": spp, "rig": None if rig_path is None else str(rig_path),
-                "sigma_px": protocol.SIGMA_PX if data == "analytic" else None,
-                "n_translations": protocol.N_TRANSLATIONS, "shown_trial": first[0],
-                "arms": [trial.arm_label(m, c) for m, c in trial.arms(
-                    corrected=trial.default_arms(d0))],
-                "layouts": described, "variance": VARIANCE[data],
-                "render_seed_per_trial": data == "rendered",
-                "failed_calibrations": int((rows_all["status"] != "ok").sum()),
-                "seconds": round(seconds, 2), **extra,
-                "versions": _versions(), "verdict": verdict}
+    manifest = _manifest(data, trials, seed, spp, rig_path, plan, shown, d0, rows_all,
+                         seconds, extra, verdict)
     write_atomic(out / "reproduce.json", json.dumps(manifest, indent=2) + "\n")
     files.append(out / "reproduce.json")
     return {"data": data, "trials": int(trials), "seconds": seconds, "files": files,
             "verdict": verdict}
 
 
+def _predictions(plan: _Plan, rig_path, own_obs):
+    """The planner's predicted RMS per layout at the measured random σ, and that σ."""
+    sig = ca.random_part_px(own_obs)["sigma_px"]
+    pos = {layouts.OWN: plan.rig.target.positions(), **plan.positions}
+    return layouts.predictions(rig_path, pos, sig), sig
+
+
+def _write_layouts(out, rows_all, plan: _Plan, data, trials, predicted, sig):
+    """``layouts.md``: the layouts side by side (:func:`experiments.layouts.write`)."""
+    n_c = len(plan.jobs) - plan.n_own
+    note = ("" if n_c == int(trials) else f"The comparison layout ran {n_c} trials, "
+            f"the rig's own {int(trials)}; the paired differences use the common ones.")
+    return layouts.write(rows_all, out, plan.described, VARIANCE[data], note, predicted, sig)
+
+
 def _write(out, data, shown, d0, points, models, rows, cameras, trials, seed, spp):
+    """Tables 1 and 2 and the figures of the shown trial (matplotlib imported only here)."""
+    from . import figures
+
     bad = rows.loc[rows["status"] != "ok", "status"]
     n_fail = len(bad)
     fails = (f" {n_fail} of {len(rows)} calibrations failed over the {trials} trials "

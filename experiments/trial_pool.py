@@ -1,0 +1,88 @@
+"""Rendered, evaluated trials of :mod:`experiments.reproduce`, here or in worker processes.
+
+SYNOPSIS::
+
+    from experiments import trial_pool
+    for data, (rows, points, models) in trial_pool.evaluated_trials(
+            None, None, 20220621, [(None, 0), (None, 1)], workers=2):
+        ...
+
+Each job ``(overrides, trial)`` renders, detects and calibrates every arm of one trial
+(:func:`evaluated_trial`); results come back in job order. With ``workers > 1`` the jobs
+run in that many processes with one Dr.Jit thread each, so that the rendering-side Python
+(noise, detection) and the calibrations run in parallel too. Results do not depend on the
+worker count: each trial's data depends on its seeds only, and renders are bitwise the same
+for any Dr.Jit thread count (``docs/rendering.md``).
+"""
+
+from __future__ import annotations
+
+from . import trial
+
+
+def rendered_trial(rig_path, spp, seed: int, t: int, threads: int | None = None,
+                   overrides: dict | None = None):
+    """Trial ``t``'s rendered data (:func:`experiments.rendered.rendered_data`, render seed
+    per trial, profiles kept) of the rig ``rig_path`` + ``overrides`` (a layout)."""
+    from . import rendered
+
+    return rendered.rendered_data(rendered.load_rig(rig_path, overrides), spp=spp, seed=seed,
+                                  point=0, trial=t, keep_profiles=True, vary_render_seed=True,
+                                  threads=threads)
+
+
+def evaluated_trial(rig_path, spp, seed: int, t: int, overrides: dict | None = None):
+    """:func:`rendered_trial` and its :func:`experiments.trial.evaluate` against the rig's
+    own cameras, in one call: what each worker computes. Returns
+    ``(data, (rows, points, None))``: the models (frozen mappings inside) do not pickle;
+    the caller refits the one trial it shows."""
+    from . import rendered
+
+    d = rendered_trial(rig_path, spp, seed, t, overrides=overrides)
+    rows, points, _ = trial.evaluate(d, rendered.load_rig(rig_path, overrides).cameras)
+    return d, (rows, points, None)
+
+
+def _init_worker(threads: int) -> None:
+    # once per worker process: its share of the cores for Dr.Jit
+    from . import rendered
+    rendered.set_render_threads(threads)
+
+
+def evaluated_trials(rig_path, spp, seed, jobs: list, workers: int):
+    """:func:`evaluated_trial` of each of ``jobs`` = ``[(overrides, trial), ...]``, yielded
+    in that order: in this process (``workers == 1``, Dr.Jit on every core) or in
+    ``workers`` processes with one Dr.Jit thread each. Every job is submitted at once, so
+    the workers go on while the caller works on the results it has."""
+    if workers <= 1:
+        for ov, t in jobs:
+            yield evaluated_trial(rig_path, spp, seed, t, ov)
+        return
+    import multiprocessing
+    import sys
+    from concurrent.futures import ProcessPoolExecutor
+
+    # fork (workers inherit the imports: seconds saved per worker) only while this process
+    # has not started Dr.Jit, whose thread pool does not survive a fork; else spawn
+    fork_ok = "drjit" not in sys.modules and "fork" in multiprocessing.get_all_start_methods()
+    ctx = multiprocessing.get_context("fork" if fork_ok else "spawn")
+    if fork_ok:                # what every worker needs, imported once here (no Dr.Jit yet)
+        import calib.rod_matching  # noqa: F401
+        import calib.stereo  # noqa: F401
+        import sim.render  # noqa: F401
+        import sim.truth  # noqa: F401
+    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
+                             initargs=(1,)) as ex:
+        futures = [ex.submit(evaluated_trial, rig_path, spp, seed, t, ov) for ov, t in jobs]
+        for fut in futures:
+            yield fut.result()
+
+
+def default_workers(trials: int) -> int:
+    """Worker processes for rendered trials: one per core, at most one per trial."""
+    import os
+
+    return max(1, min(int(trials), os.cpu_count() or 1))
+
+
+__all__ = ["evaluated_trials", "evaluated_trial", "rendered_trial", "default_workers"]
