@@ -219,11 +219,13 @@ def detect_line(profile_or_image, n_expected: int | None = None, estimator: str 
         clipped = profile_or_image.saturated.any(axis=0)
         data = profile_or_image.pixels
     else:
-        data = np.asarray(profile_or_image, dtype=float)
+        data = np.asarray(profile_or_image)
+        if not (data.dtype.kind in "ui" and data.ndim == 2):   # else summed exactly as ints
+            data = np.asarray(data, dtype=float)
     if data.ndim == 2:
         if clipped is None and saturation_level is not None:
-            clipped = (data >= saturation_level).any(axis=0)
-        prof = data.mean(axis=0)
+            clipped = data.max(axis=0) >= saturation_level
+        prof = _row_mean(data)
     elif data.ndim == 1:
         prof = data
         if saturation_level is not None:
@@ -307,8 +309,30 @@ def detect_line(profile_or_image, n_expected: int | None = None, estimator: str 
     for row in rows:
         row[5] = any(s in row[6] for s in ("edge", "close", "merged", "wide"))
         row[6] = ";".join(dict.fromkeys(row[6]))
-    df = pd.DataFrame(rows, columns=list(PEAK_COLUMNS))
-    df = df.astype({"u_px": float, "amplitude": float, "width_px": float, "prominence": float,
-                    "saturated": bool, "ambiguous": bool, "note": str})
+    df = _peak_table(rows)
     df.attrs["noise_sigma"] = sigma
-    return df.sort_values("u_px", ignore_index=True)
+    u = df["u_px"].to_numpy()
+    return df if np.all(u[1:] > u[:-1]) else df.sort_values("u_px", ignore_index=True)
+
+
+def _peak_table(rows: list) -> pd.DataFrame:
+    # typed columns straight from the rows (a per-column astype of a row-built frame cost
+    # more than the detection itself); the same frame, dtypes included
+    if not rows:
+        return pd.DataFrame(rows, columns=list(PEAK_COLUMNS)).astype(
+            {"u_px": float, "amplitude": float, "width_px": float, "prominence": float,
+             "saturated": bool, "ambiguous": bool, "note": str})
+    cols = list(zip(*rows))
+    types = (float, float, float, float, bool, bool, None, np.int64, np.int64)
+    return pd.DataFrame({c: pd.array(v, dtype=str) if t is None else np.array(v, dtype=t)
+                         for c, v, t in zip(PEAK_COLUMNS, cols, types)})
+
+
+def _row_mean(data: np.ndarray) -> np.ndarray:
+    """Mean over rows (axis 0), float64: integer pixels are summed as int64, which is the
+    float64 sum exactly (every partial sum is an integer below 2**53), then divided as
+    ``ndarray.mean`` divides."""
+    info = np.iinfo(data.dtype) if data.dtype.kind in "ui" else None
+    if info is not None and data.shape[0] * max(float(info.max), -float(info.min)) < 2**53:
+        return np.true_divide(data.sum(axis=0, dtype=np.int64).astype(float), data.shape[0])
+    return np.asarray(data, dtype=float).mean(axis=0)

@@ -99,7 +99,9 @@ def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u_px=None, orientatio
         raise InputError(f"n_rods must be >= 1, got {n_rods}")
     if orientation not in (1, -1):
         raise InputError(f"orientation must be +1 or -1, got {orientation!r}")
-    pk = peaks.sort_values("u_px", ignore_index=True)
+    u_pk = peaks["u_px"].to_numpy(float)
+    pk = (peaks.reset_index(drop=True) if np.all(u_pk[1:] > u_pk[:-1])   # detect_line's order
+          else peaks.sort_values("u_px", ignore_index=True))
     # columns as numpy arrays, one DataFrame at the end (per-cell pandas writes dominated)
     col = {"found": np.zeros(n_rods, bool), "u_px": np.full(n_rods, np.nan),
            "u_pred_px": np.full(n_rods, np.nan), "amplitude": np.full(n_rods, np.nan),
