@@ -19,6 +19,7 @@ about (:class:`CacheWarning`), removed and computed again.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import io
 import json
@@ -46,8 +47,10 @@ def default_cache_dir() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "linescan"
 
 
+@functools.lru_cache(maxsize=1)
 def code_version() -> str:
-    """sha256 (hex, 16 chars) of the rendering modules' source text."""
+    """sha256 (hex, 16 chars) of the rendering modules' source text (read once per
+    process: every cache key holds it)."""
     h = hashlib.sha256(f"format{FORMAT_VERSION}".encode())
     here = Path(__file__).resolve().parent
     for name in _CODE_FILES:
