@@ -198,26 +198,6 @@ def write_png(path, image) -> None:
     write_atomic(path, png.tobytes())
 
 
-def write_noisy_images(rig, folder, lines: dict, indices, seed: int, label: str) -> None:
-    """``cam{K}_{label}{NN}.png`` of each camera's radiance lines (:func:`noisy_image`,
-    image index NN from ``indices``), one thread per core: each image has its own noise
-    generator and numpy's generators and the PNG encoder release the GIL, so the files are
-    the same bytes in any order."""
-    import os
-    from concurrent.futures import ThreadPoolExecutor
-
-    jobs = [(cid, int(i), line) for cid, cam_lines in lines.items()
-            for i, line in zip(indices, cam_lines)]
-
-    def one(job):
-        cid, i, line = job
-        write_png(Path(folder) / f"cam{cid}_{label}{i:02d}.png",
-                  noisy_image(rig, line, seed, cid, i))
-
-    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as ex:
-        list(ex.map(one, jobs))
-
-
 def _progress(total: int, enabled: bool, desc: str):
     from tqdm import tqdm
     return tqdm(total=total, desc=desc, unit="line", disable=not enabled, leave=False)
@@ -289,7 +269,10 @@ def render_dataset(rig, out_dir, n_translations: int | None = None, spp: int | N
                                integrator=integrator, progress=bar)
     finally:
         bar.close()
-    write_noisy_images(rig, out, lines, sorted(pos["translation"].unique()), seed, "t")
+    for cid, cam_lines in lines.items():
+        for t, line in zip(sorted(pos["translation"].unique()), cam_lines):
+            write_png(out / f"cam{cid}_t{int(t):02d}.png",
+                      noisy_image(rig, line, seed, cid, int(t)))
     write_atomic(out / "targets.csv", pos.to_csv(index=False))
     truth = ground_truth(rig, pos)
     write_atomic(out / "truth.csv", truth[["camera", "translation", "rod", "X_w", "Y_w",
@@ -341,7 +324,9 @@ def render_points(rig, points_mm, spp: int | None = None, seed: int | None = Non
     if out_dir is not None:
         from .truth import ground_truth
         d = make_output_dir(out_dir)
-        write_noisy_images(rig, d, out, range(len(P)), seed, "p")
+        for cid, lines in out.items():
+            for i, line in enumerate(lines):
+                write_png(d / f"cam{cid}_p{i:02d}.png", noisy_image(rig, line, seed, cid, i))
         pts = pd.DataFrame({"point": np.arange(len(P)), "X_w": P[:, 0], "Y_w": P[:, 1]})
         write_atomic(d / "points.csv", pts.to_csv(index=False))
         truth = ground_truth(rig, pd.DataFrame({"translation": np.arange(len(P)),
