@@ -21,6 +21,7 @@ BENCHMARKS = {
     "render": "bench_render.py",         # lines and data set vs bare mi.render
     "rod_bias": "bench_rod_bias.py",     # rod-centre model and corrected calibration
     "reproduce": "bench_reproduce.py",   # reproduce cold/warm, serial vs parallel
+    "profile": "profile_reproduce.py",   # reproduce's CPU time by stage
 }
 
 
