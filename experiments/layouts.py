@@ -17,6 +17,7 @@ and arm, with the paired difference between the layouts.
 from __future__ import annotations
 
 import tomllib
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -182,3 +183,49 @@ def write(rows: pd.DataFrame, out_dir, described: dict, variance: str, note: str
     path = Path(out_dir) / "layouts.md"
     write_atomic(path, "\n".join(lines))
     return path
+
+
+@dataclass
+class TrialPlan:
+    """The trials to run: ``jobs`` = ``[(layout, overrides, trial), ...]``, the rig's own
+    layout first; what each layout is (``described``), the rig and its cameras, and the
+    comparison layouts' rod positions."""
+    jobs: list
+    described: dict = field(default_factory=dict)
+    rig: object = None
+    cameras: tuple = protocol.DEFAULT_CAMERAS
+    positions: dict = field(default_factory=dict)
+
+    @property
+    def n_own(self) -> int:
+        return sum(1 for j in self.jobs if j[0] == OWN)
+
+    @property
+    def compares(self) -> bool:             # a second layout to run
+        return len(self.described) > 1
+
+
+def plan_trials(data, rig_path, trials, compare_layout, compare_trials) -> TrialPlan:
+    """The trials of ``linescan reproduce``: the rig's own and, rendered, those of
+    ``compare_layout`` (:func:`overrides`; unless it is the rig's own layout)."""
+    plan = TrialPlan([(OWN, None, t) for t in range(int(trials))])
+    if data != "rendered":
+        return plan
+    from . import rendered
+
+    plan.rig = rig = rendered.load_rig(rig_path)        # checks the rig file up front
+    plan.cameras = rig.cameras
+    plan.described[OWN] = "the rig's own placement: " + describe(rig)
+    if compare_layout is None:
+        return plan
+    ov = overrides(compare_layout)
+    other = rendered.load_rig(rig_path, ov)
+    if same_layout(rig, other):
+        plan.described[OWN] += f" (the same as {compare_layout!r}: nothing to compare)"
+        return plan
+    lay = name(compare_layout)
+    plan.described[lay] = describe(other)
+    plan.positions[lay] = other.target.positions()
+    n_c = int(trials) if compare_trials is None else int(compare_trials)
+    plan.jobs += [(lay, ov, t) for t in range(n_c)]
+    return plan
