@@ -23,15 +23,18 @@ from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
-from scipy import ndimage, signal, special
+from scipy import ndimage, signal
 
+from .centre_estimators import (  # noqa: F401  (estimate_centre: re-exported, the SYNOPSIS)
+    ESTIMATORS,
+    estimate_centre,
+    estimate_centre_with_fallback,
+)
 from .defaults import DETECT_BACKGROUND_WINDOW_PX
 from .detector_params import DEFAULT_DETECTOR, DetectorParams
 from .errors import InputError
 from .line_image import LineImage
-from .lm import least_squares_lm
 
-ESTIMATORS = ("centroid", "gaussian", "parabola")
 PEAK_COLUMNS = ("u_px", "amplitude", "width_px", "prominence", "saturated", "ambiguous", "note",
                 "window_lo", "window_hi")
 
@@ -96,99 +99,6 @@ def subtract_background(profile, window_px: int = DETECT_BACKGROUND_WINDOW_PX,
         idx = np.arange(p.size)
         bg = np.interp(idx, idx[good], new[good])
     return p - bg, bg, sigma
-
-
-# -- centre estimators --------------------------------------------------------------------
-def _pixel_gauss(x, A, c, s, b):
-    # Gaussian of area A, centre c, sigma s integrated over pixels [x - 0.5, x + 0.5], plus b
-    r2 = math.sqrt(2.0) * s
-    return 0.5 * A * (special.erf((x + 0.5 - c) / r2) - special.erf((x - 0.5 - c) / r2)) + b
-
-
-def _pixel_gauss_jac(x, A, c, s, b):
-    hi, lo = (x + 0.5 - c) / s, (x - 0.5 - c) / s
-    g_hi, g_lo = np.exp(-0.5 * hi * hi), np.exp(-0.5 * lo * lo)
-    k = 1.0 / math.sqrt(2.0 * math.pi)
-    J = np.empty((x.size, 4))
-    J[:, 0] = 0.5 * (special.erf(hi / math.sqrt(2)) - special.erf(lo / math.sqrt(2)))
-    J[:, 1] = -A * k * (g_hi - g_lo) / s
-    J[:, 2] = -A * k * (g_hi * hi - g_lo * lo) / s
-    J[:, 3] = 1.0
-    return J
-
-
-def estimate_centre(y, x, estimator: str = "centroid", i_peak: int | None = None) -> float:
-    """Sub-pixel centre of one background-subtracted spot.
-
-    Parameters
-    ----------
-    y : ndarray, shape (n,)
-        Background-subtracted values over the spot's window, DN.
-    x : ndarray, shape (n,)
-        Their pixel indices (pixel convention of ``docs/conventions.md``).
-    estimator : {"centroid", "gaussian", "parabola"}
-        ``centroid``: first moment of ``y`` over the window. ``gaussian``: least-squares
-        fit of a pixel-integrated Gaussian plus a constant (exact for such a spot; the
-        centroid where the fit fails, see :func:`estimate_centre_with_fallback`).
-        ``parabola``: 3-point Gaussian interpolation (parabola through log values; plain
-        values if one is not positive) around the highest sample.
-    i_peak : int, optional
-        Index into ``y`` of the maximum (default: argmax).
-    """
-    return estimate_centre_with_fallback(y, x, estimator, i_peak)[0]
-
-
-def estimate_centre_with_fallback(y, x, estimator: str = "centroid",
-                                  i_peak: int | None = None) -> tuple[float, bool]:
-    """:func:`estimate_centre` and whether it fell back to the centroid.
-
-    Returns ``(u_px, fell_back)``: the centre, px, and True when ``estimator`` is
-    ``"gaussian"`` and the fit could not be used (fewer than 5 samples, a singular or
-    failed fit, a centre outside the window or a non-positive area): ``u_px`` is then
-    the centroid.
-    """
-    y = np.asarray(y, dtype=float)
-    x = np.asarray(x, dtype=float)
-    k = int(np.argmax(y)) if i_peak is None else int(i_peak)
-    if estimator in ("centroid", "parabola"):
-        return (_centroid if estimator == "centroid" else _parabola)(y, x, k), False
-    if estimator == "gaussian":
-        c0 = _centroid(y, x, k)
-        c = _gaussian_fit(y, x, c0)
-        return (c0, True) if c is None else (c, False)
-    raise InputError(f"unknown estimator {estimator!r}; choose one of {', '.join(ESTIMATORS)}")
-
-
-def _centroid(y, x, k) -> float:
-    s = y.sum()
-    return float((x * y).sum() / s) if s > 0 else float(x[k])
-
-
-def _parabola(y, x, k) -> float:
-    if k == 0 or k == y.size - 1:
-        return float(x[k])
-    a, b, c = y[k - 1], y[k], y[k + 1]
-    if min(a, b, c) > 0:
-        a, b, c = math.log(a), math.log(b), math.log(c)
-    den = a - 2 * b + c
-    return float(x[k] + (0.5 * (a - c) / den if den < 0 else 0.0))
-
-
-def _gaussian_fit(y, x, c0: float) -> float | None:
-    # centre of the pixel-integrated Gaussian fit started at the centroid c0; None: no fit
-    w = np.clip(y, 0, None)
-    s0 = math.sqrt(max((w * (x - c0) ** 2).sum() / max(w.sum(), 1e-300) - 1 / 12, 0.09))
-    p0 = [max(y.sum(), 1e-300), c0, s0, 0.0]
-    if y.size < 5:
-        return None
-    try:
-        res = least_squares_lm(lambda q: _pixel_gauss(x, *q) - y, p0,
-                               lambda q: _pixel_gauss_jac(x, *q),
-                               xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=200)
-    except (ValueError, np.linalg.LinAlgError):
-        return None
-    c = float(res.x[1])
-    return c if (res.success and x[0] <= c <= x[-1] and res.x[0] > 0) else None
 
 
 # -- the rules of one spot (shared with the bias model, calib.rod_bias) -----------------------
@@ -395,13 +305,13 @@ def _peak_table(rows, sigma, params) -> pd.DataFrame:
     for row in rows:
         row[5] = any(s in row[6] for s in ("edge", "close", "merged", "wide"))
         row[6] = ";".join(dict.fromkeys(row[6]))
-    df = _peak_table(rows)
+    df = _typed_peaks(rows)
     df.attrs["noise_sigma"] = sigma
     u = df["u_px"].to_numpy()
     return df if np.all(u[1:] > u[:-1]) else df.sort_values("u_px", ignore_index=True)
 
 
-def _peak_table(rows: list) -> pd.DataFrame:
+def _typed_peaks(rows: list) -> pd.DataFrame:
     # typed columns straight from the rows (a per-column astype of a row-built frame cost
     # more than the detection itself); the same frame, dtypes included
     if not rows:
