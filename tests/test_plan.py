@@ -3,14 +3,17 @@
 import dataclasses
 
 import numpy as np
+import pandas as pd
 import pytest
 
 import calib
 from calib import synthetic
 from calib.cli import main
+from calib.cli_plan import verdict
 from calib.layout_bias import ShadowTable, may_shadow, row_bias
+from calib.layout_score import REFERENCE_FIGURES
 from calib.model import TABLE1, project
-from calib.plan import plan_layout, predicted_sigma, score_layout
+from calib.plan import PlanResult, plan_layout, predicted_sigma, score_layout
 from calib.plan_rig import DEFAULT_RIG, layout_points, read_rig, rig_placement, zigzag_placement
 from calib.rod_bias import predict_image
 from calib.rod_matching import occluded_rods
@@ -148,9 +151,13 @@ def test_cli_writes_a_placement_block_a_rig_file_takes(tmp_path, capsys):
     assert rig.translations == 3 and len(rig.placement) == 3
     for suffix in (".png", "_compare.csv", "_rods.csv"):
         assert (tmp_path / f"PLAN{suffix}").exists()
-    assert "zigzag" in (tmp_path / "PLAN_compare.csv").read_text()
-    assert "in any predicted figure" in out.read_text() or "worse than the zigzag" in \
-        out.read_text()
+    compare = pd.read_csv(tmp_path / "PLAN_compare.csv").set_index("layout")
+    assert list(compare.index) == ["planned", "zigzag"]
+    # held to the zigzag (which starts in the population), the search ends no worse in
+    # any figure; the verdict line says so, and the written figures agree with it
+    assert (compare.loc["planned", list(REFERENCE_FIGURES)]
+            <= compare.loc["zigzag", list(REFERENCE_FIGURES)]).all(), compare.T
+    assert "; no worse than the zigzag in any predicted figure\n" in out.read_text()
     capsys.readouterr()
     score = tmp_path / "SCORE.toml"
     assert main(["plan", "--rig", str(out), "--score", "--out", str(score)]) == 0
@@ -163,6 +170,40 @@ def test_cli_writes_a_placement_block_a_rig_file_takes(tmp_path, capsys):
     assert main(["plan", "--translations", "3", "--gap-px", "10", "--reference", str(out),
                  "--maxiter", "3", "--starts", "1", "--out", str(tmp_path / "P2.toml")]) == 0
     assert "PLAN," in (tmp_path / "P2_compare.csv").read_text()
+
+
+def test_verdict_names_exactly_the_figures_in_which_the_layout_is_worse(tmp_path, capsys):
+    """Both verdicts, each where the inputs imply it: the default (planned) placement
+    against the zigzag is no worse in any figure (it was planned held to it), the zigzag
+    against the planned placement is worse in its uncorrected figures (its grazed row's
+    shadow bias), and the figures named are those whose ratio exceeds 1."""
+    kw = dict(gap_px=10.0, bias_limit_px=1.0)
+    planned = score_layout(RIG, rig_placement(RIG), **kw)
+    zz = score_layout(RIG, zigzag_placement(RIG), **kw)
+
+    def result(score, ref, name):
+        return PlanResult(placement=score.placement, score=score, reference=ref,
+                          reference_name=name, held=False, nfev=0)
+
+    assert verdict(result(planned, zz, "zigzag")) == \
+        "no worse than the zigzag in any predicted figure"
+    ratios = zz.versus(planned.figures)
+    worse = [k for k in REFERENCE_FIGURES if ratios[k] > 1.0]
+    assert {"mean_error_X_mm", "max_error_X_mm"} <= set(worse), ratios
+    assert verdict(result(zz, planned, "default")) == "worse than the default in " + ", ".join(
+        f"{k} (x{ratios[k]:.3f})" for k in worse)
+    assert verdict(result(zz, zz, "zigzag")).startswith("no worse")   # equal is not worse
+    # one figure 1 % over the reference's: that figure, and only it, is named
+    bumped = dataclasses.replace(planned, figures={
+        **planned.figures, "max_sigma_Y_mm": 1.01 * zz.figures["max_sigma_Y_mm"]})
+    assert verdict(result(bumped, zz, "zigzag")) == \
+        "worse than the zigzag in max_sigma_Y_mm (x1.010)"
+    # the CLI writes the sentence into the scored rig's block
+    out = tmp_path / "SCORE.toml"
+    assert main(["plan", "--score", "--gap-px", "10", "--bias-bound-px", "1",
+                 "--out", str(out)]) == 0
+    assert f"; {verdict(result(planned, zz, 'zigzag'))}\n" in out.read_text()
+    assert "the rig's placement: no worse than the zigzag" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("rig_text, args, what", [
