@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
+from scipy import stats
 
 from calib.model import project
 from experiments import metrics, protocol, reproduce, tables, trial
@@ -64,13 +65,34 @@ def test_noise_free_trial_recovers_points_exactly():
         assert abs(r["wang2022"][f"err_cam1_{k}"]) < 1e-6 * max(1, abs(getattr(cams[0], k)))
 
 
+#: Two-sided probability that a seeded check of a correct sampler fails: the bounds below
+#: are the chi-square quantiles at ALPHA / 2 and 1 − ALPHA / 2.
+ALPHA = 1e-6
+
+
 def test_trial_uses_given_noise_and_same_test_pairs():
+    """The test pixels are the exact projections plus N(0, σ²), σ = 0.43 px, i.i.d. per
+    camera and point. Pooled over 20 trials × 2 cameras × 21 points (n = 840, about zero:
+    the truth is known), Σ r² / σ² ~ χ²(n): the RMS must lie within √(χ²_{α/2, 1−α/2}(n) /
+    n) × σ = [0.88, 1.12] × σ at α = 1e-6, and the mean within Φ⁻¹(1 − α/2) σ / √n."""
     cams = protocol.DEFAULT_CAMERAS
     d = trial.analytic_data(cams, 0.43, seed=3, point=2, trial=4)
-    assert d.detection_rms_px == pytest.approx(0.43, rel=0.25)     # 112 draws: ±7 % at 1σ
+    sig = 0.43
+    n_cal = d.obs["wang2022"].shape[0]
+    lo, hi = np.sqrt(stats.chi2.ppf([ALPHA / 2, 1 - ALPHA / 2], n_cal) / n_cal) * sig
+    assert lo < d.detection_rms_px < hi, (d.detection_rms_px, lo, hi)
+    r = []
+    for t in range(20):
+        dt = trial.analytic_data(cams, sig, seed=3, point=2, trial=t)
+        for k in (0, 1):
+            u = project(cams[k], protocol.TEST_POINTS_MM[:, 0], protocol.TEST_POINTS_MM[:, 1])
+            r.append(dt.u_test_px[k] - u)
+    r = np.concatenate(r)
+    n = r.size
+    lo, hi = np.sqrt(stats.chi2.ppf([ALPHA / 2, 1 - ALPHA / 2], n) / n) * sig
+    assert n == 840 and lo < np.sqrt(np.mean(r ** 2)) < hi, (np.sqrt(np.mean(r ** 2)), lo, hi)
+    assert abs(r.mean()) < stats.norm.isf(ALPHA / 2) * sig / np.sqrt(n), r.mean()
     u1 = project(cams[0], protocol.TEST_POINTS_MM[:, 0], protocol.TEST_POINTS_MM[:, 1])
-    r = d.u_test_px[0] - u1
-    assert 0 < np.std(r) < 1.0
     d2 = trial.analytic_data(cams, 0.43, seed=3, point=2, trial=4)
     np.testing.assert_array_equal(d.u_test_px[0], d2.u_test_px[0])
     pd.testing.assert_frame_equal(d.obs["ma2014"], d2.obs["ma2014"])
