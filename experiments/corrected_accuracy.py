@@ -1,5 +1,5 @@
 """Corrected accuracy on rendered data against the analytic arm at the detector's random σ
-(target: within ±15 %).
+(target: within two standard errors of the ratio).
 
 SYNOPSIS::
 
@@ -32,8 +32,14 @@ from calib.fileio import write_atomic
 
 from . import metrics, protocol, trial
 
-#: The check passes when the rendered/analytic ratio of the mean RMS is within this.
-TOLERANCE = 0.15
+#: The check passes when the rendered/analytic ratio of the mean RMS is within this many
+#: standard errors of 1 (the "twice its standard error" of docs/findings.md), the
+#: standard error from :func:`ratio_se` and the multiplier raised to Student's t at the
+#: same two-sided level (95.45 %) for the Welch–Satterthwaite degrees of freedom: with 10
+#: rendered trials the sd of their mean is itself known to only ±24 %, and z = 2 would
+#: fail a correct rendering in ~7 % of runs instead of 4.55 % (tests/test_reproduce.py
+#: checks the rate over repeated simulated checks).
+Z_SCORE = 2.0
 #: Seed offset of the analytic reference: its streams must not repeat the rendered trials'.
 POINT = 1
 
@@ -69,6 +75,37 @@ def random_part_px(observations: list) -> dict:
             "sigma_robust_px": robust}
 
 
+def ratio_se(a, b, sigma_dof: int | None = None) -> dict:
+    """Standard error of ``mean(a) / mean(b)`` and the tolerance of the check.
+
+    Delta method for a ratio of independent means: the relative variance of the ratio is
+    the sum of those of the means, ``sd(a)² / (n_a mean(a)²) + sd(b)² / (n_b mean(b)²)``,
+    plus, when the analytic reference ``b`` was computed at a σ estimated with
+    ``sigma_dof`` degrees of freedom (:func:`random_part_px`), that σ's: ``b``'s RMS is
+    proportional to σ and ``σ̂² dof / σ² ~ χ²(dof)``, relative variance ``1 / (2 dof)``.
+
+    Returns
+    -------
+    dict
+        ``ratio``, ``se`` (its standard error), ``dof`` (Welch–Satterthwaite), ``t`` (the
+        multiplier: Student's t at the two-sided level of :data:`Z_SCORE` normal standard
+        errors) and ``tolerance`` = ``t × se``.
+    """
+    from scipy import stats
+
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ratio = float(a.mean() / b.mean())
+    parts = [(a.var(ddof=1) / (a.size * a.mean() ** 2), a.size - 1),
+             (b.var(ddof=1) / (b.size * b.mean() ** 2), b.size - 1)]
+    if sigma_dof:
+        parts.append((1.0 / (2.0 * sigma_dof), sigma_dof))
+    v = sum(p for p, _ in parts)
+    dof = v ** 2 / sum(p ** 2 / d for p, d in parts if p > 0) if v > 0 else math.inf
+    t = float(stats.t.isf(stats.norm.sf(Z_SCORE), dof))
+    se = abs(ratio) * math.sqrt(v)
+    return {"ratio": ratio, "se": se, "dof": float(dof), "t": t, "tolerance": t * se}
+
+
 def analytic_reference(cameras, placements, sigma_px: float, seed: int, trials: int,
                        points_mm=protocol.TEST_POINTS_MM) -> pd.DataFrame:
     """wang2022 on analytic data at ``sigma_px``: one row per trial, ``rms_x_mm``,
@@ -95,22 +132,24 @@ def check(rendered_rows: pd.DataFrame, cameras, placements, sigma: dict, seed: i
     """Compare wang2022's corrected rendered RMS with the analytic reference at σ.
 
     Returns a dict with ``sigma`` (of :func:`random_part_px`), per axis the rendered
-    and analytic mean ± sd, the ratio rendered/analytic and ``within`` (|ratio − 1| ≤
-    :data:`TOLERANCE`), and ``passed`` (both axes)."""
+    and analytic mean ± sd, the ratio rendered/analytic, its standard error and
+    ``tolerance`` (:func:`ratio_se`), ``within`` (|ratio − 1| ≤ tolerance), and
+    ``passed`` (both axes)."""
     r = rendered_rows[(rendered_rows["status"] == "ok") & (rendered_rows["method"] == "wang2022")
                       & rendered_rows["corrected"].astype(bool)]
     ref = analytic_reference(cameras, placements, sigma["sigma_px"], seed, trials)
     res = {"sigma": sigma, "analytic_trials": len(ref), "rendered_trials": len(r),
-           "tolerance": TOLERANCE, "axes": {}}
+           "z_score": Z_SCORE, "axes": {}}
     rob = analytic_reference(cameras, placements, sigma["sigma_robust_px"], seed, trials) \
         if np.isfinite(sigma.get("sigma_robust_px", np.nan)) else None
     for axis in ("x", "y"):
         a, b = r[f"rms_{axis}_mm"], ref[f"rms_{axis}_mm"]
-        ratio = float(a.mean() / b.mean())
+        se = ratio_se(a, b, sigma.get("dof"))
         res["axes"][axis.upper()] = {
             "rendered_mean_mm": float(a.mean()), "rendered_sd_mm": float(a.std(ddof=1)),
             "analytic_mean_mm": float(b.mean()), "analytic_sd_mm": float(b.std(ddof=1)),
-            "ratio": ratio, "within": bool(abs(ratio - 1) <= TOLERANCE),
+            "ratio": se["ratio"], "ratio_se": se["se"], "tolerance": se["tolerance"],
+            "within": bool(abs(se["ratio"] - 1) <= se["tolerance"]),
             "rendered_median_mm": float(a.median())}
         if rob is not None and len(rob):
             res["axes"][axis.upper()].update(
@@ -131,8 +170,10 @@ def lines(res: dict) -> list[str]:
         out.append(f"{axis}: wang2022 corrected rendered RMS {v['rendered_mean_mm']:.3f} ± "
                    f"{v['rendered_sd_mm']:.3f} mm ({res['rendered_trials']} trials) vs analytic "
                    f"at σ {v['analytic_mean_mm']:.3f} ± {v['analytic_sd_mm']:.3f} mm "
-                   f"({res['analytic_trials']} trials): ratio {v['ratio']:.3f} "
-                   f"({'within' if v['within'] else 'NOT within'} ±{100 * res['tolerance']:.0f} %)"
+                   f"({res['analytic_trials']} trials): ratio {v['ratio']:.3f} ± "
+                   f"{v['ratio_se']:.3f} "
+                   f"(standard error; {'within' if v['within'] else 'NOT within'} "
+                   f"±{v['tolerance']:.3f})"
                    f"; median rendered {v['rendered_median_mm']:.3f} mm"
                    + (f"; analytic at the robust σ {v['analytic_robust_mean_mm']:.3f} mm, ratio "
                       f"{v['ratio_robust']:.3f}" if "ratio_robust" in v else ""))
@@ -148,7 +189,9 @@ def write(res: dict, out_dir, variance: str) -> Path:
             "same 21 test points) with i.i.d. Gaussian pixel noise of σ equal to the random "
             "part of the rendered detection error (the spread of each calibration rod's "
             "detected u over the trials, pooled). Target: the ratio within "
-            f"±{100 * res['tolerance']:.0f} %.\n",
+            f"{res['z_score']:g} standard errors of 1 (delta method over the trials and "
+            "the σ estimate, the multiplier raised to Student's t for the "
+            "Welch–Satterthwaite degrees of freedom).\n",
             f"Error bars (sd over trials), rendered: {variance} Analytic: the i.i.d. pixel "
             "noise only.\n", *[f"- {x}" for x in lines(res)], ""]
     path = Path(out_dir) / "corrected_accuracy.md"

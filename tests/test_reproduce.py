@@ -92,7 +92,6 @@ def test_trial_uses_given_noise_and_same_test_pairs():
     lo, hi = np.sqrt(stats.chi2.ppf([ALPHA / 2, 1 - ALPHA / 2], n) / n) * sig
     assert n == 840 and lo < np.sqrt(np.mean(r ** 2)) < hi, (np.sqrt(np.mean(r ** 2)), lo, hi)
     assert abs(r.mean()) < stats.norm.isf(ALPHA / 2) * sig / np.sqrt(n), r.mean()
-    u1 = project(cams[0], protocol.TEST_POINTS_MM[:, 0], protocol.TEST_POINTS_MM[:, 1])
     d2 = trial.analytic_data(cams, 0.43, seed=3, point=2, trial=4)
     np.testing.assert_array_equal(d.u_test_px[0], d2.u_test_px[0])
     pd.testing.assert_frame_equal(d.obs["ma2014"], d2.obs["ma2014"])
@@ -248,6 +247,82 @@ def test_random_part_is_the_pooled_spread_per_rod():
     obs[0] = obs[0].assign(u=obs[0]["u"] + [8.0, 0, 0])      # one rod matched to a neighbour
     bad = ca.random_part_px(obs)
     assert bad["sigma_px"] > 3 * 0.05 and bad["sigma_robust_px"] == pytest.approx(0.05, rel=0.1)
+
+
+@pytest.mark.parametrize("n_rendered, sigma_dof", [(10, 1008), (50, 30)])
+def test_corrected_accuracy_tolerance_holds_its_rate_over_repeated_checks(n_rendered,
+                                                                          sigma_dof):
+    """The check's tolerance (experiments.corrected_accuracy.ratio_se) over 4000 simulated
+    checks, equal true means. (10, 1008): shaped like reports/corrected_accuracy.md (10
+    rendered trials, RMS X 0.125 ± 0.034 mm; 100 analytic ones, sd 0.027 mm; σ from 1008
+    dof); (50, 30): a σ known from 30 dof only, whose term then dominates. The standard
+    error matches the observed spread of the ratio (4000 repetitions: ±1.1 % at 1σ; bound
+    4 %), and the check fails a correct rendering at its nominal two-sided rate 4.55 %
+    (binomial sd 0.33 %; bound ±4 sd: [3.2, 5.9] %). Measured: a z = 2 bound without
+    Student's t fails 7 % at 10 trials; without the σ term the spread is 3 × the standard
+    error at 30 dof. At a true ratio of 2 (the uncorrected arm is ~4) the check fails
+    nearly always; at 1.5 it fails only 76 % of 10-trial checks: 10 trials resolve ~±20 %."""
+    from experiments import corrected_accuracy as ca
+
+    rng = np.random.default_rng([20221, n_rendered])
+    reps = 4000
+
+    def simulate(true_ratio):
+        out = []
+        for _ in range(reps):
+            a = rng.normal(0.125 * true_ratio, 0.034, n_rendered)
+            b = rng.normal(0.125, 0.027, 100) * np.sqrt(rng.chisquare(sigma_dof) / sigma_dof)
+            out.append(ca.ratio_se(a, b, sigma_dof))
+        return pd.DataFrame(out)
+
+    h0 = simulate(1.0)
+    spread = h0["ratio"].std(ddof=1) / np.sqrt(np.mean(h0["se"] ** 2))
+    assert abs(spread - 1) < 0.04, spread
+    fail = np.mean(np.abs(h0["ratio"] - 1) > h0["tolerance"])
+    assert 0.032 < fail < 0.059, fail
+    h1 = simulate(2.0)
+    assert np.mean(np.abs(h1["ratio"] - 1) > h1["tolerance"]) > 0.95
+
+
+def test_corrected_accuracy_check_uses_the_ratios_standard_error(monkeypatch):
+    """check(): per axis the ratio, its standard error (ratio_se with the σ's dof) and the
+    verdict; a rendered arm at the analytic level passes, one at the uncorrected level
+    (4 × the analytic RMS, reports/layouts.md: 0.513 vs 0.125 mm) fails."""
+    from experiments import corrected_accuracy as ca
+
+    rng = np.random.default_rng(3)
+
+    def draws(mean, sd, n):                    # exactly this mean and sd
+        z = rng.normal(0, 1, n)
+        return mean + sd * (z - z.mean()) / z.std(ddof=1)
+
+    ref = pd.DataFrame({"trial": range(100), "rms_x_mm": draws(0.125, 0.027, 100),
+                        "rms_y_mm": draws(0.053, 0.009, 100)})
+    monkeypatch.setattr(ca, "analytic_reference", lambda *a, **k: ref)
+    sigma = {"sigma_px": 0.055, "sigma_robust_px": np.nan, "dof": 1008, "n_rods": 112,
+             "n_trials": 10}
+
+    def rows(scale):
+        return pd.DataFrame({"status": "ok", "method": "wang2022", "corrected": True,
+                             "rms_x_mm": scale * draws(0.125, 0.034, 10),
+                             "rms_y_mm": scale * draws(0.053, 0.009, 10)})
+
+    r1 = rows(1.0)
+    good = ca.check(r1, None, None, sigma, seed=1, trials=100)
+    assert good["passed"] and good["rendered_trials"] == 10, good
+    for axis in ("X", "Y"):
+        want = ca.ratio_se(r1[f"rms_{axis.lower()}_mm"], ref[f"rms_{axis.lower()}_mm"], 1008)
+        got = good["axes"][axis]
+        assert (got["ratio"], got["ratio_se"], got["tolerance"]) == (
+            want["ratio"], want["se"], want["tolerance"])
+    # 17 % over with 10 trials is within 2 standard errors (~0.21); 10 % over with 200
+    # trials is not (~0.08)
+    assert ca.check(rows(1.17), None, None, sigma, seed=1, trials=100)["axes"]["X"]["within"]
+    many = pd.concat([rows(1.10)] * 20, ignore_index=True)
+    assert not ca.check(many, None, None, sigma, seed=1, trials=100)["axes"]["X"]["within"]
+    bad = ca.check(rows(4.0), None, None, sigma, seed=1, trials=100)
+    assert not bad["passed"] and not bad["axes"]["X"]["within"]
+    assert "NOT within" in "\n".join(ca.lines(bad))
 
 
 def test_layout_summary_pairs_trials():
