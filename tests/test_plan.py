@@ -1,6 +1,7 @@
 """Target-layout planner (calib.plan, linescan plan)."""
 
 import dataclasses
+import pickle
 
 import numpy as np
 import pandas as pd
@@ -10,7 +11,7 @@ import calib
 from calib import synthetic
 from calib.cli import main
 from calib.cli_plan import verdict
-from calib.layout_bias import ShadowTable, may_shadow, row_bias
+from calib.layout_bias import LoneTable, ShadowTable, may_shadow, row_bias
 from calib.layout_score import REFERENCE_FIGURES
 from calib.model import TABLE1, project
 from calib.plan import PlanResult, plan_layout, predicted_sigma, score_layout
@@ -22,6 +23,31 @@ RIG = read_rig()
 ZIGZAG_TOML = DEFAULT_RIG.parent / "zigzag.toml"
 
 
+@pytest.fixture(scope="module", autouse=True)
+def tables_built_once():
+    """Every plan_layout call builds a ShadowTable and a LoneTable from the rig alone (the
+    bulk of a short plan's time); the plans of this module share one per distinct set of
+    arguments, ``workers`` included, so the two-process and in-process plans of
+    test_plan_is_deterministic... still build their own. The tables are values; one is
+    checked against the model in test_shadow_table_interpolates_the_model."""
+    import calib.plan as plan_module
+
+    made = {}
+
+    def once(cls):
+        def build(*args, **kwargs):
+            key = (cls.__name__, pickle.dumps((args, sorted(kwargs.items()))))
+            if key not in made:
+                made[key] = cls(*args, **kwargs)
+            return made[key]
+        return build
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(plan_module, "ShadowTable", once(ShadowTable))
+        mp.setattr(plan_module, "LoneTable", once(LoneTable))
+        yield made
+
+
 def test_default_rig_and_zigzag_match_the_synthetic_target():
     assert RIG.cameras == TABLE1 and RIG.translations == 7
     assert read_rig(ZIGZAG_TOML).placement == "zigzag"
@@ -29,6 +55,15 @@ def test_default_rig_and_zigzag_match_the_synthetic_target():
     theirs = synthetic.target_points(7)
     cols = ["X_w", "Y_w"]
     np.testing.assert_array_equal(ours[cols].to_numpy(), theirs[cols].to_numpy())
+
+
+@pytest.fixture(scope="module")
+def default_scores():
+    """The default rig's planned placement and the zigzag, scored as the default layout was
+    planned (gap 10 px, bias bound 1 px): shared by the tests that read them."""
+    kw = dict(gap_px=10.0, bias_limit_px=1.0)
+    return (score_layout(RIG, rig_placement(RIG), **kw),
+            score_layout(RIG, zigzag_placement(RIG), **kw))
 
 
 def test_gap_and_occlusion_are_reported_per_rod():
@@ -146,7 +181,9 @@ def test_predicted_sigma_is_the_calibrated_models_covariance():
 
 def test_cli_writes_a_placement_block_a_rig_file_takes(tmp_path, capsys):
     out = tmp_path / "PLAN.toml"
-    assert main(["plan", "--translations", "3", "--gap-px", "10", "--out", str(out)]) == 0
+    # 20 generations: the files and their contents are what is checked, not the optimum
+    assert main(["plan", "--translations", "3", "--gap-px", "10", "--maxiter", "20",
+                 "--out", str(out)]) == 0
     rig = read_rig(out)                       # the block is a valid rig file on its own
     assert rig.translations == 3 and len(rig.placement) == 3
     for suffix in (".png", "_compare.csv", "_rods.csv"):
@@ -172,14 +209,13 @@ def test_cli_writes_a_placement_block_a_rig_file_takes(tmp_path, capsys):
     assert "PLAN," in (tmp_path / "P2_compare.csv").read_text()
 
 
-def test_verdict_names_exactly_the_figures_in_which_the_layout_is_worse(tmp_path, capsys):
+def test_verdict_names_exactly_the_figures_in_which_the_layout_is_worse(tmp_path, capsys,
+                                                                       default_scores):
     """Both verdicts, each where the inputs imply it: the default (planned) placement
     against the zigzag is no worse in any figure (it was planned held to it), the zigzag
     against the planned placement is worse in its uncorrected figures (its grazed row's
     shadow bias), and the figures named are those whose ratio exceeds 1."""
-    kw = dict(gap_px=10.0, bias_limit_px=1.0)
-    planned = score_layout(RIG, rig_placement(RIG), **kw)
-    zz = score_layout(RIG, zigzag_placement(RIG), **kw)
+    planned, zz = default_scores
 
     def result(score, ref, name):
         return PlanResult(placement=score.placement, score=score, reference=ref,
@@ -258,14 +294,13 @@ def test_predicted_sigma_matches_the_observed_spread():
     assert np.all(np.abs(ratio - 1) < 0.10), ratio
 
 
-def test_default_rig_layout_is_feasible_and_no_worse_than_the_zigzag():
+def test_default_rig_layout_is_feasible_and_no_worse_than_the_zigzag(default_scores):
     """The default rig's planned layout: every rod >= 10 px apart, unhidden, shadow bias
     <= 1 px (the bound it was planned with), and no predicted figure worse than the
     zigzag's, while its predicted uncorrected error is well below the zigzag's (whose
     grazed row reaches ~ -1.1 px)."""
     assert RIG.translations == 7 and len(RIG.placement) == 7
-    sc = score_layout(RIG, rig_placement(RIG), gap_px=10.0, bias_limit_px=1.0)
-    zz = score_layout(RIG, zigzag_placement(RIG), gap_px=10.0, bias_limit_px=1.0)
+    sc, zz = default_scores
     assert sc.feasible and sc.summary()["max_abs_shadow_px"] < 0.6
     assert zz.summary()["max_abs_shadow_px"] > 1.0
     ratio = sc.versus(zz.figures)
@@ -275,7 +310,7 @@ def test_default_rig_layout_is_feasible_and_no_worse_than_the_zigzag():
 
 
 @pytest.mark.slow
-def test_default_layout_is_what_linescan_plan_writes(tmp_path):
+def test_default_layout_is_what_linescan_plan_writes(tmp_path, default_scores):
     """Regenerating the default rig's layout with the command it names gives a plan as good.
 
     The search is deterministic on one machine (seeded; ``test_plan_is_deterministic...``),
@@ -288,9 +323,7 @@ def test_default_layout_is_what_linescan_plan_writes(tmp_path):
     out = tmp_path / "PLAN.toml"
     assert main(["plan", "--gap-px", "10", "--bias-bound-px", "1", "--out", str(out)]) == 0
     new = read_rig(out)
-    kw = dict(gap_px=10.0, bias_limit_px=1.0)
-    mine = score_layout(RIG, rig_placement(RIG), **kw)
-    theirs = score_layout(new, rig_placement(new), **kw)
-    zz = score_layout(RIG, zigzag_placement(RIG), **kw)
+    mine, zz = default_scores
+    theirs = score_layout(new, rig_placement(new), gap_px=10.0, bias_limit_px=1.0)
     assert theirs.feasible and max(theirs.versus(zz.figures).values()) <= 1.0
     assert theirs.objective <= 1.04 * mine.objective, (theirs.objective, mine.objective)
