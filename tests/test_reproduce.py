@@ -361,8 +361,7 @@ def test_rendered_reproduce_four_arms_and_two_layouts(tmp_path):
     rig.write_text("[target]\ntranslations = 4\nplacement = [[-450.0, -300.0], "
                    "[-400.0, -100.0], [-450.0, 100.0], [-400.0, 300.0]]\n")
     out = tmp_path / "r"
-    # 64 spp (the sweeps' setting): the reports' structure is checked, not their figures
-    reproduce.run(out, data="rendered", trials=2, spp=64, rig_path=rig, progress=False,
+    reproduce.run(out, data="rendered", trials=2, rig_path=rig, progress=False,
                   accuracy_trials=5)
     tr = pd.read_csv(out / "trials.csv")
     assert set(zip(tr["layout"], tr["method"], tr["corrected"])) == {
