@@ -1,22 +1,51 @@
 """Target-layout planner (calib.plan, linescan plan)."""
 
 import dataclasses
+import pickle
 
 import numpy as np
+import pandas as pd
 import pytest
 
 import calib
 from calib import synthetic
 from calib.cli import main
-from calib.layout_bias import ShadowTable, may_shadow, row_bias
+from calib.cli_plan import verdict
+from calib.layout_bias import LoneTable, ShadowTable, may_shadow, row_bias
+from calib.layout_score import REFERENCE_FIGURES
 from calib.model import TABLE1, project
-from calib.plan import plan_layout, predicted_sigma, score_layout
+from calib.plan import PlanResult, plan_layout, predicted_sigma, score_layout
 from calib.plan_rig import DEFAULT_RIG, layout_points, read_rig, rig_placement, zigzag_placement
 from calib.rod_bias import predict_image
 from calib.rod_matching import occluded_rods
 
 RIG = read_rig()
 ZIGZAG_TOML = DEFAULT_RIG.parent / "zigzag.toml"
+
+
+@pytest.fixture(scope="module", autouse=True)
+def tables_built_once():
+    """Every plan_layout call builds a ShadowTable and a LoneTable from the rig alone (the
+    bulk of a short plan's time); the plans of this module share one per distinct set of
+    arguments, ``workers`` included, so the two-process and in-process plans of
+    test_plan_is_deterministic... still build their own. The tables are values; one is
+    checked against the model in test_shadow_table_interpolates_the_model."""
+    import calib.plan as plan_module
+
+    made = {}
+
+    def once(cls):
+        def build(*args, **kwargs):
+            key = (cls.__name__, pickle.dumps((args, sorted(kwargs.items()))))
+            if key not in made:
+                made[key] = cls(*args, **kwargs)
+            return made[key]
+        return build
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(plan_module, "ShadowTable", once(ShadowTable))
+        mp.setattr(plan_module, "LoneTable", once(LoneTable))
+        yield made
 
 
 def test_default_rig_and_zigzag_match_the_synthetic_target():
@@ -26,6 +55,15 @@ def test_default_rig_and_zigzag_match_the_synthetic_target():
     theirs = synthetic.target_points(7)
     cols = ["X_w", "Y_w"]
     np.testing.assert_array_equal(ours[cols].to_numpy(), theirs[cols].to_numpy())
+
+
+@pytest.fixture(scope="module")
+def default_scores():
+    """The default rig's planned placement and the zigzag, scored as the default layout was
+    planned (gap 10 px, bias bound 1 px): shared by the tests that read them."""
+    kw = dict(gap_px=10.0, bias_limit_px=1.0)
+    return (score_layout(RIG, rig_placement(RIG), **kw),
+            score_layout(RIG, zigzag_placement(RIG), **kw))
 
 
 def test_gap_and_occlusion_are_reported_per_rod():
@@ -144,14 +182,23 @@ def test_predicted_sigma_is_the_calibrated_models_covariance():
 
 def test_cli_writes_a_placement_block_a_rig_file_takes(tmp_path, capsys):
     out = tmp_path / "PLAN.toml"
-    assert main(["plan", "--translations", "3", "--gap-px", "10", "--out", str(out)]) == 0
+    # 20 generations: the files and their contents are what is checked, not the optimum
+    assert main(["plan", "--translations", "3", "--gap-px", "10", "--maxiter", "20",
+                 "--out", str(out)]) == 0
     rig = read_rig(out)                       # the block is a valid rig file on its own
     assert rig.translations == 3 and len(rig.placement) == 3
     for suffix in (".png", "_compare.csv", "_rods.csv"):
         assert (tmp_path / f"PLAN{suffix}").exists()
-    assert "zigzag" in (tmp_path / "PLAN_compare.csv").read_text()
-    assert "in any predicted figure" in out.read_text() or "worse than the zigzag" in \
-        out.read_text()
+    compare = pd.read_csv(tmp_path / "PLAN_compare.csv").set_index("layout")
+    assert list(compare.index) == ["planned", "zigzag"]
+    # the verdict line is the one the written figures imply (held to the zigzag, the
+    # search ends no worse on this machine; a 20-generation search elsewhere may not)
+    ratio = compare.loc["planned", list(REFERENCE_FIGURES)] / compare.loc[
+        "zigzag", list(REFERENCE_FIGURES)]
+    worse = [k for k in REFERENCE_FIGURES if ratio[k] > 1.0]
+    implied = ("no worse than the zigzag in any predicted figure" if not worse else
+               "worse than the zigzag in " + ", ".join(f"{k} (x{ratio[k]:.3f})" for k in worse))
+    assert f"; {implied}\n" in out.read_text()
     capsys.readouterr()
     score = tmp_path / "SCORE.toml"
     assert main(["plan", "--rig", str(out), "--score", "--out", str(score)]) == 0
@@ -164,6 +211,39 @@ def test_cli_writes_a_placement_block_a_rig_file_takes(tmp_path, capsys):
     assert main(["plan", "--translations", "3", "--gap-px", "10", "--reference", str(out),
                  "--maxiter", "3", "--starts", "1", "--out", str(tmp_path / "P2.toml")]) == 0
     assert "PLAN," in (tmp_path / "P2_compare.csv").read_text()
+
+
+def test_verdict_names_exactly_the_figures_in_which_the_layout_is_worse(tmp_path, capsys,
+                                                                       default_scores):
+    """Both verdicts, each where the inputs imply it: the default (planned) placement
+    against the zigzag is no worse in any figure (it was planned held to it), the zigzag
+    against the planned placement is worse in its uncorrected figures (its grazed row's
+    shadow bias), and the figures named are those whose ratio exceeds 1."""
+    planned, zz = default_scores
+
+    def result(score, ref, name):
+        return PlanResult(placement=score.placement, score=score, reference=ref,
+                          reference_name=name, held=False, nfev=0)
+
+    assert verdict(result(planned, zz, "zigzag")) == \
+        "no worse than the zigzag in any predicted figure"
+    ratios = zz.versus(planned.figures)
+    worse = [k for k in REFERENCE_FIGURES if ratios[k] > 1.0]
+    assert {"mean_error_X_mm", "max_error_X_mm"} <= set(worse), ratios
+    assert verdict(result(zz, planned, "default")) == "worse than the default in " + ", ".join(
+        f"{k} (x{ratios[k]:.3f})" for k in worse)
+    assert verdict(result(zz, zz, "zigzag")).startswith("no worse")   # equal is not worse
+    # one figure 1 % over the reference's: that figure, and only it, is named
+    bumped = dataclasses.replace(planned, figures={
+        **planned.figures, "max_sigma_Y_mm": 1.01 * zz.figures["max_sigma_Y_mm"]})
+    assert verdict(result(bumped, zz, "zigzag")) == \
+        "worse than the zigzag in max_sigma_Y_mm (x1.010)"
+    # the CLI writes the sentence into the scored rig's block
+    out = tmp_path / "SCORE.toml"
+    assert main(["plan", "--score", "--gap-px", "10", "--bias-bound-px", "1",
+                 "--out", str(out)]) == 0
+    assert f"; {verdict(result(planned, zz, 'zigzag'))}\n" in out.read_text()
+    assert "the rig's placement: no worse than the zigzag" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("rig_text, args, what", [
@@ -218,14 +298,13 @@ def test_predicted_sigma_matches_the_observed_spread():
     assert np.all(np.abs(ratio - 1) < 0.10), ratio
 
 
-def test_default_rig_layout_is_feasible_and_no_worse_than_the_zigzag():
+def test_default_rig_layout_is_feasible_and_no_worse_than_the_zigzag(default_scores):
     """The default rig's planned layout: every rod >= 10 px apart, unhidden, shadow bias
     <= 1 px (the bound it was planned with), and no predicted figure worse than the
     zigzag's, while its predicted uncorrected error is well below the zigzag's (whose
     grazed row reaches ~ -1.1 px)."""
     assert RIG.translations == 7 and len(RIG.placement) == 7
-    sc = score_layout(RIG, rig_placement(RIG), gap_px=10.0, bias_limit_px=1.0)
-    zz = score_layout(RIG, zigzag_placement(RIG), gap_px=10.0, bias_limit_px=1.0)
+    sc, zz = default_scores
     assert sc.feasible and sc.summary()["max_abs_shadow_px"] < 0.6
     assert zz.summary()["max_abs_shadow_px"] > 1.0
     ratio = sc.versus(zz.figures)
@@ -235,7 +314,7 @@ def test_default_rig_layout_is_feasible_and_no_worse_than_the_zigzag():
 
 
 @pytest.mark.slow
-def test_default_layout_is_what_linescan_plan_writes(tmp_path):
+def test_default_layout_is_what_linescan_plan_writes(tmp_path, default_scores):
     """Regenerating the default rig's layout with the command it names gives a plan as good.
 
     The search is deterministic on one machine (seeded; ``test_plan_is_deterministic...``),
@@ -248,9 +327,7 @@ def test_default_layout_is_what_linescan_plan_writes(tmp_path):
     out = tmp_path / "PLAN.toml"
     assert main(["plan", "--gap-px", "10", "--bias-bound-px", "1", "--out", str(out)]) == 0
     new = read_rig(out)
-    kw = dict(gap_px=10.0, bias_limit_px=1.0)
-    mine = score_layout(RIG, rig_placement(RIG), **kw)
-    theirs = score_layout(new, rig_placement(new), **kw)
-    zz = score_layout(RIG, zigzag_placement(RIG), **kw)
+    mine, zz = default_scores
+    theirs = score_layout(new, rig_placement(new), gap_px=10.0, bias_limit_px=1.0)
     assert theirs.feasible and max(theirs.versus(zz.figures).values()) <= 1.0
     assert theirs.objective <= 1.04 * mine.objective, (theirs.objective, mine.objective)
