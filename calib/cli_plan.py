@@ -122,7 +122,7 @@ def cmd_plan(args) -> int:
               bias_fn=None if args.no_bias else "model")
     if args.score:
         sc = score_layout(rig, rig_placement(rig), **kw)
-        ref_sc = score_layout(rig, zigzag_placement(rig) if ref == "zigzag" else ref, **kw)
+        ref_sc = score_layout(rig, zigzag_placement(rig) if isinstance(ref, str) else ref, **kw)
         res = PlanResult(placement=sc.placement, score=sc, reference=ref_sc,
                          reference_name=ref_name, held=False, nfev=0)
         print(sc.rods.to_string(index=False, float_format=lambda v: f"{v:.4g}"))

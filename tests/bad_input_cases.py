@@ -797,6 +797,11 @@ CASES: list[Case] = [
           "--out", "{d}/cv"),
          (obs(), text("rig.toml", "[[cameras]]\nid = 2\ntx_mm = 0.0\n[[cameras]]\nid = 2\n")),
          phrase=r"two \[\[cameras\]\] entries with id = 2", rule="other"),
+    Case("plan --score --reference FILE (accepted; was: internal error, array == 'zigzag')",
+         ("plan", "--score", "--no-bias", "--reference", "{d}/ref.toml"),
+         (text("ref.toml", "[target]\nplacement = [[-500.0, -400.0], [-200.0, 0.0], "
+                           "[-500.0, 300.0]]\n"),),
+         exit=0, phrase=r"the rig's placement: (no worse than|worse than) the ref\b", rule="other"),
     Case("plan: --rig with a laser behind the plate",
          ("plan", "--rig", "{d}/rig.toml", "--score", "--no-bias"),
          (text("rig.toml", "[[lasers]]\nid = 2\nposition_mm = [1275.0, -515.0, -80.0]\n"),),

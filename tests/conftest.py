@@ -10,10 +10,16 @@ from sim.mitsuba_env import LLVM_LIBRARY
 
 os.environ.setdefault("DRJIT_LIBLLVM_PATH", LLVM_LIBRARY)
 
+# derandomize: the same examples on every run and machine, so a red CI is a change of the
+# code, not of the draw (exploring with fresh examples: HYPOTHESIS_PROFILE=explore)
 settings.register_profile(
-    "ci", max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+    "ci", max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow],
+    derandomize=True, database=None,
 )
-settings.load_profile("ci")
+settings.register_profile(
+    "explore", max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
 @pytest.fixture
