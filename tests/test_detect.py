@@ -517,7 +517,7 @@ def test_gaussian_fallback_to_the_centroid_leaves_a_note():
 
 
 def test_gaussian_fallback_is_reported_by_detect_directory(tmp_path, monkeypatch):
-    import calib.detect
+    import calib.centre_estimators
 
     make_dir(tmp_path / "d", n_translations=2)
     fitted, fit_report = detect_directory(tmp_path / "d", estimator="gaussian")
@@ -526,7 +526,7 @@ def test_gaussian_fallback_is_reported_by_detect_directory(tmp_path, monkeypatch
     def fail(*args, **kw):
         raise np.linalg.LinAlgError("singular")
 
-    monkeypatch.setattr(calib.detect, "least_squares_lm", fail)
+    monkeypatch.setattr(calib.centre_estimators, "least_squares_lm", fail)
     obs, report = detect_directory(tmp_path / "d", estimator="gaussian")
     centroid, _ = detect_directory(tmp_path / "d", estimator="centroid")
     fb = report[report["problem"] == "fallback"]
