@@ -18,9 +18,11 @@ an error (:class:`VerbLoadError`), never a verb silently missing.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import traceback
+import warnings
 from importlib import import_module
 from pathlib import Path
 
@@ -107,7 +109,11 @@ def run(parser: argparse.ArgumentParser, argv=None) -> int:
     if note:
         print(f"linescan {args.command}: {note}", file=sys.stderr)
     try:
-        rc = args.func(args)
+        with _one_line_warnings(args.command):
+            rc = args.func(args)
+    except BrokenPipeError:            # the reader went away (``linescan … | head``)
+        _silence_stdout()
+        return 141                     # 128 + SIGPIPE, as a shell reports it
     except LinescanError as exc:
         print(f"linescan {args.command}: error: {exc}", file=sys.stderr)
         return 2
@@ -128,6 +134,26 @@ def run(parser: argparse.ArgumentParser, argv=None) -> int:
               file=sys.stderr)
         return 1
     return int(rc or 0)
+
+
+@contextlib.contextmanager
+def _one_line_warnings(command: str):
+    """Warnings during a verb (a corrupt or foreign sweep part, a cache entry recomputed)
+    as one line on stderr, ``linescan VERB: warning: …``, not Python's two-line form."""
+    def show(message, category, filename, lineno, file=None, line=None):
+        text = " ".join(str(message).split())
+        print(f"linescan {command}: warning: {text}", file=sys.stderr)
+    with warnings.catch_warnings():
+        warnings.showwarning = show
+        yield
+
+
+def _silence_stdout() -> None:
+    # the interpreter would otherwise report the failed flush of stdout at exit
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
 
 
 def main(argv=None, verb_modules=CALIB_VERB_MODULES) -> int:

@@ -187,14 +187,46 @@ def _manifest(data, trials, seed, spp, rig_path, plan, shown, d0, rows_all, seco
             "versions": _versions(), "verdict": verdict}
 
 
+#: Every file a reproduce run may write; a later run removes those of an earlier run
+#: (listed in its reproduce.json) that it does not write again, and nothing else.
+REPORT_NAMES = frozenset({*(f"table{k}.{e}" for k in (1, 2) for e in ("md", "csv", "tex")),
+                          "error_map.png", "line_profiles.png", "trials.csv", "layouts.md",
+                          "corrected_accuracy.md", "reproduce.json"})
+
+
+def _earlier_reports(out: Path) -> set:
+    """The report files of the earlier run in ``out`` (its reproduce.json's ``files``; for
+    a manifest from before that list, every report name present), or none."""
+    try:
+        doc = json.loads((out / "reproduce.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return set()
+    names = doc.get("files") if isinstance(doc, dict) else None
+    if not isinstance(names, list):
+        names = [n for n in REPORT_NAMES if (out / n).is_file()]
+    return {n for n in names if n in REPORT_NAMES}
+
+
+def run(reports_dir="reports", **kw) -> dict:
+    """:func:`write_reports`, then the earlier run's reports it did not write again are
+    removed (``result["removed"]``), so the folder holds one run's reports, never two."""
+    out = Path(reports_dir)
+    earlier = _earlier_reports(out)
+    result = write_reports(reports_dir, **kw)
+    result["removed"] = sorted(earlier - {Path(f).name for f in result["files"]})
+    for name in result["removed"]:
+        (out / name).unlink(missing_ok=True)
+    return result
+
+
 @writes_one_set("reports_dir", inputs={"rig_path": "--rig file",   # all the reports of
                                        "compare_layout": "--compare-layout file"})  # one run
-def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
-        spp: int | None = DEFAULT_SPP, seed: int = DEFAULT_SEED, rig_path=None,
-        progress: bool = True, workers: int | None = None,
-        compare_layout: str | None = "zigzag", compare_trials: int | None = None,
-        accuracy_trials: int = 100) -> dict:
-    """Run the reproduction and write the reports.
+def write_reports(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
+                  spp: int | None = DEFAULT_SPP, seed: int = DEFAULT_SEED, rig_path=None,
+                  progress: bool = True, workers: int | None = None,
+                  compare_layout: str | None = "zigzag", compare_trials: int | None = None,
+                  accuracy_trials: int = 100) -> dict:
+    """Run the reproduction and write the reports (as one set: :mod:`calib.outputs`).
 
     Parameters
     ----------
@@ -280,10 +312,11 @@ def run(reports_dir="reports", data: str = "auto", trials: int = DEFAULT_TRIALS,
         verdict += ca.lines(accuracy)
         extra["corrected_accuracy"] = accuracy
     seconds = time.perf_counter() - t0
+    files.append(out / "reproduce.json")
+    extra["files"] = [Path(f).name for f in files]
     manifest = _manifest(data, trials, seed, spp, rig_path, plan, shown, d0, rows_all,
                          seconds, extra, verdict)
     write_atomic(out / "reproduce.json", json.dumps(manifest, indent=2) + "\n")
-    files.append(out / "reproduce.json")
     return {"data": data, "trials": int(trials), "seconds": seconds, "files": files,
             "verdict": verdict}
 
@@ -358,6 +391,8 @@ def summary_lines(result: dict) -> list[str]:
              f"in {result['seconds']:.1f} s"]
     lines += [f"  {s}" for s in result["verdict"]]
     lines += [f"  wrote {p}" for p in result["files"]]
+    lines += [f"  removed {name} (of the earlier run; not written by this one)"
+              for name in result.get("removed", ())]
     return lines
 
 

@@ -1,6 +1,7 @@
 """``linescan reproduce`` on analytic observations and one trial's scoring."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -383,3 +384,27 @@ def test_rendered_reproduce_four_arms_and_two_layouts(tmp_path):
     man = json.loads((out / "reproduce.json").read_text())
     assert man["render_seed_per_trial"] and len(man["arms"]) == 4
     assert man["corrected_accuracy"]["analytic_trials"] == 5
+
+
+@pytest.mark.parametrize("listed", [True, False])
+def test_a_later_run_removes_the_earlier_runs_reports_only(tmp_path, listed):
+    """An analytic run over a rendered run's folder leaves one run's reports, not two: the
+    earlier run's layouts.md / line_profiles.png go; a user's file stays. ``listed``: the
+    earlier reproduce.json names its files (False: a manifest from before that list)."""
+    import json as _json
+
+    out = tmp_path / "rep"
+    out.mkdir()
+    earlier = ["layouts.md", "line_profiles.png", "corrected_accuracy.md", "table1.md",
+               "reproduce.json"]
+    for name in earlier[:-1] + ["notes.md"]:
+        (out / name).write_text("earlier\n")
+    (out / "reproduce.json").write_text(_json.dumps({"files": earlier} if listed else {}))
+    result = reproduce.run(out, data="analytic", trials=2, seed=5, progress=False)
+    assert result["removed"] == ["corrected_accuracy.md", "layouts.md", "line_profiles.png"]
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        {Path(f).name for f in result["files"]} | {"notes.md"})
+    assert (out / "notes.md").read_text() == "earlier\n"
+    assert _json.loads((out / "reproduce.json").read_text())["files"] == [
+        Path(f).name for f in result["files"]]
+    assert any("removed layouts.md" in line for line in reproduce.summary_lines(result))
