@@ -45,7 +45,6 @@ from typing import NamedTuple
 
 import numpy as np
 from numba import njit
-from scipy.optimize import brentq
 
 from .errors import DistortionNotInvertibleError, InputError
 
@@ -164,8 +163,14 @@ def invertible_interval(coeffs) -> tuple[float, float]:
             continue
         j = int(below[0])
         f = lambda x: float(derivative(c, x)) - thr  # noqa: E731
-        out.append(brentq(f, xs[j - 1], xs[j], xtol=1e-15))
+        out.append(_brentq(f, xs[j - 1], xs[j], xtol=1e-15))
     return out[0], out[1]
+
+
+def _brentq(f, a, b, **kw) -> float:
+    # scipy.optimize costs ~0.5 s to import: only the lenses that need a root pay for it
+    from scipy.optimize import brentq
+    return brentq(f, a, b, **kw)
 
 
 #: The former name of :func:`invertible_interval`.
@@ -200,7 +205,7 @@ def preimage(coeffs, xd: float, m_lo: float, m_hi: float) -> float:
         a = max(2.0 * a, m_lo)
     while f(b) < 0:
         b = min(2.0 * b, m_hi)
-    return brentq(f, a, b, xtol=1e-16, maxiter=200)
+    return _brentq(f, a, b, xtol=1e-16, maxiter=200)
 
 
 def invert_bisect(coeffs, xd, lo, hi):

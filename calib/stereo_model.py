@@ -27,7 +27,6 @@ from .errors import InputError
 from .frozen import freeze, readonly, thaw
 from .methods import lens_model
 from .model import project
-from .refine import relative_pose
 from .triangulate import triangulate
 
 
@@ -183,6 +182,8 @@ class StereoModel:
 
     def stereo_pose(self):
         """Relative pose of Eq. 15: ``(phi_deg, T_mm (2,))`` (``docs/conventions.md``)."""
+        from .refine import relative_pose  # the optimiser's module: not on measure's path
+
         phi, T = relative_pose(*self.cameras)
         return math.degrees(phi), T
 
