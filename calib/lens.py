@@ -168,13 +168,8 @@ def invertible_interval(coeffs) -> tuple[float, float]:
 
 
 def _brentq(f, a, b, **kw) -> float:
-    # scipy.optimize costs ~0.5 s to import: only the lenses that need a root pay for it
-    from scipy.optimize import brentq
+    from scipy.optimize import brentq  # ~0.5 s to import: paid only by a lens that needs it
     return brentq(f, a, b, **kw)
-
-
-#: The former name of :func:`invertible_interval`.
-usable_interval = invertible_interval
 
 
 def check_invertible(coeffs, xd_lo: float, xd_hi: float, what: str = "lens") -> tuple:

@@ -38,8 +38,8 @@ def test_monotonic_interval_of_a_cubic_is_its_slope_roots():
         lens.monotonic_interval([0, -1, 0, 0, 0, 0])
 
 
-def test_usable_interval_ends_at_the_minimum_slope():
-    lo, hi = lens.usable_interval(CUBIC)
+def test_invertible_interval_ends_at_the_minimum_slope():
+    lo, hi = lens.invertible_interval(CUBIC)
     m_lo, m_hi = lens.monotonic_interval(CUBIC)
     assert m_lo < lo < 0 < hi < m_hi
     np.testing.assert_allclose(lens.derivative(CUBIC, [lo, hi]), lens.MIN_SLOPE * CUBIC[1],
