@@ -32,7 +32,7 @@ and falls back to Newton safeguarded by bisection. It is the only inversion:
 :func:`undistort` (pixels of a camera), :func:`invert` (x̃' alone, what
 :func:`calib.distortion.undistort` runs) and :mod:`calib.triangulate`'s kernel
 call it; :func:`check_invertible` is the one test of a lens over a sensor
-(:func:`calib.distortion.check_invertible`, :mod:`sim.rig`, :mod:`sim.sensor`).
+(:func:`calib.distortion.check_invertible`, :mod:`calib.rig`, :mod:`sim.sensor`).
 The Dr.Jit copy in :mod:`sim.sensor` is pinned to it by ``tests/test_render.py``.
 Units and signs: ``docs/conventions.md``.
 """
