@@ -78,20 +78,6 @@ def build_parser(verb_modules=CALIB_VERB_MODULES, *, description=None,
     return parser
 
 
-def int_at_least(lo: int):
-    """An argparse ``type``: an integer ``>= lo`` (else a one-line usage error, exit 2)."""
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-        if v < lo:
-            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {v}")
-        return v
-    parse.__name__ = f"integer >= {lo}"      # argparse names the type in its message
-    return parse
-
-
 def run(parser: argparse.ArgumentParser, argv=None) -> int:
     """Parse ``argv``, run the verb; return the exit status.
 

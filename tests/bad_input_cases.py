@@ -30,7 +30,9 @@ below (each returns a ``builder(d: Path)``).
 from __future__ import annotations
 
 import functools
+import hashlib
 import json
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -73,6 +75,27 @@ class Case:
     def prefix(self) -> str:
         verb = self.verb if self.verb is not None else self.argv[0]
         return f"linescan {verb}: error:" if verb else "linescan: error:"
+
+
+def snapshot(root: Path) -> dict[str, str]:
+    """``relative path -> sha256`` of every file (``"dir"`` / ``"link:target"`` otherwise)."""
+    snap = {}
+    for dirpath, dirnames, filenames in os.walk(root):
+        for name in dirnames + filenames:
+            p = Path(dirpath) / name
+            rel = str(p.relative_to(root))
+            if p.is_symlink():
+                snap[rel] = f"link:{os.readlink(p)}"
+            elif p.is_dir():
+                snap[rel] = "dir"
+            else:
+                snap[rel] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return snap
+
+
+#: ``calibrate --correct-bias --rig {d}/rig.toml`` of the good observations, to {d}/m.json.
+CAL_BC = ("calibrate", "{d}/obs.csv", "--correct-bias", "--rig", "{d}/rig.toml",
+          "--out", "{d}/m.json")
 
 
 # --------------------------------------------------------------------------- fixtures
@@ -749,19 +772,16 @@ CASES: list[Case] = [
 
     # ---- one rig reader: --rig of calibrate/crossval/plan refuses what render refuses
     Case("calibrate --correct-bias: --rig with two lasers of one id",
-         ("calibrate", "{d}/obs.csv", "--correct-bias", "--rig", "{d}/rig.toml",
-          "--out", "{d}/m.json"),
+         CAL_BC,
          (obs(), text("rig.toml", "[[lasers]]\nid = 1\npower = 0.5\n[[lasers]]\nid = 1\n"
                                   "power = 2.0\n")),
          phrase=r"two \[\[lasers\]\] entries with id = 1", rule="other"),
     Case("calibrate --correct-bias: --rig with a misspelt laser key",
-         ("calibrate", "{d}/obs.csv", "--correct-bias", "--rig", "{d}/rig.toml",
-          "--out", "{d}/m.json"),
+         CAL_BC,
          (obs(), text("rig.toml", "[[lasers]]\nid = 1\npositon_mm = [0.0, 0.0, 0.0]\n")),
          phrase=r"unknown key 'lasers\[1\]\.positon_mm'", rule="other"),
     Case("calibrate --correct-bias: --rig rod diameter render refuses",
-         ("calibrate", "{d}/obs.csv", "--correct-bias", "--rig", "{d}/rig.toml",
-          "--out", "{d}/m.json"),
+         CAL_BC,
          (obs(), text("rig.toml", "[target]\nrod_diameter_mm = 1000.0\n")),
          phrase=r"target\.rod_diameter_mm .* must be < spacing_mm", rule="other"),
     Case("calibrate --correct-bias: --rig a JSON that holds no rig",
@@ -770,24 +790,20 @@ CASES: list[Case] = [
          (obs(), text("model.json", '{"format": {"name": "x"}}\n')),
          phrase=r"no rig in it", rule="other"),
     Case("calibrate --correct-bias: --rig one laser only (accepted, merged)",
-         ("calibrate", "{d}/obs.csv", "--correct-bias", "--rig", "{d}/rig.toml",
-          "--out", "{d}/m.json"),
+         CAL_BC,
          (obs(), text("rig.toml", "[[lasers]]\nid = 1\nposition_mm = [-1300.0, -520.0, 0.0]\n")),
          exit=0, phrase=r"bias correction: converged", rule="other"),
     Case("calibrate --correct-bias: --targets of another layout",
-         ("calibrate", "{d}/obs.csv", "--correct-bias", "--rig", "{d}/rig.toml",
-          "--targets", "{d}/targets.csv", "--out", "{d}/m.json"),
+         (*CAL_BC, "--targets", "{d}/targets.csv"),
          (obs(), targets_csv(dx_mm=2.0), text("rig.toml", "")),
          phrase=r"--targets: translation 0, rod 0 stands at \(-498, .* targets from another",
          rule="other"),
     Case("calibrate --correct-bias: --targets that match (accepted)",
-         ("calibrate", "{d}/obs.csv", "--correct-bias", "--rig", "{d}/rig.toml",
-          "--targets", "{d}/targets.csv", "--out", "{d}/m.json"),
+         (*CAL_BC, "--targets", "{d}/targets.csv"),
          (obs(), targets_csv(), text("rig.toml", "")), exit=0,
          phrase=r"bias correction: converged", rule="other"),
     Case("calibrate --correct-bias: observations without translation (accepted, said)",
-         ("calibrate", "{d}/obs.csv", "--correct-bias", "--rig", "{d}/rig.toml",
-          "--out", "{d}/m.json"),
+         CAL_BC,
          (obs(edit=lambda df: df.drop(columns=["translation", "rod"])), text("rig.toml", "")),
          exit=0,
          phrase=r"note: .*obs\.csv: no 'translation' column: every observation is corrected "

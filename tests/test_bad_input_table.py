@@ -15,7 +15,6 @@ Rows run in-process (``calib.cli.main``, a SIGALRM timer for hangs) unless they 
 from __future__ import annotations
 
 import fnmatch
-import hashlib
 import json
 import os
 import re
@@ -30,7 +29,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.bad_input_cases import CASES, RULES, Case
+from tests.bad_input_cases import CASES, RULES, Case, snapshot
 
 LINESCAN = Path(sys.executable).with_name("linescan")
 
@@ -99,22 +98,6 @@ def _run_subprocess(case: Case, argv: list[str], cwd: Path, env: dict) -> Run:
         os.killpg(proc.pid, signal.SIGKILL)        # the whole group: dask workers too
         out, err = proc.communicate()
         return Run(None, out, err, hung=True)
-
-
-def _snapshot(root: Path) -> dict[str, str]:
-    """``relative path -> sha256`` of every file (``"dir"`` / ``"link:target"`` otherwise)."""
-    snap = {}
-    for dirpath, dirnames, filenames in os.walk(root):
-        for name in dirnames + filenames:
-            p = Path(dirpath) / name
-            rel = str(p.relative_to(root))
-            if p.is_symlink():
-                snap[rel] = f"link:{os.readlink(p)}"
-            elif p.is_dir():
-                snap[rel] = "dir"
-            else:
-                snap[rel] = hashlib.sha256(p.read_bytes()).hexdigest()
-    return snap
 
 
 def _judge(case: Case, run: Run, before: dict, after: dict, d: Path) -> tuple[str, str]:
@@ -220,7 +203,7 @@ def test_bad_input(case: Case, tmp_path, capsys, monkeypatch):
         _RESULTS[case.id] = ("fixture error", f"{type(exc).__name__}: {exc}", case.rule)
         raise
     argv = [a.format(d=d) for a in case.argv]
-    before = _snapshot(d)
+    before = snapshot(d)
     env = {**os.environ, "LINESCAN_CACHE": str(cache)}
     if case.mode == "subprocess":
         run = _run_subprocess(case, argv, d, env)
@@ -229,7 +212,7 @@ def test_bad_input(case: Case, tmp_path, capsys, monkeypatch):
         monkeypatch.chdir(d)
         capsys.readouterr()
         run = _run_inproc(case, argv, capsys)
-    after = _snapshot(d)
+    after = snapshot(d)
     outcome, detail = _judge(case, run, before, after, d)
     _RESULTS[case.id] = (outcome, detail, case.rule)
     expected = "clean error" if case.exit == 2 else "accepted as expected"

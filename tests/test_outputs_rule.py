@@ -10,7 +10,6 @@ into each cell's folder.
 
 from __future__ import annotations
 
-import hashlib
 import os
 import shutil
 from dataclasses import dataclass
@@ -122,16 +121,6 @@ def _obs_at(rel: str):
 GRID = _cells()
 
 
-def _snapshot(root: Path) -> dict[str, str]:
-    snap = {}
-    for dirpath, dirnames, filenames in os.walk(root):
-        for name in dirnames + filenames:
-            p = Path(dirpath) / name
-            rel = str(p.relative_to(root))
-            snap[rel] = "dir" if p.is_dir() else hashlib.sha256(p.read_bytes()).hexdigest()
-    return snap
-
-
 @pytest.fixture(scope="module")
 def tiny_render(tmp_path_factory):
     """One render of 2 translations (TINY_RIG, 1 spp) that the cells copy."""
@@ -179,14 +168,14 @@ def test_an_output_naming_an_input_is_refused(cell, request, tmp_path, capsys, m
         build(d)
     monkeypatch.chdir(d)
     monkeypatch.setenv("LINESCAN_CACHE", str(tmp_path / "cache"))
-    before = _snapshot(d)
+    before = bic.snapshot(d)
     capsys.readouterr()
     try:
         rc = main([a.format(d=d) for a in cell.argv])
     except SystemExit as exc:
         rc = exc.code
     err = capsys.readouterr().err
-    assert _snapshot(d) == before, "an input changed, or a file was written"
+    assert bic.snapshot(d) == before, "an input changed, or a file was written"
     assert rc == 2, err
     lines = err.splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"linescan {cell.verb}: error: "), err
