@@ -109,7 +109,8 @@ def cmd_measure(args) -> int:
                                index=exc.index) from None
     new["X_w"], new["Y_w"] = X, Y
     if model.covariance[0] is not None:
-        new["sigma_X"], new["sigma_Y"] = _sigma_xy(model, u1, u2, X, Y, args.sigma_px)
+        new["sigma_X"], new["sigma_Y"] = _sigma_xy(model, u1, u2, X, Y, args.sigma_px,
+                                                   reuse_points=not correct)
     else:
         print(f"note: model {args.model} ({model.method}) has no parameter covariance; "
               "sigma_X, sigma_Y not written", file=sys.stderr)
@@ -131,15 +132,20 @@ def cmd_measure(args) -> int:
 SIGMA_BLOCK = 1 << 14
 
 
-def _sigma_xy(model, u1, u2, X, Y, sigma_px):
-    """1-sigma of the measured points, block by block; NaN where X, Y are not finite."""
+def _sigma_xy(model, u1, u2, X, Y, sigma_px, reuse_points: bool):
+    """1-sigma of the measured points, block by block; NaN where X, Y are not finite.
+
+    ``reuse_points``: X, Y are the model's own measurement of the pairs, so the
+    uncertainty does not triangulate them again (with --correct-bias they are the
+    corrected points, and the uncertainty measures the pairs itself, as before)."""
     import numpy as np
 
     ok = np.flatnonzero(np.isfinite(X) & np.isfinite(Y))
     sX, sY = np.full(X.shape, np.nan), np.full(X.shape, np.nan)
     for i in range(0, ok.size, SIGMA_BLOCK):
         j = ok[i:i + SIGMA_BLOCK]
-        sX[j], sY[j] = model.uncertainty(u1[j], u2[j], sigma_px=sigma_px)
+        pts = (X[j], Y[j]) if reuse_points else None
+        sX[j], sY[j] = model.uncertainty(u1[j], u2[j], sigma_px=sigma_px, points_mm=pts)
     return sX, sY
 
 

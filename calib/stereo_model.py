@@ -130,7 +130,8 @@ class StereoModel:
         return triangulate(c1, c2, u1_px, u2_px, lens_coeffs1=self.lens_coeffs[0],
                            lens_coeffs2=self.lens_coeffs[1], on_invalid=on_invalid)
 
-    def uncertainty(self, u1_px, u2_px, sigma_px=None, on_invalid: str = "raise"):
+    def uncertainty(self, u1_px, u2_px, sigma_px=None, on_invalid: str = "raise", *,
+                    points_mm=None):
         """1σ of measured points from calibration noise plus the pairs' pixel noise.
 
         Parameters
@@ -140,6 +141,8 @@ class StereoModel:
         sigma_px : float or (float, float), optional
             Pixel noise of the pairs, px; default the calibration's ``sigma_px``;
             0 gives the calibration part alone.
+        points_mm : (ndarray (N,), ndarray (N,)), optional
+            ``(X_w, Y_w)`` that :meth:`measure` gave for these pairs, mm: not measured again.
 
         Returns
         -------
@@ -151,19 +154,22 @@ class StereoModel:
         InputError
             If the model has no covariance (ground-truth rigs, old ma2014 files).
         """
-        return unc.sigma_xy(self.point_covariance(u1_px, u2_px, sigma_px, on_invalid))
+        return unc.sigma_xy(self.point_covariance(u1_px, u2_px, sigma_px, on_invalid,
+                                                  points_mm=points_mm))
 
-    def point_covariance(self, u1_px, u2_px, sigma_px=None, on_invalid: str = "raise"):
+    def point_covariance(self, u1_px, u2_px, sigma_px=None, on_invalid: str = "raise", *,
+                         points_mm=None):
         """Full 2×2 covariance of each measured point, shape (N, 2, 2), mm².
 
         The Jacobians of the method's lens model (:mod:`calib.lens_models`: Eq. 7,
         or Ma's polynomial), by the implicit function theorem
-        (:func:`calib.uncertainty.point_covariance`).
+        (:func:`calib.uncertainty.point_covariance`); ``points_mm`` as :meth:`uncertainty`.
         """
         if any(C is None for C in self.covariance):
             raise InputError(f"uncertainty is not available for this model (method "
                              f"{self.method!r} has no parameter covariance)")
-        X, Y = self.measure(u1_px, u2_px, on_invalid=on_invalid)
+        X, Y = (self.measure(u1_px, u2_px, on_invalid=on_invalid) if points_mm is None
+                else points_mm)
         s = self.sigma_px if sigma_px is None else sigma_px
         lm, names = lens_model(self.method), self.covariance_names
 

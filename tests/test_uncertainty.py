@@ -243,3 +243,21 @@ def test_ma2014_prediction_is_not_optimistic_for_the_protocol():
     ratio = np.sqrt((err**2).mean(axis=0)) / pred
     assert np.all(ratio < 1.20), ratio
     assert np.sqrt(np.mean(err**2 / pred**2)) < 1.10
+
+
+def test_uncertainty_of_points_already_measured_is_the_same_bits():
+    """``points_mm``: what measure gave for the pairs, not triangulated again (measure's CLI)."""
+    from calib import synthetic
+    from calib.stereo import calibrate
+    from experiments import protocol
+
+    obs = synthetic.observe(TABLE1, protocol.calibration_points("wang2022"), sigma_px=0.2,
+                            rng=np.random.default_rng(4))
+    model = calibrate(obs)
+    X = np.linspace(-480.0, 480.0, 37)
+    Y = np.linspace(-380.0, 380.0, 37)
+    u1, u2 = project(TABLE1[0], X, Y), project(TABLE1[1], X, Y)
+    want = model.uncertainty(u1, u2)
+    got = model.uncertainty(u1, u2, points_mm=model.measure(u1, u2))
+    np.testing.assert_array_equal(got[0], want[0])
+    np.testing.assert_array_equal(got[1], want[1])
