@@ -7,6 +7,7 @@ report needs is handed from the workers to the controller (``tests/bad_input_sum
 """
 
 import os
+import sys
 
 import numpy as np
 import pytest
@@ -47,3 +48,20 @@ def render_variant():
     picks on this machine. Tests compare against it instead of assuming ``llvm_ad_rgb``."""
     from sim.mitsuba_env import choose_variant
     return choose_variant(os.environ.get("LINESCAN_TEST_VARIANT") or None)
+
+
+@pytest.fixture(autouse=True)
+def mitsuba_variant_kept():
+    """A test that switches Mitsuba's process-wide variant switches it back. A variant left
+    switched is inherited by every later render in that test process: ``scalar_rgb`` left
+    by a BSDF test made the next render tests run ~100× slower than on LLVM (and on
+    another variant than they meant to)."""
+    mi = sys.modules.get("mitsuba")
+    before = mi.variant() if mi is not None else None
+    yield
+    mi = sys.modules.get("mitsuba")
+    after = mi.variant() if mi is not None else None
+    if before is not None and after != before:
+        mi.set_variant(before)
+        pytest.fail(f"the test left Mitsuba on the {after} variant (it was {before}); "
+                    "switch it back in the fixture that switched it")

@@ -92,13 +92,20 @@ def test_fresnel_limits():
     assert fresnel(0.3, 1 / 1.5) == pytest.approx(1.0, abs=1e-12)       # total internal refl.
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def mitsuba_scalar():
+    """Mitsuba switched to ``scalar_rgb`` for one test's BSDF evaluations, then switched
+    back: the variant is process-wide, and a render of a later test in the same process
+    (``sim.mitsuba_env.mitsuba`` keeps the variant it chose first) would otherwise run on
+    the scalar variant, ~100× slower than LLVM."""
     mi = pytest.importorskip("mitsuba")
     from sim.mitsuba_env import configure_llvm_path
     configure_llvm_path()
+    before = mi.variant()
     mi.set_variant("scalar_rgb")
-    return mi
+    yield mi
+    if before is not None:
+        mi.set_variant(before)
 
 
 def _mitsuba_eval(mi, bsdf, ti, to):
