@@ -6,7 +6,7 @@ STAMP := .venv/.installed
 LLVM  := /usr/lib/x86_64-linux-gnu/libLLVM.so.19.1
 export DRJIT_LIBLLVM_PATH ?= $(LLVM)
 
-.PHONY: setup reproduce test test-fast bench lint clean regen-regression
+.PHONY: setup reproduce test test-fast test-costs bench lint clean regen-regression
 
 setup: $(STAMP)
 
@@ -24,17 +24,23 @@ $(STAMP): pyproject.toml
 reproduce: setup
 	.venv/bin/linescan reproduce --reports reports
 
-# Two test processes (pytest-xdist; a module's tests stay in one, so its fixtures are
-# built once): the suite's CPU time is spread over the 2 cores it is sized for.
-# `make test TEST_WORKERS=0` runs it in this process alone.
+# Two test processes (pytest-xdist), the longest tests first, the tests sharing a module's
+# fixture in one process (tests/scheduling.py): the suite's CPU time is spread over the 2
+# cores it is sized for. `make test TEST_WORKERS=0` runs it in this process alone.
 TEST_WORKERS ?= 2
-PYTEST := $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
+PYTEST := $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder
 
 test: setup
 	$(PYTEST)
 
 test-fast: setup
 	$(PYTEST) -m "not slow"
+
+# Refresh tests/costs.json (the order of the work above) from one run of the whole suite.
+test-costs: setup
+	rm -rf build/test-costs && mkdir -p build/test-costs
+	LINESCAN_TEST_COSTS_OUT=build/test-costs/run $(PYTEST)
+	$(PY) -m tests.scheduling build/test-costs/run
 
 bench: setup
 	$(PY) benchmarks/run_all.py

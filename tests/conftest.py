@@ -1,8 +1,9 @@
 """Shared fixtures and plugins. Rendering tests are marked ``render``; long ones ``slow``.
 
 ``make test`` / ``make test-fast`` run the suite in two processes (pytest-xdist, ``-n 2
---dist loadfile``: a module's tests share one process, so its module-scoped fixtures are
-built once); a plain ``pytest tests/test_x.py`` runs in one. Session-wide state that a
+--dist loadgroup``, the longest work first; the tests of a module that share a
+module-scoped fixture stay in one process, so it is built once: ``tests/scheduling.py``);
+a plain ``pytest tests/test_x.py`` runs in one. Session-wide state that a
 report needs is handed from the workers to the controller (``tests/bad_input_summary.py``).
 """
 
@@ -15,6 +16,7 @@ from hypothesis import HealthCheck, settings
 
 from sim.mitsuba_env import LLVM_LIBRARY
 from tests.bad_input_summary import SummaryPlugin
+from tests.scheduling import SchedulingPlugin
 
 os.environ.setdefault("DRJIT_LIBLLVM_PATH", LLVM_LIBRARY)
 
@@ -31,8 +33,10 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
 def pytest_configure(config):
-    """The bad-input table's summary, printed by the process that reports (also under xdist)."""
+    """The bad-input table's summary, printed by the process that reports (also under xdist);
+    the order the two test processes take the work in."""
     config.pluginmanager.register(SummaryPlugin(), "bad-input-table-summary")
+    config.pluginmanager.register(SchedulingPlugin(), "linescan-scheduling")
 
 
 @pytest.fixture
