@@ -65,7 +65,8 @@ def mitsuba_variant_kept():
     yield
     mi = sys.modules.get("mitsuba")
     after = mi.variant() if mi is not None else None
-    if before is not None and after != before:
+    chosen = os.environ.get("LINESCAN_TEST_VARIANT")     # render_variant's, on purpose
+    if before is not None and after != before and after != chosen:
         mi.set_variant(before)
         pytest.fail(f"the test left Mitsuba on the {after} variant (it was {before}); "
                     "switch it back in the fixture that switched it")
