@@ -109,7 +109,20 @@ def ratio_se(a, b, sigma_dof: int | None = None) -> dict:
 def analytic_reference(cameras, placements, sigma_px: float, seed: int, trials: int,
                        points_mm=protocol.TEST_POINTS_MM) -> pd.DataFrame:
     """wang2022 on analytic data at ``sigma_px``: one row per trial, ``rms_x_mm``,
-    ``rms_y_mm`` (the same scoring as :func:`experiments.trial.evaluate`)."""
+    ``rms_y_mm`` (the same scoring as :func:`experiments.trial.evaluate`). Cached
+    (:mod:`experiments.result_cache`: the key holds every argument and the code)."""
+    from . import result_cache
+
+    P = np.asarray(points_mm, float)
+    cols = ["translation", "rod", "X_w", "Y_w"]
+    parts = {"cameras": [c.to_dict() for c in cameras], "sigma_px": float(sigma_px),
+             "placements": None if placements is None else placements[cols].to_numpy(float),
+             "seed": int(seed), "trials": int(trials), "points_mm": P}
+    return result_cache.cached("corrected-accuracy-reference", parts,
+                               lambda: _reference(cameras, placements, sigma_px, seed, trials, P))
+
+
+def _reference(cameras, placements, sigma_px, seed, trials, points_mm) -> pd.DataFrame:
     from calib.errors import LinescanError
     from calib.stereo import calibrate
 

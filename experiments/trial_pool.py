@@ -35,11 +35,23 @@ def evaluated_trial(rig_path, spp, seed: int, t: int, overrides: dict | None = N
     """:func:`rendered_trial` and its :func:`experiments.trial.evaluate` against the rig's
     own cameras, in one call: what each worker computes. Returns
     ``(data, (rows, points, None))``: the models (frozen mappings inside) do not pickle;
-    the caller refits the one trial it shows."""
-    from . import rendered
+    the caller refits the one trial it shows.
 
+    ``(rows, points)`` are cached (:mod:`experiments.result_cache`: the key holds the rig,
+    ``spp``, ``seed``, ``t``, the renderer's variant and the code), so that a second run of
+    the same reproduction reads them instead of calibrating every arm again."""
+    from sim.mitsuba_env import choose_variant
+
+    from . import rendered, result_cache
+
+    rig = rendered.load_rig(rig_path, overrides)
     d = rendered_trial(rig_path, spp, seed, t, overrides=overrides)
-    rows, points, _ = trial.evaluate(d, rendered.load_rig(rig_path, overrides).cameras)
+    parts = {"rig": rig.to_dict(), "spp": None if spp is None else int(spp), "seed": int(seed),
+             "trial": int(t), "variant": choose_variant(None)}
+    rows, points = result_cache.cached("evaluated-trial", parts,
+                                       lambda: trial.evaluate(d, rig.cameras)[:2],
+                                       encode=result_cache.encode_trial,
+                                       decode=result_cache.decode_trial)
     return d, (rows, points, None)
 
 

@@ -44,6 +44,8 @@ from .scene import RigScene
 SCENE_CACHE_SIZE = 4
 _scenes: OrderedDict = OrderedDict()
 #: Sensor fields that do not change the radiance (only the noise model), left out of cache keys.
+#: Target keys that say only where the rods stand (each image's positions are keyed apart).
+_LAYOUT_ONLY = ("placement", "translations")
 _NOISE_ONLY = ("rows", "bit_depth", "exposure", "gain_dn_per_e", "full_well_e", "read_noise_e",
                "dark_offset_dn", "spp", "seed")
 
@@ -60,7 +62,10 @@ def get_scene(rig, *, max_rods=None, rod_shape="mesh", integrator="direct", vari
     :data:`SCENE_CACHE_SIZE` most recently used."""
     mi = mitsuba(variant)
     n = int(max_rods if max_rods is not None else rig.target.rods)
-    key = (rig.content_hash(), n, rod_shape, integrator, mi.variant(), str(plate))
+    # a scene is of what affects the radiance: rigs that differ in their target's layout or
+    # their noise model share one (the rods are placed per image)
+    parts = json.dumps(radiance_key_parts(rig), sort_keys=True, default=repr)
+    key = (parts, n, rod_shape, integrator, mi.variant(), str(plate))
     if key in _scenes:
         _scenes.move_to_end(key)
     else:
@@ -78,9 +83,12 @@ def cached_scene_count() -> int:
 
 def radiance_key_parts(rig) -> dict:
     """The parts of the resolved rig that affect the radiance (not the noise model, nor the
-    ``[tolerances]``: a render is of the rig as built, :mod:`sim.as_built`)."""
+    ``[tolerances]``: a render is of the rig as built, :mod:`sim.as_built`; nor the target's
+    ``placement`` and ``translations``: where the rods of an image stand is its own key part,
+    so the same rods render once whatever layout the rig's target has)."""
     d = rig.to_dict()
     d.pop("tolerances", None)
+    d["target"] = {k: v for k, v in d["target"].items() if k not in _LAYOUT_ONLY}
     d["sensor"] = {k: v for k, v in d["sensor"].items() if k not in _NOISE_ONLY}
     d.pop("optics", None)         # speckle acts after rendering (noisy_image), not on radiance
     return d
