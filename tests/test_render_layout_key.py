@@ -8,6 +8,7 @@ import pytest
 from calib.rig import load_rig
 from sim import render
 from sim.cache import RenderCache
+from sim.scene import RigScene
 
 pytestmark = pytest.mark.render
 
@@ -36,7 +37,10 @@ def test_the_same_rods_render_the_same_bits_under_either_layout(tmp_path):
     assert (cache.hits, cache.misses) == (0, 2)
     again = render.render_lines(other, RODS, 1, spp=2, seed=3, cache=cache)
     assert (cache.hits, cache.misses) == (2, 2)
-    render._scenes.clear()                          # a fresh scene of the other layout
-    fresh = render.render_lines(other, RODS, 1, spp=2, seed=3, cache=RenderCache(enabled=False))
+    scene = RigScene(other)                         # a fresh scene of the other layout
+    fresh = []
+    for i, xy in enumerate(RODS):                   # what render_lines computes on a miss
+        scene.place_rods(xy[:, 0], xy[:, 1])
+        fresh.append(scene.render_line(1, 2, render.derive_seed(3, 1, i, "render")))
     np.testing.assert_array_equal(first, again, strict=True)
-    np.testing.assert_array_equal(first, fresh, strict=True)
+    np.testing.assert_array_equal(first, np.stack(fresh), strict=True)

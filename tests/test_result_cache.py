@@ -69,8 +69,8 @@ def test_the_analytic_reference_is_the_same_when_served(tmp_path, monkeypatch):
         mp.setattr(ca, "_reference", lambda *a: pytest.fail("computed again although cached"))
         again = ca.analytic_reference(cams, pos, 0.05, 7, 3)
     pd.testing.assert_frame_equal(first, again, check_exact=True)
-    pd.testing.assert_frame_equal(first, ca._reference(cams, pos, 0.05, 7, 3,
-                                                       protocol.TEST_POINTS_MM),
+    monkeypatch.setenv("LINESCAN_CACHE", str(tmp_path / "empty"))      # computed afresh
+    pd.testing.assert_frame_equal(first, ca.analytic_reference(cams, pos, 0.05, 7, 3),
                                   check_exact=True)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
