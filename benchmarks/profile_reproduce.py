@@ -54,6 +54,7 @@ STAGES = [
     ("experiments/trial.py", "_calibrate_arm", "calibrate"),
     ("experiments/corrected_accuracy.py", "analytic_reference",
      "corrected-accuracy reference (analytic trials)"),
+    ("experiments/result_cache.py", "cached", "cached results (read)"),
     ("experiments/layouts.py", "predictions", "layout predictions"),
     ("experiments/reproduce.py", "_write", "reports / figures"),
     ("experiments/layouts.py", "write", "reports / figures"),
@@ -62,7 +63,8 @@ STAGES = [
 ]
 ORDER = ["process start + imports", "numba JIT compile / cache load", "render / cache load",
          "sensor noise", "detect", "ground truth", "calibrate", "bias correction (rod_bias model)",
-         "measure", "corrected-accuracy reference (analytic trials)", "layout predictions",
+         "measure", "corrected-accuracy reference (analytic trials)", "cached results (read)",
+         "layout predictions",
          "reports / figures", "other"]
 
 

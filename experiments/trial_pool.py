@@ -55,6 +55,30 @@ def evaluated_trial(rig_path, spp, seed: int, t: int, overrides: dict | None = N
     return d, (rows, points, None)
 
 
+def compile_kernels(rig_path=None) -> None:
+    """Compile the numba kernels of a trial's evaluation here, or load them from numba's
+    cache, by evaluating one analytic trial of the rig ``rig_path`` with every arm
+    (:func:`experiments.trial.evaluate`, the corrected ones included: σ = 0.1 px, our
+    choice, any σ at which every arm calibrates does). Forked workers then inherit them,
+    instead of each compiling its own: about 8 s of CPU per process on a fresh clone,
+    ~0.5 s here once they are in numba's cache. Only serial kernels run (the parallel
+    triangulation kernel starts at :data:`calib.triangulate.PARALLEL_MIN` pairs), so no
+    numba thread pool is started before the fork. A rig this cannot evaluate is left to
+    the workers, which compile what they need as before."""
+    from calib.errors import LinescanError
+    from calib.lasers import illumination_from_rig
+
+    from . import rendered
+
+    try:
+        rig = rendered.load_rig(rig_path)
+        d = trial.analytic_data(rig.cameras, 0.1, 0, 0, 0, placements=rig.target.positions(),
+                                illumination=illumination_from_rig(rig))
+        trial.evaluate(d, rig.cameras)
+    except LinescanError:
+        pass
+
+
 def _init_worker(threads: int) -> None:
     # once per worker process: its share of the cores for Dr.Jit
     from . import rendered
@@ -75,9 +99,13 @@ def evaluated_trials(rig_path, spp, seed, jobs: list, workers: int):
 
     from calib.workers import process_pool
 
-    # fork (workers inherit the imports: seconds saved per worker) only while this process
-    # has not started Dr.Jit, whose thread pool does not survive a fork; else spawn
+    # fork (workers inherit the imports and the compiled kernels: seconds saved per worker)
+    # only while this process has not started Dr.Jit, whose thread pool does not survive a
+    # fork; else spawn
     fork_ok = "drjit" not in sys.modules and "fork" in multiprocessing.get_all_start_methods()
+    if fork_ok:
+        compile_kernels(rig_path)
+        fork_ok = "drjit" not in sys.modules
     ctx = multiprocessing.get_context("fork" if fork_ok else "spawn")
     if fork_ok:                # what every worker needs, imported once here (no Dr.Jit yet)
         import calib.rod_matching  # noqa: F401
@@ -98,4 +126,5 @@ def default_workers(trials: int) -> int:
     return max(1, min(int(trials), os.cpu_count() or 1))
 
 
-__all__ = ["evaluated_trials", "evaluated_trial", "rendered_trial", "default_workers"]
+__all__ = ["evaluated_trials", "evaluated_trial", "rendered_trial", "default_workers",
+           "compile_kernels"]
