@@ -1,0 +1,30 @@
+"""reproduce's parent compiles the numba kernels before it forks its workers
+(experiments.trial_pool.compile_kernels): it must not start Dr.Jit (whose threads do not
+survive a fork) and must leave every kernel a trial runs compiled in the parent."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+CODE = """
+import sys
+from experiments import trial_pool
+trial_pool.compile_kernels()
+from calib import lens, projection, rod_bias, triangulate
+assert "drjit" not in sys.modules and "mitsuba" not in sys.modules
+for f in (projection._project_eq7, projection.residuals_eq7, projection.jacobian_eq7,
+          triangulate._kernel_serial, rod_bias._clearance_kernel):
+    assert f.signatures, f
+assert not triangulate._kernel_parallel.signatures      # no numba thread pool before the fork
+print("ok")
+"""
+
+
+@pytest.mark.slow   # a fresh process: imports, numba's cache (or a compile), six arms
+def test_compile_kernels_compiles_here_and_starts_no_renderer():
+    out = subprocess.run([sys.executable, "-c", CODE], capture_output=True, text=True,
+                         env=dict(os.environ), timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "ok"
