@@ -54,6 +54,8 @@ STAGES = [
     ("experiments/trial.py", "_calibrate_arm", "calibrate"),
     ("experiments/corrected_accuracy.py", "analytic_reference",
      "corrected-accuracy reference (analytic trials)"),
+    ("experiments/corrected_accuracy.py", "_reference",
+     "corrected-accuracy reference (analytic trials)"),
     ("experiments/result_cache.py", "cached", "cached results (read)"),
     ("experiments/layouts.py", "predictions", "layout predictions"),
     ("experiments/reproduce.py", "_write", "reports / figures"),
