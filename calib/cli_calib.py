@@ -183,7 +183,7 @@ def placement_options(args) -> dict:
     """The keyword arguments of ``--estimate-placement`` for ``calibrate`` and
     ``crossval``, checked before any work (InputError naming the option)."""
     from .methods import resolve
-    from .placement_fit import check_sigma_mm
+    from .placement_prior import check_sigma_mm, check_sigma_or_auto
     est = getattr(args, "estimate_placement", False)
     S, rod = getattr(args, "placement_sigma_mm", None), getattr(args, "rod_sigma_mm", None)
     entry = resolve(args.method, est)
@@ -193,7 +193,8 @@ def placement_options(args) -> dict:
                              "--estimate-placement")
         return {}
     return {"estimate_placement": True,
-            "placement_sigma_mm": None if S is None else check_sigma_mm(S, "--placement-sigma-mm"),
+            "placement_sigma_mm": None if S is None else check_sigma_or_auto(
+                S, "--placement-sigma-mm"),
             "rod_sigma_mm": None if rod is None else check_sigma_mm(rod, "--rod-sigma-mm")}
 
 

@@ -232,7 +232,7 @@ def placed_plan(plan, translation, block) -> list:
     return out
 
 
-def placement_block(layout: Layout, poses, C_poses, sigma_mm: float, rod_sigma_mm=None,
+def placement_block(layout: Layout, poses, C_poses, prior, rod_sigma_mm=None,
                     rod_offsets_mm=None, C_rods=None, nfev: int = 0) -> dict:
     """The JSON-able record of a fitted placement, ``fit_info["placement"]``.
 
@@ -243,15 +243,23 @@ def placement_block(layout: Layout, poses, C_poses, sigma_mm: float, rod_sigma_m
         Fitted ``(dx_mm, dy_mm, psi_rad)``.
     C_poses : ndarray (3n, 3n)
         Their covariance (mm², rad²).
-    sigma_mm, rod_sigma_mm : float
-        The priors' σ (:func:`calib.placement_fit.fit_placement`), mm.
+    prior : float or mapping
+        The pose prior's σ S, mm, or :func:`calib.placement_fit.fit_placement`'s record of
+        it: ``sigma_mm``, ``mode`` ("stated" or "auto"), ``redundancy`` and ``n`` (the
+        pose-prior group's redundancy r = tr(I − C Λ) of its ``n`` rows), with ``auto``
+        also ``log_sd`` (sd of log Ŝ, nan at a bound) and ``bound`` ("floor", "cap" or
+        None) (:mod:`calib.placement_prior`).
+    rod_sigma_mm : float, optional
+        The rod offsets' prior σ, mm.
     rod_offsets_mm, C_rods : ndarray (M, 2), ndarray (2M, 2M), optional
         The fitted rod offsets and their covariance, when estimated.
 
     Returns
     -------
     dict
-        ``prior_sigma_mm``, ``rod_sigma_mm`` (or None), ``translations``, ``centre_mm``
+        ``prior_sigma_mm``, ``prior_sigma_mode``, ``prior_redundancy``, ``prior_n`` (and,
+        ``auto``, ``prior_sigma_log_sd`` (None at a bound) and ``prior_sigma_bound``),
+        ``rod_sigma_mm`` (or None), ``translations``, ``centre_mm``
         (n × 2), ``half_length_mm``, ``offset_mm`` (n × 2), ``offset_sigma_mm`` (n × 2),
         ``offset_corr`` (n, the correlation of dx and dy), ``rotation_deg``,
         ``rotation_sigma_deg``, ``nfev``; with rod offsets also ``rod_xy_mm`` (M × 2, map),
@@ -263,15 +271,22 @@ def placement_block(layout: Layout, poses, C_poses, sigma_mm: float, rod_sigma_m
     cxy = np.array([C_poses[3 * j, 3 * j + 1] for j in range(n)])
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = np.nan_to_num(cxy / (sd[:, 0] * sd[:, 1]))
-    out = {"prior_sigma_mm": float(sigma_mm),
-           "rod_sigma_mm": None if rod_sigma_mm is None else float(rod_sigma_mm),
-           "translations": [int(t) for t in layout.translations],
-           "centre_mm": layout.centre_mm.tolist(),
-           "half_length_mm": layout.half_length_mm.tolist(),
-           "offset_mm": np.asarray(poses)[:, :2].tolist(),
-           "offset_sigma_mm": sd[:, :2].tolist(), "offset_corr": corr.tolist(),
-           "rotation_deg": np.degrees(np.asarray(poses)[:, 2]).tolist(),
-           "rotation_sigma_deg": np.degrees(sd[:, 2]).tolist(), "nfev": int(nfev)}
+    prior = {"sigma_mm": prior, "mode": "stated"} if np.isscalar(prior) else prior
+    out = {"prior_sigma_mm": float(prior["sigma_mm"]), "prior_sigma_mode": prior["mode"]}
+    if "redundancy" in prior:
+        out.update(prior_redundancy=float(prior["redundancy"]), prior_n=int(prior["n"]))
+    if prior["mode"] == "auto":
+        lsd = prior["log_sd"]
+        out.update(prior_sigma_log_sd=None if not math.isfinite(lsd) else float(lsd),
+                   prior_sigma_bound=prior["bound"])
+    out.update({"rod_sigma_mm": None if rod_sigma_mm is None else float(rod_sigma_mm),
+                "translations": [int(t) for t in layout.translations],
+                "centre_mm": layout.centre_mm.tolist(),
+                "half_length_mm": layout.half_length_mm.tolist(),
+                "offset_mm": np.asarray(poses)[:, :2].tolist(),
+                "offset_sigma_mm": sd[:, :2].tolist(), "offset_corr": corr.tolist(),
+                "rotation_deg": np.degrees(np.asarray(poses)[:, 2]).tolist(),
+                "rotation_sigma_deg": np.degrees(sd[:, 2]).tolist(), "nfev": int(nfev)})
     if rod_offsets_mm is not None:
         out["rod_xy_mm"] = layout.rod_xy_mm.tolist()
         out["rod_translation"] = [int(layout.translations[t]) for t in layout.rod_translation]
@@ -309,6 +324,25 @@ def flagged(block) -> np.ndarray:
     return (r > FLAG_SIGMAS * S) | (rot * L > FLAG_SIGMAS * S)
 
 
+def prior_line(block) -> str:
+    """How the block's prior σ S came about: stated, or estimated from the data
+    (:mod:`calib.placement_prior`), with the pose priors' redundancy when recorded."""
+    S = float(block["prior_sigma_mm"])
+    if block.get("prior_sigma_mode") == "auto":
+        sd, bound = block.get("prior_sigma_log_sd"), block.get("prior_sigma_bound")
+        text = f"placement scatter estimated from the data (REML): S = {S:.4g} mm"
+        if bound is not None:
+            text += f", at the {bound} of 'auto'"
+        elif sd is not None:
+            text += f" (x/ {math.exp(sd):.3g}, 1 sigma)"
+    else:
+        text = f"map tolerance S = {S:g} mm"
+    if "prior_redundancy" in block:
+        text += (f"; the pixels outweigh {block['prior_redundancy']:.1f} of the "
+                 f"{block['prior_n']} pose priors (their redundancy)")
+    return text
+
+
 def summary_lines(block) -> list[str]:
     """The map's diagnostic: each translation's estimated placement error with its σ, the
     ones beyond :data:`FLAG_SIGMAS` × the stated tolerance flagged."""
@@ -318,7 +352,7 @@ def summary_lines(block) -> list[str]:
     srot = np.asarray(block["rotation_sigma_deg"], dtype=float)
     d = np.asarray(block["offset_mm"], dtype=float)
     flag = flagged(block)
-    lines = [f"placement (estimated with the cameras; map tolerance S = {S:g} mm):"]
+    lines = [f"placement (estimated with the cameras; {prior_line(block)}):"]
     for j, t in enumerate(block["translations"]):
         line = (f"  translation {t} sits {r[j]:.2f} ± {sr[j]:.2f} mm off where the map says "
                 f"(dx {d[j, 0]:+.3f}, dy {d[j, 1]:+.3f} mm), rotated {rot[j]:+.4f} ± "
@@ -333,5 +367,5 @@ def summary_lines(block) -> list[str]:
 
 
 __all__ = ["FLAG_SIGMAS", "Layout", "MIN_RODS", "POSE_NAMES", "flagged", "layout_of",
-           "offset_size", "place_points", "placed", "placed_plan", "placement_block",
+           "offset_size", "place_points", "placed", "placed_plan", "placement_block", "prior_line",
            "pose_jacobian", "rods_placed", "rotation", "summary_lines"]

@@ -34,11 +34,21 @@ from scipy.linalg import solve_triangular
 from . import lens
 from . import uncertainty as unc
 from .defaults import DEFAULT_PLACEMENT_SIGMA_MM
-from .errors import ConvergenceError, DistortionNotInvertibleError, InputError
+from .errors import ConvergenceError, DistortionNotInvertibleError
 from .init_linear import init_camera
 from .lm import least_squares_lm
 from .model import DEFAULT_WIDTH_PX, N_PARAMS, CameraParams, camera_coords
 from .placement import layout_of, placement_block, pose_jacobian, rods_placed
+from .placement_prior import (
+    AUTO,
+    AUTO_START_MM,
+    check_sigma_mm,
+    check_sigma_or_auto,
+    kackar_harville,
+    linearised,
+    redundancy,
+    reml_scatter,
+)
 from .refine import LM_TOL, MAX_NFEV, X_SCALE, refine_camera, residual_jacobian
 from .stereo_model import StereoModel
 
@@ -57,17 +67,6 @@ SIGMA_RTOL = 0.03
 #: The optimiser's typical size of dx, dy (mm) and ψ (rad), and of a rod offset (mm).
 POSE_SCALE = np.array([0.1, 0.1, 1e-4])
 ROD_SCALE = 0.01
-
-
-def check_sigma_mm(value, what: str = "placement_sigma_mm") -> float:
-    """``value`` as a finite float > 0 (mm); InputError naming ``what`` otherwise."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{what} must be a number of mm, got {value!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise InputError(f"{what} must be finite and > 0 mm, got {value!r}")
-    return v
 
 
 class JointProblem:
@@ -91,6 +90,7 @@ class JointProblem:
         self.n_q = 2 * N_PARAMS + 3 * self.nt + (2 * self.nr if self.rods else 0)
         w = np.column_stack([np.full(self.nt, sigma_mm), np.full(self.nt, sigma_mm),
                              sigma_mm / np.maximum(layout.half_length_mm, 1e-300)])
+        self.sigma_mm = float(sigma_mm)
         self.prior_w = 1.0 / w.ravel()                      # 1/σ of each pose unknown
         if self.rods:
             self.prior_w = np.concatenate([self.prior_w, np.full(2 * self.nr, 1 / rod_sigma_mm)])
@@ -261,10 +261,12 @@ def fit_placement(per_camera, layout, start, *, sigma_px=None,
         finite weight against the pixels); default σ̂_k² = SSR_k / (N_k − h_k) with h_k the
         hat matrix's trace over camera k's rows (its effective number of unknowns), at
         the fixed point of "σ weighs the fit, the fit gives σ̂" (from the start's σ, which
-        the placement errors inflate; until σ̂ changes by < :data:`SIGMA_RTOL`, then one
-        last fit to the full tolerance).
-    sigma_mm : float
-        The map's placement tolerance S: prior σ of dx, dy (mm); ψ's is S / L_t.
+        the placement errors inflate; a first pass to a loose tolerance, then full fits
+        until σ̂ changes by < :data:`SIGMA_RTOL`).
+    sigma_mm : float or "auto"
+        The map's placement tolerance S: prior σ of dx, dy (mm); ψ's is S / L_t. ``"auto"``:
+        S estimated by REML in the same fixed point as σ̂, the covariance given Ŝ's own
+        uncertainty (:mod:`calib.placement_prior`).
     rod_sigma_mm : float, optional
         Prior σ of each rod's offset on the target (its precision), mm; None: rods
         exactly where the target's drawing says (no rod unknowns).
@@ -280,6 +282,8 @@ def fit_placement(per_camera, layout, start, *, sigma_px=None,
     raw : list
         Per camera ``(residual (N_k,) px, J_p, J_w)`` at the optimum.
     nfev : int
+    prior : dict
+        S and how it came about: :func:`calib.placement.placement_block`'s ``prior``.
     """
     given = None if sigma_px is None else unc.per_camera(sigma_px, "sigma_px")
     if given is not None and min(given) <= 0:   # "exact pixels": the priors still need a
@@ -290,24 +294,39 @@ def fit_placement(per_camera, layout, start, *, sigma_px=None,
     q0 = np.concatenate([start.cameras[0].to_vector(), start.cameras[1].to_vector(),
                          np.zeros(3 * layout.n_translations),
                          np.zeros(2 * layout.n_rods if rod_sigma_mm is not None else 0)])
-    nfev, tight = 0, given is not None
+    auto = sigma_mm == AUTO
+    S = AUTO_START_MM if auto else float(sigma_mm)
+    est = {"mode": "auto" if auto else "stated"}
+    nfev, fixed = 0, given is not None and not auto     # nothing to estimate: one pass
     for k in range(SIGMA_PASSES):
-        prob = JointProblem(layout, per_camera, sigma, sigma_mm, rod_sigma_mm, width_px)
-        # a pass that only weighs the next stops at 0.1 σ (σ̂ moves by the square of it)
-        q, factor, n_ev = _solve(prob, q0, max_nfev, GN_GAIN_TOL if tight else 1e-2)
+        prob = JointProblem(layout, per_camera, sigma, S, rod_sigma_mm, width_px)
+        # the first pass, from wang2022's σ̂ and S's start, only weighs the next: it stops
+        # at 0.1 σ (σ̂ moves by the square of it); every later one is a full fit
+        q, factor, n_ev = _solve(prob, q0, max_nfev, GN_GAIN_TOL if fixed or k else 1e-2)
         nfev += n_ev
         C, h = _covariance(factor)
         raw = prob.raw(q)
-        if tight:
+        if fixed:
             break
         n1 = prob.n[0]
         hk = (h[:n1].sum(), h[n1:n1 + prob.n[1]].sum())
-        new = tuple(max(float(np.sqrt(r @ r / max(n - e, 1.0))), SIGMA_FLOOR_PX)
-                    for (r, _, _), n, e in zip(raw, prob.n, hk))
-        tight = (max(abs(a / b - 1.0) for a, b in zip(new, sigma)) < SIGMA_RTOL
-                 or k == SIGMA_PASSES - 2)            # the last pass is always a full fit
-        sigma, q0 = new, q
-    return q, C, sigma, raw, nfev
+        new = sigma if given is not None else tuple(
+            max(float(np.sqrt(r @ r / max(n - e, 1.0))), SIGMA_FLOOR_PX)
+            for (r, _, _), n, e in zip(raw, prob.n, hk))
+        reml = reml_scatter(linearised(prob, q)) if auto else (S, math.nan, None)
+        new_S = reml[0]
+        moved = max(abs(a / b - 1.0) for a, b in zip((*new, new_S), (*sigma, S)))
+        if (k and moved < SIGMA_RTOL) or k == SIGMA_PASSES - 1:   # a full fit at its own
+            break                                                  # fixed point (to 3 %)
+        sigma, S, q0 = new, new_S, q
+    pose = np.arange(prob.o_pose, prob.o_pose + 3 * prob.nt)
+    np_rows = sum(prob.n)
+    est.update(sigma_mm=S, redundancy=redundancy(h[np_rows:np_rows + pose.size]),
+               n=int(pose.size))
+    if auto:        # Ŝ's own uncertainty, at the optimum (placement_prior.kackar_harville)
+        est["log_sd"], est["bound"] = reml[1:]
+        C, _ = kackar_harville(C, q, pose, prob.prior_w[:pose.size], est["log_sd"])
+    return q, C, sigma, raw, nfev, est
 
 
 def _start(per_camera, width_px):
@@ -344,12 +363,12 @@ def fit(observations, per_camera: dict, *, sigma_px=None, width_px: int = DEFAUL
         No ``translation`` column, a bad σ; DegenerateDataError: a translation with
         fewer rods than its pose needs. ConvergenceError, DistortionNotInvertibleError.
     """
-    S = check_sigma_mm(DEFAULT_PLACEMENT_SIGMA_MM if placement_sigma_mm is None
-                       else placement_sigma_mm)
+    S = check_sigma_or_auto(DEFAULT_PLACEMENT_SIGMA_MM if placement_sigma_mm is None
+                            else placement_sigma_mm)
     rod_s = None if rod_sigma_mm is None else check_sigma_mm(rod_sigma_mm, "rod_sigma_mm")
     layout = layout_of(observations)
     start = _start(per_camera, width_px)
-    q, C, sigma, raw, nfev = fit_placement(per_camera, layout, start, sigma_px=sigma_px,
+    q, C, sigma, raw, nfev, prior = fit_placement(per_camera, layout, start, sigma_px=sigma_px,
                                              sigma_mm=S, rod_sigma_mm=rod_s, width_px=width_px)
     cams = tuple(CameraParams.from_vector(k, q[(k - 1) * N_PARAMS:k * N_PARAMS],
                                           width_px=width_px) for k in (1, 2))
@@ -365,7 +384,7 @@ def fit(observations, per_camera: dict, *, sigma_px=None, width_px: int = DEFAUL
     o, nt = 2 * N_PARAMS, layout.n_translations
     poses = q[o:o + 3 * nt].reshape(nt, 3)
     rods = q[o + 3 * nt:].reshape(-1, 2) if rod_s is not None else None
-    block = placement_block(layout, poses, C[o:o + 3 * nt, o:o + 3 * nt], S, rod_s, rods,
+    block = placement_block(layout, poses, C[o:o + 3 * nt, o:o + 3 * nt], prior, rod_s, rods,
                             None if rods is None else C[o + 3 * nt:, o + 3 * nt:], nfev)
     info = dict(start.fit_info)
     info["placement"] = block

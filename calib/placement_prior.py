@@ -1,0 +1,209 @@
+"""The placement prior's σ: stated by the user, or estimated from the data (``"auto"``).
+
+SYNOPSIS::
+
+    import calib
+    m = calib.calibrate(obs_df, method="wang2022p", placement_sigma_mm="auto")
+    b = m.fit_info["placement"]
+    b["prior_sigma_mm"], b["prior_sigma_mode"]        # S estimated, mm; "auto"
+    b["prior_redundancy"], b["prior_n"]               # r = tr(I − C Λ), of 3n pose priors
+
+The joint fit of :mod:`calib.placement_fit` weighs each translation's pose ``(dx, dy, ψ)``
+by a prior ``N(0, S² W)``, ``W = diag(1, 1, 1 / L_t²)`` (mm², rad²; L_t the lever arm of
+ψ). A user states S (``--placement-sigma-mm S``), or lets the data estimate it
+(``--placement-sigma-mm auto``): S is then a variance component, estimated by restricted
+maximum likelihood (REML; Harville 1977, J. Am. Stat. Assoc. 72:320) on the joint fit
+linearised at its optimum. With ``J_F`` the whitened rows of fixed variance (the pixels
+over σ_k, and the rods' priors when fitted) at the optimum ``q*``, ``r_F`` their
+residuals, and the pose priors' rows ``(w0 / S) ⊙ pose`` (w0 = 1 / √diag W):
+
+    −2 log L_R(S) = log det N(S) + 2 n_p log S + min_q Φ_S(q) + const,
+    N(S) = J_FᵀJ_F + diag(0, w0² / S², 0),  Φ_S(q) = |r_F + J_F (q − q*)|² + |w0 ⊙ pose / S|²
+
+(the marginal likelihood of the pixels with the poses integrated over their prior and
+the cameras over a flat one; n_p = 3n pose unknowns). It is minimised over log S on
+[:data:`AUTO_FLOOR_MM`, :data:`AUTO_CAP_MM`] (:func:`reml_scatter`), then the joint fit
+is solved again at the new S, until S moves by less than ``SIGMA_RTOL``: the same
+fixed point as the pixels' σ̂ of :func:`calib.placement_fit.fit_placement`. At an
+interior optimum the REML score equation is Helmert's/Förstner's variance-component
+equation ``S² = poseᵀ W⁻¹ pose / r`` with the prior group's redundancy
+``r = Σ_i (1 − C_ii / σ_i²) = tr(I − C Λ)`` (C the posterior covariance, Λ the prior's
+information; :func:`redundancy`), which ``tests/test_placement_auto.py`` checks.
+
+The posterior covariance at Ŝ treats Ŝ as known. :func:`kackar_harville` adds what Ŝ's
+own uncertainty moves the estimate by (Kackar & Harville 1984, J. Am. Stat. Assoc.
+79:853): ``C + var(log Ŝ) g gᵀ``, ``g = ∂q̂/∂log S = 2 C Λ q̂`` and ``var(log Ŝ) =
+2 / (∂²(−2 log L_R)/∂(log S)²)``. At a bound (the data ask for less than the floor, or
+more than the cap) the estimate is one-sided and no term is added. Limits and
+measurements: ``docs/method.md``, "Estimating the placement".
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from .defaults import DEFAULT_PLACEMENT_SIGMA_MM
+from .errors import InputError
+
+#: The value of ``placement_sigma_mm`` (``--placement-sigma-mm``) that estimates S.
+AUTO = "auto"
+#: Least S of ``auto``, mm (ours: 1 µm, below any map a target is placed by, and where
+#: the fit is Wang's within ~1e-4 mm: the difference falls as S², docs/method.md).
+AUTO_FLOOR_MM = 1e-3
+#: Largest S of ``auto``, mm (ours: a target 1 cm off its map is a blunder, not a
+#: tolerance; the joint fit stays linear to S ≈ 100 mm, docs/method.md).
+AUTO_CAP_MM = 10.0
+#: Where ``auto`` starts, mm: the stated default, 0.5 mm (:mod:`calib.defaults`).
+AUTO_START_MM = DEFAULT_PLACEMENT_SIGMA_MM
+#: Tolerance of the 1-D search in log S (ours: 1e-4 of S, far below the 3 % fixed point).
+LOG_XATOL = 1e-4
+
+
+def check_sigma_mm(value, what: str = "placement_sigma_mm") -> float:
+    """``value`` as a finite float > 0 (mm); InputError naming ``what`` otherwise."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{what} must be a number of mm, got {value!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise InputError(f"{what} must be finite and > 0 mm, got {value!r}")
+    return v
+
+
+def check_sigma_or_auto(value, what: str = "placement_sigma_mm"):
+    """``"auto"`` (any case, spaces stripped) or :func:`check_sigma_mm` of ``value``."""
+    if isinstance(value, str) and value.strip().lower() == AUTO:
+        return AUTO
+    try:
+        return check_sigma_mm(value, what)
+    except InputError as exc:
+        raise InputError(f"{exc} (or 'auto': estimated from the data)") from None
+
+
+class Linearised:
+    """The joint fit linearised at ``q*``, reduced to the poses (module docstring).
+
+    Arguments: ``J_F`` (rows × n_q, whitened) and ``r_F`` (rows,) the fixed-variance rows
+    at ``q`` (n_q,), the optimum; ``pose`` (n_p,) the pose unknowns' indices into q;
+    ``w0`` (n_p,) their prior weights at S = 1 mm (1/mm; rad⁻¹ per mm for ψ); ``d``
+    (n_q,) the unknowns' typical sizes (column scaling).
+
+    The other unknowns (cameras, rod offsets) are eliminated by a QR factorisation with
+    them first, ``J_F [a | b] = Q [[R_aa, R_ab], [0, R_bb]]``: what the pixels say about
+    the poses is ``|R_bb x_b + z_b|²``. With the poses whitened by their prior shape,
+    ``v = w0 ⊙ pose``, that is ``|M v + c|²`` with M = R_bb diag(1 / (d_b w0)) and
+    c = z_b − R_bb (q*_b / d_b); with M's singular values ``√λ_i`` and ``c_i`` the
+    components of ``c`` along its left singular vectors,
+
+        −2 log L_R(S) = Σ_i log(1 + λ_i S²) + c_i² / (1 + λ_i S²) + const
+
+    (:meth:`criterion`): the REML criterion of the module docstring, each term one
+    direction of the poses; those the pixels do not see (λ_i ≈ 0: the gauge) do not
+    count."""
+
+    def __init__(self, J_F, r_F, q, pose, w0, d):
+        q = np.asarray(q, float)
+        other = np.setdiff1d(np.arange(q.size), pose)
+        cols = np.concatenate([other, pose])
+        Js = np.asarray(J_F, float)[:, cols] * d[cols]
+        Qm, R = np.linalg.qr(Js)
+        z = Qm.T @ np.asarray(r_F, float)
+        na = other.size
+        Rbb, zb = R[na:, na:], z[na:]
+        M = Rbb / (d[pose] * np.asarray(w0, float))
+        c = zb - Rbb @ (q[pose] / d[pose])
+        U, sv, _ = np.linalg.svd(M)
+        self.lam = sv ** 2
+        self.c2 = (U.T @ c) ** 2
+
+    def criterion(self, log_S):
+        """−2 log L_R at S = exp(log_S) mm, up to a constant; ``log_S`` scalar or array."""
+        x = np.exp(2.0 * np.asarray(log_S, float))[..., None]
+        a = 1.0 + self.lam * x
+        return np.sum(np.log(a) + self.c2 / a, axis=-1)
+
+    def curvature(self, log_S: float) -> float:
+        """∂²(−2 log L_R)/∂(log S)² at a stationary point (there ∂/∂S² = 0)."""
+        x = math.exp(2.0 * log_S)
+        a = 1.0 + self.lam * x
+        f_xx = np.sum(-self.lam ** 2 / a ** 2 + 2.0 * self.c2 * self.lam ** 2 / a ** 3)
+        return float(4.0 * x * x * f_xx)
+
+
+def linearised(prob, q) -> Linearised:
+    """A joint problem (:class:`calib.placement_fit.JointProblem`: its ``evaluate``, ``n``,
+    ``nt``, ``o_pose``, ``prior_w``, ``sigma_mm`` and ``scale``) at ``q`` as a
+    :class:`Linearised`: every row but the pose priors' (the pixels, the rods' priors)
+    has a fixed variance."""
+    r, J = prob.evaluate(q)
+    n_pix, n_pose = sum(prob.n), 3 * prob.nt
+    keep = np.r_[0:n_pix, n_pix + n_pose:r.size]
+    return Linearised(J[keep], r[keep], q, np.arange(prob.o_pose, prob.o_pose + n_pose),
+                      prob.prior_w[:n_pose] * prob.sigma_mm, prob.scale())
+
+
+#: Points of the coarse search over log S between the floor and the cap (ours: ~0.15 in
+#: log S apart, so that the criterion's least grid point brackets its global minimum).
+GRID = 64
+
+
+def reml_scatter(lin: Linearised, lo_mm: float = AUTO_FLOOR_MM, hi_mm: float = AUTO_CAP_MM):
+    """The REML estimate of S on a linearised joint fit (module docstring).
+
+    A grid of :data:`GRID` values of log S, then Brent's bounded search between the least
+    grid point's neighbours.
+
+    Returns
+    -------
+    S_mm : float
+        In ``[lo_mm, hi_mm]``.
+    log_sd : float
+        sd of log Ŝ, ``sqrt(2 / curvature)`` (``nan`` at a bound, or where the criterion
+        is not convex there).
+    bound : str or None
+        ``"floor"`` or ``"cap"`` when Ŝ is within 1 % of that bound, else None.
+    """
+    a, b = math.log(lo_mm), math.log(hi_mm)
+    grid = np.linspace(a, b, GRID)
+    k = int(np.argmin(lin.criterion(grid)))
+    lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, GRID - 1)]
+    res = minimize_scalar(lambda t: float(lin.criterion(t)), bounds=(lo, hi), method="bounded",
+                          options={"xatol": LOG_XATOL})
+    t = float(res.x)
+    for edge in (a, b):          # the bounded search never returns a bound itself
+        if float(lin.criterion(edge)) <= res.fun:
+            t = edge
+    bound = "floor" if t - a < 0.01 else "cap" if b - t < 0.01 else None
+    log_sd = float("nan")
+    if bound is None:
+        f2 = lin.curvature(t)
+        if f2 > 0:
+            log_sd = math.sqrt(2.0 / f2)
+    return math.exp(t), log_sd, bound
+
+
+def redundancy(h_prior) -> float:
+    """The pose-prior group's redundancy ``r = Σ (1 − h_i)``, h_i the hat matrix's
+    diagonal over the pose priors' rows (= C_ii / σ_i², the posterior's share of the
+    prior's variance): how many of the n_p pose priors the pixels outweigh."""
+    return float(np.sum(1.0 - np.asarray(h_prior, float)))
+
+
+def kackar_harville(C, q, pose, prior_w, log_sd: float):
+    """The covariance ``C`` (n_q, n_q) with Ŝ's uncertainty added (module docstring).
+
+    ``q`` (n_q,) the estimate, ``pose`` the pose unknowns' indices, ``prior_w`` (n_p,)
+    their prior weights 1/σ_i at Ŝ, ``log_sd`` the sd of log Ŝ (:func:`reml_scatter`);
+    ``nan`` (a bound): ``C`` unchanged. Returns ``(C', g)``, g = ∂q̂/∂log S (n_q,)."""
+    g = 2.0 * (C[:, pose] @ (np.asarray(prior_w) ** 2 * q[pose]))
+    if not math.isfinite(log_sd):
+        return C, g
+    return C + (log_sd ** 2) * np.outer(g, g), g
+
+
+__all__ = ["AUTO", "AUTO_CAP_MM", "AUTO_FLOOR_MM", "AUTO_START_MM", "GRID", "LOG_XATOL",
+           "Linearised", "check_sigma_mm", "check_sigma_or_auto", "kackar_harville", "linearised",
+           "redundancy", "reml_scatter"]
