@@ -1,0 +1,242 @@
+"""The placement prior's S estimated from the data (``placement_sigma_mm="auto"``) against a
+stated S: RMS against the truth, the exact map's cost, the offsets, predicted σ.
+
+SYNOPSIS::
+
+    .venv/bin/python -m experiments.placement_auto --trials 100 --calib-trials 200 \
+        --seed 15 --report reports                       # reports/placement_auto.md
+    from experiments.placement_auto import auto_rows, calibration_check
+    rows, offsets = auto_rows(errors_mm=(0.0, 0.1, 0.3, 0.5), trials=50, seed=15)
+    check = calibration_check(0.3, trials=200, seed=1515)  # RMS / predicted σ
+
+The data are :mod:`experiments.placement_study`'s (analytic, Table 1's rig, σ = 0.05 px,
+each placement off its map by ``d ~ N(0, s² I)`` and ``ψ ~ N(0, (s / 350 mm)²)``; level
+i's trials are ``point`` i of :mod:`experiments.seeds`). The arms, on each trial's same
+tables: ``wang2022`` and ``ma2014``, and ``wang2022p`` told S = 0.5 mm (the stated
+default), told the truth S = s (s > 0), and ``auto`` (:mod:`calib.placement_prior`).
+Every arm is calibrated by :func:`calib.stereo.calibrate` and scored by
+:func:`experiments.metrics.measure_points` and :func:`experiments.metrics.summarise`,
+the code path of :func:`experiments.trial.evaluate`.
+
+The predicted σ of ``auto`` is the model's own: the joint fit's covariance at Ŝ with
+Kackar & Harville's term for Ŝ's uncertainty. Beside it, the plug-in covariance (Ŝ
+taken as known): the same data calibrated with S stated as Ŝ (the same optimum, to the
+Gauss–Newton tolerance), whose covariance has no such term.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from calib.fileio import write_atomic
+
+from . import metrics, placement_study, protocol, trial
+
+#: The ``wang2022p`` arms: label → S (mm, "auto", or None for "the truth s").
+P_ARMS = {"wang2022p S=0.5": 0.5, "wang2022p S=s": None, "wang2022p auto": "auto"}
+
+
+def _score(d, model, sigma_px):
+    p = metrics.measure_points(model, *d.u_test_px, d.points_mm, sigma_px,
+                               points_map_mm=d.points_map_mm)
+    return p, metrics.summarise(model, p, d.true_cameras or protocol.DEFAULT_CAMERAS)
+
+
+def _offsets(model, d, label, s, t):
+    b = model.fit_info["placement"]
+    draw = d.aux["placement_true"]["wang2022"]
+    est, sd = np.asarray(b["offset_mm"]), np.asarray(b["offset_sigma_mm"])
+    return pd.DataFrame({"placement_mm": s, "method": label, "trial": t,
+                         "translation": b["translations"], "dx_true_mm": draw["dx_mm"],
+                         "dy_true_mm": draw["dy_mm"], "dx_mm": est[:, 0], "dy_mm": est[:, 1],
+                         "sx_mm": sd[:, 0], "sy_mm": sd[:, 1]})
+
+
+def trial_arms(d, s: float, t: int, sigma_px: float = placement_study.SIGMA_PX,
+               plug_in: bool = False):
+    """One trial's rows (``method``, ``status``, :func:`experiments.metrics.summarise`'s
+    fields, ``S_mm`` and ``redundancy`` for the wang2022p arms) and the wang2022p arms'
+    offsets (:func:`experiments.placement_study.offset_recovery`'s columns). With
+    ``plug_in`` also ``"wang2022p auto plug-in"``: S stated as the auto arm's Ŝ."""
+    from calib.errors import LinescanError
+    from calib.stereo import calibrate
+
+    rows, offs = [], []
+    for method in ("wang2022", "ma2014"):
+        m = calibrate(d.obs[method], method=method, sigma_px=sigma_px)
+        rows.append({"method": method, "status": "ok", **_score(d, m, sigma_px)[1]})
+    arms = [(k, v if v is not None else s) for k, v in P_ARMS.items() if v is not None or s > 0]
+    for label, S in arms:
+        try:
+            m = calibrate(d.obs["wang2022p"], method="wang2022p", sigma_px=sigma_px,
+                          placement_sigma_mm=S)
+        except LinescanError as exc:
+            rows.append({"method": label, "status": type(exc).__name__})
+            continue
+        b = m.fit_info["placement"]
+        extra = {"S_mm": b["prior_sigma_mm"], "redundancy": b["prior_redundancy"],
+                 "at_floor": b.get("prior_sigma_bound") == "floor"}
+        rows.append({"method": label, "status": "ok", **extra, **_score(d, m, sigma_px)[1]})
+        offs.append(_offsets(m, d, label, s, t))
+        if plug_in and S == "auto":
+            mp = calibrate(d.obs["wang2022p"], method="wang2022p", sigma_px=sigma_px,
+                           placement_sigma_mm=b["prior_sigma_mm"])
+            lab = "wang2022p auto plug-in"
+            rows.append({"method": lab, "status": "ok", **extra, **_score(d, mp, sigma_px)[1]})
+            offs.append(_offsets(mp, d, lab, s, t))
+    return [{**r, "placement_mm": float(s), "trial": t} for r in rows], offs
+
+
+def _data(s, seed, point, t, sigma_px):
+    rot_deg = math.degrees(float(s) / placement_study.HALF_LENGTH_MM)
+    d = trial.analytic_data(protocol.DEFAULT_CAMERAS, sigma_px, seed, point, t,
+                            placement_mm=float(s), placement_rot_deg=rot_deg)
+    return dataclasses.replace(d, placement_sigma_mm=None)
+
+
+def auto_rows(errors_mm=(0.0, 0.1, 0.3, 0.5), trials: int = 50, seed: int = 15,
+              sigma_px: float = placement_study.SIGMA_PX, plug_in: bool = False, point0: int = 0):
+    """:func:`trial_arms` over levels (level i: ``point`` = ``point0`` + i) and trials.
+    Returns ``(rows, offsets)`` as DataFrames."""
+    rows, offs = [], []
+    for i, s in enumerate(errors_mm):
+        for t in range(int(trials)):
+            r, o = trial_arms(_data(s, seed, point0 + i, t, sigma_px), float(s), t, sigma_px,
+                              plug_in)
+            rows += r
+            offs += o
+    return pd.DataFrame(rows), pd.concat(offs, ignore_index=True)
+
+
+def table(rows: pd.DataFrame) -> pd.DataFrame:
+    """Per level and arm: :func:`experiments.placement_study.aggregate`'s columns (ratios
+    over wang2022's on the same trials), plus the mean and RMS of Ŝ, the share at the
+    floor and the mean redundancy (wang2022p arms)."""
+    out = placement_study.aggregate(rows)
+    ok = rows[rows["status"] == "ok"]
+    if "S_mm" in ok:
+        g = ok.groupby(["placement_mm", "method"], sort=False)
+        extra = pd.DataFrame({"S_mean_mm": g["S_mm"].mean(), "S_rms_mm": g["S_mm"].apply(
+            lambda v: math.sqrt(np.mean(np.asarray(v, float) ** 2))),
+            "floor_share": g["at_floor"].mean(), "redundancy": g["redundancy"].mean()})
+        out = out.merge(extra.reset_index(), on=["placement_mm", "method"], how="left")
+    return out
+
+
+def offset_lines(offs: pd.DataFrame, s: float) -> list:
+    """Per wang2022p arm at level ``s``: the offsets' RMS error, raw and with each trial's
+    collective motion removed (:func:`experiments.placement_study.gauge_free`), and the
+    RMS of error / posterior σ."""
+    lines = ["| arm | RMS(estimate − true) mm | / s | collective motion removed mm "
+             "| RMS(error / σ) |", "|---|---|---|---|---|"]
+    for label, g in offs[offs["placement_mm"] == s].groupby("method", sort=False):
+        ex, ey = g["dx_mm"] - g["dx_true_mm"], g["dy_mm"] - g["dy_true_mm"]
+        e = np.concatenate([ex, ey])
+        z = np.concatenate([ex / g["sx_mm"], ey / g["sy_mm"]])
+        rms = math.sqrt(np.mean(e ** 2))
+        lines.append(f"| {label} | {rms:.4f} | {rms / s:.3f} | "
+                     f"{math.sqrt(np.mean(placement_study.gauge_free(g) ** 2)):.4f} | "
+                     f"{math.sqrt(np.mean(z ** 2)):.3f} |")
+    return lines + [""]
+
+
+def calibration_check(placement_mm: float = 0.3, trials: int = 200, seed: int = 1515,
+                      sigma_px: float = placement_study.SIGMA_PX) -> pd.DataFrame:
+    """RMS / predicted σ of Table 2's X and Y and of the offsets over ``trials`` trials at
+    s = ``placement_mm``, for ``wang2022p auto`` (its own covariance, with the term for
+    Ŝ's uncertainty) and its plug-in (S stated as Ŝ), and ``wang2022p S=s``.
+
+    Returns
+    -------
+    DataFrame
+        ``method, ratio_x, ratio_y, ratio_offsets, S_mean_mm, S_rms_mm, trials``.
+    """
+    rows, offs = auto_rows((placement_mm,), trials, seed, sigma_px, plug_in=True)
+    ok = rows[rows["status"] == "ok"]
+    out = []
+    for label in ("wang2022p auto", "wang2022p auto plug-in", "wang2022p S=s"):
+        g, o = ok[ok["method"] == label], offs[offs["method"] == label]
+        z = np.concatenate([(o["dx_mm"] - o["dx_true_mm"]) / o["sx_mm"],
+                            (o["dy_mm"] - o["dy_true_mm"]) / o["sy_mm"]])
+        out.append({"method": label, **{f"ratio_{a}": math.sqrt(
+            np.mean(g[f"rms_{a}_mm"] ** 2) / np.mean(g[f"pred_sigma_{a}_mm"] ** 2))
+            for a in ("x", "y")}, "ratio_offsets": math.sqrt(np.mean(z ** 2)),
+            "S_mean_mm": g["S_mm"].mean(), "S_rms_mm": math.sqrt(np.mean(g["S_mm"] ** 2)),
+            "trials": len(g)})
+    return pd.DataFrame(out)
+
+
+def report(tab: pd.DataFrame, offs: pd.DataFrame, check, how: str) -> str:
+    """The Markdown of :func:`table`, :func:`offset_lines` at 0.3 mm and
+    :func:`calibration_check`."""
+    lines = ["# The placement prior's S estimated from the data (`--placement-sigma-mm auto`)",
+             "", how, "",
+             "| placement σ s (mm) | arm | RMS X (mm) | RMS Y (mm) | X / wang2022 "
+             "| Y / wang2022 | pred. σ X | pred. σ Y | Ŝ mean (mm) | Ŝ RMS (mm) | Ŝ at floor "
+             "| redundancy of 21 | trials |", "|---" * 13 + "|"]
+    for _, r in tab.iterrows():
+        p = r.get("S_mean_mm")
+        tail = ("| – | – | – | – |" if p is None or not np.isfinite(p) else
+                f"| {r['S_mean_mm']:.4f} | {r['S_rms_mm']:.4f} | {r['floor_share']:.2f} | "
+                f"{r['redundancy']:.2f} |")
+        lines.append(f"| {r['placement_mm']:g} | {r['method']} | {r['rms_x_mm']:.4f} | "
+                     f"{r['rms_y_mm']:.4f} | {r['ratio_x']:.3f} | {r['ratio_y']:.3f} | "
+                     f"{r['pred_x_mm']:.4f} | {r['pred_y_mm']:.4f} {tail} {int(r['n_ok'])} |")
+    lines += ["", "Estimated offsets against the true ones at s = 0.3 mm:", ""]
+    lines += offset_lines(offs, 0.3)
+    if check is not None:
+        lines += [f"RMS / predicted σ at s = 0.3 mm over {int(check['trials'].max())} trials "
+                  "(Table 2's 21 points; the 7 offsets per axis):", "",
+                  "| arm | X | Y | offsets | Ŝ mean (mm) | Ŝ RMS (mm) |", "|---" * 6 + "|"]
+        lines += [f"| {r['method']} | {r['ratio_x']:.3f} | {r['ratio_y']:.3f} | "
+                  f"{r['ratio_offsets']:.3f} | {r['S_mean_mm']:.4f} | {r['S_rms_mm']:.4f} |"
+                  for _, r in check.iterrows()]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--trials", type=int, default=100)
+    ap.add_argument("--calib-trials", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=15)
+    ap.add_argument("--calib-seed", type=int, default=1515)
+    ap.add_argument("--errors-mm", type=float, nargs="+", default=[0.0, 0.1, 0.3, 0.5])
+    ap.add_argument("--report", default=None, help="folder: writes placement_auto.md there")
+    a = ap.parse_args(argv)
+    if a.trials < 1 or a.calib_trials < 0:
+        print("error: --trials must be >= 1, --calib-trials >= 0", file=sys.stderr)
+        return 2
+    c0 = time.process_time()
+    rows, offs = auto_rows(tuple(a.errors_mm), a.trials, a.seed)
+    c1 = time.process_time()
+    check = calibration_check(0.3, a.calib_trials, a.calib_seed) if a.calib_trials else None
+    c2 = time.process_time()
+    cmd = (f"python -m experiments.placement_auto --trials {a.trials} --calib-trials "
+           f"{a.calib_trials} --seed {a.seed} --calib-seed {a.calib_seed}"
+           + (f" --report {a.report}" if a.report else ""))
+    how = (f"Made by `{cmd}`: analytic, Table 1's rig, n = 7 translations, σ = "
+           f"{placement_study.SIGMA_PX} px (given to every arm), {a.trials} trials per level "
+           f"(seed {a.seed}), rotation ψ ~ N(0, (s/L)²), L = 350 mm; CPU {c1 - c0:.0f} s; the "
+           f"calibration check {a.calib_trials} trials at s = 0.3 mm (seed {a.calib_seed}), CPU "
+           f"{c2 - c1:.0f} s. Ratios are over wang2022 on the same trials. `wang2022p S=s` is "
+           "told the true s (absent at s = 0); `auto` estimates S by REML "
+           "(`calib.placement_prior`); Ŝ at floor: the share of trials where Ŝ is at "
+           "`AUTO_FLOOR_MM` (1 µm); redundancy: the pose priors' r = tr(I − CΛ), mean.")
+    text = report(table(rows), offs, check, how)
+    if a.report:
+        write_atomic(Path(a.report) / "placement_auto.md", text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
