@@ -10,7 +10,8 @@ Times, on Table 1's rig with 2 cameras × 56 points (n = 7, σ = 0.43 px):
   tolerances (no joint fit, no covariance), run in the same process;
 * ``calibrate(..., estimate_placement=True)`` (``wang2022p``, issue 15: the placements
   fitted with the cameras) beside ``calibrate`` (wang2022) on the same table, with σ
-  estimated and with σ given (the experiments' case). Target: ≤ 2× wang2022's time.
+  estimated and with σ given (the experiments' case), and with S stated (0.5 mm) and
+  estimated (``"auto"``, :mod:`calib.placement_prior`). Target: ≤ 2× wang2022's time.
 
 Prints the median of many repeats, and the ratios. Target: ``calibrate_arrays``
 below 3 ms and no slower than the plain solve.
@@ -98,12 +99,15 @@ def main(argv=None):
     print(f"plain least_squares, 2-point FD    : {t_plain * 1e3:8.3f} ms")
     print(f"ratio full / plain                 : {t_full / t_plain:8.3f}  (target <= 1)")
     print(f"ratio calibrate(DataFrame) / plain : {t_df / t_plain:8.3f}")
-    for what, kw in (("sigma estimated", {}), ("sigma given    ", {"sigma_px": DEFAULT_SIGMA_PX})):
-        t_w, t_p, r = paired_times(lambda kw=kw: calibrate(obs, **kw),
-                                   lambda kw=kw: calibrate(obs, estimate_placement=True, **kw),
-                                   args.repeats)
-        print(f"wang2022 / wang2022p, {what}: {t_w * 1e3:8.3f} / {t_p * 1e3:8.3f} ms, "
-              f"median paired ratio {r:6.3f}  (target <= 2)")
+    for S in (0.5, "auto"):
+        for what, kw in (("sigma estimated", {}),
+                         ("sigma given    ", {"sigma_px": DEFAULT_SIGMA_PX})):
+            t_w, t_p, r = paired_times(
+                lambda kw=kw: calibrate(obs, **kw),
+                lambda kw=kw, S=S: calibrate(obs, estimate_placement=True,
+                                             placement_sigma_mm=S, **kw), args.repeats)
+            print(f"wang2022 / wang2022p S={S!s:4}, {what}: {t_w * 1e3:8.3f} / "
+                  f"{t_p * 1e3:8.3f} ms, median paired ratio {r:6.3f}  (target <= 2)")
 
 
 if __name__ == "__main__":

@@ -42,10 +42,10 @@ from .placement import layout_of, placement_block, pose_jacobian, rods_placed
 from .placement_prior import (
     AUTO,
     AUTO_START_MM,
+    Linearised,
     check_sigma_mm,
     check_sigma_or_auto,
     kackar_harville,
-    linearised,
     redundancy,
     reml_scatter,
 )
@@ -313,7 +313,9 @@ def fit_placement(per_camera, layout, start, *, sigma_px=None,
         new = sigma if given is not None else tuple(
             max(float(np.sqrt(r @ r / max(n - e, 1.0))), SIGMA_FLOOR_PX)
             for (r, _, _), n, e in zip(raw, prob.n, hk))
-        reml = reml_scatter(linearised(prob, q)) if auto else (S, math.nan, None)
+        pose = np.arange(prob.o_pose, prob.o_pose + 3 * prob.nt)
+        reml = (reml_scatter(Linearised(C[np.ix_(pose, pose)], q[pose], prob.prior_w[:pose.size]
+                                        * S, S)) if auto else (S, math.nan, None))
         new_S = reml[0]
         moved = max(abs(a / b - 1.0) for a, b in zip((*new, new_S), (*sigma, S)))
         if (k and moved < SIGMA_RTOL) or k == SIGMA_PASSES - 1:   # a full fit at its own

@@ -13,9 +13,9 @@ by a prior ``N(0, S² W)``, ``W = diag(1, 1, 1 / L_t²)`` (mm², rad²; L_t the 
 ψ). A user states S (``--placement-sigma-mm S``), or lets the data estimate it
 (``--placement-sigma-mm auto``): S is then a variance component, estimated by restricted
 maximum likelihood (REML; Harville 1977, J. Am. Stat. Assoc. 72:320) on the joint fit
-linearised at its optimum. With ``J_F`` the whitened rows of fixed variance (the pixels
-over σ_k, and the rods' priors when fitted) at the optimum ``q*``, ``r_F`` their
-residuals, and the pose priors' rows ``(w0 / S) ⊙ pose`` (w0 = 1 / √diag W):
+linearised at its optimum (:class:`Linearised`). With ``J_F`` the whitened rows of fixed
+variance (the pixels over σ_k, and the rods' priors when fitted) at the optimum ``q*``,
+``r_F`` their residuals, and the pose priors' rows ``(w0 / S) ⊙ pose`` (w0 = 1 / √diag W):
 
     −2 log L_R(S) = log det N(S) + 2 n_p log S + min_q Φ_S(q) + const,
     N(S) = J_FᵀJ_F + diag(0, w0² / S², 0),  Φ_S(q) = |r_F + J_F (q − q*)|² + |w0 ⊙ pose / S|²
@@ -84,65 +84,49 @@ def check_sigma_or_auto(value, what: str = "placement_sigma_mm"):
 
 
 class Linearised:
-    """The joint fit linearised at ``q*``, reduced to the poses (module docstring).
+    """The joint fit linearised at its optimum for a prior σ S₀, reduced to the poses
+    (module docstring), from the posterior alone: no new evaluation or factorisation.
 
-    Arguments: ``J_F`` (rows × n_q, whitened) and ``r_F`` (rows,) the fixed-variance rows
-    at ``q`` (n_q,), the optimum; ``pose`` (n_p,) the pose unknowns' indices into q;
-    ``w0`` (n_p,) their prior weights at S = 1 mm (1/mm; rad⁻¹ per mm for ψ); ``d``
-    (n_q,) the unknowns' typical sizes (column scaling).
+    Arguments: ``C_pose`` (n_p, n_p), the pose block of the posterior covariance at S₀
+    (mm², rad²; the cameras and rod offsets marginalised); ``pose_est`` (n_p,) the
+    poses at that optimum; ``w0`` (n_p,) their prior weights at S = 1 mm (1/mm, and
+    rad⁻¹ per mm for ψ); ``S0_mm`` the S of that fit.
 
-    The other unknowns (cameras, rod offsets) are eliminated by a QR factorisation with
-    them first, ``J_F [a | b] = Q [[R_aa, R_ab], [0, R_bb]]``: what the pixels say about
-    the poses is ``|R_bb x_b + z_b|²``. With the poses whitened by their prior shape,
-    ``v = w0 ⊙ pose``, that is ``|M v + c|²`` with M = R_bb diag(1 / (d_b w0)) and
-    c = z_b − R_bb (q*_b / d_b); with M's singular values ``√λ_i`` and ``c_i`` the
-    components of ``c`` along its left singular vectors,
+    In the prior-whitened poses ``v = w0 ⊙ pose`` the posterior is ``C̃ = C_pose w0 w0ᵀ``
+    and what the fixed-variance rows (pixels, rods' priors) say about the poses, with the
+    other unknowns eliminated, is ``K̃ = C̃⁻¹ − I / S₀²``, their gradient at the optimum
+    balancing the prior's: ``|…|² = vᵀK̃v − 2 h̃ᵀv + const`` with ``h̃ = C̃⁻¹ v*`` (v* the
+    optimum). With
+    ``K̃ = U diag(λ) Uᵀ`` and ``h_i = (Uᵀh̃)_i``,
 
-        −2 log L_R(S) = Σ_i log(1 + λ_i S²) + c_i² / (1 + λ_i S²) + const
+        −2 log L_R(S) = Σ_i log(1 + λ_i S²) − S² h_i² / (1 + λ_i S²) + const
 
-    (:meth:`criterion`): the REML criterion of the module docstring, each term one
-    direction of the poses; those the pixels do not see (λ_i ≈ 0: the gauge) do not
-    count."""
+    (:meth:`criterion`): each term one direction of the poses; those the pixels do not
+    see (λ_i ≈ 0: the gauge) count for nothing. Exact for a linear model at its exact
+    optimum; the joint fit's last pass stops where a step would move the unknowns by
+    < 1e-4 of their σ."""
 
-    def __init__(self, J_F, r_F, q, pose, w0, d):
-        q = np.asarray(q, float)
-        other = np.setdiff1d(np.arange(q.size), pose)
-        cols = np.concatenate([other, pose])
-        Js = np.asarray(J_F, float)[:, cols] * d[cols]
-        Qm, R = np.linalg.qr(Js)
-        z = Qm.T @ np.asarray(r_F, float)
-        na = other.size
-        Rbb, zb = R[na:, na:], z[na:]
-        M = Rbb / (d[pose] * np.asarray(w0, float))
-        c = zb - Rbb @ (q[pose] / d[pose])
-        U, sv, _ = np.linalg.svd(M)
-        self.lam = sv ** 2
-        self.c2 = (U.T @ c) ** 2
+    def __init__(self, C_pose, pose_est, w0, S0_mm: float):
+        w0 = np.asarray(w0, float)
+        Cw = np.asarray(C_pose, float) * np.outer(w0, w0)
+        Ci = np.linalg.inv(0.5 * (Cw + Cw.T))
+        lam, U = np.linalg.eigh(Ci - np.eye(w0.size) / S0_mm ** 2)
+        self.lam = np.maximum(lam, 0.0)           # ≥ 0: information; rounding at the gauge
+        self.h2 = (U.T @ (Ci @ (w0 * np.asarray(pose_est, float)))) ** 2
 
     def criterion(self, log_S):
         """−2 log L_R at S = exp(log_S) mm, up to a constant; ``log_S`` scalar or array."""
         x = np.exp(2.0 * np.asarray(log_S, float))[..., None]
         a = 1.0 + self.lam * x
-        return np.sum(np.log(a) + self.c2 / a, axis=-1)
+        return np.sum(np.log(a) - x * self.h2 / a, axis=-1)
 
     def curvature(self, log_S: float) -> float:
-        """∂²(−2 log L_R)/∂(log S)² at a stationary point (there ∂/∂S² = 0)."""
+        """∂²(−2 log L_R)/∂(log S)² at S = exp(log_S) mm."""
         x = math.exp(2.0 * log_S)
         a = 1.0 + self.lam * x
-        f_xx = np.sum(-self.lam ** 2 / a ** 2 + 2.0 * self.c2 * self.lam ** 2 / a ** 3)
-        return float(4.0 * x * x * f_xx)
-
-
-def linearised(prob, q) -> Linearised:
-    """A joint problem (:class:`calib.placement_fit.JointProblem`: its ``evaluate``, ``n``,
-    ``nt``, ``o_pose``, ``prior_w``, ``sigma_mm`` and ``scale``) at ``q`` as a
-    :class:`Linearised`: every row but the pose priors' (the pixels, the rods' priors)
-    has a fixed variance."""
-    r, J = prob.evaluate(q)
-    n_pix, n_pose = sum(prob.n), 3 * prob.nt
-    keep = np.r_[0:n_pix, n_pix + n_pose:r.size]
-    return Linearised(J[keep], r[keep], q, np.arange(prob.o_pose, prob.o_pose + n_pose),
-                      prob.prior_w[:n_pose] * prob.sigma_mm, prob.scale())
+        f_x = np.sum(self.lam / a - self.h2 / a ** 2)
+        f_xx = np.sum(-self.lam ** 2 / a ** 2 + 2.0 * self.lam * self.h2 / a ** 3)
+        return float(4.0 * x * f_x + 4.0 * x * x * f_xx)
 
 
 #: Points of the coarse search over log S between the floor and the cap (ours: ~0.15 in
@@ -205,5 +189,5 @@ def kackar_harville(C, q, pose, prior_w, log_sd: float):
 
 
 __all__ = ["AUTO", "AUTO_CAP_MM", "AUTO_FLOOR_MM", "AUTO_START_MM", "GRID", "LOG_XATOL",
-           "Linearised", "check_sigma_mm", "check_sigma_or_auto", "kackar_harville", "linearised",
+           "Linearised", "check_sigma_mm", "check_sigma_or_auto", "kackar_harville",
            "redundancy", "reml_scatter"]

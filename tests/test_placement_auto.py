@@ -43,8 +43,10 @@ def _mixed(seed=0, n=60, na=4, nb=9, S_true=1.0):
     return J, y, q, np.arange(na, na + nb), w0
 
 
-def _lin(J, y, q, pose, w0):
-    return Linearised(J, J @ q - y, q, pose, w0, np.ones(q.size))
+def _lin(J, y, q, pose, w0, S0=0.7):
+    """:class:`Linearised` from the exact posterior at S0 (``q``: unused, any point)."""
+    x, C = _posterior(J, y, pose, w0, S0)
+    return Linearised(C[np.ix_(pose, pose)], x[pose], w0, S0)
 
 
 def _brute_reml(J, y, pose, w0, S):
@@ -66,12 +68,13 @@ def _posterior(J, y, pose, w0, S):
 
 
 def test_criterion_is_the_textbook_reml():
+    """From the posterior at any S0, the same criterion as the textbook one."""
     J, y, q, pose, w0 = _mixed()
-    lin = _lin(J, y, q, pose, w0)
     S = np.array([0.05, 0.3, 1.0, 3.0])
-    ours = lin.criterion(np.log(S))
     brute = np.array([_brute_reml(J, y, pose, w0, s) for s in S])
-    np.testing.assert_allclose(ours - ours[0], brute - brute[0], rtol=1e-9, atol=1e-9)
+    for S0 in (0.1, 0.7, 5.0):
+        ours = _lin(J, y, q, pose, w0, S0).criterion(np.log(S))
+        np.testing.assert_allclose(ours - ours[0], brute - brute[0], rtol=1e-9, atol=1e-8)
 
 
 def test_optimum_is_the_variance_component_fixed_point():

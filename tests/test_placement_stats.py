@@ -3,7 +3,10 @@ with the map's placement errors drawn from the very prior the fit is told (offse
 N(0, 0.3² mm²) per axis, rotation N(0, (0.3 mm / 350 mm)²) about the target's centre)
 and 0.05 px detection noise, the RMS error against the truth over Table 2's points,
 divided by the RMS of the predicted 1σ, lies in [0.9, 1.15] in X and in Y; so does the
-RMS of the estimated offsets' errors divided by their predicted σ.
+RMS of the estimated offsets' errors divided by their predicted σ. Both with S stated as
+the truth and with S estimated from the data (``"auto"``: the predicted σ is the model's
+own, the posterior at Ŝ plus the Kackar–Harville term for Ŝ's uncertainty,
+calib.placement_prior; experiments/placement_auto.py reports the same trials).
 
 Tolerance: a trial's error over the 21 points is dominated by a few calibration
 directions (the frame, its scale), so 200 trials give ~200–600 independent squares per
@@ -26,13 +29,14 @@ ROT_DEG = math.degrees(S_MM / 350.0)
 
 
 @pytest.mark.slow
-def test_rms_over_predicted_sigma_is_one():
+@pytest.mark.parametrize("stated", [S_MM, "auto"])
+def test_rms_over_predicted_sigma_is_one(stated):
     sq, pred, z2 = np.zeros(2), np.zeros(2), []
     for t in range(TRIALS):
         d = trial.analytic_data(protocol.DEFAULT_CAMERAS, SIGMA_PX, SEED, 0, t,
                                 placement_mm=S_MM, placement_rot_deg=ROT_DEG)
         m = calibrate(d.obs["wang2022p"], method="wang2022p", sigma_px=SIGMA_PX,
-                      placement_sigma_mm=S_MM)
+                      placement_sigma_mm=stated)
         p = metrics.measure_points(m, *d.u_test_px, d.points_mm, SIGMA_PX)
         sq += [np.mean(p["dX"] ** 2), np.mean(p["dY"] ** 2)]
         pred += [np.mean(p["sigma_X"] ** 2), np.mean(p["sigma_Y"] ** 2)]
