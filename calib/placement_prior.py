@@ -43,7 +43,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from .defaults import DEFAULT_PLACEMENT_SIGMA_MM
 from .errors import InputError
@@ -120,6 +119,12 @@ class Linearised:
         a = 1.0 + self.lam * x
         return np.sum(np.log(a) - x * self.h2 / a, axis=-1)
 
+    def slope(self, log_S: float) -> float:
+        """∂(−2 log L_R)/∂(log S) at S = exp(log_S) mm."""
+        x = math.exp(2.0 * log_S)
+        a = 1.0 + self.lam * x
+        return float(2.0 * x * np.sum(self.lam / a - self.h2 / a ** 2))
+
     def curvature(self, log_S: float) -> float:
         """∂²(−2 log L_R)/∂(log S)² at S = exp(log_S) mm."""
         x = math.exp(2.0 * log_S)
@@ -137,8 +142,9 @@ GRID = 64
 def reml_scatter(lin: Linearised, lo_mm: float = AUTO_FLOOR_MM, hi_mm: float = AUTO_CAP_MM):
     """The REML estimate of S on a linearised joint fit (module docstring).
 
-    A grid of :data:`GRID` values of log S, then Brent's bounded search between the least
-    grid point's neighbours.
+    A grid of :data:`GRID` values of log S brackets the global minimum between the least
+    grid point's neighbours; there a safeguarded Newton iteration on the slope (bisection
+    where a step leaves the bracket) finds it to :data:`LOG_XATOL`.
 
     Returns
     -------
@@ -148,25 +154,29 @@ def reml_scatter(lin: Linearised, lo_mm: float = AUTO_FLOOR_MM, hi_mm: float = A
         sd of log Ŝ, ``sqrt(2 / curvature)`` (``nan`` at a bound, or where the criterion
         is not convex there).
     bound : str or None
-        ``"floor"`` or ``"cap"`` when Ŝ is within 1 % of that bound, else None.
+        ``"floor"`` or ``"cap"`` when Ŝ is at that bound (the criterion still falls
+        towards it), else None.
     """
-    a, b = math.log(lo_mm), math.log(hi_mm)
-    grid = np.linspace(a, b, GRID)
+    grid = np.linspace(math.log(lo_mm), math.log(hi_mm), GRID)
     k = int(np.argmin(lin.criterion(grid)))
+    if (k == 0 and lin.slope(grid[0]) >= 0) or (k == GRID - 1 and lin.slope(grid[-1]) <= 0):
+        return float(math.exp(grid[k])), float("nan"), "floor" if k == 0 else "cap"
     lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, GRID - 1)]
-    res = minimize_scalar(lambda t: float(lin.criterion(t)), bounds=(lo, hi), method="bounded",
-                          options={"xatol": LOG_XATOL})
-    t = float(res.x)
-    for edge in (a, b):          # the bounded search never returns a bound itself
-        if float(lin.criterion(edge)) <= res.fun:
-            t = edge
-    bound = "floor" if t - a < 0.01 else "cap" if b - t < 0.01 else None
-    log_sd = float("nan")
-    if bound is None:
-        f2 = lin.curvature(t)
-        if f2 > 0:
-            log_sd = math.sqrt(2.0 / f2)
-    return math.exp(t), log_sd, bound
+    t = grid[k]
+    for _ in range(60):
+        g, c = lin.slope(t), lin.curvature(t)
+        if g > 0:
+            hi = t
+        else:
+            lo = t
+        step = -g / c if c > 0 else math.inf
+        t_new = t + step if lo < t + step < hi else 0.5 * (lo + hi)
+        if abs(t_new - t) < LOG_XATOL or hi - lo < LOG_XATOL:
+            t = t_new
+            break
+        t = t_new
+    c = lin.curvature(t)
+    return math.exp(t), math.sqrt(2.0 / c) if c > 0 else float("nan"), None
 
 
 def redundancy(h_prior) -> float:
