@@ -24,6 +24,7 @@ CALIBRATE_EPILOG = """examples:
   linescan calibrate obs.csv --out m.json --correct-bias --rig render/rig.json --method ma2014
   linescan calibrate obs.csv --out m.json --correct-bias --rig r.toml --targets targets.csv
   linescan calibrate obs.csv --out m.json --parametrisation u0_prior:20
+  linescan calibrate obs.csv --out m.json --estimate-placement
   linescan calibrate obs.csv --out m.json --estimate-placement --placement-sigma-mm 0.3
 
 OBS.csv has a header line and the columns camera (1 or 2), X_w, Y_w (mm) and
@@ -173,7 +174,8 @@ def add_placement_options(p) -> None:
                         "column; docs/method.md, 'Estimating the placement')")
     p.add_argument("--placement-sigma-mm", metavar="S", default=None,
                    help="the map's placement tolerance, mm: prior sigma of each offset per "
-                        "axis (rotation: S over the target's half-length); default 0.5")
+                        "axis (rotation: S over the target's half-length), or 'auto': "
+                        "estimated from the data (REML; docs/method.md). Default auto")
     p.add_argument("--rod-sigma-mm", metavar="S", default=None,
                    help="also fit each rod's offset on the target, with this prior sigma "
                         "(the target's precision), mm")

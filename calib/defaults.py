@@ -18,9 +18,15 @@ PLAN_BIAS_BOUND_PX = 0.1
 #: Pixel noise of Table 1's observations, px: the i.i.d. sigma whose expected reprojection
 #: RMS is Table 1's 0.40 px (sigma sqrt((56 - 8) / 56) = 0.398 px; docs/experiments.md).
 DEFAULT_SIGMA_PX = 0.43
-#: Default placement tolerance of the target's map (``--placement-sigma-mm``): prior σ of each
-#: translation's offset per axis, mm. Ours, from the issue: placing a 700 mm target by hand
-#: against stops or marks to a few tenths of a mm; the rotation's σ is S over its half-length.
+#: Default of ``--placement-sigma-mm`` (``placement_sigma_mm``): ``"auto"``, the prior σ S of
+#: the placements estimated from the data (REML, :mod:`calib.placement_prior`). Ours, from
+#: reports/placement_auto.md: it costs an exact map 0.3 % (a stated 0.5 mm: 20–33 %), is
+#: within 1–2 % of being told the true scatter at 0.1–0.5 mm, and its predicted σ holds.
+DEFAULT_PLACEMENT_SIGMA = "auto"
+#: The stated placement tolerance where ``auto`` starts (and the issue's former default),
+#: prior σ of each translation's offset per axis, mm. Ours, from the issue: placing a 700 mm
+#: target by hand against stops or marks to a few tenths of a mm; the rotation's σ is S over
+#: its half-length.
 DEFAULT_PLACEMENT_SIGMA_MM = 0.5
 #: Default least distance in ``linescan plan`` between two rods' images, px.
 PLAN_GAP_PX = 15.0

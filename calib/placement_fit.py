@@ -4,7 +4,7 @@ SYNOPSIS::
 
     import calib
     model = calib.calibrate(obs_df, method="wang2022", estimate_placement=True,
-                            placement_sigma_mm=0.5)      # = method="wang2022p"
+                            placement_sigma_mm="auto")   # = method="wang2022p"; or S in mm
     model.fit_info["placement"]["offset_mm"]             # (dx, dy) per translation, mm
     model.cross_covariance                               # cov(camera 1, camera 2), (8, 8)
 
@@ -33,7 +33,7 @@ from scipy.linalg import solve_triangular
 
 from . import lens
 from . import uncertainty as unc
-from .defaults import DEFAULT_PLACEMENT_SIGMA_MM
+from .defaults import DEFAULT_PLACEMENT_SIGMA
 from .errors import ConvergenceError, DistortionNotInvertibleError
 from .init_linear import init_camera
 from .lm import least_squares_lm
@@ -242,7 +242,7 @@ def _covariance(factor):
 
 
 def fit_placement(per_camera, layout, start, *, sigma_px=None,
-                  sigma_mm: float = DEFAULT_PLACEMENT_SIGMA_MM, rod_sigma_mm=None,
+                  sigma_mm=DEFAULT_PLACEMENT_SIGMA, rod_sigma_mm=None,
                   width_px: int = DEFAULT_WIDTH_PX, max_nfev=None):
     """The joint fit of cameras and placements (module docstring), from a wang2022 model.
 
@@ -355,8 +355,8 @@ def fit(observations, per_camera: dict, *, sigma_px=None, width_px: int = DEFAUL
     """The registry's fit of ``wang2022p`` (:class:`calib.methods.Method`).
 
     ``observations`` is the validated table (with ``translation``), ``per_camera`` its
-    arrays; ``placement_sigma_mm`` the map's tolerance S (default
-    :data:`calib.defaults.DEFAULT_PLACEMENT_SIGMA_MM`), ``rod_sigma_mm`` the target's
+    arrays; ``placement_sigma_mm`` the map's tolerance S, mm, or ``"auto"`` (the default,
+    :data:`calib.defaults.DEFAULT_PLACEMENT_SIGMA`), ``rod_sigma_mm`` the target's
     precision (None: not estimated); the rest as :func:`calib.wang2022.calibrate_arrays`.
 
     Raises
@@ -365,7 +365,7 @@ def fit(observations, per_camera: dict, *, sigma_px=None, width_px: int = DEFAUL
         No ``translation`` column, a bad σ; DegenerateDataError: a translation with
         fewer rods than its pose needs. ConvergenceError, DistortionNotInvertibleError.
     """
-    S = check_sigma_or_auto(DEFAULT_PLACEMENT_SIGMA_MM if placement_sigma_mm is None
+    S = check_sigma_or_auto(DEFAULT_PLACEMENT_SIGMA if placement_sigma_mm is None
                             else placement_sigma_mm)
     rod_s = None if rod_sigma_mm is None else check_sigma_mm(rod_sigma_mm, "rod_sigma_mm")
     layout = layout_of(observations)

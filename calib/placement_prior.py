@@ -55,7 +55,7 @@ AUTO_FLOOR_MM = 1e-3
 #: Largest S of ``auto``, mm (ours: a target 1 cm off its map is a blunder, not a
 #: tolerance; the joint fit stays linear to S ≈ 100 mm, docs/method.md).
 AUTO_CAP_MM = 10.0
-#: Where ``auto`` starts, mm: the stated default, 0.5 mm (:mod:`calib.defaults`).
+#: Where ``auto`` starts, mm: the issue's stated tolerance, 0.5 mm (:mod:`calib.defaults`).
 AUTO_START_MM = DEFAULT_PLACEMENT_SIGMA_MM
 #: Tolerance of the 1-D search in log S (ours: 1e-4 of S, far below the 3 % fixed point).
 LOG_XATOL = 1e-4

@@ -67,9 +67,11 @@ def calibrate(observations, method: str = "wang2022", sigma_px=None,
         Fit each translation's in-plane pose (offset and rotation about its rods' centre)
         with both cameras instead of trusting the map: the method ``"wang2022p"``
         (:mod:`calib.placement_fit`; same as ``method="wang2022p"``). Needs ``translation``.
-    placement_sigma_mm : float, optional
+    placement_sigma_mm : float or "auto", optional
         The map's placement tolerance S, mm: the poses' prior σ per axis (rotation: S over
-        the target's half-length); default :data:`calib.defaults.DEFAULT_PLACEMENT_SIGMA_MM`.
+        the target's half-length); ``"auto"``, the default
+        (:data:`calib.defaults.DEFAULT_PLACEMENT_SIGMA`): S estimated from the data by REML
+        (:mod:`calib.placement_prior`; recorded in ``fit_info["placement"]``).
     rod_sigma_mm : float, optional
         Also fit each rod's offset on the target, with this prior σ (the target's
         precision), mm; default: the rods stand exactly where the target's drawing says.

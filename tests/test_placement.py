@@ -101,8 +101,9 @@ def test_joint_jacobian_matches_central_differences(obs):
     assert np.max(np.abs(num - J) / scale) < 1e-6
 
 
-def test_noise_free_data_are_recovered_exactly():
-    m = calib.calibrate(_obs(0.0), estimate_placement=True)
+@pytest.mark.parametrize("S", [0.5, None])        # the former default, stated; the default
+def test_noise_free_data_are_recovered_exactly(S):
+    m = calib.calibrate(_obs(0.0), estimate_placement=True, placement_sigma_mm=S)
     for c, t in zip(m.cameras, CAMS):    # tx to ~5e-9 of its size: the flat u0–θ–tx–k0 valley
         np.testing.assert_allclose(c.to_vector(), t.to_vector(), rtol=1e-8, atol=1e-9)
     # poses and points to ~1e-7 mm: with σ̂ ~ 1e-13 px the fit weighs rounding as noise,
@@ -186,6 +187,10 @@ def test_same_as_method_name(obs):
     a = calib.calibrate(obs, estimate_placement=True)
     b = calib.calibrate(obs, method="wang2022p")
     assert a == b and a.method == "wang2022p"
+    c = calib.calibrate(obs, method="wang2022p", placement_sigma_mm="auto")
+    assert c == a and a.fit_info["placement"]["prior_sigma_mode"] == "auto"   # the default
+    d = calib.calibrate(obs, method="wang2022p", placement_sigma_mm=0.5)
+    assert d.fit_info["placement"]["prior_sigma_mode"] == "stated" and d != a
 
 
 def test_refusals(obs):
@@ -252,11 +257,12 @@ def test_crossval_runs_with_placement(obs):
     assert res.models[0].method == "wang2022p" and np.isfinite(res.chi2)
 
 
-def test_correct_bias_with_placement(obs):
+@pytest.mark.parametrize("S", [0.5, None])        # the former default, stated; the default
+def test_correct_bias_with_placement(obs, S):
     from calib.lasers import read_illumination
     ill = read_illumination("scenes/default.toml")
     m = calib.calibrate(obs, sigma_px=0.05, estimate_placement=True, correct_bias=True, rig=ill,
-                        targets=synthetic.target_points())
+                        targets=synthetic.target_points(), placement_sigma_mm=S)
     assert m.method == "wang2022p" and "placement" in m.fit_info
     assert m.fit_info["bias_correction"]["iterations"] >= 1
 
