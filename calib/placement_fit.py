@@ -41,6 +41,7 @@ from .model import DEFAULT_WIDTH_PX, N_PARAMS, CameraParams, camera_coords
 from .placement import layout_of, placement_block, pose_jacobian, rods_placed
 from .placement_prior import (
     AUTO,
+    AUTO_GROWTH,
     AUTO_START_MM,
     Linearised,
     check_sigma_mm,
@@ -294,36 +295,33 @@ def fit_placement(per_camera, layout, start, *, sigma_px=None,
     q0 = np.concatenate([start.cameras[0].to_vector(), start.cameras[1].to_vector(),
                          np.zeros(3 * layout.n_translations),
                          np.zeros(2 * layout.n_rods if rod_sigma_mm is not None else 0)])
-    auto = sigma_mm == AUTO
+    auto, q_start = sigma_mm == AUTO, q0
+    pose = np.arange(2 * N_PARAMS, 2 * N_PARAMS + 3 * layout.n_translations)
     S = AUTO_START_MM if auto else float(sigma_mm)
     est = {"mode": "auto" if auto else "stated"}
     nfev, fixed = 0, given is not None and not auto     # nothing to estimate: one pass
     for k in range(SIGMA_PASSES):
         prob = JointProblem(layout, per_camera, sigma, S, rod_sigma_mm, width_px)
-        # the first pass, from wang2022's σ̂ and S's start, only weighs the next: it stops
-        # at 0.1 σ (σ̂ moves by the square of it); every later one is a full fit
+        # the first pass (wang2022's σ̂, S's start) only weighs the next: it stops at 0.1 σ
         q, factor, n_ev = _solve(prob, q0, max_nfev, GN_GAIN_TOL if fixed or k else 1e-2)
         nfev += n_ev
         C, h = _covariance(factor)
         raw = prob.raw(q)
         if fixed:
             break
-        n1 = prob.n[0]
-        hk = (h[:n1].sum(), h[n1:n1 + prob.n[1]].sum())
+        hk = (h[:prob.n[0]].sum(), h[prob.n[0]:sum(prob.n)].sum())
         new = sigma if given is not None else tuple(
             max(float(np.sqrt(r @ r / max(n - e, 1.0))), SIGMA_FLOOR_PX)
             for (r, _, _), n, e in zip(raw, prob.n, hk))
-        pose = np.arange(prob.o_pose, prob.o_pose + 3 * prob.nt)
         reml = (reml_scatter(Linearised(C[np.ix_(pose, pose)], q[pose], prob.prior_w[:pose.size]
                                         * S, S)) if auto else (S, math.nan, None))
-        new_S = reml[0]
+        new_S = min(reml[0], AUTO_GROWTH * S)
         moved = max(abs(a / b - 1.0) for a, b in zip((*new, new_S), (*sigma, S)))
         if (k and moved < SIGMA_RTOL) or k == SIGMA_PASSES - 1:   # a full fit at its own
             break                                                  # fixed point (to 3 %)
-        sigma, S, q0 = new, new_S, q
-    pose = np.arange(prob.o_pose, prob.o_pose + 3 * prob.nt)
-    np_rows = sum(prob.n)
-    est.update(sigma_mm=S, redundancy=redundancy(h[np_rows:np_rows + pose.size]),
+        # auto: each pass from the start, as a stated S is fitted (from an optimum at another
+        sigma, S, q0 = new, new_S, q_start if auto else q   # S: a worse minimum, at times)
+    est.update(sigma_mm=S, redundancy=redundancy(h[sum(prob.n):sum(prob.n) + pose.size]),
                n=int(pose.size))
     if auto:        # Ŝ's own uncertainty, at the optimum (placement_prior.kackar_harville)
         est["log_sd"], est["bound"] = reml[1:]

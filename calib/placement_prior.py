@@ -57,6 +57,10 @@ AUTO_FLOOR_MM = 1e-3
 AUTO_CAP_MM = 10.0
 #: Where ``auto`` starts, mm: the issue's stated tolerance, 0.5 mm (:mod:`calib.defaults`).
 AUTO_START_MM = DEFAULT_PLACEMENT_SIGMA_MM
+#: Most ``auto``'s S may grow in one pass (ours: the first pass's linearisation, at the
+#: start's S, underestimates how far the poses would go; a jump to 20× S once left the joint
+#: fit unconverged at s = 5 mm, analytic; 4× reaches any S in the range in a few passes).
+AUTO_GROWTH = 4.0
 #: Tolerance of the 1-D search in log S (ours: 1e-4 of S, far below the 3 % fixed point).
 LOG_XATOL = 1e-4
 
@@ -198,6 +202,6 @@ def kackar_harville(C, q, pose, prior_w, log_sd: float):
     return C + (log_sd ** 2) * np.outer(g, g), g
 
 
-__all__ = ["AUTO", "AUTO_CAP_MM", "AUTO_FLOOR_MM", "AUTO_START_MM", "GRID", "LOG_XATOL",
-           "Linearised", "check_sigma_mm", "check_sigma_or_auto", "kackar_harville",
+__all__ = ["AUTO", "AUTO_CAP_MM", "AUTO_FLOOR_MM", "AUTO_GROWTH", "AUTO_START_MM", "GRID",
+           "LOG_XATOL", "Linearised", "check_sigma_mm", "check_sigma_or_auto", "kackar_harville",
            "redundancy", "reml_scatter"]

@@ -149,6 +149,13 @@ def test_auto_records_its_estimate_and_adds_a_rank_one_term(placed_obs, monkeypa
     plain = calib.calibrate(placed_obs, sigma_px=0.05, estimate_placement=True,
                             placement_sigma_mm="auto")
     assert plain.cameras == m.cameras                  # the same fit: only C differs
+    # with σ given, auto's last pass is the fit a stated S = Ŝ gets, bit for bit (each
+    # pass starts where a stated fit starts): the plug-in covariance
+    stated = calib.calibrate(placed_obs, sigma_px=0.05, estimate_placement=True,
+                             placement_sigma_mm=b["prior_sigma_mm"])
+    assert stated.cameras == m.cameras
+    np.testing.assert_array_equal(stated.covariance[0], plain.covariance[0])
+    np.testing.assert_array_equal(stated.cross_covariance, plain.cross_covariance)
     full = np.block([[m.covariance[0], m.cross_covariance],
                      [m.cross_covariance.T, m.covariance[1]]])
     base = np.block([[plain.covariance[0], plain.cross_covariance],
