@@ -17,7 +17,7 @@ method's protocol stands off its map by ``d ~ N(0, s² I)`` and, with
 half the 8-rod target: the prior of :mod:`calib.placement_fit`), drawn by
 :meth:`sim.as_built.AsBuilt.place`
 (the rig's ``[tolerances] map_placement_mm``, ``map_placement_rot_deg``). ``wang2022p`` is told the
-true tolerance (``placement_sigma_mm = s``; at s = 0 its default, 0.5 mm). Every arm is
+true tolerance (``placement_sigma_mm = s``; at s = 0 its default, now ``"auto"``). Every arm is
 scored by :func:`experiments.trial.evaluate`, the code path of ``linescan reproduce``.
 The rendered arm (:func:`rendered_rows`) renders the default rig with the same two
 tolerances (:func:`experiments.rendered.rendered_data`: drawn as built, detected with
@@ -378,7 +378,7 @@ def main(argv=None) -> int:
            f"{a.trials} trials per row, CPU {c1 - c0:.0f} s (with the offsets and the exact "
            f"map below); rotation {'ψ ~ N(0, (s/L)²), L = 350 mm' if rc else 'none'}; "
            f"seed {a.seed}, level i's trials are `point` i of `experiments.seeds`; wang2022p "
-           f"is told S = s (at s = 0 its default, 0.5 mm).")
+           f"is told S = s (at s = 0 its default, S estimated: 'auto').")
     if rtab is not None:
         how += (f" Rendered (`experiments.rendered.rendered_data`, scenes/default.toml with "
                 f"only the two placement tolerances set): {a.rendered_trials} trials per "
