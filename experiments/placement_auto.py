@@ -45,12 +45,15 @@ P_ARMS = {"wang2022p S=0.5": 0.5, "wang2022p S=s": None, "wang2022p auto": "auto
 
 
 def _score(d, model, sigma_px):
-    p = metrics.measure_points(model, *d.u_test_px, d.points_mm, sigma_px,
+    sigma = tuple(model.sigma_px) if sigma_px is None else sigma_px    # rendered: σ̂
+    p = metrics.measure_points(model, *d.u_test_px, d.points_mm, sigma,
                                points_map_mm=d.points_map_mm)
     return p, metrics.summarise(model, p, d.true_cameras or protocol.DEFAULT_CAMERAS)
 
 
 def _offsets(model, d, label, s, t):
+    if "placement_true" not in d.aux:            # rendered: the truth is not in the data
+        return None
     b = model.fit_info["placement"]
     draw = d.aux["placement_true"]["wang2022"]
     est, sd = np.asarray(b["offset_mm"]), np.asarray(b["offset_sigma_mm"])
@@ -92,7 +95,8 @@ def trial_arms(d, s: float, t: int, sigma_px: float = placement_study.SIGMA_PX,
             lab = "wang2022p auto plug-in"
             rows.append({"method": lab, "status": "ok", **extra, **_score(d, mp, sigma_px)[1]})
             offs.append(_offsets(mp, d, lab, s, t))
-    return [{**r, "placement_mm": float(s), "trial": t} for r in rows], offs
+    return ([{**r, "placement_mm": float(s), "trial": t} for r in rows],
+            [o for o in offs if o is not None])
 
 
 def _data(s, seed, point, t, sigma_px):
@@ -114,6 +118,28 @@ def auto_rows(errors_mm=(0.0, 0.1, 0.3, 0.5), trials: int = 50, seed: int = 15,
             rows += r
             offs += o
     return pd.DataFrame(rows), pd.concat(offs, ignore_index=True)
+
+
+def rendered_rows(errors_mm=(0.0, 0.1, 0.3, 0.5), trials: int = 6, seed: int = 15,
+                  spp: int = 64):
+    """:func:`auto_rows` on rendered data, uncorrected, σ estimated from the residuals:
+    the default rig with the two placement tolerances set, rendered and detected by
+    :func:`experiments.rendered.rendered_data` (the data of
+    :func:`experiments.placement_study.rendered_rows`: the same renders)."""
+    from . import rendered
+
+    base = rendered.load_rig()
+    rows = []
+    for i, s in enumerate(errors_mm):
+        r_s = base.with_overrides({"tolerances": {
+            "map_placement_mm": float(s),
+            "map_placement_rot_deg": math.degrees(float(s) / placement_study.HALF_LENGTH_MM)}})
+        for t in range(int(trials)):
+            d = rendered.rendered_data(r_s, spp, seed, i, t, vary_render_seed=True,
+                                       illumination=None)
+            rows += trial_arms(dataclasses.replace(d, placement_sigma_mm=None), float(s), t,
+                               None)[0]
+    return pd.DataFrame(rows), pd.DataFrame(columns=["placement_mm"])
 
 
 def table(rows: pd.DataFrame) -> pd.DataFrame:
@@ -174,11 +200,12 @@ def calibration_check(placement_mm: float = 0.3, trials: int = 200, seed: int = 
     return pd.DataFrame(out)
 
 
-def report(tab: pd.DataFrame, offs: pd.DataFrame, check, how: str) -> str:
+def report(tab: pd.DataFrame, offs: pd.DataFrame, check, how: str,
+           title: str = "") -> str:
     """The Markdown of :func:`table`, :func:`offset_lines` at 0.3 mm and
-    :func:`calibration_check`."""
-    lines = ["# The placement prior's S estimated from the data (`--placement-sigma-mm auto`)",
-             "", how, "",
+    :func:`calibration_check` (None: left out)."""
+    lines = ["# The placement prior's S estimated from the data (`--placement-sigma-mm auto`)"
+             + title, "", how, "",
              "| placement σ s (mm) | arm | RMS X (mm) | RMS Y (mm) | X / wang2022 "
              "| Y / wang2022 | pred. σ X | pred. σ Y | Ŝ mean (mm) | Ŝ RMS (mm) | Ŝ at floor "
              "| redundancy of 21 | trials |", "|---" * 13 + "|"]
@@ -190,8 +217,9 @@ def report(tab: pd.DataFrame, offs: pd.DataFrame, check, how: str) -> str:
         lines.append(f"| {r['placement_mm']:g} | {r['method']} | {r['rms_x_mm']:.4f} | "
                      f"{r['rms_y_mm']:.4f} | {r['ratio_x']:.3f} | {r['ratio_y']:.3f} | "
                      f"{r['pred_x_mm']:.4f} | {r['pred_y_mm']:.4f} {tail} {int(r['n_ok'])} |")
-    lines += ["", "Estimated offsets against the true ones at s = 0.3 mm:", ""]
-    lines += offset_lines(offs, 0.3)
+    if (offs["placement_mm"] == 0.3).any():
+        lines += ["", "Estimated offsets against the true ones at s = 0.3 mm:", ""]
+        lines += offset_lines(offs, 0.3)
     if check is not None:
         lines += [f"RMS / predicted σ at s = 0.3 mm over {int(check['trials'].max())} trials "
                   "(Table 2's 21 points; the 7 offsets per axis):", "",
@@ -210,11 +238,18 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=15)
     ap.add_argument("--calib-seed", type=int, default=1515)
     ap.add_argument("--errors-mm", type=float, nargs="+", default=[0.0, 0.1, 0.3, 0.5])
+    ap.add_argument("--rendered-trials", type=int, default=0,
+                    help="instead: rendered trials per level (uncorrected, σ estimated), "
+                         "written to placement_auto_rendered.md")
+    ap.add_argument("--spp", type=int, default=64, help="samples per pixel (rendered)")
     ap.add_argument("--report", default=None, help="folder: writes placement_auto.md there")
     a = ap.parse_args(argv)
-    if a.trials < 1 or a.calib_trials < 0:
-        print("error: --trials must be >= 1, --calib-trials >= 0", file=sys.stderr)
+    if a.trials < 1 or a.calib_trials < 0 or a.rendered_trials < 0 or a.spp < 1:
+        print("error: --trials and --spp must be >= 1, --calib-trials and --rendered-trials "
+              ">= 0", file=sys.stderr)
         return 2
+    if a.rendered_trials:
+        return _main_rendered(a)
     c0 = time.process_time()
     rows, offs = auto_rows(tuple(a.errors_mm), a.trials, a.seed)
     c1 = time.process_time()
@@ -234,6 +269,24 @@ def main(argv=None) -> int:
     text = report(table(rows), offs, check, how)
     if a.report:
         write_atomic(Path(a.report) / "placement_auto.md", text)
+    print(text)
+    return 0
+
+
+def _main_rendered(a) -> int:
+    c0 = time.process_time()
+    rows, offs = rendered_rows(tuple(a.errors_mm), a.rendered_trials, a.seed, a.spp)
+    cmd = (f"python -m experiments.placement_auto --rendered-trials {a.rendered_trials} "
+           f"--spp {a.spp} --seed {a.seed}" + (f" --report {a.report}" if a.report else ""))
+    how = (f"Made by `{cmd}`: rendered (`experiments.rendered.rendered_data`, "
+           f"scenes/default.toml with only the two placement tolerances set: the renders of "
+           f"`experiments.placement_study --rendered-trials`), {a.rendered_trials} trials per "
+           f"level at {a.spp} spp, the renderer's seed per trial, uncorrected, σ estimated from "
+           f"the residuals by every arm; CPU {time.process_time() - c0:.0f} s (renders cached). "
+           "Arms as in `reports/placement_auto.md`.")
+    text = report(table(rows), offs, None, how, ", rendered")
+    if a.report:
+        write_atomic(Path(a.report) / "placement_auto_rendered.md", text)
     print(text)
     return 0
 
