@@ -208,13 +208,15 @@ def test_refusals(obs):
         calib.calibrate(obs, placement_sigma_mm=0.3)
 
 
-def test_recovers_a_known_placement_error_and_flags_it():
-    """One translation 1.2 mm off (4 S): the fit finds it and the diagnostic flags it."""
+@pytest.mark.parametrize("S", [0.3, None])        # stated; the default, auto (Ŝ ≈ 0.27 mm)
+def test_recovers_a_known_placement_error_and_flags_it(S):
+    """One translation 1.2 mm off (4 S): the fit finds it and the diagnostic flags it; with S
+    estimated, the blunder raises Ŝ but still stands beyond 3 Ŝ."""
     def shift(pts):
         m = pts["translation"] == 4
         return pts.assign(X_w=pts["X_w"] + 1.2 * m)
     o = _obs(0.05, 3, shift)
-    m = calib.calibrate(o, sigma_px=0.05, estimate_placement=True, placement_sigma_mm=0.3)
+    m = calib.calibrate(o, sigma_px=0.05, estimate_placement=True, placement_sigma_mm=S)
     b = m.fit_info["placement"]
     d = np.asarray(b["offset_mm"])
     rel = d - d.mean(axis=0)                   # the frame's own offset is the prior's
