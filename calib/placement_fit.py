@@ -20,9 +20,9 @@ target, minimises
 motion of the whole rig and every placement together changes no pixel). The
 covariance is the inverse of the whitened normal matrix over all unknowns; the
 cameras' blocks and their cross block go into the model, so that ``measure``'s σ
-includes what the placements leave uncertain. Derivation, gauge and the limits
-S → 0 (Wang's fit) and S → ∞: ``docs/method.md``, "Estimating the placement".
-"""
+includes what the placements leave uncertain. S stated, or estimated from the data
+(``"auto"``, the default: :mod:`calib.placement_prior`). Derivation, gauge, the limits
+S → 0 (Wang's fit) and S → ∞: ``docs/method.md``, "Estimating the placement"."""
 
 from __future__ import annotations
 
