@@ -24,6 +24,7 @@ CALIBRATE_EPILOG = """examples:
   linescan calibrate obs.csv --out m.json --correct-bias --rig render/rig.json --method ma2014
   linescan calibrate obs.csv --out m.json --correct-bias --rig r.toml --targets targets.csv
   linescan calibrate obs.csv --out m.json --parametrisation u0_prior:20
+  linescan calibrate obs.csv --out m.json --estimate-placement
   linescan calibrate obs.csv --out m.json --estimate-placement --placement-sigma-mm 0.3
 
 OBS.csv has a header line and the columns camera (1 or 2), X_w, Y_w (mm) and
@@ -173,7 +174,8 @@ def add_placement_options(p) -> None:
                         "column; docs/method.md, 'Estimating the placement')")
     p.add_argument("--placement-sigma-mm", metavar="S", default=None,
                    help="the map's placement tolerance, mm: prior sigma of each offset per "
-                        "axis (rotation: S over the target's half-length); default 0.5")
+                        "axis (rotation: S over the target's half-length), or 'auto': "
+                        "estimated from the data (REML; docs/method.md). Default auto")
     p.add_argument("--rod-sigma-mm", metavar="S", default=None,
                    help="also fit each rod's offset on the target, with this prior sigma "
                         "(the target's precision), mm")
@@ -183,7 +185,7 @@ def placement_options(args) -> dict:
     """The keyword arguments of ``--estimate-placement`` for ``calibrate`` and
     ``crossval``, checked before any work (InputError naming the option)."""
     from .methods import resolve
-    from .placement_fit import check_sigma_mm
+    from .placement_prior import check_sigma_mm, check_sigma_or_auto
     est = getattr(args, "estimate_placement", False)
     S, rod = getattr(args, "placement_sigma_mm", None), getattr(args, "rod_sigma_mm", None)
     entry = resolve(args.method, est)
@@ -193,7 +195,8 @@ def placement_options(args) -> dict:
                              "--estimate-placement")
         return {}
     return {"estimate_placement": True,
-            "placement_sigma_mm": None if S is None else check_sigma_mm(S, "--placement-sigma-mm"),
+            "placement_sigma_mm": None if S is None else check_sigma_or_auto(
+                S, "--placement-sigma-mm"),
             "rod_sigma_mm": None if rod is None else check_sigma_mm(rod, "--rod-sigma-mm")}
 
 

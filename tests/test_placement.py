@@ -101,8 +101,9 @@ def test_joint_jacobian_matches_central_differences(obs):
     assert np.max(np.abs(num - J) / scale) < 1e-6
 
 
-def test_noise_free_data_are_recovered_exactly():
-    m = calib.calibrate(_obs(0.0), estimate_placement=True)
+@pytest.mark.parametrize("S", [0.5, None])        # the former default, stated; the default
+def test_noise_free_data_are_recovered_exactly(S):
+    m = calib.calibrate(_obs(0.0), estimate_placement=True, placement_sigma_mm=S)
     for c, t in zip(m.cameras, CAMS):    # tx to ~5e-9 of its size: the flat u0–θ–tx–k0 valley
         np.testing.assert_allclose(c.to_vector(), t.to_vector(), rtol=1e-8, atol=1e-9)
     # poses and points to ~1e-7 mm: with σ̂ ~ 1e-13 px the fit weighs rounding as noise,
@@ -186,6 +187,10 @@ def test_same_as_method_name(obs):
     a = calib.calibrate(obs, estimate_placement=True)
     b = calib.calibrate(obs, method="wang2022p")
     assert a == b and a.method == "wang2022p"
+    c = calib.calibrate(obs, method="wang2022p", placement_sigma_mm="auto")
+    assert c == a and a.fit_info["placement"]["prior_sigma_mode"] == "auto"   # the default
+    d = calib.calibrate(obs, method="wang2022p", placement_sigma_mm=0.5)
+    assert d.fit_info["placement"]["prior_sigma_mode"] == "stated" and d != a
 
 
 def test_refusals(obs):
@@ -203,13 +208,15 @@ def test_refusals(obs):
         calib.calibrate(obs, placement_sigma_mm=0.3)
 
 
-def test_recovers_a_known_placement_error_and_flags_it():
-    """One translation 1.2 mm off (4 S): the fit finds it and the diagnostic flags it."""
+@pytest.mark.parametrize("S", [0.3, None])        # stated; the default, auto (Ŝ ≈ 0.27 mm)
+def test_recovers_a_known_placement_error_and_flags_it(S):
+    """One translation 1.2 mm off (4 S): the fit finds it and the diagnostic flags it; with S
+    estimated, the blunder raises Ŝ but still stands beyond 3 Ŝ."""
     def shift(pts):
         m = pts["translation"] == 4
         return pts.assign(X_w=pts["X_w"] + 1.2 * m)
     o = _obs(0.05, 3, shift)
-    m = calib.calibrate(o, sigma_px=0.05, estimate_placement=True, placement_sigma_mm=0.3)
+    m = calib.calibrate(o, sigma_px=0.05, estimate_placement=True, placement_sigma_mm=S)
     b = m.fit_info["placement"]
     d = np.asarray(b["offset_mm"])
     rel = d - d.mean(axis=0)                   # the frame's own offset is the prior's
@@ -252,11 +259,12 @@ def test_crossval_runs_with_placement(obs):
     assert res.models[0].method == "wang2022p" and np.isfinite(res.chi2)
 
 
-def test_correct_bias_with_placement(obs):
+@pytest.mark.parametrize("S", [0.5, None])        # the former default, stated; the default
+def test_correct_bias_with_placement(obs, S):
     from calib.lasers import read_illumination
     ill = read_illumination("scenes/default.toml")
     m = calib.calibrate(obs, sigma_px=0.05, estimate_placement=True, correct_bias=True, rig=ill,
-                        targets=synthetic.target_points())
+                        targets=synthetic.target_points(), placement_sigma_mm=S)
     assert m.method == "wang2022p" and "placement" in m.fit_info
     assert m.fit_info["bias_correction"]["iterations"] >= 1
 
