@@ -16,8 +16,11 @@ The detector reports the centre of a rod's lit, visible surface, not its axis
 1. calibrate from the observed ``u``;
 2. predict every observation's bias ``b`` from the current cameras (all rods of its
    image: ``translation`` groups, or ``targets``);
-3. calibrate again from ``u - b``; repeat 2-3 until ``b`` changes by less than
-   ``tol_px`` (0.001 px) anywhere, at most ``max_iterations`` times.
+3. calibrate again from ``u - b``, without the rods whose spot the model flags (its
+   noise-free detection would drop them, so ``b`` is not their spot's; the detector kept
+   them only because noise moved its thresholds: glossy rods, ``docs/findings.md`` §9);
+   repeat 2-3 until ``b`` changes by less than ``tol_px`` (0.001 px) anywhere, at most
+   ``max_iterations`` times.
 
 Measurement does the same per pair: triangulate, predict the bias of a single rod at
 the point in each camera, triangulate ``u - b`` again, until the point moves by less
@@ -158,8 +161,8 @@ def _plan_by_rod(obs, targets):
 
 
 def observation_bias(cameras, obs: pd.DataFrame, ill: Illumination,
-                     targets: pd.DataFrame | None = None, plan: list | None = None
-                     ) -> np.ndarray:
+                     targets: pd.DataFrame | None = None, plan: list | None = None,
+                     ambiguous: bool = False):
     """Predicted detection bias of every row of an observations table, px, shape (N,).
 
     Parameters
@@ -178,17 +181,27 @@ def observation_bias(cameras, obs: pd.DataFrame, ill: Illumination,
         default: the rods present in ``obs`` for that translation (either camera).
     plan : list, optional
         :func:`image_plan` of ``obs`` and ``targets``, if already computed.
+    ambiguous : bool
+        Also return which rows the model flags ambiguous.
 
     Returns
     -------
     ndarray (N,)
         NaN where the model finds no spot for an observed rod (no correction is applied
         there; :func:`calibrate_corrected` counts them as ``n_unpredicted``).
+    ndarray of bool (N,)
+        Only with ``ambiguous``: rows whose spot the model's own noise-free detection
+        flags (merged with or too close to a neighbour's, :func:`calib.rod_bias.
+        predict_image`'s ``ambiguous``): their predicted bias is that of a spot the
+        detector would have dropped.
     """
     b = np.zeros(len(obs))
+    amb = np.zeros(len(obs), bool)
     for cid, rows, X, Y, pos in (image_plan(obs, targets) if plan is None else plan):
-        b[rows] = predict_image(cameras[cid], X, Y, ill).bias_px[pos]
-    return b
+        p = predict_image(cameras[cid], X, Y, ill)
+        b[rows] = p.bias_px[pos]
+        amb[rows] = p.ambiguous[pos]
+    return (b, amb) if ambiguous else b
 
 
 def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, fit,
@@ -220,7 +233,8 @@ def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, fit,
         Calibrated from ``u - b``; ``fit_info["bias_correction"]`` holds ``illumination``
         (:meth:`Illumination.to_dict`: what the correction used), ``iterations``,
         ``converged``, ``last_change_px``, ``tol_px``, ``bias_rms_px`` / ``bias_max_px``
-        (of the final correction), ``n_unpredicted`` and the ``history`` of changes.
+        (of the final correction), ``n_unpredicted``, ``n_ambiguous`` (rows left out of the
+        last fit: the model flags their spot) and the ``history`` of changes.
     """
     if not isinstance(ill, Illumination):
         raise InputError("correct_bias needs the lasers: pass rig=Illumination "
@@ -232,13 +246,15 @@ def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, fit,
     b_prev = np.zeros(len(u))
     plan = image_plan(observations, targets)
     history = []
+    n_ambiguous = 0
     converged = False
     n_iter = 0
     for n_iter in range(1, int(max_iterations) + 1):
         cams = {k: bias_camera(model, k) for k in (1, 2)}
         block = model.fit_info.get("placement")       # wang2022p: the rods as placed
-        b_raw = observation_bias(cams, observations, ill, plan=plan if block is None else
-                                 placed_plan(plan, observations["translation"], block))
+        b_raw, amb = observation_bias(cams, observations, ill, ambiguous=True,
+                                      plan=plan if block is None else
+                                      placed_plan(plan, observations["translation"], block))
         b = np.nan_to_num(b_raw, nan=0.0)
         n_unpredicted = int(np.isnan(b_raw).sum())
         change = float(np.max(np.abs(b - b_prev))) if len(b) else 0.0
@@ -247,8 +263,11 @@ def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, fit,
             converged = True
             n_iter -= 1            # this bias is the one the current model was fitted to
             break
-        model = fit(observations.assign(u=u - b))
-        b_prev = b
+        corrected = observations.assign(u=u - b)
+        # a rod the model's detection flags is one the detector drops noise-free: its
+        # predicted bias is not its spot's (docs/findings.md §9), so it is left out
+        model = fit(corrected[~amb].reset_index(drop=True) if amb.any() else corrected)
+        b_prev, n_ambiguous = b, int(amb.sum())
     info = dict(model.fit_info)
     info["bias_correction"] = {
         "illumination": ill.to_dict(), "iterations": n_iter, "converged": converged,
@@ -256,7 +275,7 @@ def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, fit,
         "history_px": [float(h) for h in history],
         "bias_rms_px": float(math.sqrt(np.mean(b_prev**2))) if len(b_prev) else 0.0,
         "bias_max_px": float(np.max(np.abs(b_prev))) if len(b_prev) else 0.0,
-        "n_unpredicted": n_unpredicted,
+        "n_unpredicted": n_unpredicted, "n_ambiguous": n_ambiguous,
     }
     return replace(model, fit_info=info)
 

@@ -257,6 +257,9 @@ def bias_correction_line(block) -> str:
     n_un = int(block.get("n_unpredicted", 0))
     if n_un:
         line += f"; {n_un} observation(s) with no predicted bias, left uncorrected"
+    n_amb = int(block.get("n_ambiguous", 0))
+    if n_amb:
+        line += f"; {n_amb} observation(s) whose spot the model flags ambiguous, left out"
     return line
 
 

@@ -197,14 +197,22 @@ def test_rod_surface_sweep_config_builds_each_finish():
     from experiments import config
     cfg = config.load_config(Path(__file__).resolve().parents[1] / "experiments"
                              / "rod_surface.toml")
-    kinds = []
+    kinds, speckle = [], {}
     for pt in cfg.points():
         rig = load_rig(overrides=pt.overrides)
         kinds.append(rig.target.surface.kind)
         assert pt.sweep.startswith(rig.target.surface.kind)
         if not rig.target.surface.is_matte:
             assert rig.target.surface.roughness_alpha == pt.x
-    assert kinds == ["matte"] + ["plastic"] * 3 + ["metal"] * 4
+        assert rig.optics.speckle == pt.sweep.endswith("_speckle")
+        speckle[pt.sweep] = rig
+    assert kinds == (["matte"] + ["plastic"] * 3 + ["metal"] * 4          # speckle-free first
+                     + ["matte"] + ["plastic"] * 2 + ["metal"] * 2)       # then with speckle
+    for name, rig in speckle.items():        # the speckle arm: the same rig, speckle on top
+        if name.endswith("_speckle"):
+            base = speckle[name.removesuffix("_speckle")].to_dict()
+            d = rig.to_dict()
+            assert d.pop("optics") != base.pop("optics") and d == base
 
 
 @pytest.mark.render

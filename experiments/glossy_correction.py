@@ -1,0 +1,266 @@
+"""Why the correction misses the floor on glossy rods: one input swapped for the truth at a time.
+
+SYNOPSIS::
+
+    nice .venv/bin/python -m experiments.glossy_correction --finishes plastic_0.2,metal_0.2 \\
+        --trials 8 --out /tmp/glossy_correction.csv
+
+For each finish of ``experiments/rod_surface.toml`` (the sweep's own rig, exposure, spp and
+seeds: trial ``k`` here is the sweep's trial ``k``) and each rendered trial, wang2022 is
+calibrated and scored on Table 2's 21 points (RMS of X and Y against the truth, mm) with
+the observed centres ``u`` corrected in several ways, each differing from the next in one
+input (the house method, ``docs/findings.md`` §9):
+
+``sweep``
+    :func:`calib.bias_correction.calibrate_corrected` and ``measure_corrected``: what the
+    sweep's corrected arm runs.
+``true_bias``
+    (a) ``u - b_nf``, one fit, no loop: ``b_nf`` is the detector's centre on a noise-free
+    render (``--nf-spp``, expected DN, no sensor noise) minus the truth, per calibration
+    rod and test rod; rods the noise-free detector flags are dropped.
+``model_true_cams``
+    (b) ``u - b`` with the bias model evaluated at the true cameras, one fit.
+``model_true_cams_drop``
+    (b) with the rods the model flags ambiguous (its own noise-free detection would drop
+    them) dropped.
+``*_test_exact``
+    the same calibration, scored with exact test pairs (the truth projected): the
+    calibration's share of the error.
+``iid_full``, ``iid_kept``, ``het_kept``
+    (d) floors: the truth plus i.i.d. N(0, σ²) on every calibration rod (``iid_full``: the
+    summary's floor), on this trial's kept rods only (``iid_kept``), and per-rod
+    N(0, s_i²) with ``s_i`` each rod's (and each test rod's) own spread over the trials
+    (``het_kept``: the heteroscedastic floor; ``s_i²`` is unbiased, so the floor's mean
+    square is unbiased too), :data:`REPS` draws per trial.
+
+It also prints (c) each rod's noise-dependent bias: its mean detected ``u`` over the trials
+minus the noise-free detection, against the standard error of that mean.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parents[1]
+#: Noise draws per trial for the synthetic floors (ours: 5 keeps their mean's SE below the
+#: rendered trials').
+REPS = 5
+#: Samples per pixel of the noise-free renders (ours: MC noise ~1/4 of the sweep's 256 spp).
+NF_SPP = 4096
+KEY = ["camera", "translation", "rod"]
+
+
+def _rms(model, u1, u2, P, corrected=False):
+    from calib.bias_correction import measure_corrected
+
+    if corrected:
+        X, Y, _ = measure_corrected(model, u1, u2, on_invalid="nan")
+    else:
+        X, Y = model.measure(u1, u2, on_invalid="nan")
+    return (math.sqrt(float(np.nanmean((X - P[:, 0]) ** 2))),
+            math.sqrt(float(np.nanmean((Y - P[:, 1]) ** 2))))
+
+
+def expected_dn(line, sensor):
+    """Noise-free DN of a radiance line: ``dark + g · exposure · L``, clipped at the ADC top
+    (``sim/noise.py``'s mean, without shot, read and quantisation noise)."""
+    dn = sensor.dark_offset_dn + sensor.gain_dn_per_e * np.minimum(
+        sensor.exposure * np.asarray(line, float), sensor.full_well_e)
+    return np.minimum(dn, 2 ** sensor.bit_depth - 1)
+
+
+def _sets(pos):
+    return [(int(t), g.sort_values("rod")[["X_w", "Y_w"]].to_numpy(float))
+            for t, g in pos.groupby("translation", sort=True)]
+
+
+def noise_free_bias(rig, pos, spp):
+    """``camera, translation, rod, b_nf`` (px): the detector (:func:`experiments.rendered.
+    detect_u`) on a noise-free ``spp`` render of every image of ``pos``, minus the truth."""
+    from sim.render import render_lines
+    from sim.truth import ground_truth
+
+    from .rendered import detect_u
+
+    sets = _sets(pos)
+    tr = ground_truth(rig, pos).set_index(KEY)["u_true"]
+    rows = []
+    for cam in rig.cameras:
+        lines = render_lines(rig, [xy for _, xy in sets], cam.id, spp=spp, seed=rig.sensor.seed)
+        for (t, xy), line in zip(sets, lines):
+            u = detect_u(rig, cam, expected_dn(line, rig.sensor), xy[:, 0], xy[:, 1])
+            rows += [(cam.id, t, r, u[r] - tr[(cam.id, t, r)]) for r in range(len(xy))]
+    return pd.DataFrame(rows, columns=[*KEY, "b_nf"])
+
+
+def model_bias(rig, pos, ill):
+    """``camera, translation, rod, b_model, model_amb``: the bias model at the true cameras."""
+    from calib.rod_bias import predict_image
+
+    rows = []
+    for t, xy in _sets(pos):
+        for cam in rig.cameras:
+            p = predict_image(cam, xy[:, 0], xy[:, 1], ill)
+            rows += [(cam.id, t, r, p.bias_px[r], bool(p.ambiguous[r])) for r in range(len(xy))]
+    return pd.DataFrame(rows, columns=[*KEY, "b_model", "model_amb"])
+
+
+def finish_tables(pt, cfg, trials, nf_spp):
+    """Every trial's calibration and test observations of one sweep point, joined with the
+    truth, the noise-free bias and the model's bias at the true cameras."""
+    from calib.lasers import illumination_from_rig
+    from sim.truth import ground_truth
+
+    from . import rendered
+
+    rig = rendered.load_rig(overrides=pt.overrides)
+    ill = illumination_from_rig(rig)
+    pos = rig.target.positions()[["translation", "rod", "X_w", "Y_w"]]
+    P = None
+    cal, test, data = [], [], []
+    for k in range(trials):
+        d = rendered.rendered_data(rig, spp=cfg.spp, seed=cfg.seed, point=pt.index, trial=k,
+                                   vary_render_seed=cfg.vary_render_seed)
+        P = d.points_mm
+        cal.append(d.obs["wang2022"].assign(trial=k))
+        for c, u in zip((1, 2), d.u_test_px):
+            test.append(pd.DataFrame({"camera": c, "translation": np.arange(len(P)), "rod": 0,
+                                      "u": u, "trial": k}))
+        data.append(d)
+    tpos = pd.DataFrame({"translation": np.arange(len(P)), "rod": 0, "X_w": P[:, 0],
+                         "Y_w": P[:, 1]})
+    out = []
+    for obs, p in ((pd.concat(cal), pos), (pd.concat(test), tpos)):
+        tr = ground_truth(rig, p)[[*KEY, "u_true"]]
+        obs = (obs.drop(columns=[c for c in ("X_w", "Y_w") if c in obs])
+               .merge(p, on=["translation", "rod"]).merge(tr, on=KEY)
+               .merge(noise_free_bias(rig, p, nf_spp), on=KEY)
+               .merge(model_bias(rig, p, ill), on=KEY))
+        out.append(obs.sort_values(["trial", *KEY], kind="stable").reset_index(drop=True))
+    return rig, ill, out[0], out[1], data
+
+
+def per_rod_sigma(df):
+    """Each rod's spread of ``u`` over the trials (ddof 1; the pooled σ where seen once)."""
+    g = df[np.isfinite(df["u"])].groupby(KEY)["u"]
+    dev = df["u"] - g.transform("mean")
+    n = g.transform("size")
+    pooled = math.sqrt(float((dev[n >= 2] ** 2).sum()) / float((g.size()[g.size() >= 2] - 1).sum()))
+    s = g.std().rename("s_px").reset_index()
+    s["s_px"] = s["s_px"].fillna(pooled)
+    return s, pooled
+
+
+def noise_dependent_bias(df):
+    """Per rod: mean over trials of ``u - u_true - b_nf`` (the noisy detector's offset from the
+    noise-free one), its RMS over rods and the RMS a zero offset would give (SE of the means)."""
+    g = df.assign(e=df["u"] - df["u_true"] - df["b_nf"]).dropna(subset=["e"]).groupby(KEY)["e"]
+    m, s, n = g.mean(), g.std(), g.size()
+    ok = n >= 2
+    return (math.sqrt(float((m[ok] ** 2).mean())),
+            math.sqrt(float((s[ok] ** 2 / n[ok]).mean())))
+
+
+def run_finish(pt, cfg, trials, nf_spp, reps=REPS):
+    """Rows ``finish, trial, arm, rms_x_mm, rms_y_mm`` (module docstring) and a dict of
+    per-finish statistics."""
+    from calib.bias_correction import calibrate_corrected
+    from calib.stereo import calibrate
+
+    from .corrected_accuracy import random_part_px
+
+    rig, ill, cal, test, data = finish_tables(pt, cfg, trials, nf_spp)
+    fit = functools.partial(calibrate, method="wang2022")
+    s_rod, _ = per_rod_sigma(cal)
+    s_test, _ = per_rod_sigma(test)
+    sigma = random_part_px([c.drop(columns="trial") for _, c in cal.groupby("trial")])["sigma_px"]
+    full = rig.target.positions()[["translation", "rod", "X_w", "Y_w"]]
+    from sim.truth import ground_truth
+    full = full.merge(ground_truth(rig, full)[[*KEY, "u_true"]], on=["translation", "rod"])
+    cols = [*KEY, "X_w", "Y_w", "u"]
+    rows = []
+    for k, d in enumerate(data):
+        P = d.points_mm
+        c = cal[cal["trial"] == k].reset_index(drop=True)
+        t = test[test["trial"] == k].sort_values(["camera", "translation"])
+        tu = {cam: t[t["camera"] == cam] for cam in (1, 2)}
+        exact = [tu[cam]["u_true"].to_numpy() for cam in (1, 2)]
+
+        def add(arm, xy, k=k):
+            rows.append({"finish": pt.sweep, "trial": k, "arm": arm,
+                         "rms_x_mm": xy[0], "rms_y_mm": xy[1]})
+
+        m = calibrate_corrected(c[cols], ill, fit, targets=d.targets["wang2022"])
+        add("sweep", _rms(m, *d.u_test_px, P, corrected=True))
+        for arm, col, drop in (("true_bias", "b_nf", False), ("model_true_cams", "b_model", False),
+                               ("model_true_cams_drop", "b_model", True)):
+            keep = np.isfinite(c[col].to_numpy(float))
+            if drop:
+                keep &= ~c["model_amb"].to_numpy(bool)
+            m = fit(c[keep].assign(u=c["u"] - c[col])[cols])
+            tt = [(tu[cam]["u"] - tu[cam][col].fillna(0.0)).to_numpy() for cam in (1, 2)]
+            add(arm, _rms(m, *tt, P))
+            add(arm + "_test_exact", _rms(m, *exact, P))
+        keep = (np.isfinite(c["b_model"]) & ~c["model_amb"]).to_numpy()
+        kept = c[keep].merge(s_rod, on=KEY)
+        st = [tu[cam].merge(s_test, on=KEY)["s_px"].to_numpy() for cam in (1, 2)]
+        rng = np.random.default_rng([cfg.seed, pt.index, k, 16])
+        for _ in range(int(reps)):
+            for arm, obs, s_cal, s_t in (
+                    ("iid_full", full, sigma, [sigma, sigma]),
+                    ("iid_kept", kept, sigma, [sigma, sigma]),
+                    ("het_kept", kept, kept["s_px"].to_numpy(), st)):
+                m = fit(obs.assign(u=obs["u_true"] + rng.normal(0.0, 1.0, len(obs)) * s_cal)[cols])
+                tt = [exact[i] + rng.normal(0.0, 1.0, len(exact[i])) * s_t[i] for i in (0, 1)]
+                add(arm, _rms(m, *tt, P))
+    nd, nd_se = noise_dependent_bias(cal)
+    ndt, ndt_se = noise_dependent_bias(test)
+    stats = {"finish": pt.sweep, "trials": trials, "sigma_px": sigma,
+             "sigma_test_px": float(np.sqrt((s_test["s_px"] ** 2).mean())),
+             "noise_bias_rms_px": nd, "noise_bias_se_px": nd_se,
+             "noise_bias_test_rms_px": ndt, "noise_bias_test_se_px": ndt_se,
+             "n_model_amb": int(cal["model_amb"].sum()), "n_obs": len(cal),
+             "model_minus_nf_rms_px": math.sqrt(float(np.nanmean(
+                 (cal["b_model"] - cal["b_nf"])[~cal["model_amb"]] ** 2))),
+             "model_minus_nf_test_rms_px": math.sqrt(float(np.nanmean(
+                 (test["b_model"] - test["b_nf"]) ** 2)))}
+    return rows, stats
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--finishes", default="plastic_0.2,metal_0.2")
+    ap.add_argument("--trials", type=int, default=8)
+    ap.add_argument("--nf-spp", type=int, default=NF_SPP)
+    ap.add_argument("--out", required=True, help="CSV of every (finish, trial, arm) row")
+    a = ap.parse_args(argv)
+    from sim.mitsuba_env import configure_llvm_path
+    configure_llvm_path()
+    from . import config as cfgmod
+
+    cfg = cfgmod.load_config(ROOT / "experiments" / "rod_surface.toml")
+    points = {p.sweep: p for p in cfg.points()}
+    rows, stats = [], []
+    for name in a.finishes.split(","):
+        r, s = run_finish(points[name], cfg, a.trials, a.nf_spp)
+        rows += r
+        stats.append(s)
+        print(pd.Series(s).to_string(), flush=True)
+        df = pd.DataFrame(r)
+        print(df.groupby("arm", sort=False)[["rms_x_mm", "rms_y_mm"]].mean().round(3)
+              .to_string(), flush=True)
+    pd.DataFrame(rows).to_csv(a.out, index=False)
+    pd.DataFrame(stats).to_csv(Path(a.out).with_suffix(".stats.csv"), index=False)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

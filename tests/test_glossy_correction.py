@@ -1,0 +1,60 @@
+"""The correction leaves out the rods whose spot its own model flags (docs/findings.md §9).
+
+On glossy rods a noisy detector keeps some spots that its noise-free run would flag (two
+glints merged with a neighbour's): the model's bias there is that of the flagged spot, not
+of what was detected (plastic at GGX alpha 0.2: -8.6 px predicted, -0.9 px detected). The
+loop of :func:`calib.bias_correction.calibrate_corrected` fits without them.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+
+from calib import synthetic
+from calib.bias_correction import calibrate_corrected, observation_bias
+from calib.lasers import illumination_from_rig
+from calib.model import project
+from calib.rig import load_rig
+from calib.stereo import calibrate
+from experiments import protocol
+
+GLOSSY = {"target.rod_surface": "plastic", "target.rod_roughness": 0.2}
+
+
+@pytest.fixture(scope="module")
+def case():
+    rig = load_rig(overrides=GLOSSY)
+    ill = illumination_from_rig(rig)
+    cams = {c.id: c for c in rig.cameras}
+    obs = synthetic.observe(rig.cameras, rig.target.positions())
+    b, amb = observation_bias(cams, obs, ill, ambiguous=True)
+    seen = np.isfinite(b)                  # rods with no spot (hidden) are not observed
+    obs, b, amb = obs[seen].reset_index(drop=True), b[seen], amb[seen]
+    # what the noisy detector returned on the flagged spots: not the model's bias
+    u = obs["u"].to_numpy() + np.where(amb, -0.9, b)
+    return rig, ill, obs.assign(u=u), amb
+
+
+def _test_error_mm(rig, model):
+    P = protocol.TEST_POINTS_MM
+    X, Y = model.measure(*(project(c, *P.T) for c in rig.cameras))
+    return float(np.max(np.hypot(X - P[:, 0], Y - P[:, 1])))
+
+
+def test_model_flags_some_rods_of_the_glossy_target(case):
+    _, _, obs, amb = case
+    assert 0 < amb.sum() < 0.1 * len(obs)
+
+
+def test_correction_leaves_them_out_and_recovers_the_truth(case):
+    rig, ill, obs, amb = case
+    fit = functools.partial(calibrate, method="wang2022")
+    m = calibrate_corrected(obs, ill, fit, targets=rig.target.positions())
+    info = m.fit_info["bias_correction"]
+    assert info["converged"]
+    assert info["n_ambiguous"] == int(amb.sum())
+    # the other rods carry the model's own bias: the loop lands on the true cameras
+    assert _test_error_mm(rig, m) < 1e-3
