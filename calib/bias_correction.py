@@ -16,9 +16,10 @@ The detector reports the centre of a rod's lit, visible surface, not its axis
 1. calibrate from the observed ``u``;
 2. predict every observation's bias ``b`` from the current cameras (all rods of its
    image: ``translation`` groups, or ``targets``);
-3. calibrate again from ``u - b``, without the rods whose spot the model flags (its
-   noise-free detection would drop them, so ``b`` is not their spot's; the detector kept
-   them only because noise moved its thresholds: glossy rods, ``docs/findings.md`` §9);
+3. calibrate again from ``u - b``, without the rods the model finds no spot for or
+   flags (its noise-free detection would drop them, so ``b`` is not their spot's; the
+   detector kept them only because noise moved its thresholds: glossy rods,
+   ``docs/findings.md`` §9);
    repeat 2-3 until ``b`` changes by less than ``tol_px`` (0.001 px) anywhere, at most
    ``max_iterations`` times.
 
@@ -40,7 +41,7 @@ from .errors import InputError, ModelFileError
 from .frozen import thaw
 from .lasers import Illumination
 from .methods import lens_model
-from .model import CameraParams
+from .model import CameraParams, camera_coords
 from .placement import placed_plan
 from .rod_bias import predict_image
 
@@ -182,7 +183,7 @@ def observation_bias(cameras, obs: pd.DataFrame, ill: Illumination,
     plan : list, optional
         :func:`image_plan` of ``obs`` and ``targets``, if already computed.
     ambiguous : bool
-        Also return which rows the model flags ambiguous.
+        Also return which rows the model cannot vouch for (below).
 
     Returns
     -------
@@ -192,15 +193,19 @@ def observation_bias(cameras, obs: pd.DataFrame, ill: Illumination,
     ndarray of bool (N,)
         Only with ``ambiguous``: rows whose spot the model's own noise-free detection
         flags (merged with or too close to a neighbour's, :func:`calib.rod_bias.
-        predict_image`'s ``ambiguous``): their predicted bias is that of a spot the
-        detector would have dropped.
+        predict_image`'s ``ambiguous``), or places further from the axis than the rod's
+        apparent radius ``alpha d / (2 Z_c)`` (a spot on the rod cannot lie off its
+        silhouette: the model's spot is a neighbour's): a spot the detector would have
+        dropped noise-free, whose predicted bias is not that of what was detected.
     """
     b = np.zeros(len(obs))
     amb = np.zeros(len(obs), bool)
     for cid, rows, X, Y, pos in (image_plan(obs, targets) if plan is None else plan):
         p = predict_image(cameras[cid], X, Y, ill)
         b[rows] = p.bias_px[pos]
-        amb[rows] = p.ambiguous[pos]
+        _, Z_c = camera_coords(cameras[cid], X[pos], Y[pos])
+        off = np.abs(p.bias_px[pos]) > 0.5 * cameras[cid].alpha_px * ill.rod_diameter_mm / Z_c
+        amb[rows] = p.ambiguous[pos] | off
     return (b, amb) if ambiguous else b
 
 
@@ -233,8 +238,9 @@ def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, fit,
         Calibrated from ``u - b``; ``fit_info["bias_correction"]`` holds ``illumination``
         (:meth:`Illumination.to_dict`: what the correction used), ``iterations``,
         ``converged``, ``last_change_px``, ``tol_px``, ``bias_rms_px`` / ``bias_max_px``
-        (of the final correction), ``n_unpredicted``, ``n_ambiguous`` (rows left out of the
-        last fit: the model flags their spot) and the ``history`` of changes.
+        (of the final correction), ``n_unpredicted``, ``n_left_out`` (rows left out of the
+        last fit: the model found no spot for them, or flagged it) and the ``history`` of
+        changes.
     """
     if not isinstance(ill, Illumination):
         raise InputError("correct_bias needs the lasers: pass rig=Illumination "
@@ -246,7 +252,8 @@ def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, fit,
     b_prev = np.zeros(len(u))
     plan = image_plan(observations, targets)
     history = []
-    n_ambiguous = 0
+    out = np.zeros(len(u), bool)             # rows left out of the fit (see the loop)
+    out_fit = out.copy()
     converged = False
     n_iter = 0
     for n_iter in range(1, int(max_iterations) + 1):
@@ -257,17 +264,20 @@ def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, fit,
                                       placed_plan(plan, observations["translation"], block))
         b = np.nan_to_num(b_raw, nan=0.0)
         n_unpredicted = int(np.isnan(b_raw).sum())
-        change = float(np.max(np.abs(b - b_prev))) if len(b) else 0.0
+        # a rod the model finds no spot for, or flags (see observation_bias), is one the
+        # detector drops noise-free: its bias is unknown, and it is left out of the fit
+        # from then on (once out, out: a flag that flips near its threshold would make
+        # the loop oscillate; docs/findings.md §9)
+        out |= amb | np.isnan(b_raw)
+        change = float(np.max(np.abs(b - b_prev)[~out])) if (~out).any() else 0.0
         history.append(change)
-        if n_iter > 1 and change < tol_px:
+        if n_iter > 1 and change < tol_px and not (out & ~out_fit).any():
             converged = True
             n_iter -= 1            # this bias is the one the current model was fitted to
             break
         corrected = observations.assign(u=u - b)
-        # a rod the model's detection flags is one the detector drops noise-free: its
-        # predicted bias is not its spot's (docs/findings.md §9), so it is left out
-        model = fit(corrected[~amb].reset_index(drop=True) if amb.any() else corrected)
-        b_prev, n_ambiguous = b, int(amb.sum())
+        model = fit(corrected[~out].reset_index(drop=True) if out.any() else corrected)
+        b_prev, out_fit = b, out.copy()
     info = dict(model.fit_info)
     info["bias_correction"] = {
         "illumination": ill.to_dict(), "iterations": n_iter, "converged": converged,
@@ -275,7 +285,7 @@ def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, fit,
         "history_px": [float(h) for h in history],
         "bias_rms_px": float(math.sqrt(np.mean(b_prev**2))) if len(b_prev) else 0.0,
         "bias_max_px": float(np.max(np.abs(b_prev))) if len(b_prev) else 0.0,
-        "n_unpredicted": n_unpredicted, "n_ambiguous": n_ambiguous,
+        "n_unpredicted": n_unpredicted, "n_left_out": int(out_fit.sum()),
     }
     return replace(model, fit_info=info)
 

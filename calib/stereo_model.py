@@ -256,10 +256,10 @@ def bias_correction_line(block) -> str:
             f"max {float(block['bias_max_px']):.3g} px")
     n_un = int(block.get("n_unpredicted", 0))
     if n_un:
-        line += f"; {n_un} observation(s) with no predicted bias, left uncorrected"
-    n_amb = int(block.get("n_ambiguous", 0))
-    if n_amb:
-        line += f"; {n_amb} observation(s) whose spot the model flags ambiguous, left out"
+        line += f"; {n_un} observation(s) with no predicted bias"
+    n_out = int(block.get("n_left_out", 0))
+    if n_out:
+        line += f"; {n_out} observation(s) with no spot or a flagged one in the model, left out"
     return line
 
 

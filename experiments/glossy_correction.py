@@ -13,7 +13,7 @@ input (the house method, ``docs/findings.md`` §9):
 
 ``sweep``
     :func:`calib.bias_correction.calibrate_corrected` and ``measure_corrected``: what the
-    sweep's corrected arm runs.
+    sweep's corrected arm runs (the loop at the estimated cameras).
 ``true_bias``
     (a) ``u - b_nf``, one fit, no loop: ``b_nf`` is the detector's centre on a noise-free
     render (``--nf-spp``, expected DN, no sensor noise) minus the truth, per calibration
@@ -21,8 +21,8 @@ input (the house method, ``docs/findings.md`` §9):
 ``model_true_cams``
     (b) ``u - b`` with the bias model evaluated at the true cameras, one fit.
 ``model_true_cams_drop``
-    (b) with the rods the model flags ambiguous (its own noise-free detection would drop
-    them) dropped.
+    (b) with the rods the corrected calibration leaves out (the model flags them, or puts
+    their spot off the rod: :func:`calib.bias_correction.observation_bias`) dropped.
 ``*_test_exact``
     the same calibration, scored with exact test pairs (the truth projected): the
     calibration's share of the error.
@@ -101,15 +101,15 @@ def noise_free_bias(rig, pos, spp):
 
 
 def model_bias(rig, pos, ill):
-    """``camera, translation, rod, b_model, model_amb``: the bias model at the true cameras."""
-    from calib.rod_bias import predict_image
+    """``camera, translation, rod, b_model, model_amb``: the bias model at the true cameras
+    (:func:`calib.bias_correction.observation_bias`; ``model_amb``: a row the corrected
+    calibration leaves out, its ``ambiguous``)."""
+    from calib.bias_correction import observation_bias
 
-    rows = []
-    for t, xy in _sets(pos):
-        for cam in rig.cameras:
-            p = predict_image(cam, xy[:, 0], xy[:, 1], ill)
-            rows += [(cam.id, t, r, p.bias_px[r], bool(p.ambiguous[r])) for r in range(len(xy))]
-    return pd.DataFrame(rows, columns=[*KEY, "b_model", "model_amb"])
+    obs = pd.concat([pos.assign(camera=cam.id) for cam in rig.cameras], ignore_index=True)
+    b, amb = observation_bias({c.id: c for c in rig.cameras}, obs.assign(u=0.0), ill,
+                              ambiguous=True)
+    return obs[KEY].assign(b_model=b, model_amb=amb)
 
 
 def finish_tables(pt, cfg, trials, nf_spp):

@@ -35,8 +35,9 @@ WITHIN = 0.15
 
 def finish_name(sweep: str, x: float) -> str:
     """The :data:`experiments.surface_validation.FINISHES` name of a sweep point (the
-    config names each sub-sweep after its finish)."""
-    return sweep
+    config names each sub-sweep after its finish; its speckle arm adds ``_speckle``, and
+    the model's residual against noise-free renders is the finish's own)."""
+    return sweep.removesuffix("_speckle")
 
 
 def floor_rows(sweep_dir, progress: bool = True) -> pd.DataFrame:
@@ -64,7 +65,7 @@ def floor_rows(sweep_dir, progress: bool = True) -> pd.DataFrame:
                .obs["wang2022"] for t in trials]
         sigma = ca.random_part_px(obs)
         chk = ca.check(rows, cameras, rig.target.positions(), sigma, cfg.seed, FLOOR_TRIALS)
-        r = {"finish": finish_name(pt.sweep, pt.x), "trials": len(trials),
+        r = {"point": pt.sweep, "finish": finish_name(pt.sweep, pt.x), "trials": len(trials),
              "detection_rms_px": float(rows["detection_rms_px"].mean()),
              "random_sigma_px": sigma["sigma_px"]}
         ok = rows[rows["status"] == "ok"]
@@ -115,7 +116,7 @@ def write(df: pd.DataFrame, path, argv) -> None:
 
     for r in df.itertuples():
         lines.append(
-            f"| {r.finish} | {r.trials} | {f(r.detection_rms_px)} | {f(r.random_sigma_px, 4)} | "
+            f"| {r.point} | {r.trials} | {f(r.detection_rms_px)} | {f(r.random_sigma_px, 4)} | "
             f"{f(r.wang2022_unc_x_mm)} / {f(r.wang2022_corr_x_mm)} | "
             f"{f(r.wang2022_unc_y_mm)} / {f(r.wang2022_corr_y_mm)} | "
             f"{f(r.ma2014_unc_x_mm)} / {f(r.ma2014_corr_x_mm)} | "

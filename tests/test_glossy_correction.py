@@ -55,6 +55,6 @@ def test_correction_leaves_them_out_and_recovers_the_truth(case):
     m = calibrate_corrected(obs, ill, fit, targets=rig.target.positions())
     info = m.fit_info["bias_correction"]
     assert info["converged"]
-    assert info["n_ambiguous"] == int(amb.sum())
+    assert info["n_left_out"] >= int(amb.sum())
     # the other rods carry the model's own bias: the loop lands on the true cameras
     assert _test_error_mm(rig, m) < 1e-3
