@@ -33,7 +33,8 @@ def case():
     b, amb = observation_bias(cams, obs, ill, ambiguous=True)
     seen = np.isfinite(b)                  # rods with no spot (hidden) are not observed
     obs, b, amb = obs[seen].reset_index(drop=True), b[seen], amb[seen]
-    # what the noisy detector returned on the flagged spots: not the model's bias
+    # what the noisy detector returned on the flagged spots: not the model's bias (the
+    # sweep's plastic 0.2 rod: -0.9 px detected, -8.6 px predicted)
     u = obs["u"].to_numpy() + np.where(amb, -0.9, b)
     return rig, ill, obs.assign(u=u), amb
 
@@ -46,7 +47,20 @@ def _test_error_mm(rig, model):
 
 def test_model_flags_some_rods_of_the_glossy_target(case):
     _, _, obs, amb = case
-    assert 0 < amb.sum() < 0.1 * len(obs)
+    assert 0 < amb.sum() < 0.15 * len(obs)
+
+
+def test_a_spot_off_the_rod_is_flagged():
+    """The sweep's steel rod at GGX alpha 0.2 (camera 1, image 6, rod 6): the model puts its
+    spot 8.4 px off the axis, beyond the rod's apparent radius (5.2 px): a neighbour's."""
+    rig = load_rig(overrides={"target.rod_surface": "metal", "target.rod_roughness": 0.2,
+                              "target.rod_eta": [2.9] * 3, "target.rod_k": [3.0] * 3})
+    ill = illumination_from_rig(rig)
+    pos = rig.target.positions().query("translation == 6").assign(camera=1, u=0.0)
+    b, amb = observation_bias({1: rig.camera(1)}, pos.reset_index(drop=True), ill,
+                              ambiguous=True)
+    assert b[6] < -8.0 and amb[6]
+    assert not amb[np.isfinite(b) & (np.abs(b) < 2.5)].any()
 
 
 def test_correction_leaves_them_out_and_recovers_the_truth(case):
