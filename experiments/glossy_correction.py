@@ -234,6 +234,51 @@ def run_finish(pt, cfg, trials, nf_spp, reps=REPS):
     return rows, stats
 
 
+#: Report order and wording of the arms.
+ARMS = {"sweep": "the sweep's corrected arm (loop at the estimated cameras)",
+        "true_bias": "(a) true bias: u - (noise-free detection - truth), one fit",
+        "true_bias_test_exact": "(a), test pairs exact",
+        "model_true_cams": "(b) model at the true cameras, every row the model predicts",
+        "model_true_cams_test_exact": "(b), test pairs exact",
+        "model_true_cams_drop": "(b) without the rows the correction leaves out",
+        "model_true_cams_drop_test_exact": "(b) without them, test pairs exact",
+        "iid_full": "(d) floor: i.i.d. σ, every rod (the summary's floor)",
+        "iid_kept": "(d) floor: i.i.d. σ, this trial's kept rods",
+        "het_kept": "(d) floor: each rod's own σ, kept rods"}
+
+
+def write_report(rows: pd.DataFrame, stats: pd.DataFrame, path, argv) -> None:
+    """``reports/glossy_correction.md``: per finish, each arm's mean ± SE over trials (X, Y)
+    and the per-finish statistics."""
+    from calib.fileio import write_atomic
+
+    lines = ["# Why the correction missed the floor on glossy rods: one input swapped at a time",
+             "", f"Made by `python -m experiments.glossy_correction {' '.join(argv)}` "
+             "(module docstring: the arms). wang2022, Table 2's RMS against the truth, mean ± "
+             "SE over the trials (the floors: over trials × draws); the sweep's rig, exposure, "
+             "256 spp and seeds (trial k is the sweep's trial k).", ""]
+    for name, g in rows.groupby("finish", sort=False):
+        st = stats[stats["finish"] == name].iloc[0]
+        lines += [f"## {name}", "",
+                  f"{int(st.trials)} trials, {int(st.n_obs)} calibration observations; random σ "
+                  f"{st.sigma_px:.4f} px (test rods {st.sigma_test_px:.4f}); noise-dependent "
+                  f"bias (each rod's mean over trials minus its noise-free detection) "
+                  f"{st.noise_bias_rms_px:.3f} px RMS against {st.noise_bias_se_px:.3f} px "
+                  f"for none (test rods {st.noise_bias_test_rms_px:.3f} / "
+                  f"{st.noise_bias_test_se_px:.3f}); model − noise-free "
+                  f"{st.model_minus_nf_rms_px:.3f} px RMS (test rods "
+                  f"{st.model_minus_nf_test_rms_px:.3f}); rows left out "
+                  f"{int(st.n_model_amb)}.", "",
+                  "| arm | X (mm) | Y (mm) | n |", "|---|---|---|---|"]
+        for arm, text in ARMS.items():
+            a = g[g["arm"] == arm]
+            se = a[["rms_x_mm", "rms_y_mm"]].std() / math.sqrt(len(a))
+            lines.append(f"| {text} | {a['rms_x_mm'].mean():.3f} ± {se['rms_x_mm']:.3f} | "
+                         f"{a['rms_y_mm'].mean():.3f} ± {se['rms_y_mm']:.3f} | {len(a)} |")
+        lines.append("")
+    write_atomic(path, "\n".join(lines))
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -241,7 +286,14 @@ def main(argv=None) -> int:
     ap.add_argument("--trials", type=int, default=8)
     ap.add_argument("--nf-spp", type=int, default=NF_SPP)
     ap.add_argument("--out", required=True, help="CSV of every (finish, trial, arm) row")
+    ap.add_argument("--report", default=str(ROOT / "reports" / "glossy_correction.md"))
+    ap.add_argument("--from-csv", action="store_true",
+                    help="report --out and its .stats.csv without computing")
     a = ap.parse_args(argv)
+    stats_path = Path(a.out).with_suffix(".stats.csv")
+    if a.from_csv:
+        write_report(pd.read_csv(a.out), pd.read_csv(stats_path), a.report, argv)
+        return 0
     from sim.mitsuba_env import configure_llvm_path
     configure_llvm_path()
     from . import config as cfgmod
@@ -258,7 +310,8 @@ def main(argv=None) -> int:
         print(df.groupby("arm", sort=False)[["rms_x_mm", "rms_y_mm"]].mean().round(3)
               .to_string(), flush=True)
     pd.DataFrame(rows).to_csv(a.out, index=False)
-    pd.DataFrame(stats).to_csv(Path(a.out).with_suffix(".stats.csv"), index=False)
+    pd.DataFrame(stats).to_csv(stats_path, index=False)
+    write_report(pd.DataFrame(rows), pd.DataFrame(stats), a.report, argv)
     return 0
 
 
