@@ -1,0 +1,92 @@
+"""The bias model's and the corrected calibration's outputs, as the reference the fast paths
+are tested against (``tests/test_bias_speed.py``).
+
+``cases()`` lists the configurations: the default rig's 8-rod target placements, lone rods
+across the field, and glossy finishes (metal, plastic at GGX 0.2 and 0.4); ``compute()``
+evaluates them with the current code. ``tests/data/bias_reference.npz`` holds what
+``compute()`` gave *before* the batched and warm-started paths were written (commit of
+branch ``biasspeed``'s first change); regenerate it only on purpose:
+
+    .venv/bin/python -m tests.bias_reference
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+REFERENCE = Path(__file__).with_name("data") / "bias_reference.npz"
+ROUGH = (("metal", 0.2), ("metal", 0.4), ("plastic", 0.2), ("plastic", 0.4))
+
+
+def illuminations():
+    """``{name: Illumination}``: the default (matte) rig and the glossy finishes of ROUGH."""
+    from calib.lasers import illumination_from_rig, read_illumination
+    from calib.rig import load_rig
+    from scenes import __file__ as scenes_init
+
+    out = {"matte": read_illumination(scenes_init.replace("__init__.py", "default.toml"))}
+    for kind, a in ROUGH:
+        over = {"rod_eta": [2.9] * 3, "rod_k": [3.0] * 3} if kind == "metal" else {}
+        out[f"{kind}{a}"] = illumination_from_rig(load_rig(overrides={"target": {
+            "rod_surface": kind, "rod_roughness": a, **over}}))
+    return out
+
+
+def images():
+    """``[(X_w (M,), Y_w (M,))]``: each placement of the 8-rod target, and 15 lone rods."""
+    from calib import synthetic
+    from calib.baselines.ma2014 import special_locations
+
+    tp = synthetic.target_points()
+    out = [(g["X_w"].to_numpy(float), g["Y_w"].to_numpy(float))
+           for _, g in tp.groupby("translation", sort=True)]
+    loc = special_locations()
+    out += [(np.array([x]), np.array([y])) for x, y in loc[["X_w", "Y_w"]].to_numpy(float)]
+    return out
+
+
+def corrected_observations(method):
+    """The benchmark's biased observations of ``method``'s protocol (truth's bias added)."""
+    from calib import synthetic
+    from calib.bias_correction import observation_bias
+    from calib.model import TABLE1
+    from experiments import protocol
+
+    ill = illuminations()["matte"]
+    obs = synthetic.observe(TABLE1, protocol.calibration_points(
+        "wang2022" if method == "wang2022p" else method))
+    return obs.assign(u=obs["u"] + observation_bias({1: TABLE1[0], 2: TABLE1[1]}, obs, ill)), ill
+
+
+def compute():
+    """``{key: ndarray}`` of the current code's outputs (see the module docstring)."""
+    from calib.model import TABLE1
+    from calib.rod_bias import predict_image
+    from calib.stereo import calibrate
+
+    out = {}
+    for name, ill in illuminations().items():
+        for i, (X, Y) in enumerate(images()):
+            if name != "matte" and i >= 7 + 3:      # glossy: the placements and 3 lone rods
+                continue
+            for cam in TABLE1:
+                r = predict_image(cam, X, Y, ill)
+                out[f"{name}/img{i}/cam{cam.id}"] = np.concatenate(
+                    [r.u_axis_px, r.u_detected_px, r.found, r.ambiguous])
+    for method in ("wang2022", "ma2014", "wang2022p"):
+        obs, ill = corrected_observations(method)
+        m = calibrate(obs, method, correct_bias=True, rig=ill)
+        bc = m.fit_info["bias_correction"]
+        out[f"corrected/{method}/params"] = np.concatenate([c.to_vector() for c in m.cameras]
+                                                           + [np.ravel(c) for c in m.lens_coeffs])
+        out[f"corrected/{method}/cov"] = np.concatenate([np.ravel(c) for c in m.covariance])
+        out[f"corrected/{method}/loop"] = np.array([bc["iterations"], bc["bias_rms_px"],
+                                                    bc["bias_max_px"]] + bc["history_px"])
+    return out
+
+
+if __name__ == "__main__":
+    np.savez_compressed(REFERENCE, **compute())
+    print(f"wrote {REFERENCE}")
