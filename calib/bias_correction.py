@@ -39,7 +39,7 @@ from .lasers import Illumination
 from .methods import lens_model
 from .model import CameraParams
 from .placement import placed_plan
-from .rod_bias import predict_image
+from .rod_bias import predict_image, predict_images
 
 #: Pairs above which :func:`measure_corrected` reads the lone-rod bias from a table.
 TABLE_ABOVE = 256
@@ -186,8 +186,15 @@ def observation_bias(cameras, obs: pd.DataFrame, ill: Illumination,
         there; :func:`calibrate_corrected` counts them as ``n_unpredicted``).
     """
     b = np.zeros(len(obs))
-    for cid, rows, X, Y, pos in (image_plan(obs, targets) if plan is None else plan):
-        b[rows] = predict_image(cameras[cid], X, Y, ill).bias_px[pos]
+    plan = image_plan(obs, targets) if plan is None else plan
+    for cid in sorted({entry[0] for entry in plan}):   # all images of a camera in one call
+        mine = [entry for entry in plan if entry[0] == cid]
+        sizes = [len(entry[2]) for entry in mine]
+        res = predict_images(cameras[cid], np.concatenate([entry[2] for entry in mine]),
+                             np.concatenate([entry[3] for entry in mine]),
+                             np.repeat(np.arange(len(mine)), sizes), ill)
+        for (_, rows, _, _, pos), off in zip(mine, np.cumsum([0] + sizes[:-1])):
+            b[rows] = res.bias_px[off + pos]
     return b
 
 

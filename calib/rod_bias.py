@@ -48,11 +48,9 @@ import math
 import warnings
 from typing import NamedTuple
 
-import numba
 import numpy as np
-from scipy import signal, special
+from scipy import signal
 
-from .beam_profile import band_irradiance
 from .detect import (
     detect_line,
     estimate_centre,
@@ -65,17 +63,14 @@ from .detect import (
 from .detector_params import DEFAULT_DETECTOR, DetectorParams
 from .errors import InputError
 from .lasers import Illumination
-from .microfacet import brdf
-from .model import CameraParams, camera_coords, jacobian_world, project
+from .model import CameraParams, project
 from .rod_matching import group_px_for, match_rods, occluded_rods
+from .rod_radiance import GLINT_SAMPLES_PER_ALPHA, N_ARC, pixel_kernel, surface_samples
 
-#: Surface samples per rod over its visible arc (midpoint rule in the surface angle).
-N_ARC = 64
-#: A glossy rod's samples over its visible arc are at least this over its GGX alpha: the
-#: lobe is ~alpha wide in the surface angle. 12.8 keeps 64 from alpha 0.2 up; at 0.05 the
-#: model moved by 0.013 px RMS from 64 to 256 samples and not at all from 256 to 1024
-#: (reports/surface_validation.csv, 16384-spp renders).
-GLINT_SAMPLES_PER_ALPHA = 12.8
+__all__ = ["CROP_MARGIN_PX", "GLINT_SAMPLES_PER_ALPHA", "N_ARC", "ImageBias", "detect_profile",
+           "pixel_kernel", "predict_image", "predict_images", "predict_profile",
+           "surface_samples"]
+
 #: Zero pixels kept on each side of the rods before detection: wider than half the
 #: detector's background window (101 px) plus its mask dilation, so cropping the line
 #: changes nothing the detector computes.
@@ -92,145 +87,24 @@ class ImageBias(NamedTuple):
     ambiguous: np.ndarray       # bool: the detector would flag it (close, merged, occluded, ...)
 
 
-@numba.njit(cache=True)
-def _clearance_kernel(A, B, owner, centres, radius):
-    out = np.empty(A.shape[0])
-    for k in range(A.shape[0]):
-        dx, dy = B[k, 0] - A[k, 0], B[k, 1] - A[k, 1]
-        L2 = dx * dx + dy * dy
-        best = np.inf
-        for m in range(centres.shape[0]):
-            if m == owner[k]:
-                continue
-            wx, wy = centres[m, 0] - A[k, 0], centres[m, 1] - A[k, 1]
-            s = min(max((wx * dx + wy * dy) / L2, 0.0), 1.0)
-            qx, qy = wx - s * dx, wy - s * dy
-            best = min(best, qx * qx + qy * qy)
-        out[k] = math.sqrt(best) - radius
-    return out
+
+def _kernel_taps(v, w, psf_sigma_px: float):
+    # each sample's share of the pixels around it: nearest pixel (K,), pixels (K, T), values
+    reach = int(math.ceil(6.0 * psf_sigma_px + 1.0))   # kernel mass lost < 1e-8
+    base = np.rint(v).astype(int)
+    m = np.arange(-reach, reach + 1)
+    idx = base[:, None] + m[None, :]
+    return base - reach, idx, w[:, None] * pixel_kernel(idx - v[:, None], psf_sigma_px)
 
 
-def _clearance(A: np.ndarray, B, owner: np.ndarray, centres: np.ndarray, radius: float):
-    """How far the segment from each A (K, 2) to B ((K, 2) or (2,)) passes outside the
-    nearest circle other than ``centres[owner[k]]``: min over circles of (distance of the
-    centre from the segment) - ``radius``, mm, shape (K,); negative where blocked."""
-    B = np.ascontiguousarray(np.broadcast_to(np.asarray(B, float), A.shape))
-    return _clearance_kernel(np.ascontiguousarray(A, dtype=float), B,
-                             np.ascontiguousarray(owner, dtype=np.int64),
-                             np.ascontiguousarray(centres, dtype=float), float(radius))
-
-
-def _clear_fraction(c: np.ndarray, n_arc: int) -> np.ndarray:
-    """Fraction of each sample's arc element that is clear, from the clearances ``c``
-    (n_rods * n_arc,) of consecutive samples: a shadow's or occluder's edge is placed within
-    its element by linear interpolation (midpoint rule error O(h^2), not O(h), at the edge)."""
-    cc = c.reshape(-1, n_arc)
-    rate = np.zeros_like(cc)
-    if n_arc > 2:     # np.gradient(cc, axis=1), the same operations, without its overhead
-        rate[:, 1:-1] = np.abs((cc[:, 2:] - cc[:, :-2]) / 2.0)
-        rate[:, 0] = np.abs(cc[:, 1] - cc[:, 0])
-        rate[:, -1] = np.abs(cc[:, -1] - cc[:, -2])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        f = np.where(rate > 0, np.clip(0.5 + cc / rate, 0.0, 1.0), (cc > 0).astype(float))
-    return f.ravel()
-
-
-def surface_samples(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int = N_ARC):
-    """Radiance-weighted samples of the visible surface of every rod of one image.
-
-    Parameters
-    ----------
-    cam : CameraParams
-    X_w, Y_w : array-like, shape (N,)
-        Rod axes in the viewing plane, mm.
-    ill : Illumination
-    n_arc : int
-        Samples per rod over its visible arc (a glossy finish: at least
-        ``GLINT_SAMPLES_PER_ALPHA / alpha``; the shapes below then hold that number).
-
-    Returns
-    -------
-    v_px : ndarray, shape (N * n_arc,)
-        Distorted pixel coordinate ``u'`` of each sample (Eq. 2, 7, 8).
-    w : ndarray, shape (N * n_arc,)
-        Its contribution to the integral of radiance over ``u'``, radiance · px.
-    rod : ndarray of int, shape (N * n_arc,)
-        The rod each sample belongs to.
-    """
-    P = np.stack([np.asarray(X_w, float).ravel(), np.asarray(Y_w, float).ravel()], axis=1)
-    n = len(P)
-    if not ill.surface.is_matte:          # resolve the lobe: >= GLINT_SAMPLES_PER_ALPHA / alpha
-        n_arc = max(n_arc, math.ceil(GLINT_SAMPLES_PER_ALPHA / ill.surface.roughness_alpha))
-    R = 0.5 * ill.rod_diameter_mm
-    C = cam.center_w_mm
-    to_cam = C - P
-    dist = np.linalg.norm(to_cam, axis=1)
-    if np.any(dist <= R):
-        raise InputError("a rod contains the camera's projection centre")
-    half = np.arccos(R / dist)                                        # visible half-arc
-    t = (np.arange(n_arc) + 0.5) / n_arc * 2.0 - 1.0                  # midpoints in (-1, 1)
-    phi = np.arctan2(to_cam[:, 1], to_cam[:, 0])[:, None] + t[None, :] * half[:, None]
-    dphi = (2.0 * half / n_arc)[:, None] * np.ones_like(phi)
-    rod = np.repeat(np.arange(n), n_arc)
-    phi, dphi = phi.ravel(), dphi.ravel()
-    nrm = np.stack([np.cos(phi), np.sin(phi)], axis=1)
-    H = P[rod] + R * nrm                                              # surface points (K, 2)
-    seen = (_clear_fraction(_clearance(H, C, rod, P, R), n_arc) if n > 1
-            else np.ones(len(H)))
-    _, Z_c = camera_coords(cam, H[:, 0], H[:, 1])
-    h_pix = Z_c / (2.0 * cam.alpha_px)
-    radiance = np.zeros(len(H))
-    glossy = not ill.surface.is_matte
-    if glossy:                                                        # unit vectors to the camera
-        to_c = (C - H) / np.linalg.norm(C - H, axis=1)[:, None]
-    for las in ill.lasers:
-        if las.power == 0:
-            continue
-        Lp = np.asarray(las.position_mm[:2], float)
-        aim = np.asarray(las.aim_mm[:2], float) - Lp
-        d_ref = float(np.linalg.norm(aim))
-        aim /= d_ref
-        v = H - Lp
-        r = np.linalg.norm(v, axis=1)
-        z = v @ aim
-        cos_n = -np.einsum("ki,ki->k", nrm, v) / r                    # n · (towards laser)
-        across = v[:, 0] * aim[1] - v[:, 1] * aim[0]
-        ok = (seen > 0) & (cos_n > 0) & (z > 0) & (np.abs(np.arctan2(across, z))
-                                                    <= math.radians(las.fan_deg) / 2.0)
-        lit = seen * (_clear_fraction(_clearance(H, Lp, rod, P, R), n_arc) if n > 1 else 1.0)
-        zz = np.where(ok, z, 1.0)
-        E = las.power * d_ref**2 / (zz * zz * (zz / np.where(ok, r, 1.0))) * cos_n
-        h_las = 0.5 * las.thickness_mm * zz / d_ref
-        o = las.offset_mm
-        if las.profile == "flat":
-            overlap = np.clip(np.minimum(h_pix, o + h_las) - np.maximum(-h_pix, o - h_las), 0,
-                              None)
-        else:
-            overlap = band_irradiance(las.profile, -h_pix - o, h_pix - o, 2.0 * h_las)
-        if glossy:                                                    # sr^-1: BRDF · irradiance
-            to_l = -v / r[:, None]
-            half = to_l + to_c
-            half /= np.linalg.norm(half, axis=1)[:, None]
-            E = E * brdf(ill.surface, ill.rod_reflectance, cos_n,
-                         np.einsum("ki,ki->k", nrm, to_c), np.einsum("ki,ki->k", nrm, half),
-                         np.einsum("ki,ki->k", to_c, half))
-        radiance += np.where(ok, lit * E * overlap / (2.0 * h_pix), 0.0)
-    if not glossy:
-        radiance /= math.pi                                           # Lambert, up to the albedo
-    J = jacobian_world(cam, H[:, 0], H[:, 1])
-    dv = np.abs(J[:, 0] * (-nrm[:, 1]) + J[:, 1] * nrm[:, 0]) * R * dphi
-    v_px = project(cam, H[:, 0], H[:, 1])
-    return v_px, radiance * dv, rod
-
-
-def pixel_kernel(x_px, sigma_px: float):
-    """Response of a pixel to a unit impulse at offset ``x_px`` from its centre: the box
-    ``[-1/2, 1/2]`` convolved with a Gaussian PSF of ``sigma_px`` (a box when 0)."""
-    x = np.asarray(x_px, float)
-    if sigma_px <= 0:
-        return ((x >= -0.5) & (x < 0.5)).astype(float)
-    s = math.sqrt(2.0) * sigma_px
-    return 0.5 * (special.erf((x + 0.5) / s) - special.erf((x - 0.5) / s))
+def _bin(start, idx, vals, rod, n: int, per_rod: bool):
+    # (lo, profile) of one image from its samples' taps (rod: 0..n-1 within the image)
+    lo = int(start.min())
+    size = int(idx.max()) - lo + 1
+    if not per_rod:
+        return lo, np.bincount((idx - lo).ravel(), vals.ravel(), minlength=size)
+    flat = (rod[:, None] * size + idx - lo).ravel()
+    return lo, np.bincount(flat, vals.ravel(), minlength=n * size).reshape(n, size)
 
 
 def predict_profile(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int = N_ARC,
@@ -245,21 +119,11 @@ def predict_profile(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int =
     """
     v, w, rod = surface_samples(cam, X_w, Y_w, ill, n_arc)
     good = np.isfinite(v) & (w > 0)
-    reach = int(math.ceil(6.0 * ill.psf_sigma_px + 1.0))   # kernel mass lost < 1e-8
     n = len(np.atleast_1d(X_w))
     if not good.any():
         return 0, np.zeros((n, 0) if per_rod else 0)
-    v, w, rod = v[good], w[good], rod[good]
-    base = np.rint(v).astype(int)
-    lo = int(base.min()) - reach
-    m = np.arange(-reach, reach + 1)
-    idx = base[:, None] + m[None, :]
-    vals = w[:, None] * pixel_kernel(idx - v[:, None], ill.psf_sigma_px)
-    size = int(idx.max()) - lo + 1
-    if not per_rod:
-        return lo, np.bincount((idx - lo).ravel(), vals.ravel(), minlength=size)
-    flat = (rod[:, None] * size + idx - lo).ravel()
-    return lo, np.bincount(flat, vals.ravel(), minlength=n * size).reshape(n, size)
+    start, idx, vals = _kernel_taps(v[good], w[good], ill.psf_sigma_px)
+    return _bin(start, idx, vals, rod[good], n, per_rod)
 
 
 def detect_profile(cam: CameraParams, line, X_w, Y_w, rod_diameter_mm: float,
@@ -369,16 +233,74 @@ def predict_image(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int = N
     ImageBias
         ``bias_px = u_detected - u_axis`` (NaN where the detector finds no spot for the rod).
     """
+    X_w, Y_w = _check_rods(X_w, Y_w)
+    return predict_images(cam, X_w, Y_w, np.zeros(len(X_w), int), ill, n_arc, path, params)
+
+
+def _check_rods(X_w, Y_w):
     X_w = np.atleast_1d(np.asarray(X_w, float))
     Y_w = np.atleast_1d(np.asarray(Y_w, float))
     if X_w.shape != Y_w.shape or X_w.ndim != 1 or not np.all(np.isfinite(X_w) & np.isfinite(Y_w)):
         raise InputError("rod positions must be two finite 1-D arrays of equal length")
+    return X_w, Y_w
+
+
+def predict_images(cam: CameraParams, X_w, Y_w, image, ill: Illumination, n_arc: int = N_ARC,
+                   path: str = "fast", params: DetectorParams = DEFAULT_DETECTOR) -> ImageBias:
+    """:func:`predict_image` of many images of one camera in one call (a calibration's
+    placements): the surface of all their rods is sampled and spread over the pixels at
+    once, then each image's line is detected on its own. Each rod's result is that of
+    ``predict_image(cam, X_w[image == i], Y_w[image == i], ...)`` for its image ``i``.
+
+    Parameters
+    ----------
+    X_w, Y_w : array-like, shape (N,)
+        Every rod of every image, mm.
+    image : array-like of int, shape (N,)
+        The image each rod stands in (rods of one image shade and hide each other).
+    ill, n_arc, path, params :
+        As :func:`predict_image`.
+
+    Returns
+    -------
+    ImageBias
+        Arrays of shape (N,), in the order of ``X_w``.
+    """
+    X_w, Y_w = _check_rods(X_w, Y_w)
+    image = np.asarray(image).ravel()
+    if image.shape != X_w.shape:
+        raise InputError("image must hold one label per rod")
     if path not in ("fast", "detect"):
         raise InputError(f"path must be 'fast' or 'detect', got {path!r}")
-    u_axis = project(cam, X_w, Y_w)
+    order = np.argsort(image, kind="stable")          # each image's rods together
+    Xs, Ys, img = X_w[order], Y_w[order], image[order]
+    _, first = np.unique(img, return_index=True)
+    bounds = np.append(first, len(img))
+    v, w, rod = surface_samples(cam, Xs, Ys, ill, n_arc, image=img)
+    good = np.isfinite(v) & (w > 0)
+    rod = rod[good]
+    start, idx, vals = _kernel_taps(v[good], w[good], ill.psf_sigma_px)
+    u_axis = project(cam, Xs, Ys)
+    cols = [np.empty(len(Xs)) for _ in range(3)] + [np.empty(len(Xs), bool) for _ in range(2)]
+    for r0, r1 in zip(bounds[:-1], bounds[1:]):
+        s0, s1 = np.searchsorted(rod, (r0, r1))
+        n = int(r1 - r0)
+        lo, own = ((0, np.zeros((n, 0))) if s0 == s1 else
+                   _bin(start[s0:s1], idx[s0:s1], vals[s0:s1], rod[s0:s1] - r0, n, True))
+        res = _from_profile(cam, Xs[r0:r1], Ys[r0:r1], ill, lo, own, u_axis[r0:r1], path,
+                            params)
+        for col, val in zip(cols, res):
+            col[r0:r1] = val
+    out = [np.empty_like(c) for c in cols]
+    for o, c in zip(out, cols):
+        o[order] = c
+    return ImageBias(*out)
+
+
+def _from_profile(cam, X_w, Y_w, ill, lo, own, u_axis, path, params):
+    # predict_image on one image whose per-rod profile (lo, own) is known
     n = len(X_w)
     nan = np.full(n, np.nan)
-    lo, own = predict_profile(cam, X_w, Y_w, ill, n_arc, per_rod=True)
     if own.size == 0 or own.max() <= 0:
         return ImageBias(u_axis, nan, nan, np.zeros(n, bool), np.zeros(n, bool))
     if path == "fast" and ill.surface.is_matte:      # glossy rods: always the detector

@@ -1,0 +1,202 @@
+"""The radiance a line-scan camera records off the rods: samples of their lit, visible surface.
+
+SYNOPSIS::
+
+    from calib.rod_radiance import surface_samples, pixel_kernel
+    v_px, w, rod = surface_samples(cam, X_w_mm, Y_w_mm, ill)        # one image's rods
+    v_px, w, rod = surface_samples(cam, X_w_mm, Y_w_mm, ill, image=labels)   # many images
+
+The physics of :mod:`calib.rod_bias` (its module docstring lists it): which surface points
+each camera sees, which each laser lights (with neighbour shadowing), their radiance
+(Lambert, or the BRDF of :func:`calib.microfacet.brdf`), and the Jacobian ``dv/dphi`` of
+Eq. 2, 7, 8 that turns the integral over the surface angle into one over the pixel
+coordinate. ``image`` groups rods into independent images (the placements of a
+calibration): rods shade and hide only rods of their own image, so that all images of
+one camera are sampled in one call, element for element as one call per image.
+Units and frames: ``docs/conventions.md``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from scipy import special
+
+from .beam_profile import band_irradiance
+from .errors import InputError
+from .lasers import Illumination
+from .microfacet import brdf
+from .model import CameraParams, camera_coords, jacobian_world, project
+
+#: Surface samples per rod over its visible arc (midpoint rule in the surface angle).
+N_ARC = 64
+#: A glossy rod's samples over its visible arc are at least this over its GGX alpha: the
+#: lobe is ~alpha wide in the surface angle. 12.8 keeps 64 from alpha 0.2 up; at 0.05 the
+#: model moved by 0.013 px RMS from 64 to 256 samples and not at all from 256 to 1024
+#: (reports/surface_validation.csv, 16384-spp renders).
+GLINT_SAMPLES_PER_ALPHA = 12.8
+
+
+@numba.njit(cache=True)
+def _clearance_kernel(A, B, owner, centres, radius, image):
+    out = np.empty(A.shape[0])
+    for k in range(A.shape[0]):
+        dx, dy = B[k, 0] - A[k, 0], B[k, 1] - A[k, 1]
+        L2 = dx * dx + dy * dy
+        best = np.inf
+        for m in range(centres.shape[0]):
+            if m == owner[k] or image[m] != image[owner[k]]:
+                continue
+            wx, wy = centres[m, 0] - A[k, 0], centres[m, 1] - A[k, 1]
+            s = min(max((wx * dx + wy * dy) / L2, 0.0), 1.0)
+            qx, qy = wx - s * dx, wy - s * dy
+            best = min(best, qx * qx + qy * qy)
+        out[k] = math.sqrt(best) - radius
+    return out
+
+
+def _clearance(A: np.ndarray, B, owner: np.ndarray, centres: np.ndarray, radius: float,
+               image: np.ndarray):
+    """How far the segment from each A (K, 2) to B ((K, 2) or (2,)) passes outside the
+    nearest circle other than ``centres[owner[k]]`` of the same ``image`` (labels (M,)):
+    min over circles of (distance of the centre from the segment) - ``radius``, mm,
+    shape (K,); negative where blocked, inf where the image holds no other circle."""
+    B = np.ascontiguousarray(np.broadcast_to(np.asarray(B, float), A.shape))
+    return _clearance_kernel(np.ascontiguousarray(A, dtype=float), B,
+                             np.ascontiguousarray(owner, dtype=np.int64),
+                             np.ascontiguousarray(centres, dtype=float), float(radius),
+                             np.ascontiguousarray(image, dtype=np.int64))
+
+
+def _clear_fraction(c: np.ndarray, n_arc: int) -> np.ndarray:
+    """Fraction of each sample's arc element that is clear, from the clearances ``c``
+    (n_rods * n_arc,) of consecutive samples: a shadow's or occluder's edge is placed within
+    its element by linear interpolation (midpoint rule error O(h^2), not O(h), at the edge)."""
+    cc = c.reshape(-1, n_arc)
+    rate = np.zeros_like(cc)
+    if n_arc > 2:     # np.gradient(cc, axis=1), the same operations, without its overhead
+        rate[:, 1:-1] = np.abs((cc[:, 2:] - cc[:, :-2]) / 2.0)
+        rate[:, 0] = np.abs(cc[:, 1] - cc[:, 0])
+        rate[:, -1] = np.abs(cc[:, -1] - cc[:, -2])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = np.where(rate > 0, np.clip(0.5 + cc / rate, 0.0, 1.0), (cc > 0).astype(float))
+    return f.ravel()
+
+
+def surface_samples(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int = N_ARC,
+                    image=None):
+    """Radiance-weighted samples of the visible surface of every rod of one image.
+
+    Parameters
+    ----------
+    cam : CameraParams
+    X_w, Y_w : array-like, shape (N,)
+        Rod axes in the viewing plane, mm.
+    ill : Illumination
+    n_arc : int
+        Samples per rod over its visible arc (a glossy finish: at least
+        ``GLINT_SAMPLES_PER_ALPHA / alpha``; the shapes below then hold that number).
+    image : array-like of int, shape (N,), optional
+        Which image each rod stands in: rods shade and hide only the rods of their own
+        image (default: all in one). Each sample is the same as from a call per image.
+
+    Returns
+    -------
+    v_px : ndarray, shape (N * n_arc,)
+        Distorted pixel coordinate ``u'`` of each sample (Eq. 2, 7, 8).
+    w : ndarray, shape (N * n_arc,)
+        Its contribution to the integral of radiance over ``u'``, radiance · px.
+    rod : ndarray of int, shape (N * n_arc,)
+        The rod each sample belongs to.
+    """
+    P = np.stack([np.asarray(X_w, float).ravel(), np.asarray(Y_w, float).ravel()], axis=1)
+    n = len(P)
+    if not ill.surface.is_matte:          # resolve the lobe: >= GLINT_SAMPLES_PER_ALPHA / alpha
+        n_arc = max(n_arc, math.ceil(GLINT_SAMPLES_PER_ALPHA / ill.surface.roughness_alpha))
+    R = 0.5 * ill.rod_diameter_mm
+    C = cam.center_w_mm
+    to_cam = C - P
+    dist = np.linalg.norm(to_cam, axis=1)
+    if np.any(dist <= R):
+        raise InputError("a rod contains the camera's projection centre")
+    half = np.arccos(R / dist)                                        # visible half-arc
+    t = (np.arange(n_arc) + 0.5) / n_arc * 2.0 - 1.0                  # midpoints in (-1, 1)
+    phi = np.arctan2(to_cam[:, 1], to_cam[:, 0])[:, None] + t[None, :] * half[:, None]
+    dphi = (2.0 * half / n_arc)[:, None] * np.ones_like(phi)
+    rod = np.repeat(np.arange(n), n_arc)
+    phi, dphi = phi.ravel(), dphi.ravel()
+    nrm = np.stack([np.cos(phi), np.sin(phi)], axis=1)
+    H = P[rod] + R * nrm                                              # surface points (K, 2)
+    img = np.zeros(n, np.int64) if image is None else np.asarray(image, np.int64).ravel()
+    if img.shape != (n,):
+        raise InputError("image must hold one label per rod")
+    labels, count = np.unique(img, return_counts=True)
+    # samples whose image holds another rod (the others are never shaded nor hidden)
+    shared = np.repeat(count[np.searchsorted(labels, img)] > 1, n_arc)
+    any_shared = bool(shared.any())
+
+    def clear(B):
+        if not any_shared:
+            return np.ones(len(H))
+        with np.errstate(invalid="ignore"):         # inf - inf of a lone rod's samples
+            f = _clear_fraction(_clearance(H, B, rod, P, R, img), n_arc)
+        return np.where(shared, f, 1.0)
+
+    seen = clear(C)
+    _, Z_c = camera_coords(cam, H[:, 0], H[:, 1])
+    h_pix = Z_c / (2.0 * cam.alpha_px)
+    radiance = np.zeros(len(H))
+    glossy = not ill.surface.is_matte
+    if glossy:                                                        # unit vectors to the camera
+        to_c = (C - H) / np.linalg.norm(C - H, axis=1)[:, None]
+    for las in ill.lasers:
+        if las.power == 0:
+            continue
+        Lp = np.asarray(las.position_mm[:2], float)
+        aim = np.asarray(las.aim_mm[:2], float) - Lp
+        d_ref = float(np.linalg.norm(aim))
+        aim /= d_ref
+        v = H - Lp
+        r = np.linalg.norm(v, axis=1)
+        z = v @ aim
+        cos_n = -np.einsum("ki,ki->k", nrm, v) / r                    # n · (towards laser)
+        across = v[:, 0] * aim[1] - v[:, 1] * aim[0]
+        ok = (seen > 0) & (cos_n > 0) & (z > 0) & (np.abs(np.arctan2(across, z))
+                                                    <= math.radians(las.fan_deg) / 2.0)
+        lit = seen * clear(Lp)
+        zz = np.where(ok, z, 1.0)
+        E = las.power * d_ref**2 / (zz * zz * (zz / np.where(ok, r, 1.0))) * cos_n
+        h_las = 0.5 * las.thickness_mm * zz / d_ref
+        o = las.offset_mm
+        if las.profile == "flat":
+            overlap = np.clip(np.minimum(h_pix, o + h_las) - np.maximum(-h_pix, o - h_las), 0,
+                              None)
+        else:
+            overlap = band_irradiance(las.profile, -h_pix - o, h_pix - o, 2.0 * h_las)
+        if glossy:                                                    # sr^-1: BRDF · irradiance
+            to_l = -v / r[:, None]
+            half = to_l + to_c
+            half /= np.linalg.norm(half, axis=1)[:, None]
+            E = E * brdf(ill.surface, ill.rod_reflectance, cos_n,
+                         np.einsum("ki,ki->k", nrm, to_c), np.einsum("ki,ki->k", nrm, half),
+                         np.einsum("ki,ki->k", to_c, half))
+        radiance += np.where(ok, lit * E * overlap / (2.0 * h_pix), 0.0)
+    if not glossy:
+        radiance /= math.pi                                           # Lambert, up to the albedo
+    J = jacobian_world(cam, H[:, 0], H[:, 1])
+    dv = np.abs(J[:, 0] * (-nrm[:, 1]) + J[:, 1] * nrm[:, 0]) * R * dphi
+    v_px = project(cam, H[:, 0], H[:, 1])
+    return v_px, radiance * dv, rod
+
+
+def pixel_kernel(x_px, sigma_px: float):
+    """Response of a pixel to a unit impulse at offset ``x_px`` from its centre: the box
+    ``[-1/2, 1/2]`` convolved with a Gaussian PSF of ``sigma_px`` (a box when 0)."""
+    x = np.asarray(x_px, float)
+    if sigma_px <= 0:
+        return ((x >= -0.5) & (x < 0.5)).astype(float)
+    s = math.sqrt(2.0) * sigma_px
+    return 0.5 * (special.erf((x + 0.5) / s) - special.erf((x - 0.5) / s))
+
