@@ -158,10 +158,16 @@ def _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill, params):
     u = np.full(n, np.nan)
     amb = np.zeros(n, bool)
     has = own.max(axis=1, initial=0.0) > 0
-    peak = np.array([int(np.argmax(prof * (o > 0))) if h else -1 for o, h in zip(own, has)])
+    peak = np.where(has, np.argmax(prof * (own > 0), axis=1), -1)
     order = [j for j in np.argsort(peak) if has[j]]
     occ = occluded_rods(cam, X_w, Y_w, ill.rod_diameter_mm) if n > 1 else np.zeros(n, bool)
     W = prof.size
+    # per pair of neighbouring spots (both calls are symmetric in the two): the valley
+    # between them, which limits both windows, and whether they are close or merged
+    pk = [int(peak[j]) for j in order]
+    valley = [valley_index(prof, pk[k], pk[k + 1]) for k in range(len(pk) - 1)]
+    pair_flag = [bool(neighbour_flag(prof, pk[k], pk[k + 1], params))
+                 for k in range(len(pk) - 1)]
     for k, j in enumerate(order):
         i = peak[j]
         h = prof[i]
@@ -176,18 +182,14 @@ def _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill, params):
             # the line's maximum over this rod's faint tail is a neighbour's spot (a rod
             # half out of a laser sheet beside a bright one): the detector's call too
             return None
-        left = peak[order[k - 1]] if k > 0 else None
-        right = peak[order[k + 1]] if k < len(order) - 1 else None
-        lim_lo = 0 if left is None else valley_index(prof, left, i)
-        lim_hi = W - 1 if right is None else valley_index(prof, i, right)
+        lim_lo = valley[k - 1] if k > 0 else 0
+        lim_hi = valley[k] if k < len(order) - 1 else W - 1
         a, b = spot_window(prof, max(a, lim_lo), min(b, lim_hi), lim_lo, lim_hi, t,
                            params.window_margin_px)
         if a > b:
             return None
         u[j] = lo + estimate_centre(prof[a:b + 1], np.arange(a, b + 1), ill.estimator, i - a)
-        for q in (k - 1, k + 1):
-            if 0 <= q < len(order) and neighbour_flag(prof, i, peak[order[q]], params):
-                amb[j] = True
+        amb[j] = (k > 0 and pair_flag[k - 1]) or (k < len(order) - 1 and pair_flag[k])
         if lo + a <= 0 or lo + b >= cam.width_px - 1:
             amb[j] = True
     if len(order) >= 3:               # two spots merged into one maximum ("wide")
