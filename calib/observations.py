@@ -170,6 +170,46 @@ def validate_observations(df, *, width_px: int | None = DEFAULT_WIDTH_PX,
     return out
 
 
+def replace_u(df, per_camera: dict, u_px, *, width_px: int | None = DEFAULT_WIDTH_PX) -> dict:
+    """:func:`validate_observations` of ``df`` with its ``u`` replaced by ``u_px``, from the
+    arrays ``per_camera`` that it gave for ``df``: only the new ``u`` is checked (finite, on
+    the sensor, not constant per camera); ``camera``, ``X_w``, ``Y_w`` are those already
+    checked. The bias-correction loop refits the same table with ``u - b``, px.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        The table ``per_camera`` was validated from.
+    per_camera : dict
+        ``validate_observations(df)``.
+    u_px : array-like, shape (len(df),)
+        The new pixel coordinates, px.
+
+    Returns
+    -------
+    dict
+        ``{camera_id: (X_w, Y_w, u)}``, equal to ``validate_observations(df.assign(u=u_px))``.
+    """
+    u = np.asarray(u_px, dtype=float)
+    if u.shape != (len(df),) or not np.all(np.isfinite(u)):
+        raise InputError("corrected u must be finite, one per observation")
+    if width_px is not None:
+        off = (u < -0.5) | (u > width_px - 0.5)
+        if off.any():
+            i = int(np.flatnonzero(off)[0])
+            raise InputError(f"u = {u[i]} at {_where(i, None)} is off the sensor "
+                             f"[-0.5, {width_px - 0.5}] px ({int(off.sum())} such rows)")
+    cam = df["camera"].to_numpy(float)
+    out = {}
+    for cid in (1, 2):
+        uk = u[np.flatnonzero(cam == cid)]
+        if np.ptp(uk) == 0.0:
+            raise DegenerateDataError(f"camera {cid}: all u are equal ({uk[0]}): "
+                                      "the camera sees no variation")
+        out[cid] = (per_camera[cid][0], per_camera[cid][1], uk)
+    return out
+
+
 def _check_duplicates(cid, X, Y, rows, source):
     order = np.lexsort((Y, X))
     same = (np.diff(X[order]) == 0.0) & (np.diff(Y[order]) == 0.0)

@@ -24,7 +24,7 @@ from dataclasses import replace
 from . import calibrated_field, methods
 from .errors import InputError
 from .model import DEFAULT_WIDTH_PX, PARAM_NAMES
-from .observations import check_targets, validate_observations
+from .observations import check_targets, replace_u, validate_observations
 from .parametrisation import parse as parse_parametrisation
 from .stereo_model import StereoModel
 from .wang2022 import calibrate_arrays
@@ -106,16 +106,27 @@ def calibrate(observations, method: str = "wang2022", sigma_px=None,
         ill = read_illumination(rig) if isinstance(rig, str | bytes) or hasattr(
             rig, "__fspath__") else rig
 
-        def fit(obs):
-            return calibrate(obs, method=entry.name, sigma_px=sigma_px, width_px=width_px,
-                             parametrisation=par, **placement_kw)
-        return calibrate_corrected(observations, ill, fit, targets=targets)
+        per_camera = validate_observations(observations, width_px=width_px)
+        field = calibrated_field.of(observations)       # the same points in every refit
+
+        def refit(obs):                                  # the same table, u - b
+            per = replace_u(observations, per_camera, obs["u"].to_numpy(float),
+                            width_px=width_px)
+            return _run(entry, obs, per, field, sigma_px, width_px, par, placement_kw)
+        return calibrate_corrected(observations, ill, refit, targets=targets,
+                                   initial=_run(entry, observations, per_camera, field,
+                                                sigma_px, width_px, par, placement_kw))
     per_camera = validate_observations(observations, width_px=width_px)
+    return _run(entry, observations, per_camera, calibrated_field.of(observations), sigma_px,
+                width_px, par, placement_kw)
+
+
+def _run(entry, observations, per_camera, field, sigma_px, width_px, par, placement_kw):
+    # the method's fit on validated arrays; field: where the calibration points stood
+    # (calib.calibrated_field: measure flags points far outside it)
     model = entry.run(observations, per_camera, sigma_px=sigma_px, width_px=width_px,
                       parametrisation=par if entry.parametrisations else None, **placement_kw)
-    # where the calibration points stood: measure flags points far outside it
-    return replace(model, fit_info={**model.fit_info,
-                                    "field_mm": calibrated_field.of(observations)})
+    return replace(model, fit_info={**model.fit_info, "field_mm": field})
 
 
 __all__ = ["METHODS", "PARAM_NAMES", "StereoModel", "calibrate", "calibrate_arrays"]
