@@ -49,7 +49,7 @@ import warnings
 from typing import NamedTuple
 
 import numpy as np
-from scipy import signal
+from scipy import signal, special
 
 from .detect import (
     detect_line,
@@ -94,7 +94,13 @@ def _kernel_taps(v, w, psf_sigma_px: float):
     base = np.rint(v).astype(int)
     m = np.arange(-reach, reach + 1)
     idx = base[:, None] + m[None, :]
-    return base - reach, idx, w[:, None] * pixel_kernel(idx - v[:, None], psf_sigma_px)
+    if psf_sigma_px <= 0:
+        return base - reach, idx, w[:, None] * pixel_kernel(idx - v[:, None], psf_sigma_px)
+    # pixel_kernel's two erf terms, each pixel edge's once: its upper edge is the next
+    # pixel's lower one (equal to the definition to rounding, ~1e-16 of a sample's weight)
+    edge = special.erf((np.append(idx - 0.5, idx[:, -1:] + 0.5, axis=1) - v[:, None])
+                       / (math.sqrt(2.0) * psf_sigma_px))
+    return base - reach, idx, w[:, None] * (0.5 * (edge[:, 1:] - edge[:, :-1]))
 
 
 def _bin(start, idx, vals, rod, n: int, per_rod: bool):
