@@ -40,13 +40,13 @@ GLINT_SAMPLES_PER_ALPHA = 12.8
 
 
 @numba.njit(cache=True)
-def _clearance_kernel(A, B, owner, centres, radius, image):
+def _clearance_kernel(A, B, owner, centres, radius, image, first, stop):
     out = np.empty(A.shape[0])
     for k in range(A.shape[0]):
         dx, dy = B[k, 0] - A[k, 0], B[k, 1] - A[k, 1]
         L2 = dx * dx + dy * dy
         best = np.inf
-        for m in range(centres.shape[0]):
+        for m in range(first[owner[k]], stop[owner[k]]):
             if m == owner[k] or image[m] != image[owner[k]]:
                 continue
             wx, wy = centres[m, 0] - A[k, 0], centres[m, 1] - A[k, 1]
@@ -64,10 +64,18 @@ def _clearance(A: np.ndarray, B, owner: np.ndarray, centres: np.ndarray, radius:
     min over circles of (distance of the centre from the segment) - ``radius``, mm,
     shape (K,); negative where blocked, inf where the image holds no other circle."""
     B = np.ascontiguousarray(np.broadcast_to(np.asarray(B, float), A.shape))
+    image = np.ascontiguousarray(image, dtype=np.int64)
+    M = image.size
+    first, stop = np.zeros(M, np.int64), np.full(M, M, np.int64)
+    starts = np.flatnonzero(np.diff(image, prepend=image[:1] - 1))
+    if np.unique(image[starts]).size == starts.size:     # each image's rods in one run:
+        ends = np.append(starts[1:], M)                  # only they are looked at
+        run = np.repeat(np.arange(starts.size), np.diff(np.append(starts, M)))
+        first, stop = starts[run], ends[run]
     return _clearance_kernel(np.ascontiguousarray(A, dtype=float), B,
                              np.ascontiguousarray(owner, dtype=np.int64),
                              np.ascontiguousarray(centres, dtype=float), float(radius),
-                             np.ascontiguousarray(image, dtype=np.int64))
+                             image, first, stop)
 
 
 def _clear_fraction(c: np.ndarray, n_arc: int) -> np.ndarray:
