@@ -179,7 +179,7 @@ def _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill, params):
         h = prof[i]
         t = window_threshold(0.0, h, params)          # noise-free: the relative threshold
         sup = np.flatnonzero(own[j] >= t)
-        if sup.size == 0 or np.any(np.diff(sup) > 1):
+        if sup.size == 0 or sup[-1] - sup[0] + 1 != sup.size:     # not one run of pixels
             # a sliver under a neighbour's spot, or humps split by a dark gap: whether the
             # detector finds or groups them is the detector's call (the caller runs it)
             return None
