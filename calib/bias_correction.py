@@ -17,7 +17,12 @@ The detector reports the centre of a rod's lit, visible surface, not its axis
 2. predict every observation's bias ``b`` from the current cameras (all rods of its
    image: ``translation`` groups, or ``targets``);
 3. calibrate again from ``u - b``; repeat 2-3 until ``b`` changes by less than
-   ``tol_px`` (0.001 px) anywhere, at most ``max_iterations`` times.
+   ``tol_px`` (0.001 px) anywhere, at most ``max_iterations`` times. The last check is
+   skipped when the loop's contraction predicts it with a margin (``KAPPA``): after the
+   refit from ``b_k``, with ``theta = c_k / c_(k-1)`` the ratio of the last two changes,
+   ``theta / (1 - theta) * c_k < KAPPA * tol_px`` (the remaining change of a contraction
+   of rate ``theta``); ``fit_info`` then says ``last_change_predicted``. Both stops return
+   the same model, the fit from ``b_k``; only the bias pass that would confirm it is saved.
 
 Measurement does the same per pair: triangulate, predict the bias of a single rod at
 the point in each camera, triangulate ``u - b`` again, until the point moves by less
@@ -48,6 +53,14 @@ TABLE_ABOVE = 256
 TOL_PX = 1e-3
 #: Re-calibrations at most.
 MAX_ITERATIONS = 10
+#: The predicted stop (module docstring): the loop contracts by ``theta`` = this change
+#: over the last; when ``theta <= THETA_MAX`` and ``theta / (1 - theta)`` times the
+#: change is below ``KAPPA * tol_px``, the next change is below ``tol_px`` with a
+#: margin of ``1 / KAPPA`` and is not computed (Hairer & Wanner 1996, "Solving Ordinary
+#: Differential Equations II", §IV.8, the stopping rule of the simplified Newton
+#: iteration, kappa = 1e-1 ... 1e-2; we take its larger end: our choice).
+KAPPA = 0.1
+THETA_MAX = 0.5
 
 
 def bias_camera(model, camera_id: int) -> CameraParams:
@@ -226,8 +239,10 @@ def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, fit,
     StereoModel
         Calibrated from ``u - b``; ``fit_info["bias_correction"]`` holds ``illumination``
         (:meth:`Illumination.to_dict`: what the correction used), ``iterations``,
-        ``converged``, ``last_change_px``, ``tol_px``, ``bias_rms_px`` / ``bias_max_px``
-        (of the final correction), ``n_unpredicted`` and the ``history`` of changes.
+        ``converged``, ``last_change_px`` (measured, or with ``last_change_predicted`` the
+        predicted bound of the skipped check: module docstring), ``tol_px``,
+        ``bias_rms_px`` / ``bias_max_px`` (of the final correction), ``n_unpredicted`` and
+        the ``history_px`` of measured changes.
     """
     if not isinstance(ill, Illumination):
         raise InputError("correct_bias needs the lasers: pass rig=Illumination "
@@ -239,8 +254,8 @@ def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, fit,
     b_prev = np.zeros(len(u))
     plan = image_plan(observations, targets)
     history = []
-    converged = False
-    n_iter = 0
+    converged = predicted = False
+    n_iter, next_change = 0, None
     for n_iter in range(1, int(max_iterations) + 1):
         cams = {k: bias_camera(model, k) for k in (1, 2)}
         block = model.fit_info.get("placement")       # wang2022p: the rods as placed
@@ -256,16 +271,30 @@ def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, fit,
             break
         model = fit(observations.assign(u=u - b))
         b_prev = b
+        next_change = _predicted_change(history)
+        if next_change is not None and next_change < KAPPA * tol_px:
+            converged = predicted = True       # the next check would pass: not computed
+            break
     info = dict(model.fit_info)
     info["bias_correction"] = {
         "illumination": ill.to_dict(), "iterations": n_iter, "converged": converged,
-        "last_change_px": history[-1], "tol_px": float(tol_px),
+        "last_change_px": next_change if predicted else history[-1],
+        "last_change_predicted": predicted, "tol_px": float(tol_px),
         "history_px": [float(h) for h in history],
         "bias_rms_px": float(math.sqrt(np.mean(b_prev**2))) if len(b_prev) else 0.0,
         "bias_max_px": float(np.max(np.abs(b_prev))) if len(b_prev) else 0.0,
         "n_unpredicted": n_unpredicted,
     }
     return replace(model, fit_info=info)
+
+
+def _predicted_change(history):
+    # theta / (1 - theta) * c_k, the remaining change of a contraction of rate theta (the
+    # ratio of the last two changes); None before two changes or unless theta <= THETA_MAX
+    if len(history) < 2 or not history[-2] > 0:
+        return None
+    theta = history[-1] / history[-2]
+    return theta / (1.0 - theta) * history[-1] if theta <= THETA_MAX else None
 
 
 def measure_corrected(model, u1_px, u2_px, ill: Illumination | None = None, *,

@@ -248,7 +248,8 @@ def bias_correction_line(block) -> str:
     (:func:`calib.bias_correction.calibrate_corrected`): converged or not, iterations,
     last change against the tolerance, the correction's size, unpredicted observations."""
     n, tol, last = int(block["iterations"]), float(block["tol_px"]), float(block["last_change_px"])
-    state = (f"converged in {n} iteration{'s' * (n != 1)} (last change {last:.2g} px < "
+    what = "next change predicted" if block.get("last_change_predicted") else "last change"
+    state = (f"converged in {n} iteration{'s' * (n != 1)} ({what} {last:.2g} px < "
              f"{tol:.2g} px)" if block["converged"] else
              f"NOT converged after {n} iterations (last change {last:.2g} px >= tol "
              f"{tol:.2g} px)")
