@@ -21,6 +21,7 @@ BENCHMARKS = {
     "plan": "bench_plan.py",             # plan 7 translations x 8 rods <= 30 s
     "render": "bench_render.py",         # lines and data set vs bare mi.render
     "rod_bias": "bench_rod_bias.py",     # rod-centre model and corrected calibration
+    "bias_loop": "bench_bias_loop.py",   # corrected vs uncorrected calibration, by stage
     "reproduce": "bench_reproduce.py",   # reproduce cold/warm, serial vs parallel
     "profile": "profile_reproduce.py",   # reproduce's CPU time by stage
 }

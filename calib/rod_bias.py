@@ -44,12 +44,11 @@ so the limb needs no special care. Units and frames: ``docs/conventions.md``.
 
 from __future__ import annotations
 
-import math
 import warnings
 from typing import NamedTuple
 
 import numpy as np
-from scipy import signal, special
+from scipy import signal
 
 from .detect import (
     detect_line,
@@ -65,10 +64,16 @@ from .errors import InputError
 from .lasers import Illumination
 from .model import CameraParams, project
 from .rod_matching import group_px_for, match_rods, occluded_rods
-from .rod_radiance import GLINT_SAMPLES_PER_ALPHA, N_ARC, pixel_kernel, surface_samples
+from .rod_radiance import (
+    GLINT_SAMPLES_PER_ALPHA,
+    N_ARC,
+    pixel_kernel,
+    pixel_taps,
+    surface_samples,
+)
 
 __all__ = ["CROP_MARGIN_PX", "GLINT_SAMPLES_PER_ALPHA", "N_ARC", "ImageBias", "detect_profile",
-           "pixel_kernel", "predict_image", "predict_images", "predict_profile",
+           "pixel_kernel", "pixel_taps", "predict_image", "predict_images", "predict_profile",
            "surface_samples"]
 
 #: Zero pixels kept on each side of the rods before detection: wider than half the
@@ -86,21 +91,6 @@ class ImageBias(NamedTuple):
     found: np.ndarray           # bool: a spot was matched to the rod
     ambiguous: np.ndarray       # bool: the detector would flag it (close, merged, occluded, ...)
 
-
-
-def _kernel_taps(v, w, psf_sigma_px: float):
-    # each sample's share of the pixels around it: nearest pixel (K,), pixels (K, T), values
-    reach = int(math.ceil(6.0 * psf_sigma_px + 1.0))   # kernel mass lost < 1e-8
-    base = np.rint(v).astype(int)
-    m = np.arange(-reach, reach + 1)
-    idx = base[:, None] + m[None, :]
-    if psf_sigma_px <= 0:
-        return base - reach, idx, w[:, None] * pixel_kernel(idx - v[:, None], psf_sigma_px)
-    # pixel_kernel's two erf terms, each pixel edge's once: its upper edge is the next
-    # pixel's lower one (equal to the definition to rounding, ~1e-16 of a sample's weight)
-    edge = special.erf((np.append(idx - 0.5, idx[:, -1:] + 0.5, axis=1) - v[:, None])
-                       / (math.sqrt(2.0) * psf_sigma_px))
-    return base - reach, idx, w[:, None] * (0.5 * (edge[:, 1:] - edge[:, :-1]))
 
 
 def _bin(start, idx, vals, rod, n: int, per_rod: bool):
@@ -128,7 +118,7 @@ def predict_profile(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int =
     n = len(np.atleast_1d(X_w))
     if not good.any():
         return 0, np.zeros((n, 0) if per_rod else 0)
-    start, idx, vals = _kernel_taps(v[good], w[good], ill.psf_sigma_px)
+    start, idx, vals = pixel_taps(v[good], w[good], ill.psf_sigma_px)
     return _bin(start, idx, vals, rod[good], n, per_rod)
 
 
@@ -287,7 +277,7 @@ def predict_images(cam: CameraParams, X_w, Y_w, image, ill: Illumination, n_arc:
     v, w, rod = surface_samples(cam, Xs, Ys, ill, n_arc, image=img)
     good = np.isfinite(v) & (w > 0)
     rod = rod[good]
-    start, idx, vals = _kernel_taps(v[good], w[good], ill.psf_sigma_px)
+    start, idx, vals = pixel_taps(v[good], w[good], ill.psf_sigma_px)
     u_axis = project(cam, Xs, Ys)
     cols = [np.empty(len(Xs)) for _ in range(3)] + [np.empty(len(Xs), bool) for _ in range(2)]
     for r0, r1 in zip(bounds[:-1], bounds[1:]):

@@ -208,3 +208,32 @@ def pixel_kernel(x_px, sigma_px: float):
     s = math.sqrt(2.0) * sigma_px
     return 0.5 * (special.erf((x + 0.5) / s) - special.erf((x - 0.5) / s))
 
+
+
+def pixel_taps(v_px, w, psf_sigma_px: float):
+    """Each sample's share of the pixels around it: the samples at ``v_px`` (K,), px, of
+    weights ``w`` (K,) spread by :func:`pixel_kernel` over the pixels within
+    ``6 psf_sigma_px + 1`` of their nearest one.
+
+    Returns
+    -------
+    start : ndarray of int (K,)
+        The first pixel of each sample's taps.
+    idx : ndarray of int (K, T)
+        The pixels.
+    vals : ndarray (K, T)
+        ``w * pixel_kernel(idx - v_px)``, with each pixel edge's erf computed once (a
+        pixel's upper edge is the next one's lower edge): equal to the definition to
+        rounding (``tests/test_bias_speed.py``).
+    """
+    reach = int(math.ceil(6.0 * psf_sigma_px + 1.0))   # kernel mass lost < 1e-8
+    v = np.asarray(v_px, float)
+    w = np.asarray(w, float)
+    base = np.rint(v).astype(int)
+    m = np.arange(-reach, reach + 1)
+    idx = base[:, None] + m[None, :]
+    if psf_sigma_px <= 0:
+        return base - reach, idx, w[:, None] * pixel_kernel(idx - v[:, None], psf_sigma_px)
+    edge = special.erf((np.append(idx - 0.5, idx[:, -1:] + 0.5, axis=1) - v[:, None])
+                       / (math.sqrt(2.0) * psf_sigma_px))
+    return base - reach, idx, w[:, None] * (0.5 * (edge[:, 1:] - edge[:, :-1]))

@@ -241,7 +241,8 @@ def test_cli_prints_the_loop_state(files, capsys):
     assert main(["calibrate", str(obs_csv), "--correct-bias", "--rig", RIG,
                  "--out", str(d / "m.json")]) == 0
     out = capsys.readouterr().out
-    assert re.search(r"^bias correction: converged in \d+ iterations? \((last change|next change predicted)", out, re.M)
+    assert re.search(r"^bias correction: converged in \d+ iterations? "
+                     r"\((last change|next change predicted)", out, re.M)
 
 
 def _blind_right(real):

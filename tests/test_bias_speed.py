@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from calib.model import TABLE1
-from calib.rod_bias import _kernel_taps, predict_image, predict_images
-from calib.rod_radiance import pixel_kernel
+from calib.rod_bias import predict_image, predict_images
+from calib.rod_radiance import pixel_kernel, pixel_taps
 from tests.bias_reference import (
     REFERENCE,
     compute,
@@ -84,7 +84,7 @@ def test_shared_edge_taps_equal_the_pixel_kernel():
     v = np.concatenate([rng.uniform(-40, 2100, 4000), [0.5, 1.5, 1023.5, -0.5]])
     w = rng.uniform(0.1, 2.0, v.size)
     for sigma in (0.3, 0.8, 2.0):
-        start, idx, vals = _kernel_taps(v, w, sigma)
+        start, idx, vals = pixel_taps(v, w, sigma)
         direct = w[:, None] * pixel_kernel(idx - v[:, None], sigma)
         np.testing.assert_allclose(vals, direct, rtol=0, atol=1e-15)
         assert np.array_equal(start, idx[:, 0])
