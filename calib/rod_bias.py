@@ -146,7 +146,7 @@ def detect_profile(cam: CameraParams, line, X_w, Y_w, rod_diameter_mm: float,
     return match_rods(peaks, len(X_w), pred, width_px=cam.width_px, occluded=occ, params=params)
 
 
-def _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill, params):
+def _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill, params, occ=None):
     # The window and flag rules of calib.detect.detect_line (its own functions) on a
     # noise-free line, one spot per rod, then the detector's own estimator on it.
     prof = own.sum(axis=0)
@@ -156,7 +156,8 @@ def _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill, params):
     has = own.max(axis=1, initial=0.0) > 0
     peak = np.where(has, np.argmax(prof * (own > 0), axis=1), -1)
     order = [j for j in np.argsort(peak) if has[j]]
-    occ = occluded_rods(cam, X_w, Y_w, ill.rod_diameter_mm) if n > 1 else np.zeros(n, bool)
+    if occ is None:                   # occluded_rods of this image, unless given
+        occ = occluded_rods(cam, X_w, Y_w, ill.rod_diameter_mm) if n > 1 else np.zeros(n, bool)
     W = prof.size
     # per pair of neighbouring spots (both calls are symmetric in the two): the valley
     # between them, which limits both windows, and whether they are close or merged
@@ -279,6 +280,11 @@ def predict_images(cam: CameraParams, X_w, Y_w, image, ill: Illumination, n_arc:
     rod = rod[good]
     start, idx, vals = pixel_taps(v[good], w[good], ill.psf_sigma_px)
     u_axis = project(cam, Xs, Ys)
+    size = np.diff(bounds)
+    occ = None            # images of one size: their occlusions in one call (leading dim)
+    if size.size > 1 and size.min() == size.max() > 1:
+        occ = occluded_rods(cam, Xs.reshape(size.size, -1), Ys.reshape(size.size, -1),
+                            ill.rod_diameter_mm).ravel()
     cols = [np.empty(len(Xs)) for _ in range(3)] + [np.empty(len(Xs), bool) for _ in range(2)]
     for r0, r1 in zip(bounds[:-1], bounds[1:]):
         s0, s1 = np.searchsorted(rod, (r0, r1))
@@ -286,7 +292,7 @@ def predict_images(cam: CameraParams, X_w, Y_w, image, ill: Illumination, n_arc:
         lo, own = ((0, np.zeros((n, 0))) if s0 == s1 else
                    _bin(start[s0:s1], idx[s0:s1], vals[s0:s1], rod[s0:s1] - r0, n, True))
         res = _from_profile(cam, Xs[r0:r1], Ys[r0:r1], ill, lo, own, u_axis[r0:r1], path,
-                            params)
+                            params, None if occ is None else occ[r0:r1])
         for col, val in zip(cols, res):
             col[r0:r1] = val
     out = [np.empty_like(c) for c in cols]
@@ -295,14 +301,14 @@ def predict_images(cam: CameraParams, X_w, Y_w, image, ill: Illumination, n_arc:
     return ImageBias(*out)
 
 
-def _from_profile(cam, X_w, Y_w, ill, lo, own, u_axis, path, params):
+def _from_profile(cam, X_w, Y_w, ill, lo, own, u_axis, path, params, occ=None):
     # predict_image on one image whose per-rod profile (lo, own) is known
     n = len(X_w)
     nan = np.full(n, np.nan)
     if own.size == 0 or own.max() <= 0:
         return ImageBias(u_axis, nan, nan, np.zeros(n, bool), np.zeros(n, bool))
     if path == "fast" and ill.surface.is_matte:      # glossy rods: always the detector
-        fast = _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill, params)
+        fast = _spot_centres(lo, own, u_axis, cam, X_w, Y_w, ill, params, occ)
         if fast is not None:
             u, found, amb = fast
             return ImageBias(u_axis, u, u - u_axis, found, amb)

@@ -59,8 +59,10 @@ def test_the_corrected_calibration_gives_the_saved_parameters(now, ref, method):
 
 
 @pytest.mark.parametrize("shuffle", [False, True])
-def test_many_images_in_one_call_equal_one_call_each(shuffle):
-    ims = images()
+@pytest.mark.parametrize("which", ["all", "placements"])
+def test_many_images_in_one_call_equal_one_call_each(shuffle, which):
+    # "placements": images of one size, whose occlusions are found in one call
+    ims = images() if which == "all" else images()[:7]
     X = np.concatenate([x for x, _ in ims])
     Y = np.concatenate([y for _, y in ims])
     label = np.repeat(np.arange(len(ims)), [len(x) for x, _ in ims])
