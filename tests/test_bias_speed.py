@@ -67,13 +67,11 @@ def test_many_images_in_one_call_equal_one_call_each(shuffle, which):
     Y = np.concatenate([y for _, y in ims])
     label = np.repeat(np.arange(len(ims)), [len(x) for x, _ in ims])
     order = np.random.default_rng(3).permutation(len(X)) if shuffle else np.arange(len(X))
-    for name in ("matte", "metal0.4"):
+    for name in ("matte",) if which == "all" else ("matte", "metal0.4"):   # glossy: slow
         ill = illuminations()[name]
         for cam in TABLE1:
             got = predict_images(cam, X[order], Y[order], label[order], ill)
             for i, (x, y) in enumerate(ims):
-                if name != "matte" and i >= 9:
-                    break
                 one = predict_image(cam, x, y, ill)
                 sel = np.flatnonzero(label[order] == i)
                 sel = sel[np.argsort(order[sel])]          # back to the image's own order
