@@ -8,6 +8,7 @@ SYNOPSIS::
     res = predict_image(cam, X_w_mm, Y_w_mm, ill)   # all rods of one image, (N,) each
     res.bias_px                                     # detected u - projection of the axis, px
     lo, profile = predict_profile(cam, X_w_mm, Y_w_mm, ill)   # predicted line, pixels lo...
+    res = predict_images(cam, X_w_mm, Y_w_mm, image_labels, ill)   # many images, one call
 
 The camera (Eq. 1-9, :class:`calib.model.CameraParams`) sees the surface of each rod,
 not its axis. For every rod of one image the model builds the line profile that the
@@ -39,7 +40,9 @@ exactly as ``linescan detect`` does on an image. It follows the renderer's physi
 
 The visible arc of each rod is integrated in its surface angle (midpoint rule, ``n_arc``
 samples), with the Jacobian ``dv/dφ`` of Eq. 2, 7, 8 (:func:`calib.model.jacobian_world`),
-so the limb needs no special care. Units and frames: ``docs/conventions.md``.
+so the limb needs no special care. The sampling and the pixel kernel live in
+:mod:`calib.rod_radiance`; the spot rule and the detector on the predicted line here.
+Units and frames: ``docs/conventions.md``.
 """
 
 from __future__ import annotations
