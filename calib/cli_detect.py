@@ -11,7 +11,7 @@ import math
 from pathlib import Path
 
 from .defaults import DEFAULT_ROD_DIAMETER_MM
-from .errors import InputError
+from .errors import InputError, RigError
 from .fileio import write_atomic
 
 EXAMPLES = """examples:
@@ -91,6 +91,26 @@ def clip_level(args) -> tuple[float | None, str]:
     return found[0], f"clipping level {found[0]:g} DN ({found[1]})"
 
 
+def rod_diameter(args) -> float:
+    """The rod diameter detect predicts occlusions with, mm: ``--rod-diameter-mm``; else,
+    for a render folder (its ``manifest.json`` holds a rig), the rig as its user knows it,
+    read by the one reader (:func:`calib.rig.load_rig`: the measured diameter); else
+    :data:`calib.defaults.DEFAULT_ROD_DIAMETER_MM`."""
+    if args.rod_diameter_mm is not None:
+        return args.rod_diameter_mm
+    from .rig import load_rig
+    from .rig_toml import read_rig_source
+
+    man = Path(args.dir) / "manifest.json"
+    if not man.is_file():
+        return DEFAULT_ROD_DIAMETER_MM
+    try:
+        read_rig_source(man)
+    except RigError:                 # a manifest without a rig (not a render): the default
+        return DEFAULT_ROD_DIAMETER_MM
+    return load_rig(man).target.rod_diameter_mm
+
+
 def run_detect(args) -> int:
     from .detect_dir import detect_directory
     from .detector_params import DEFAULT_DETECTOR, parse_detector_params
@@ -107,7 +127,7 @@ def run_detect(args) -> int:
     level, level_line = clip_level(args) if Path(args.dir).is_dir() else (None, "")
     obs, report = detect_directory(args.dir, estimator=args.estimator, orientation=orientation,
                                    saturation_level=level,
-                                   rod_diameter_mm=args.rod_diameter_mm,
+                                   rod_diameter_mm=rod_diameter(args),
                                    keep_flagged=args.keep_flagged, params=params)
     if obs.empty:
         counts = report["problem"].value_counts()
@@ -141,8 +161,10 @@ def add_parsers(subparsers) -> None:
                    help="sensor clipping level (default: from manifest.json's sensor, the "
                         "lower of its full well and its ADC top; without a manifest, the "
                         "file's sample type: 255 or 65535)")
-    p.add_argument("--rod-diameter-mm", type=float, default=DEFAULT_ROD_DIAMETER_MM,
-                   help="rod diameter, only to predict occlusions (default: %(default)g)")
+    p.add_argument("--rod-diameter-mm", type=float, default=None,
+                   help="rod diameter, only to predict occlusions (default: a render "
+                        "folder's, as its user knows it: DIR/manifest.json's rig; else "
+                        f"{DEFAULT_ROD_DIAMETER_MM:g})")
     p.add_argument("--keep-flagged", action="store_true",
                    help="also write saturated and ambiguous rods")
     p.add_argument("--detector", metavar="NAME=VALUE,...",

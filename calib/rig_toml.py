@@ -56,8 +56,11 @@ def read_rig_source(path) -> dict:
     """The user's rig table from ``path``: a rig TOML, a rig table in JSON, or a render's rig.
 
     A render folder, its ``manifest.json`` or its ``rig.json`` (which holds only the
-    cameras) give the ``rig`` table of the folder's ``manifest.json``: the resolved rig
-    the render was made with. Raises RigError naming the file.
+    cameras) give the rig of the folder's ``manifest.json`` as its user knows it: its
+    ``known_rig`` table (the design cameras, the lasers, rod diameter and PSF as the user
+    measured them, the stated ``[tolerances]``), or, in a manifest without one, its ``rig``
+    (the resolved rig the render was made with; the same table when every tolerance is
+    zero). Nothing else of the manifest is read. Raises RigError naming the file.
     """
     p = Path(path)
     if p.is_dir():
@@ -65,8 +68,13 @@ def read_rig_source(path) -> dict:
     if p.suffix.lower() != ".json":
         return read_toml(p)
     doc = _read_json(p, path)
-    if isinstance(doc, dict) and isinstance(doc.get("rig"), dict):
-        return doc["rig"]                                   # a render's manifest.json
+    if isinstance(doc, dict) and isinstance(doc.get("rig"), dict):   # a render's manifest
+        if "known_rig" not in doc:
+            return doc["rig"]
+        if not isinstance(doc["known_rig"], dict):
+            raise RigError(f"rig {str(path)!r}: {p.name}: known_rig must be a rig table, got "
+                           f"{type(doc['known_rig']).__name__}")
+        return doc["known_rig"]                             # the rig as its user knows it
     if isinstance(doc, dict) and doc and set(doc) <= set(RIG_SECTIONS):
         return doc                                          # a rig table written as JSON
     manifest = p.with_name("manifest.json")

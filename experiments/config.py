@@ -30,10 +30,12 @@ File format (see ``docs/experiments.md``)::
 trial, so the error bars hold the render noise too; false: one per config (cache reuse).
 
 **Supplied illumination.** A rendered point runs each method uncorrected and with the
-detection-bias correction told the rig's own lasers and rod diameter (arm ``exact``).
+detection-bias correction told the lasers, rod diameter and PSF as the user knows them
+(arm ``exact``: the rig's own without ``[tolerances]``; with them, each trial's measured
+ones, :attr:`sim.as_built.AsBuilt.known`, as ``calibrate --rig RENDER_DIR`` reads them).
 A sub-sweep with ``[sweep.supplied]`` runs a third arm per method (``supplied``): the
 correction told an :class:`calib.lasers.Illumination` that :func:`apply_supplied` derives
-from the rendering rig's. Keys (:data:`SUPPLIED_KEYS`), each a number, ``"$x"`` or a list
+from that one. Keys (:data:`SUPPLIED_KEYS`), each a number, ``"$x"`` or a list
 of those with one entry per laser:
 
 - ``laser_dx_mm``, ``laser_dy_mm``: added to each laser's ``position_mm`` (X_w, Y_w), mm;

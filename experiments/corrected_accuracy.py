@@ -4,9 +4,10 @@
 SYNOPSIS::
 
     from experiments import corrected_accuracy as ca
-    sig = ca.random_part_px([d.obs["wang2022"] for d in rendered_trials])
-    res = ca.check(rendered_rows, rig, sig["sigma_px"], seed=1, trials=100)
-    ca.write(res, "reports")
+    sig = ca.random_part_px([ca.random_part_table(d) for d in rendered_trials])
+    res = ca.check(rendered_rows, rig.cameras, rig.target.positions(), sig, seed=1,
+                   trials=100, rig=rig)
+    ca.write(res, "reports", variance="...")
 
 Once the detection bias is removed, what is left of the detection error should be
 its random part, and wang2022 on the corrected rendered data should then measure
@@ -18,6 +19,20 @@ camera the deviations from that rod's mean over trials, pooled,
 ``σ² = Σ (u − ū_rod)² / Σ (n_rod − 1)``. The analytic arm projects the same rig's
 cameras at the same placements, adds N(0, σ²) to every ``u`` (calibration and test
 pairs), and calibrates wang2022 uncorrected (there is no bias to correct).
+
+**A rig with ``[tolerances]``.** Each rendered trial is then of its own rig as built
+(:func:`sim.as_built.draw`), so Table 2's spread over the rendered trials holds the draw
+too. The reference follows it: its analytic trials draw their rigs from the same
+tolerances (:func:`experiments.trial.analytic_data` with ``rig``; streams of point
+:data:`POINT`, so independent draws of the same distribution), and the random part is
+pooled over each rod's detection error ``u − u_true`` rather than its ``u``
+(:func:`random_part_table`), since the draw moves the true ``u`` from trial to trial. The
+check's scope is then the geometry: the rendered corrected arm is told the lasers, rod
+diameter and PSF as measured (``laser_measurement_mm`` …), and what a wrong measurement
+leaves of the detection bias has no counterpart in the analytic reference, which has no
+bias; a failure then says that this residual (or a render-only source: rod tilt, plate
+bow through the light, speckle) costs accuracy (:func:`lines` says so). Without
+tolerances both are exactly what they were.
 """
 
 from __future__ import annotations
@@ -42,6 +57,14 @@ from . import metrics, protocol, trial
 Z_SCORE = 2.0
 #: Seed offset of the analytic reference: its streams must not repeat the rendered trials'.
 POINT = 1
+
+
+def random_part_table(data) -> pd.DataFrame:
+    """The table of one rendered trial (:class:`experiments.trial.TrialData`) that
+    :func:`random_part_px` pools: wang2022's observations; for a rig with ``[tolerances]``
+    their detection errors (``aux["detection_error"]``, ``u`` = u − u_true, px), whose
+    spread over trials the draw of the rig as built does not enter (module docstring)."""
+    return data.aux.get("detection_error", data.obs["wang2022"])
 
 
 def random_part_px(observations: list) -> dict:
@@ -107,16 +130,20 @@ def ratio_se(a, b, sigma_dof: int | None = None) -> dict:
 
 
 def analytic_reference(cameras, placements, sigma_px: float, seed: int, trials: int,
-                       points_mm=protocol.TEST_POINTS_MM) -> pd.DataFrame:
+                       points_mm=protocol.TEST_POINTS_MM, rig=None) -> pd.DataFrame:
     """wang2022 on analytic data at ``sigma_px``: one row per trial, ``rms_x_mm``,
-    ``rms_y_mm`` (the same scoring as :func:`experiments.trial.evaluate`)."""
+    ``rms_y_mm`` (the same scoring as :func:`experiments.trial.evaluate`: against the
+    truth). ``rig`` (whose cameras are ``cameras``): each trial draws its rig as built from
+    its ``[tolerances]`` (:func:`experiments.trial.analytic_data`); None, or all zero: the
+    fixed rig ``cameras``, bit for bit."""
     from calib.errors import LinescanError
     from calib.stereo import calibrate
 
+    rig = None if rig is None or rig.tolerances.is_zero else rig
     out = []
     for t in range(int(trials)):
         d = trial.analytic_data(cameras, sigma_px, seed, POINT, t, points_mm=points_mm,
-                                placements=placements)
+                                placements=placements, rig=rig)
         try:
             model = calibrate(d.obs["wang2022"], method="wang2022", sigma_px=sigma_px)
             p = metrics.measure_points(model, *d.u_test_px, d.points_mm, sigma_px)
@@ -128,20 +155,26 @@ def analytic_reference(cameras, placements, sigma_px: float, seed: int, trials: 
 
 
 def check(rendered_rows: pd.DataFrame, cameras, placements, sigma: dict, seed: int,
-          trials: int) -> dict:
+          trials: int, rig=None) -> dict:
     """Compare wang2022's corrected rendered RMS with the analytic reference at σ.
+
+    ``rig``: the rendered trials' nominal rig; with ``[tolerances]`` the reference draws
+    its trials' rigs from them too (:func:`analytic_reference`; module docstring).
 
     Returns a dict with ``sigma`` (of :func:`random_part_px`), per axis the rendered
     and analytic mean ± sd, the ratio rendered/analytic, its standard error and
-    ``tolerance`` (:func:`ratio_se`), ``within`` (|ratio − 1| ≤ tolerance), and
-    ``passed`` (both axes)."""
+    ``tolerance`` (:func:`ratio_se`), ``within`` (|ratio − 1| ≤ tolerance), ``passed``
+    (both axes), and, for a rig with tolerances, ``tolerances``: its non-zero keys."""
     r = rendered_rows[(rendered_rows["status"] == "ok") & (rendered_rows["method"] == "wang2022")
                       & rendered_rows["corrected"].astype(bool)]
-    ref = analytic_reference(cameras, placements, sigma["sigma_px"], seed, trials)
+    ref = analytic_reference(cameras, placements, sigma["sigma_px"], seed, trials, rig=rig)
     res = {"sigma": sigma, "analytic_trials": len(ref), "rendered_trials": len(r),
            "z_score": Z_SCORE, "axes": {}}
-    rob = analytic_reference(cameras, placements, sigma["sigma_robust_px"], seed, trials) \
-        if np.isfinite(sigma.get("sigma_robust_px", np.nan)) else None
+    if rig is not None and not rig.tolerances.is_zero:
+        res["tolerances"] = list(rig.tolerances.nonzero())
+    rob = analytic_reference(cameras, placements, sigma["sigma_robust_px"], seed, trials,
+                             rig=rig) if np.isfinite(sigma.get("sigma_robust_px", np.nan)) \
+        else None
     for axis in ("x", "y"):
         a, b = r[f"rms_{axis}_mm"], ref[f"rms_{axis}_mm"]
         se = ratio_se(a, b, sigma.get("dof"))
@@ -177,6 +210,12 @@ def lines(res: dict) -> list[str]:
                    f"; median rendered {v['rendered_median_mm']:.3f} mm"
                    + (f"; analytic at the robust σ {v['analytic_robust_mean_mm']:.3f} mm, ratio "
                       f"{v['ratio_robust']:.3f}" if "ratio_robust" in v else ""))
+    if res.get("tolerances"):
+        out.append("with [tolerances] (" + ", ".join(res["tolerances"]) + "): each rendered "
+                   "and each analytic trial draws its own rig as built from them, and σ pools "
+                   "each rod's detection error u − u_true; what the correction is told wrong "
+                   "(the measured lasers, diameter, PSF) and the render-only sources are not "
+                   "in the analytic reference, so a failure can be theirs")
     out.append("corrected-accuracy check: " + ("passed" if res["passed"] else "FAILED"))
     return out
 

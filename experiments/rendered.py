@@ -259,7 +259,9 @@ def rendered_data(rig, spp: int | None, seed: int, point: int, trial: int,
         ``detection_rms_px`` against :func:`sim.truth.ground_truth`;
         ``extra`` = ``n_missing_calib`` (wang2022 + ma2014 rods not detected)
         and ``n_missing_test``; ``illumination`` and ``targets`` (every rod of both
-        protocols' placements) for the corrected arm.
+        protocols' placements) for the corrected arm; with ``[tolerances]``,
+        ``aux["detection_error"]``: wang2022's table with ``u`` the detection error
+        ``u − u_true`` (px; :func:`experiments.corrected_accuracy.random_part_table`).
     """
     from sim.as_built import cut_points, draw
     from sim.truth import ground_truth
@@ -327,9 +329,12 @@ def rendered_data(rig, spp: int | None, seed: int, point: int, trial: int,
     P_true = P if ab.is_nominal else cut_points(ab.rig, test_built)
     obs = {m: obs[protocol.DATA_METHOD[m]] for m in protocol.METHODS}     # shared data
     targets = {m: targets[protocol.DATA_METHOD[m]] for m in protocol.METHODS}
+    aux = {"profiles": profiles} if keep_profiles else {}
+    if not ab.is_nominal:     # each trial's rig as built moves the true u: the error, u − u_true
+        aux["detection_error"] = truth[["camera", "translation", "rod"]].assign(
+            u=truth["u"] - truth["u_true"])
     return TrialData("rendered", obs, (u1, u2), P_true, None, det,
-                     extra={"n_missing_calib": miss, "n_missing_test": miss_t},
-                     aux={"profiles": profiles} if keep_profiles else {},
+                     extra={"n_missing_calib": miss, "n_missing_test": miss_t}, aux=aux,
                      illumination=illumination,
                      targets=None if illumination is None else targets,
                      points_map_mm=P, true_cameras=tuple(ab.rig.cameras),

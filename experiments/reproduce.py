@@ -154,7 +154,7 @@ def _collect(results, plan: layouts.TrialPlan, first=None):
         all_rows += [{"layout": lay, "trial": t, **r} for r in rows]
         if lay != layouts.OWN:
             continue
-        own_obs.append(d.obs["wang2022"])
+        own_obs.append(ca.random_part_table(d))
         n_arms = len(protocol.METHODS) * len(trial.default_arms(d))
         if first is None and sum(r["status"] == "ok" for r in rows) == n_arms:
             if models is None:
@@ -279,7 +279,8 @@ def write_reports(reports_dir="reports", data: str = "auto", trials: int = DEFAU
     accuracy = None
     if data == "rendered" and accuracy_trials and int(accuracy_trials) > 0:
         accuracy = ca.check(rows, plan.cameras, plan.rig.target.positions(),
-                            ca.random_part_px(own_obs), seed, int(accuracy_trials))
+                            ca.random_part_px(own_obs), seed, int(accuracy_trials),
+                            rig=plan.rig)
     predicted = _predictions(plan, rig_path, own_obs) if plan.compares else None
     rest, _, _ = _collect(results, plan, first)
     rows_all = pd.DataFrame(own_rows + rest)

@@ -59,11 +59,12 @@ def floor_rows(sweep_dir, progress: bool = True) -> pd.DataFrame:
         cameras = rig.cameras
         rows = res[res["point"] == pt.index]
         trials = sorted(rows["trial"].unique())
-        obs = [rendered.rendered_data(rig, spp=cfg.spp, seed=cfg.seed, point=pt.index,
-                                      trial=int(t), vary_render_seed=cfg.vary_render_seed)
-               .obs["wang2022"] for t in trials]
+        obs = [ca.random_part_table(rendered.rendered_data(
+            rig, spp=cfg.spp, seed=cfg.seed, point=pt.index, trial=int(t),
+            vary_render_seed=cfg.vary_render_seed)) for t in trials]
         sigma = ca.random_part_px(obs)
-        chk = ca.check(rows, cameras, rig.target.positions(), sigma, cfg.seed, FLOOR_TRIALS)
+        chk = ca.check(rows, cameras, rig.target.positions(), sigma, cfg.seed, FLOOR_TRIALS,
+                       rig=rig)
         r = {"finish": finish_name(pt.sweep, pt.x), "trials": len(trials),
              "detection_rms_px": float(rows["detection_rms_px"].mean()),
              "random_sigma_px": sigma["sigma_px"]}

@@ -68,23 +68,30 @@ def _rig_for(point: cfgmod.SweepPoint):
 ARMS = (("none", False), ("exact", True), ("supplied", True))
 
 
-def supplied_illumination(rig, point: cfgmod.SweepPoint):
-    """``(exact, supplied)`` Illuminations of a rendered point: the rig's own, and what the
-    correction is told (:func:`experiments.config.apply_supplied`; None without
-    ``[sweep.supplied]``). Raises InputError on a bad rig or a bad override."""
-    from calib.lasers import illumination_from_rig
-
-    exact = illumination_from_rig(rig)
-    return exact, (cfgmod.apply_supplied(exact, point.supplied) if point.supplied else None)
+def supplied_illumination(exact, point: cfgmod.SweepPoint):
+    """What the correction is told in a rendered point's ``supplied`` arm: ``exact`` (a
+    :class:`calib.lasers.Illumination`: the trial's, what its user measured) changed by
+    the point's ``[sweep.supplied]`` (:func:`experiments.config.apply_supplied`); None
+    without one. Raises InputError on a bad override."""
+    return cfgmod.apply_supplied(exact, point.supplied) if point.supplied else None
 
 
-def rendered_rows(d, cameras, exact, supplied) -> list[dict]:
+def rendered_rows(d, cameras, point: cfgmod.SweepPoint) -> list[dict]:
     """Rows of one rendered trial: each method uncorrected (``illumination="none"``),
-    corrected told ``exact`` (``"exact"``) and, when given, told ``supplied``."""
+    corrected told the trial's own illumination (``"exact"``: the lasers, rod diameter and
+    PSF as the user knows them, :func:`experiments.rendered.rendered_data`'s default, the
+    same as ``calibrate --correct-bias --rig RENDER_DIR`` reads; the rig's own without
+    ``[tolerances]``) and, with ``[sweep.supplied]``, told that changed (``"supplied"``)."""
     from dataclasses import replace
 
-    rr, _, _ = trial.evaluate(replace(d, illumination=exact), cameras, corrected=(False, True))
+    rr, _, _ = trial.evaluate(d, cameras, corrected=(False, True))
     rows = [{**r, "illumination": "exact" if r["corrected"] else "none"} for r in rr]
+    try:
+        supplied = supplied_illumination(d.illumination, point)
+    except LinescanError as exc:     # this trial's measured rig makes the override impossible
+        return rows + [{"method": m, "data": d.data, "status": type(exc).__name__,
+                        "corrected": True, "illumination": "supplied", "detail": str(exc)}
+                       for m in protocol.METHODS]
     if supplied is not None:
         rs, _, _ = trial.evaluate(replace(d, illumination=supplied), cameras, corrected=(True,))
         rows += [{**r, "illumination": "supplied"} for r in rs]
@@ -113,8 +120,6 @@ def run_chunk(spec: dict, point: cfgmod.SweepPoint, trials) -> pd.DataFrame:
     vary = bool(spec.get("vary_render_seed", True))
     render = spec["data"] == "rendered" and not point.analytic_only
     rig, cameras = _rig_for(point)
-    if render:
-        exact, supplied = supplied_illumination(rig, point)
     rows = []
     for t in trials:
         ident = {"config": spec["config"], "sweep": point.sweep, "point": point.index,
@@ -131,12 +136,12 @@ def run_chunk(spec: dict, point: cfgmod.SweepPoint, trials) -> pd.DataFrame:
             except LinescanError as exc:         # recorded per row, like a failed calibration
                 rr = [{"method": m, "data": "rendered", "status": type(exc).__name__,
                        "corrected": c, "illumination": a, "detail": str(exc)}
-                      for a, c in ARMS if a != "supplied" or supplied is not None
+                      for a, c in ARMS if a != "supplied" or point.supplied
                       for m in protocol.METHODS]
             else:
                 if np.isfinite(d.detection_rms_px):  # else nothing detected: keep the config's
                     sigma = d.detection_rms_px
-                rr = rendered_rows(d, cameras, exact, supplied)
+                rr = rendered_rows(d, cameras, point)
             rows += [{**ident, **r,
                       "seed_render": rendered.render_seed_for(seed, point.index, t, vary),
                       "seed_sensor": seeds.int_seed(seed, point.index, t, "sensor")} for r in rr]
@@ -323,7 +328,9 @@ def check_points(points, need_render: bool) -> None:
         try:
             rig, _ = _rig_for(pt)
             if (pt.supplied or (need_render and not pt.analytic_only)):
-                supplied_illumination(rig, pt)     # the lasers and [sweep.supplied] too
+                from calib.lasers import illumination_from_rig
+                # the lasers and [sweep.supplied] too (on the nominal rig)
+                supplied_illumination(illumination_from_rig(rig), pt)
         except LinescanError as exc:
             raise InputError(f"sweep {pt.sweep!r} at {pt.param} = {pt.x:g} (point {pt.index}): "
                              f"{exc}") from None

@@ -286,9 +286,13 @@ class AsBuilt:
         return out
 
     def manifest(self) -> dict:
-        """JSON-able record: the seed of the draw, both rigs' dicts and the rods' table."""
+        """JSON-able record of the draw: its seed, the rig as built and the rods' table.
+
+        The rig as known is not in it: a render's manifest keeps that at its top level,
+        ``known_rig``, the one table ``--rig RENDER_DIR`` reads
+        (:func:`calib.rig_toml.read_rig_source`), so that no reader of the user's rig ever
+        opens this record."""
         return {"seed": self.seed, "as_built_rig": self.rig.to_dict(),
-                "as_known_rig": self.known.to_dict(),
                 "rods": self.rods.to_dict(orient="list")}
 
 

@@ -256,8 +256,10 @@ def render_dataset(rig, out_dir, n_translations: int | None = None, spp: int | N
     ``truth.csv`` (:func:`sim.truth.ground_truth` of the rig as built), ``rig.json`` (the
     design cameras the detector orders and gates with,
     :func:`calib.modelfile.cameras_to_json`) and ``manifest.json`` (``rig``: the nominal
-    rig with its ``[tolerances]``; ``as_built``: the draw's seed, the rigs as built and
-    as known and the as-built positions table, :meth:`sim.as_built.AsBuilt.manifest`).
+    rig with its ``[tolerances]``; ``known_rig``: the rig as its user knows it,
+    :attr:`sim.as_built.AsBuilt.known`, what ``--rig RENDER_DIR`` reads; ``as_built``: the
+    draw's seed, the rig as built and the as-built positions table,
+    :meth:`sim.as_built.AsBuilt.manifest`).
     The rig as built is drawn by :func:`sim.as_built.draw` from
     :func:`sim.as_built.as_built_seed` of ``seed``; without tolerances it is ``rig``.
 
@@ -310,6 +312,7 @@ def render_dataset(rig, out_dir, n_translations: int | None = None, spp: int | N
                     rod_shape="mesh", extra={"translations": int(n_img),
                                              "cache_hits": cache.hits,
                                              "cache_misses": cache.misses,
+                                             "known_rig": ab.known.to_dict(),
                                              "as_built": {**ab.manifest(),
                                                           "positions": built.to_dict("list")}})
     write_atomic(out / "manifest.json", json.dumps(man, indent=1, sort_keys=True))

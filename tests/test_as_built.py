@@ -222,7 +222,7 @@ def test_render_dataset_records_both_rigs(tmp_path, monkeypatch):
     assert man["rig"] == rig.to_dict()
     assert man["as_built"]["seed"] == {"entropy": 11, "spawn_key": [0, 0, 5]}
     assert man["as_built"]["as_built_rig"] == ab.rig.to_dict()
-    assert man["as_built"]["as_known_rig"] == ab.known.to_dict()
+    assert man["known_rig"] == ab.known.to_dict()
     cams = read_rig_cameras(out / "rig.json")           # the detector's: the design
     assert (cams[1], cams[2]) == tuple(rig.cameras)
     targets = pd.read_csv(out / "targets.csv")          # the map: as known

@@ -291,8 +291,12 @@ def test_perturbed_laser_changes_the_correction():
 
     cams = protocol.DEFAULT_CAMERAS
     d = trial.analytic_data(cams, 0.05, seed=2, point=0, trial=0, illumination=exact)
-    same = sweep.rendered_rows(d, cams, exact, config.apply_supplied(exact, {"laser_dx_mm": 0}))
-    moved = sweep.rendered_rows(d, cams, exact, off)
+
+    def point(supplied):
+        return config.SweepPoint(0, "s", "p", 0.0, {}, 7, 0.05, supplied=supplied)
+
+    same = sweep.rendered_rows(d, cams, point({"laser_dx_mm": 0}))
+    moved = sweep.rendered_rows(d, cams, point({"laser_dx_mm": 50.0}))
     by = {(r["method"], r["illumination"]): r for r in same}
     assert sorted(by) == sorted((m, a) for m in protocol.METHODS
                                 for a in ("none", "exact", "supplied"))
