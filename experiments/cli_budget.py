@@ -13,11 +13,15 @@ from calib.limits import bound_help, bounded_int
 EPILOG = """examples:
   linescan budget my_rig.toml --out out/budget        # budget.{md,csv,png}
   linescan budget my_rig.toml --trials 20 --workers 2 --out out/budget
+  linescan budget my_rig.toml --rendered --out out/budget   # + rendered rows (minutes)
   linescan report experiments/error_budget.toml       # the typical tolerances, for reports/
 
 The rig's [tolerances] give the 1σ of each as-built quantity (docs/rig.md). Printed: the
 residual (Table 1) and Table 2's RMS against the truth and against the map with all of
 them together; the files add each tolerance alone and its share of the error.
+--rendered adds rows on rendered data for the sources that act through light (the rods'
+own tilt, the plate's bow and twist, speckle when [optics] speckle is on), which analytic
+data cannot stand in for: each rendered trial takes tens of seconds.
 """
 
 
@@ -34,10 +38,17 @@ def _budget(args) -> int:
     out = Path(args.out)
     refuse_overwrite([(f"--out {args.out}'s", out / f"budget.{e}") for e in ("md", "csv", "png")],
                      [] if args.rig is None else [("RIG", args.rig)])
-    tab, paths = ebr.budget_rig(args.rig, out, trials=args.trials, seed=args.seed,
-                                sigma_px=args.sigma_px, workers=args.workers,
-                                corrected=args.correct_bias, progress=not args.quiet)
-    print("\n".join(ebr.summary_lines(tab)))
+    if not args.rendered and (args.rendered_trials is not None or args.spp is not None):
+        raise InputError("--rendered-trials and --spp are only used with --rendered")
+    from . import error_budget as eb
+    rendered = None if not args.rendered else {
+        "trials": 3 if args.rendered_trials is None else args.rendered_trials,
+        "spp": eb.RENDERED_SPP if args.spp is None else args.spp}
+    tab, paths, rend = ebr.budget_rig(args.rig, out, trials=args.trials, seed=args.seed,
+                                      sigma_px=args.sigma_px, workers=args.workers,
+                                      corrected=args.correct_bias, progress=not args.quiet,
+                                      rendered=rendered)
+    print("\n".join(ebr.summary_lines(tab, rend)))
     for p in paths:
         print(f"wrote {p}")
     return 0
@@ -62,5 +73,13 @@ def add_parsers(subparsers) -> None:
                    help=f"processes (default: 2; {bound_help('workers')})")
     b.add_argument("--correct-bias", action="store_true",
                    help="also the arms corrected with the measured lasers and rod diameter")
+    b.add_argument("--rendered", action="store_true",
+                   help="also rendered rows for the sources that act through light (rod "
+                        "tilt, plate bow and twist, speckle), both arms")
+    b.add_argument("--rendered-trials", type=bounded_int("trials"), default=None,
+                   help=f"rendered trials per configuration (default: 3; {bound_help('trials')})")
+    b.add_argument("--spp", type=bounded_int("spp"), default=None,
+                   help=f"samples per pixel of the rendered rows (default: 64; "
+                        f"{bound_help('spp')})")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b.set_defaults(func=_budget)

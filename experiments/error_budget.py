@@ -28,6 +28,17 @@ with the detection-bias correction told the measured lasers and rod diameter; an
 data have no detection bias, so that arm measures only what a correction told wrong
 values costs (the sources that act through light need rendered data: issue #14).
 
+**Rendered rows** (``data="rendered"``, :func:`rendered_configurations`): the sources
+that act through light, where analytic data cannot stand in, on rendered trials
+(:func:`experiments.rendered.rendered_data`, the same trials and seeds as the analytic
+ones, the render seed per trial): the rod's own tilt and the plate's bow and twist
+(:data:`LIGHT_SOURCES`: they change which part of the rod the sheet lights and the pixel
+sees) and laser speckle (``speckle``: ``[optics] speckle`` at an f-number, not a
+tolerance). ``none`` is then the rendered rig without them (the detector's own error
+included: compare a rendered row with the rendered ``none``, never with the analytic one),
+``all`` all of them together. Each trial runs every method uncorrected and corrected,
+the correction told the lasers, rod diameter and PSF as measured.
+
 **Figures** (mean and sd over trials): Table 1's reprojection RMS per camera
 (``rms_px_cam1/2``) and Table 2's RMS per axis against the truth (``rms_x_mm``) and
 against the map (``rms_x_map_mm``, the paper's figure). **Sensitivity**: errors add in
@@ -56,6 +67,14 @@ FIGURES = ("rms_px_cam1", "rms_px_cam2", "rms_x_mm", "rms_y_mm", "rms_x_map_mm",
 DEFAULT_SIGMA_PX = 0.055
 #: Keys that travel with another (not a source of their own).
 COMPANIONS = {"map_distortion_mm": ("map_distortion_wavelength_mm",)}
+#: The tolerances that act through light: the budget's rendered rows (module docstring).
+LIGHT_SOURCES = ("rod_tilt_deg", "plate_bow_mm", "plate_twist_mm")
+#: The rendered rows' name of laser speckle (``[optics]``, :mod:`sim.speckle`).
+SPECKLE = "speckle"
+#: Samples per pixel of the rendered rows: ours, the 64 spp of the placement and rod
+#: surface studies (reports/placement.md): ~0.1 px of Monte Carlo noise per rod centre,
+#: removed from each source's excess by the common ``none`` rows on the same seeds.
+RENDERED_SPP = 64
 
 
 def sources() -> list[str]:
@@ -101,12 +120,45 @@ def configurations(rig, levels: dict) -> list[tuple[str, object]]:
     return out
 
 
+def rendered_configurations(rig, levels: dict, f_number: float = 0.0):
+    """``[(source, rig), ...]`` of the rendered rows: ``none`` (every tolerance zero,
+    speckle off), each of :data:`LIGHT_SOURCES` in ``levels`` alone, ``speckle`` at
+    ``f_number`` (0: none), then ``all`` of them together."""
+    light = {k: v for k, v in levels.items() if k in LIGHT_SOURCES}
+    cfg = configurations(rig, light)
+    off = {"optics": {"speckle": False}}
+    out = [(s, r.with_overrides(off)) for s, r in cfg[:-1]]
+    if f_number > 0:
+        spk = {"optics": {"speckle": True, "f_number": float(f_number)}}
+        out.append((SPECKLE, cfg[0][1].with_overrides(spk)))
+        out.append(("all", cfg[-1][1].with_overrides(spk)))
+    else:
+        out.append(("all", cfg[-1][1].with_overrides(off)))
+    return out
+
+
+def lit_configurations(rig, levels: dict, f_number: float = 0.0):
+    """:func:`rendered_configurations`, refused (InputError) when none of the sources
+    that act through light is set: nothing for rendered rows to show."""
+    cfgs = rendered_configurations(rig, levels, f_number)
+    if len(cfgs) < 3:
+        raise InputError("--rendered: none of the sources that act through light is set "
+                         f"({', '.join(LIGHT_SOURCES)} in [tolerances], or [optics] "
+                         "speckle = true)")
+    return cfgs
+
+
 def _one(job) -> list[dict]:
     """The rows of one (source, rig, trial) job (runs in a worker)."""
-    source, rig, t, seed, sigma_px, corrected = job
-    d = trial.analytic_data(rig.cameras, sigma_px, seed, 0, t, rig=rig,
-                            placements=rig.target.positions(),
-                            illumination="known" if corrected else None)
+    source, rig, t, seed, sigma_px, corrected, data, spp, threads = job
+    if data == "rendered":
+        from . import rendered
+        d = rendered.rendered_data(rig, spp, seed, 0, t, vary_render_seed=True, threads=threads,
+                                   illumination="rig" if corrected else None)
+    else:
+        d = trial.analytic_data(rig.cameras, sigma_px, seed, 0, t, rig=rig,
+                                placements=rig.target.positions(),
+                                illumination="known" if corrected else None)
     rows, _, _ = trial.evaluate(d, rig.cameras, corrected=(False, True) if corrected
                                 else (False,))
     return [{"source": source, "trial": t, **{k: r.get(k, np.nan) for k in
@@ -114,8 +166,11 @@ def _one(job) -> list[dict]:
 
 
 def run(rig, levels: dict, trials: int, seed: int, sigma_px: float = DEFAULT_SIGMA_PX,
-        corrected: bool = False, workers: int = 1, progress: bool = False) -> pd.DataFrame:
-    """Run the budget: every configuration (:func:`configurations`) on ``trials`` trials.
+        corrected: bool = False, workers: int = 1, progress: bool = False,
+        data: str = "analytic", spp: int = RENDERED_SPP,
+        f_number: float = 0.0) -> pd.DataFrame:
+    """Run the budget: every configuration (:func:`configurations`; rendered:
+    :func:`rendered_configurations`) on ``trials`` trials.
 
     Parameters
     ----------
@@ -130,6 +185,10 @@ def run(rig, levels: dict, trials: int, seed: int, sigma_px: float = DEFAULT_SIG
         Also the corrected arms (module docstring).
     workers : int
         Processes (:func:`calib.workers.process_pool`); the rows do not depend on it.
+    data : {"analytic", "rendered"}
+        Rendered: the rows of the sources that act through light (module docstring);
+        ``sigma_px`` is then unused (the detector's own error), ``spp`` the samples per
+        pixel and ``f_number`` the speckle row's stop (0: no speckle row).
 
     Returns
     -------
@@ -141,11 +200,17 @@ def run(rig, levels: dict, trials: int, seed: int, sigma_px: float = DEFAULT_SIG
         raise InputError(f"--trials must be >= 1, got {trials}")
     if not (math.isfinite(sigma_px) and sigma_px >= 0):
         raise InputError(f"--sigma-px must be a finite number >= 0, got {sigma_px}")
-    jobs = [(s, r, t, int(seed), float(sigma_px), bool(corrected))
-            for s, r in configurations(rig, levels) for t in range(int(trials))]
+    if data not in ("analytic", "rendered"):
+        raise InputError(f"budget: data must be analytic or rendered, got {data!r}")
+    cfgs = (lit_configurations(rig, levels, f_number) if data == "rendered"
+            else configurations(rig, levels))
+    threads = 1 if int(workers) > 1 else None
+    jobs = [(s, r, t, int(seed), float(sigma_px), bool(corrected), data, int(spp), threads)
+            for s, r in cfgs for t in range(int(trials))]
     from tqdm import tqdm
 
-    bar = tqdm(total=len(jobs), desc="budget", unit="trial", disable=not progress, leave=False)
+    bar = tqdm(total=len(jobs), desc=f"budget ({data})", unit="trial", disable=not progress,
+               leave=False)
     from calib.workers import concat_map
 
     try:
