@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from calib.rig import load_rig
 from experiments import error_budget as eb
@@ -93,3 +94,51 @@ def test_report_verb_runs_a_budget_config(tmp_path):
     assert written == {"eb.md", "eb.csv", "eb.png"}
     # its own earlier report (the header of its .md) may be replaced
     assert main(["report", str(cfg), "--reports", str(tmp_path / "rep")]) == 0
+
+
+def test_rendered_configurations_are_the_sources_that_act_through_light():
+    rig = load_rig()
+    levels = {"rod_tilt_deg": 0.08, "plate_bow_mm": 0.27, "map_placement_mm": 0.2}
+    cfg = eb.rendered_configurations(rig, levels, f_number=8.0)
+    assert [s for s, _ in cfg] == ["none", "rod_tilt_deg", "plate_bow_mm", "speckle", "all"]
+    r = dict(cfg)
+    assert r["none"].tolerances.is_zero and not r["none"].optics.speckle
+    assert r["rod_tilt_deg"].tolerances.nonzero() == ["rod_tilt_deg"]
+    assert not r["rod_tilt_deg"].optics.speckle
+    assert r["speckle"].tolerances.is_zero
+    assert r["speckle"].optics.speckle and r["speckle"].optics.f_number == 8.0
+    assert r["all"].tolerances.nonzero() == ["rod_tilt_deg", "plate_bow_mm"]   # not the map
+    assert r["all"].optics.speckle
+    assert [s for s, _ in eb.rendered_configurations(rig, levels)][-2:] == ["plate_bow_mm",
+                                                                            "all"]
+    assert not dict(eb.rendered_configurations(rig, levels))["all"].optics.speckle
+
+
+def test_rendered_rows_need_a_source_that_acts_through_light():
+    from calib.errors import InputError
+
+    with pytest.raises(InputError, match="none of the sources that act through light"):
+        eb.run(load_rig(), {"map_placement_mm": 0.2}, 1, 3, data="rendered")
+    assert len(eb.lit_configurations(load_rig(), {}, f_number=8.0)) == 3   # none, speckle, all
+
+
+@pytest.mark.slow      # ~1 min of CPU: 3 rendered trials at 2 spp, 6 calibrations each
+@pytest.mark.render
+def test_budget_cli_rendered_rows(tmp_path, capsys):
+    from experiments.cli_main import main
+
+    (tmp_path / "rig.toml").write_text("[tolerances]\nrod_tilt_deg = 0.08\n")
+    rc = main(["budget", str(tmp_path / "rig.toml"), "--out", str(tmp_path / "b"),
+               "--trials", "1", "--workers", "1", "--quiet", "--rendered",
+               "--rendered-trials", "1", "--spp", "2"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "rendered wang2022 corrected: residual" in out
+    tab = pd.read_csv(tmp_path / "b" / "budget.csv")
+    assert list(dict.fromkeys(tab["data"])) == ["analytic", "rendered"]
+    r = tab[tab["data"] == "rendered"]
+    assert list(dict.fromkeys(r["source"])) == ["none", "rod_tilt_deg", "all"]
+    assert set(r["corrected"]) == {False, True}
+    md = (tmp_path / "b" / "budget.md").read_text()
+    assert "# Rendered rows: the sources that act through light" in md
+    assert "## rendered: wang2022 corrected" in md and "2 spp" in md
