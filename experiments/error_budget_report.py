@@ -219,14 +219,14 @@ def _bars(axes, tab: pd.DataFrame, label: str) -> None:
     src = [s for s in dict.fromkeys(tab["source"]) if s != "none"]
     y = np.arange(len(src))
     h = 0.8 / len(arms)
-    colours = ["tab:blue", "tab:orange", "tab:cyan", "tab:red"]
+    colours = ["tab:blue", "tab:orange", "tab:green", "tab:cyan", "tab:red", "tab:purple"]
     for i, (m, c) in enumerate(arms):
         g = tab[(tab["method"] == m) & (tab["corrected"] == c)].set_index("source").reindex(src)
         res = np.hypot(g["rms_px_cam1_excess"], g["rms_px_cam2_excess"]) / np.sqrt(2)
         tru = np.hypot(g["rms_x_mm_excess"], g["rms_y_mm_excess"])
         mp = np.hypot(g["rms_x_map_mm_excess"], g["rms_y_map_mm_excess"])
         for ax, v in zip(axes, (res, tru, mp)):
-            ax.barh(y + i * h, v, height=h, color=colours[i % 4], label=_arm(m, c))
+            ax.barh(y + i * h, v, height=h, color=colours[i % len(colours)], label=_arm(m, c))
     for ax, t in zip(axes, ("Table 1 residual: excess (px)", "Table 2 vs truth: excess XY (mm)",
                             "Table 2 vs map: excess XY (mm)")):
         ax.set_title(label + t, fontsize=9)
