@@ -56,7 +56,8 @@ def paired(fa, fb, repeats):
 def stages(method, repeats):
     """Print the paired times and the stages of one method (module docstring)."""
     from calib import methods
-    from calib.bias_correction import bias_camera, image_plan, observation_bias
+    from calib.bias_correction import bias_camera, observation_bias
+    from calib.image_plan import image_plan
     from calib.observations import validate_observations
     from calib.stereo import calibrate
     from tests.bias_reference import corrected_observations

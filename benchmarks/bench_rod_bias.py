@@ -48,7 +48,8 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=50)
     a = ap.parse_args(argv)
     from calib import synthetic
-    from calib.bias_correction import bias_camera, image_plan, observation_bias
+    from calib.bias_correction import bias_camera, observation_bias
+    from calib.image_plan import image_plan
     from calib.lasers import read_illumination
     from calib.model import TABLE1
     from calib.rod_bias import predict_image

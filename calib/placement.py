@@ -219,7 +219,7 @@ def place_points(block, translation, X_w, Y_w):
 
 
 def placed_plan(plan, translation, block) -> list:
-    """A bias-correction image plan (:func:`calib.bias_correction.image_plan`) with every
+    """A bias-correction image plan (:func:`calib.image_plan.image_plan`) with every
     rod moved where the fitted placement ``block`` puts it (:func:`place_points`):
     the detection bias depends on where the rods stand. ``translation`` (N,) is the
     observations' column; each entry's rows belong to one translation."""

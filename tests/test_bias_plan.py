@@ -1,4 +1,4 @@
-"""calib.bias_correction.image_plan: the numpy grouping gives the plan pandas grouping gave."""
+"""calib.image_plan.image_plan: the numpy grouping gives the plan pandas grouping gave."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import pandas as pd
 import pytest
 
 from calib import synthetic
-from calib.bias_correction import image_plan
 from calib.errors import InputError
+from calib.image_plan import image_plan
 from calib.model import TABLE1
 
 

@@ -228,7 +228,7 @@ def test_recovers_a_known_placement_error_and_flags_it(S):
 
 
 def test_placed_plan_moves_the_rods(model, obs):
-    from calib.bias_correction import image_plan
+    from calib.image_plan import image_plan
     b = model.fit_info["placement"]
     plan = image_plan(obs)
     moved = placed_plan(plan, obs["translation"], b)
