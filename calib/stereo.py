@@ -111,9 +111,12 @@ def calibrate(observations, method: str = "wang2022", sigma_px=None,
         per_camera = validate_observations(observations, width_px=width_px)
         field = calibrated_field.of(observations)       # the same points in every refit
 
-        def refit(obs):                                  # the same table, u - b
+        def refit(obs):
+            if len(obs) != len(observations):   # rows left out (glossy rods): a new table
+                return _run(entry, obs, validate_observations(obs, width_px=width_px),
+                            calibrated_field.of(obs), sigma_px, width_px, par, placement_kw)
             per = replace_u(observations, per_camera, obs["u"].to_numpy(float),
-                            width_px=width_px)
+                            width_px=width_px)      # the same table, u - b: only u checked
             return _run(entry, obs, per, field, sigma_px, width_px, par, placement_kw)
         return calibrate_corrected(observations, ill, refit, targets=targets,
                                    initial=_run(entry, observations, per_camera, field,

@@ -72,3 +72,17 @@ def test_correction_leaves_them_out_and_recovers_the_truth(case):
     assert info["n_left_out"] >= int(amb.sum())
     # the other rods carry the model's own bias: the loop lands on the true cameras
     assert _test_error_mm(rig, m) < 1e-3
+
+
+@pytest.mark.parametrize("method", ["wang2022", "ma2014"])
+def test_the_public_call_leaves_them_out_as_the_loop_does(case, method):
+    """``calibrate(correct_bias=True)`` refits the table less its left-out rows (its fast
+    refit of the same table with ``u - b`` does not apply to them): the same model as the
+    loop with a plain fit. A merge once made every such refit an InputError."""
+    rig, ill, obs, _ = case
+    got = calibrate(obs, method, correct_bias=True, rig=ill, targets=rig.target.positions())
+    ref = calibrate_corrected(obs, ill, functools.partial(calibrate, method=method),
+                              targets=rig.target.positions())
+    assert got.fit_info["bias_correction"]["n_left_out"] > 0
+    for a, b in zip(got.cameras, ref.cameras):
+        np.testing.assert_allclose(a.to_vector(), b.to_vector(), rtol=1e-9, atol=1e-12)
