@@ -138,9 +138,10 @@ def observation_bias(cameras, obs: pd.DataFrame, ill: Illumination,
         for (_, rows, X, Y, pos), off in zip(mine, np.cumsum([0] + sizes[:-1])):
             bias = res.bias_px[off + pos]
             b[rows] = bias
-            _, Z_c = camera_coords(cameras[cid], X[pos], Y[pos])
-            far = np.abs(bias) > 0.5 * cameras[cid].alpha_px * ill.rod_diameter_mm / Z_c
-            amb[rows] = res.ambiguous[off + pos] | far
+            if ambiguous:                  # only the loop asks (the off-rod test below)
+                _, Z_c = camera_coords(cameras[cid], X[pos], Y[pos])
+                far = np.abs(bias) > 0.5 * cameras[cid].alpha_px * ill.rod_diameter_mm / Z_c
+                amb[rows] = res.ambiguous[off + pos] | far
     return (b, amb) if ambiguous else b
 
 

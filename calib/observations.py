@@ -141,12 +141,7 @@ def validate_observations(df, *, width_px: int | None = DEFAULT_WIDTH_PX,
         v = v.item() if isinstance(v, np.generic) else v
         raise InputError(f"camera id must be 1 or 2, got {v!r} at "
                          f"{_where(i, source)}")
-    if width_px is not None:
-        off = (u < -0.5) | (u > width_px - 0.5)
-        if off.any():
-            i = int(np.flatnonzero(off)[0])
-            raise InputError(f"u = {u[i]} at {_where(i, source)} is off the sensor "
-                             f"[-0.5, {width_px - 0.5}] px ({int(off.sum())} such rows)")
+    _check_on_sensor(u, width_px, source)
     out = {}
     for cid in (1, 2):
         sel = np.flatnonzero(cam == cid)
@@ -193,12 +188,7 @@ def replace_u(df, per_camera: dict, u_px, *, width_px: int | None = DEFAULT_WIDT
     u = np.asarray(u_px, dtype=float)
     if u.shape != (len(df),) or not np.all(np.isfinite(u)):
         raise InputError("corrected u must be finite, one per observation")
-    if width_px is not None:
-        off = (u < -0.5) | (u > width_px - 0.5)
-        if off.any():
-            i = int(np.flatnonzero(off)[0])
-            raise InputError(f"u = {u[i]} at {_where(i, None)} is off the sensor "
-                             f"[-0.5, {width_px - 0.5}] px ({int(off.sum())} such rows)")
+    _check_on_sensor(u, width_px, None)
     cam = df["camera"].to_numpy(float)
     out = {}
     for cid in (1, 2):
@@ -208,6 +198,18 @@ def replace_u(df, per_camera: dict, u_px, *, width_px: int | None = DEFAULT_WIDT
                                       "the camera sees no variation")
         out[cid] = (per_camera[cid][0], per_camera[cid][1], uk)
     return out
+
+
+def _check_on_sensor(u, width_px, source):
+    """InputError naming the first ``u`` (px) off the sensor [-0.5, width_px - 0.5]; no
+    check when ``width_px`` is None."""
+    if width_px is None:
+        return
+    off = (u < -0.5) | (u > width_px - 0.5)
+    if off.any():
+        i = int(np.flatnonzero(off)[0])
+        raise InputError(f"u = {u[i]} at {_where(i, source)} is off the sensor "
+                         f"[-0.5, {width_px - 0.5}] px ({int(off.sum())} such rows)")
 
 
 def _check_duplicates(cid, X, Y, rows, source):
