@@ -290,7 +290,7 @@ def test_corrected_accuracy_tolerance_holds_its_rate_over_repeated_checks(n_rend
 def test_corrected_accuracy_check_uses_the_ratios_standard_error(monkeypatch):
     """check(): per axis the ratio, its standard error (ratio_se with the σ's dof) and the
     verdict; a rendered arm at the analytic level passes, one at the uncorrected level
-    (4 × the analytic RMS, reports/layouts.md: 0.513 vs 0.125 mm) fails."""
+    (4 × the analytic RMS, reports/layouts.md: 0.514 vs 0.125 mm) fails."""
     from experiments import corrected_accuracy as ca
 
     rng = np.random.default_rng(3)
