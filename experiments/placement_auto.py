@@ -121,11 +121,14 @@ def auto_rows(errors_mm=(0.0, 0.1, 0.3, 0.5), trials: int = 50, seed: int = 15,
 
 
 def rendered_rows(errors_mm=(0.0, 0.1, 0.3, 0.5), trials: int = 6, seed: int = 15,
-                  spp: int = 64):
-    """:func:`auto_rows` on rendered data, uncorrected, σ estimated from the residuals:
-    the default rig with the two placement tolerances set, rendered and detected by
+                  spp: int = 64, corrected: bool = False):
+    """:func:`auto_rows` on rendered data, σ estimated from the residuals: the default rig
+    with the two placement tolerances set, rendered and detected by
     :func:`experiments.rendered.rendered_data` (the data of
-    :func:`experiments.placement_study.rendered_rows`: the same renders)."""
+    :func:`experiments.placement_study.rendered_rows`: the same renders). ``corrected``:
+    also each method's bias-corrected arm at its default (wang2022p: S estimated), by
+    :func:`experiments.trial.evaluate` (``"<method> corrected"``, wang2022p's labelled
+    ``"wang2022p auto corrected"``, with its ``S_mm``, ``redundancy``, ``at_floor``)."""
     from . import rendered
 
     base = rendered.load_rig()
@@ -136,10 +139,72 @@ def rendered_rows(errors_mm=(0.0, 0.1, 0.3, 0.5), trials: int = 6, seed: int = 1
             "map_placement_rot_deg": math.degrees(float(s) / placement_study.HALF_LENGTH_MM)}})
         for t in range(int(trials)):
             d = rendered.rendered_data(r_s, spp, seed, i, t, vary_render_seed=True,
-                                       illumination=None)
-            rows += trial_arms(dataclasses.replace(d, placement_sigma_mm=None), float(s), t,
-                               None)[0]
+                                       illumination="rig" if corrected else None)
+            d = dataclasses.replace(d, placement_sigma_mm=None)
+            rows += trial_arms(d, float(s), t, None)[0]
+            if corrected:
+                rows += _corrected_rows(d, float(s), t)
     return pd.DataFrame(rows), pd.DataFrame(columns=["placement_mm"])
+
+
+def _corrected_rows(d, s, t):
+    rc, _, models = trial.evaluate(d, protocol.DEFAULT_CAMERAS, corrected=(True,))
+    out = []
+    for r in rc:
+        r = {k: v for k, v in r.items() if k != "corrected"}
+        m = models.get((r["method"], True))
+        if r["method"] == "wang2022p":
+            r["method"] = "wang2022p auto"
+            if m is not None:
+                b = m.fit_info["placement"]
+                r.update(S_mm=b["prior_sigma_mm"], redundancy=b["prior_redundancy"],
+                         at_floor=b.get("prior_sigma_bound") == "floor")
+        out.append({**r, "method": trial.arm_label(r["method"], True), "placement_mm": s,
+                    "trial": t})
+    return out
+
+
+#: The three methods at their defaults (wang2022p: ``auto``) in the ordering comparison.
+DEFAULT_ARMS = {"wang2022": "wang2022", "ma2014": "ma2014", "wang2022p auto": "wang2022p"}
+
+
+def _default_arms(rows: pd.DataFrame, corrected: bool) -> pd.DataFrame:
+    lab = {trial.arm_label(k, corrected): v for k, v in DEFAULT_ARMS.items()}
+    ok = rows[(rows["status"] == "ok") & rows["method"].isin(lab)]
+    return ok.assign(method=ok["method"].map(lab))
+
+
+def ordering_lines(analytic: pd.DataFrame, rendered: pd.DataFrame) -> list:
+    """The three methods at their defaults (:data:`DEFAULT_ARMS`) ordered by Table 2's RMS,
+    lowest first, per level and axis: analytic (per-trial rows of :func:`auto_rows`),
+    rendered uncorrected and rendered corrected (of :func:`rendered_rows`); where the
+    rendered order differs, each pair it swaps, ``b < a``, with the paired difference of
+    the trials' mean squares MS(a) − MS(b), mean ± SE (mm²), and z = mean / SE (z < 2:
+    the swap is not resolved by the trials)."""
+    oa = placement_study.ordering(placement_study.aggregate(_default_arms(analytic, False)))
+    lines = ["| placement σ s (mm) | axis | analytic | rendered | same | rendered corrected "
+             "| same | swapped pairs b < a, rendered: MS(a) − MS(b) (mm², paired, ± SE; z) |",
+             "|---" * 8 + "|"]
+    for (s, a), order_a in oa.items():
+        cells, notes = [], []
+        for corr in (False, True):
+            g = _default_arms(rendered[rendered["placement_mm"] == s], corr)
+            if g.empty:
+                cells += ["–", "–"]
+                continue
+            o = placement_study.ordering(placement_study.aggregate(g)).get((s, a), ())
+            cells += [" < ".join(o), "yes" if o == order_a else "no"]
+            ms = g.pivot_table(index="trial", columns="method", values=f"rms_{a}_mm") ** 2
+            for i, m1 in enumerate(order_a):
+                for m2 in order_a[i + 1:]:
+                    if m1 in o and m2 in o and o.index(m1) > o.index(m2):
+                        dlt = (ms[m1] - ms[m2]).dropna()
+                        se = dlt.std(ddof=1) / math.sqrt(len(dlt))
+                        notes.append(f"{'corr. ' if corr else ''}{m2} < {m1}: "
+                                     f"{dlt.mean():+.4f} ± {se:.4f} (z {dlt.mean() / se:.1f})")
+        lines.append(f"| {s:g} | {a.upper()} | {' < '.join(order_a)} | {' | '.join(cells)} | "
+                     f"{'; '.join(notes) or '–'} |")
+    return lines + [""]
 
 
 def table(rows: pd.DataFrame) -> pd.DataFrame:
@@ -242,11 +307,17 @@ def main(argv=None) -> int:
                     help="instead: rendered trials per level (uncorrected, σ estimated), "
                          "written to placement_auto_rendered.md")
     ap.add_argument("--spp", type=int, default=64, help="samples per pixel (rendered)")
+    ap.add_argument("--corrected", action="store_true",
+                    help="rendered: each method's bias-corrected arm too (wang2022p: auto)")
+    ap.add_argument("--analytic-trials", type=int, default=0,
+                    help="rendered: also this many analytic trials per level (seed --seed), "
+                         "for the ordering of the methods")
     ap.add_argument("--report", default=None, help="folder: writes placement_auto.md there")
     a = ap.parse_args(argv)
-    if a.trials < 1 or a.calib_trials < 0 or a.rendered_trials < 0 or a.spp < 1:
-        print("error: --trials and --spp must be >= 1, --calib-trials and --rendered-trials "
-              ">= 0", file=sys.stderr)
+    if (a.trials < 1 or a.calib_trials < 0 or a.rendered_trials < 0 or a.spp < 1
+            or a.analytic_trials < 0):
+        print("error: --trials and --spp must be >= 1, --calib-trials, --rendered-trials and "
+              "--analytic-trials >= 0", file=sys.stderr)
         return 2
     if a.rendered_trials:
         return _main_rendered(a)
@@ -275,16 +346,32 @@ def main(argv=None) -> int:
 
 def _main_rendered(a) -> int:
     c0 = time.process_time()
-    rows, offs = rendered_rows(tuple(a.errors_mm), a.rendered_trials, a.seed, a.spp)
+    rows, offs = rendered_rows(tuple(a.errors_mm), a.rendered_trials, a.seed, a.spp,
+                               a.corrected)
+    c1 = time.process_time()
+    ana = auto_rows(tuple(a.errors_mm), a.analytic_trials, a.seed)[0] if a.analytic_trials else None
+    c2 = time.process_time()
     cmd = (f"python -m experiments.placement_auto --rendered-trials {a.rendered_trials} "
-           f"--spp {a.spp} --seed {a.seed}" + (f" --report {a.report}" if a.report else ""))
+           f"--spp {a.spp} --seed {a.seed}" + (" --corrected" if a.corrected else "")
+           + (f" --analytic-trials {a.analytic_trials}" if ana is not None else "")
+           + (f" --report {a.report}" if a.report else ""))
     how = (f"Made by `{cmd}`: rendered (`experiments.rendered.rendered_data`, "
            f"scenes/default.toml with only the two placement tolerances set: the renders of "
            f"`experiments.placement_study --rendered-trials`), {a.rendered_trials} trials per "
-           f"level at {a.spp} spp, the renderer's seed per trial, uncorrected, σ estimated from "
-           f"the residuals by every arm; CPU {time.process_time() - c0:.0f} s (renders cached). "
-           "Arms as in `reports/placement_auto.md`.")
+           f"level at {a.spp} spp, the renderer's seed per trial, "
+           f"{'uncorrected and corrected' if a.corrected else 'uncorrected'}, σ estimated from "
+           f"the residuals by every arm; CPU {c1 - c0:.0f} s (renders cached). "
+           "Arms as in `reports/placement_auto.md`"
+           + ("; `<method> corrected`: `experiments.trial.evaluate`'s corrected arm at the "
+              "method's default (wang2022p: S estimated), ratios over wang2022 corrected"
+              if a.corrected else "") + ".")
+    if ana is not None:
+        how += (f" Analytic ordering: `auto_rows`, {a.analytic_trials} trials per level, seed "
+                f"{a.seed} (the trials of `reports/placement_auto.md`), CPU {c2 - c1:.0f} s.")
     text = report(table(rows), offs, None, how, ", rendered")
+    if ana is not None:
+        text += "\n".join(["", "Ordering of the three methods at their defaults (wang2022p: "
+                           "auto), lowest RMS first:", ""] + ordering_lines(ana, rows))
     if a.report:
         write_atomic(Path(a.report) / "placement_auto_rendered.md", text)
     print(text)
