@@ -97,7 +97,7 @@ def test_report_monte_carlo_attains_the_bound():
     mc = re.findall(r"^\| (.+?) \| (S=s|auto) \| (\d+) \| ([\d.]+) \| ([\d.]+) \| ([\d.]+) \| "
                     r"([\d.]+) \| ([\d.]+) \| ([\d.]+) \|$", text, re.M)
     assert len(mc) == 2 + len(study.CHECKED)
-    for label, arm, n, rms, se, fit, bound, ratio, rse in mc:
+    for label, arm, _n, rms, se, _fit, _bound, ratio, rse in mc:
         assert abs(float(ratio) - 1) < 2 * float(rse) + 1e-3, (label, arm)
         if label != study.DESIGNS[0].label:
             assert float(rms) < study.TARGET_MM
