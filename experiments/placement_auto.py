@@ -164,7 +164,7 @@ def _corrected_rows(d, s, t):
     return out
 
 
-#: The three methods at their defaults (wang2022p: ``auto``) in the ordering comparison.
+#: The three methods at their defaults (wang2022p: ``auto``), compared across data.
 DEFAULT_ARMS = {"wang2022": "wang2022", "ma2014": "ma2014", "wang2022p auto": "wang2022p"}
 
 
@@ -201,9 +201,24 @@ def ordering_lines(analytic: pd.DataFrame, rendered: pd.DataFrame) -> list:
                         dlt = (ms[m1] - ms[m2]).dropna()
                         se = dlt.std(ddof=1) / math.sqrt(len(dlt))
                         notes.append(f"{'corr. ' if corr else ''}{m2} < {m1}: "
-                                     f"{dlt.mean():+.4f} ± {se:.4f} (z {dlt.mean() / se:.1f})")
+                                     f"{dlt.mean():+.3g} ± {se:.2g} (z {dlt.mean() / se:.1f})")
         lines.append(f"| {s:g} | {a.upper()} | {' < '.join(order_a)} | {' | '.join(cells)} | "
                      f"{'; '.join(notes) or '–'} |")
+    return lines + [""]
+
+
+def summary_lines(analytic: pd.DataFrame, rendered: pd.DataFrame) -> list:
+    """Table 2's RMS against the truth, X / Y (mm), of the three methods at their defaults
+    (:data:`DEFAULT_ARMS`) per level: analytic, rendered, rendered corrected."""
+    arms = [_default_arms(analytic, False)] + [_default_arms(rendered, c) for c in (0, 1)]
+    tabs = [None if a.empty else placement_study.aggregate(a).set_index(
+        ["placement_mm", "method"]) for a in arms]
+    lines = ["| placement σ s (mm) | method | analytic X | analytic Y | rendered X | rendered Y "
+             "| rendered corrected X | rendered corrected Y |", "|---" * 8 + "|"]
+    for (s, m), _ in tabs[0].iterrows():
+        cells = [f"{t.loc[(s, m), 'rms_x_mm']:.4f} | {t.loc[(s, m), 'rms_y_mm']:.4f}"
+                 if t is not None and (s, m) in t.index else "– | –" for t in tabs]
+        lines.append(f"| {s:g} | {m} | {' | '.join(cells)} |")
     return lines + [""]
 
 
@@ -370,8 +385,11 @@ def _main_rendered(a) -> int:
                 f"{a.seed} (the trials of `reports/placement_auto.md`), CPU {c2 - c1:.0f} s.")
     text = report(table(rows), offs, None, how, ", rendered")
     if ana is not None:
-        text += "\n".join(["", "Ordering of the three methods at their defaults (wang2022p: "
-                           "auto), lowest RMS first:", ""] + ordering_lines(ana, rows))
+        text += "\n".join(["", "", "RMS against the truth (mm) of the three methods at their "
+                           "defaults (wang2022p: auto; analytic σ = 0.05 px given, rendered σ "
+                           "estimated):", ""] + summary_lines(ana, rows)
+                          + ["Ordering of the three methods at their defaults, lowest RMS "
+                             "first:", ""] + ordering_lines(ana, rows))
     if a.report:
         write_atomic(Path(a.report) / "placement_auto_rendered.md", text)
     print(text)
