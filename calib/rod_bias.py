@@ -74,15 +74,19 @@ from .rod_radiance import (
     pixel_taps,
     surface_samples,
 )
+from .spot_rule import DECLINED, OK, spot_rule_images
 
-__all__ = ["CROP_MARGIN_PX", "GLINT_SAMPLES_PER_ALPHA", "N_ARC", "ImageBias", "detect_profile",
-           "pixel_kernel", "pixel_taps", "predict_image", "predict_images", "predict_profile",
-           "surface_samples"]
+__all__ = ["CROP_MARGIN_PX", "SPOT_KERNEL", "GLINT_SAMPLES_PER_ALPHA", "N_ARC", "ImageBias",
+           "detect_profile", "pixel_kernel", "pixel_taps", "predict_image", "predict_images",
+           "predict_profile", "surface_samples"]
 
 #: Zero pixels kept on each side of the rods before detection: wider than half the
 #: detector's background window (101 px) plus its mask dilation, so cropping the line
 #: changes nothing the detector computes.
 CROP_MARGIN_PX = 64
+#: The fast path's spot rule runs compiled (:mod:`calib.spot_rule`, the same bits) for the
+#: centroid on matte rods; False: the Python rule of every image (the tests compare them).
+SPOT_KERNEL = True
 
 
 class ImageBias(NamedTuple):
@@ -288,8 +292,45 @@ def predict_images(cam: CameraParams, X_w, Y_w, image, ill: Illumination, n_arc:
     if size.size > 1 and size.min() == size.max() > 1:
         occ = occluded_rods(cam, Xs.reshape(size.size, -1), Ys.reshape(size.size, -1),
                             ill.rod_diameter_mm).ravel()
+    if path == "fast" and ill.surface.is_matte and ill.estimator == "centroid" and SPOT_KERNEL:
+        cols = _compiled_rule(cam, Xs, Ys, ill, start, idx, vals, rod, bounds, u_axis, occ,
+                              params)
+    else:
+        cols = _python_rule(cam, Xs, Ys, ill, start, idx, vals, rod, bounds, u_axis, occ,
+                            path, params, np.arange(len(bounds) - 1))
+    out = [np.empty_like(c) for c in cols]
+    for o, c in zip(out, cols):
+        o[order] = c
+    return ImageBias(*out)
+
+
+def _compiled_rule(cam, Xs, Ys, ill, start, idx, vals, rod, bounds, u_axis, occ, params):
+    # calib.spot_rule on every image at once; the images it declines as _python_rule
+    rule = spot_rule_images(idx, vals, rod, bounds, u_axis, cam.width_px, params)
+    amb = rule.ambiguous.copy()
+    for g in np.flatnonzero((rule.status == OK) & (np.diff(bounds) > 1)):
+        r0, r1 = bounds[g], bounds[g + 1]
+        amb[r0:r1] |= (occluded_rods(cam, Xs[r0:r1], Ys[r0:r1], ill.rod_diameter_mm)
+                       if occ is None else occ[r0:r1])
+    cols = [u_axis, rule.u_px, rule.u_px - u_axis, rule.has & np.isfinite(rule.u_px), amb]
+    declined = np.flatnonzero(rule.status == DECLINED)
+    if declined.size:
+        slow = _python_rule(cam, Xs, Ys, ill, start, idx, vals, rod, bounds, u_axis, occ,
+                            "fast", params, declined)
+        for g in declined:
+            r0, r1 = bounds[g], bounds[g + 1]
+            for col, val in zip(cols, slow):
+                col[r0:r1] = val[r0:r1]
+    return cols
+
+
+def _python_rule(cam, Xs, Ys, ill, start, idx, vals, rod, bounds, u_axis, occ, path, params,
+                 which):
+    # _from_profile of the images ``which``: columns of ImageBias over all rods (only the
+    # rods of those images filled)
     cols = [np.empty(len(Xs)) for _ in range(3)] + [np.empty(len(Xs), bool) for _ in range(2)]
-    for r0, r1 in zip(bounds[:-1], bounds[1:]):
+    for g in which:
+        r0, r1 = bounds[g], bounds[g + 1]
         s0, s1 = np.searchsorted(rod, (r0, r1))
         n = int(r1 - r0)
         lo, own = ((0, np.zeros((n, 0))) if s0 == s1 else
@@ -298,10 +339,7 @@ def predict_images(cam: CameraParams, X_w, Y_w, image, ill: Illumination, n_arc:
                             params, None if occ is None else occ[r0:r1])
         for col, val in zip(cols, res):
             col[r0:r1] = val
-    out = [np.empty_like(c) for c in cols]
-    for o, c in zip(out, cols):
-        o[order] = c
-    return ImageBias(*out)
+    return cols
 
 
 def _from_profile(cam, X_w, Y_w, ill, lo, own, u_axis, path, params, occ=None):

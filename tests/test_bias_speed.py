@@ -107,3 +107,30 @@ def test_predicted_stop_returns_the_model_of_the_measured_stop(monkeypatch):
         np.testing.assert_array_equal(a.to_vector(), b.to_vector())
     for a, b in zip(fast.covariance, slow.covariance):
         np.testing.assert_array_equal(a, b)
+
+
+def test_the_compiled_spot_rule_equals_the_python_rule(monkeypatch):
+    # calib.spot_rule against the Python rule of calib.rod_bias (SPOT_KERNEL = False), bit
+    # for bit: the reference's images and random rows of 1-9 rods (spacings 8-60 mm with
+    # scatter: close, merged, occluded and off-sensor rods; the rule declines some images,
+    # which then take the Python rule and the detector on both sides)
+    import calib.rod_bias as rb
+    rng = np.random.default_rng(1)
+    ims = images()
+    for _ in range(150):
+        n = int(rng.integers(1, 10))
+        x0, y0, ang = rng.uniform(-500, 500), rng.uniform(-400, 400), rng.uniform(0, np.pi)
+        s = np.arange(n) * rng.uniform(8, 60) + rng.normal(0, rng.uniform(0, 10), n)
+        ims.append((x0 + s * np.cos(ang), y0 + s * np.sin(ang)))
+    X = np.concatenate([x for x, _ in ims])
+    Y = np.concatenate([y for _, y in ims])
+    label = np.repeat(np.arange(len(ims)), [len(x) for x, _ in ims])
+    ill = illuminations()["matte"]
+    for cam in TABLE1:
+        fast = predict_images(cam, X, Y, label, ill)
+        monkeypatch.setattr(rb, "SPOT_KERNEL", False)
+        slow = predict_images(cam, X, Y, label, ill)
+        monkeypatch.setattr(rb, "SPOT_KERNEL", True)
+        for a, b in zip(fast, slow):
+            np.testing.assert_array_equal(a, b)
+        assert np.isfinite(fast.u_detected_px).sum() > 0.8 * len(X)
