@@ -40,10 +40,17 @@ GLINT_SAMPLES_PER_ALPHA = 12.8
 
 
 @numba.njit(cache=True)
-def _clearance_kernel(A, B, owner, centres, radius, image, first, stop):
-    out = np.empty(A.shape[0])
-    for k in range(A.shape[0]):
-        dx, dy = B[k, 0] - A[k, 0], B[k, 1] - A[k, 1]
+def _clear_kernel(A, bx, by, owner, centres, radius, image, first, stop, n_arc, shared):
+    # per sample k: the clearance c of the segment A[k] -> (bx, by) from the nearest other
+    # circle of its image (min over circles of the centre's distance from the segment,
+    # minus the radius; inf with none), then the clear fraction of its arc element from
+    # the clearances of its rod's consecutive samples (a shadow's or occluder's edge placed
+    # within its element by linear interpolation: midpoint rule error O(h^2), not O(h));
+    # 1 where the image holds no other rod
+    K = A.shape[0]
+    c = np.empty(K)
+    for k in range(K):
+        dx, dy = bx - A[k, 0], by - A[k, 1]
         L2 = dx * dx + dy * dy
         best = np.inf
         for m in range(first[owner[k]], stop[owner[k]]):
@@ -53,44 +60,45 @@ def _clearance_kernel(A, B, owner, centres, radius, image, first, stop):
             s = min(max((wx * dx + wy * dy) / L2, 0.0), 1.0)
             qx, qy = wx - s * dx, wy - s * dy
             best = min(best, qx * qx + qy * qy)
-        out[k] = math.sqrt(best) - radius
-    return out
+        c[k] = math.sqrt(best) - radius
+    f = np.empty(K)
+    for r0 in range(0, K, n_arc):
+        for i in range(n_arc):
+            k = r0 + i
+            if not shared[k]:
+                f[k] = 1.0
+                continue
+            rate = 0.0
+            if n_arc > 2:
+                if i == 0:
+                    rate = abs(c[k + 1] - c[k])
+                elif i == n_arc - 1:
+                    rate = abs(c[k] - c[k - 1])
+                else:
+                    rate = abs((c[k + 1] - c[k - 1]) / 2.0)
+            if rate > 0:
+                v = 0.5 + c[k] / rate
+                if v < 0.0:
+                    v = 0.0
+                elif v > 1.0:
+                    v = 1.0
+                f[k] = v
+            else:
+                f[k] = 1.0 if c[k] > 0 else 0.0
+    return f
 
 
-def _clearance(A: np.ndarray, B, owner: np.ndarray, centres: np.ndarray, radius: float,
-               image: np.ndarray):
-    """How far the segment from each A (K, 2) to B ((K, 2) or (2,)) passes outside the
-    nearest circle other than ``centres[owner[k]]`` of the same ``image`` (labels (M,)):
-    min over circles of (distance of the centre from the segment) - ``radius``, mm,
-    shape (K,); negative where blocked, inf where the image holds no other circle."""
-    B = np.ascontiguousarray(np.broadcast_to(np.asarray(B, float), A.shape))
-    image = np.ascontiguousarray(image, dtype=np.int64)
+def _runs(image: np.ndarray):
+    """For each rod of ``image`` (labels (M,), int64): the first and stop index of the rods
+    the clearance looks at, shape (M,) each: its image's run when each image's rods are
+    consecutive, else all."""
     M = image.size
-    first, stop = np.zeros(M, np.int64), np.full(M, M, np.int64)
     starts = np.flatnonzero(np.diff(image, prepend=image[:1] - 1))
-    if np.unique(image[starts]).size == starts.size:     # each image's rods in one run:
-        ends = np.append(starts[1:], M)                  # only they are looked at
-        run = np.repeat(np.arange(starts.size), np.diff(np.append(starts, M)))
-        first, stop = starts[run], ends[run]
-    return _clearance_kernel(np.ascontiguousarray(A, dtype=float), B,
-                             np.ascontiguousarray(owner, dtype=np.int64),
-                             np.ascontiguousarray(centres, dtype=float), float(radius),
-                             image, first, stop)
-
-
-def _clear_fraction(c: np.ndarray, n_arc: int) -> np.ndarray:
-    """Fraction of each sample's arc element that is clear, from the clearances ``c``
-    (n_rods * n_arc,) of consecutive samples: a shadow's or occluder's edge is placed within
-    its element by linear interpolation (midpoint rule error O(h^2), not O(h), at the edge)."""
-    cc = c.reshape(-1, n_arc)
-    rate = np.zeros_like(cc)
-    if n_arc > 2:     # np.gradient(cc, axis=1), the same operations, without its overhead
-        rate[:, 1:-1] = np.abs((cc[:, 2:] - cc[:, :-2]) / 2.0)
-        rate[:, 0] = np.abs(cc[:, 1] - cc[:, 0])
-        rate[:, -1] = np.abs(cc[:, -1] - cc[:, -2])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        f = np.where(rate > 0, np.clip(0.5 + cc / rate, 0.0, 1.0), (cc > 0).astype(float))
-    return f.ravel()
+    if np.unique(image[starts]).size != starts.size:
+        return np.zeros(M, np.int64), np.full(M, M, np.int64)
+    ends = np.append(starts[1:], M)
+    run = np.repeat(np.arange(starts.size), np.diff(np.append(starts, M)))
+    return starts[run], ends[run]
 
 
 def surface_samples(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int = N_ARC,
@@ -145,12 +153,17 @@ def surface_samples(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int =
     shared = np.repeat(count[np.searchsorted(labels, img)] > 1, n_arc)
     any_shared = bool(shared.any())
 
+    if any_shared:
+        first, stop = _runs(img)
+        Hc, Pc = np.ascontiguousarray(H), np.ascontiguousarray(P)
+
     def clear(B):
+        # fraction of each sample's arc element from which the segment to B passes clear
+        # of the other rods of its image (K,)
         if not any_shared:
             return np.ones(len(H))
-        with np.errstate(invalid="ignore"):         # inf - inf of a lone rod's samples
-            f = _clear_fraction(_clearance(H, B, rod, P, R, img), n_arc)
-        return np.where(shared, f, 1.0)
+        return _clear_kernel(Hc, float(B[0]), float(B[1]), rod, Pc, float(R), img, first,
+                             stop, n_arc, shared)
 
     seen = clear(C)
     _, Z_c = camera_coords(cam, H[:, 0], H[:, 1])

@@ -12,10 +12,10 @@ CODE = """
 import sys
 from experiments import trial_pool
 trial_pool.compile_kernels()
-from calib import lens, projection, rod_radiance, triangulate
+from calib import lens, projection, rod_radiance, spot_rule, triangulate
 assert "drjit" not in sys.modules and "mitsuba" not in sys.modules
 for f in (projection._project_eq7, projection.residuals_eq7, projection.jacobian_eq7,
-          triangulate._kernel_serial, rod_radiance._clearance_kernel):
+          triangulate._kernel_serial, rod_radiance._clear_kernel, spot_rule._images):
     assert f.signatures, f
 assert not triangulate._kernel_parallel.signatures      # no numba thread pool before the fork
 print("ok")

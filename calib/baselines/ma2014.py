@@ -265,7 +265,8 @@ def _fit_camera(cid, X, Y, u, degree, n_alternations, width_px, accelerate):
 
 
 def fit(obs_df: pd.DataFrame, degree: int = 3, n_alternations: int = 5,
-        width_px: int = DEFAULT_WIDTH_PX, converge: bool = False, sigma_px=None) -> Ma2014Fit:
+        width_px: int = DEFAULT_WIDTH_PX, converge: bool = False, sigma_px=None,
+        validated: dict | None = None) -> Ma2014Fit:
     """Calibrate both cameras by the Ma et al. (2014) procedure (module docstring).
 
     Parameters
@@ -285,6 +286,9 @@ def fit(obs_df: pd.DataFrame, degree: int = 3, n_alternations: int = 5,
         direction x̃² ↔ projective part of H, see ``docs/ma2014.md``).
     sigma_px : float or (float, float), optional
         Known pixel noise for the covariance; default σ̂² = RSS / (n − p) per camera.
+    validated : dict, optional
+        ``validate_observations(obs_df, width_px=width_px)``, when the caller has it
+        already (:func:`calib.calibrate` validates the table once): not validated again.
 
     Returns
     -------
@@ -307,7 +311,8 @@ def fit(obs_df: pd.DataFrame, degree: int = 3, n_alternations: int = 5,
             or n_alternations < 1:
         raise InputError(f"n_alternations must be an integer >= 1, got {n_alternations!r}")
     sig = (None, None) if sigma_px is None else per_camera(sigma_px, "sigma_px")
-    per_cam = validate_observations(obs_df, width_px=width_px)
+    per_cam = (validate_observations(obs_df, width_px=width_px) if validated is None
+               else validated)
     n_par = N_PROJECTIVE + degree - 1
     out = {"cameras": [], "lens_coeffs": [], "rms_px": [], "n_points": [], "covariance": [],
            "sigma_px": [], "last_change_px": []}

@@ -25,12 +25,12 @@ def fit(observations, per_camera, *, sigma_px=None, width_px: int = DEFAULT_WIDT
     """The Ma et al. (2014) baseline (:func:`calib.baselines.ma2014.fit`) as a StereoModel.
 
     ``observations``: the observations table (``docs/conventions.md``); ``per_camera``:
-    its validated arrays (for the point counts). ``parametrisation`` must be None: the
-    baseline has none.
+    its validated arrays (the fit's data, not validated again). ``parametrisation`` must be
+    None: the baseline has none.
     """
     if parametrisation is not None:
         raise InputError("method ma2014 takes no parametrisation")
-    res = ma2014.fit(observations, width_px=width_px, sigma_px=sigma_px)
+    res = ma2014.fit(observations, width_px=width_px, sigma_px=sigma_px, validated=per_camera)
     cams = tuple(c if c.width_px == width_px else c.replace(width_px=width_px)
                  for c in res.cameras)
     info = {"solver": "linear least squares (ma2014)", "degree": res.degree,
