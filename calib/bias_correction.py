@@ -132,16 +132,20 @@ def observation_bias(cameras, obs: pd.DataFrame, ill: Illumination,
     for cid in sorted({entry[0] for entry in plan}):   # all images of a camera in one call
         mine = [entry for entry in plan if entry[0] == cid]
         sizes = [len(entry[2]) for entry in mine]
-        res = predict_images(cameras[cid], np.concatenate([entry[2] for entry in mine]),
-                             np.concatenate([entry[3] for entry in mine]),
-                             np.repeat(np.arange(len(mine)), sizes), ill)
-        for (_, rows, X, Y, pos), off in zip(mine, np.cumsum([0] + sizes[:-1])):
-            bias = res.bias_px[off + pos]
-            b[rows] = bias
-            if ambiguous:                  # only the loop asks (the off-rod test below)
-                _, Z_c = camera_coords(cameras[cid], X[pos], Y[pos])
-                far = np.abs(bias) > 0.5 * cameras[cid].alpha_px * ill.rod_diameter_mm / Z_c
-                amb[rows] = res.ambiguous[off + pos] | far
+        X_all = np.concatenate([entry[2] for entry in mine])
+        Y_all = np.concatenate([entry[3] for entry in mine])
+        res = predict_images(cameras[cid], X_all, Y_all, np.repeat(np.arange(len(mine)), sizes),
+                             ill)
+        # each row's rod among all the camera's rods, and the rows, in plan order
+        at = np.concatenate([off + entry[4] for entry, off in
+                             zip(mine, np.cumsum([0] + sizes[:-1]))])
+        rows = np.concatenate([entry[1] for entry in mine])
+        bias = res.bias_px[at]
+        b[rows] = bias
+        if ambiguous:                      # only the loop asks (the off-rod test below)
+            _, Z_c = camera_coords(cameras[cid], X_all[at], Y_all[at])
+            far = np.abs(bias) > 0.5 * cameras[cid].alpha_px * ill.rod_diameter_mm / Z_c
+            amb[rows] = res.ambiguous[at] | far
     return (b, amb) if ambiguous else b
 
 

@@ -44,7 +44,7 @@ def image_plan(obs: pd.DataFrame, targets: pd.DataFrame | None = None) -> list:
     Y_w (M,) of every rod standing in it, index (K,) of each row's rod in X_w)]``
     (see :func:`observation_bias`); computed once per calibration."""
     if ("translation" in obs.columns and "rod" in obs.columns
-            and not obs[["translation", "rod"]].isna().to_numpy().any()):
+            and not (obs["translation"].isna().any() or obs["rod"].isna().any())):
         return _plan_by_rod(obs, targets)
     plan = []
     cam_col = obs["camera"].to_numpy()

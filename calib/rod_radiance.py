@@ -48,19 +48,28 @@ def _clear_kernel(A, bx, by, owner, centres, radius, image, first, stop, n_arc, 
     # within its element by linear interpolation: midpoint rule error O(h^2), not O(h));
     # 1 where the image holds no other rod
     K = A.shape[0]
+    best = np.full(K, np.inf)
+    dx, dy, L2 = np.empty(K), np.empty(K), np.empty(K)
+    for k in range(K):
+        dx[k], dy[k] = bx - A[k, 0], by - A[k, 1]
+        L2[k] = dx[k] * dx[k] + dy[k] * dy[k]
+    for r0 in range(0, K, n_arc):             # one rod's samples: the same other circles
+        o = owner[r0]
+        for m in range(first[o], stop[o]):
+            if m == o or image[m] != image[o]:
+                continue
+            cx, cy = centres[m, 0], centres[m, 1]
+            for k in range(r0, r0 + n_arc):
+                wx, wy = cx - A[k, 0], cy - A[k, 1]
+                s = (wx * dx[k] + wy * dy[k]) / L2[k]
+                s = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
+                qx, qy = wx - s * dx[k], wy - s * dy[k]
+                d = qx * qx + qy * qy
+                if d < best[k]:
+                    best[k] = d
     c = np.empty(K)
     for k in range(K):
-        dx, dy = bx - A[k, 0], by - A[k, 1]
-        L2 = dx * dx + dy * dy
-        best = np.inf
-        for m in range(first[owner[k]], stop[owner[k]]):
-            if m == owner[k] or image[m] != image[owner[k]]:
-                continue
-            wx, wy = centres[m, 0] - A[k, 0], centres[m, 1] - A[k, 1]
-            s = min(max((wx * dx + wy * dy) / L2, 0.0), 1.0)
-            qx, qy = wx - s * dx, wy - s * dy
-            best = min(best, qx * qx + qy * qy)
-        c[k] = math.sqrt(best) - radius
+        c[k] = math.sqrt(best[k]) - radius
     f = np.empty(K)
     for r0 in range(0, K, n_arc):
         for i in range(n_arc):
@@ -247,6 +256,12 @@ def pixel_taps(v_px, w, psf_sigma_px: float):
     idx = base[:, None] + m[None, :]
     if psf_sigma_px <= 0:
         return base - reach, idx, w[:, None] * pixel_kernel(idx - v[:, None], psf_sigma_px)
-    edge = special.erf((np.append(idx - 0.5, idx[:, -1:] + 0.5, axis=1) - v[:, None])
-                       / (math.sqrt(2.0) * psf_sigma_px))
-    return base - reach, idx, w[:, None] * (0.5 * (edge[:, 1:] - edge[:, :-1]))
+    # the pixel edges idx - 1/2 and the last one's idx + 1/2 (exact half-integers), in place
+    edge = base[:, None] + (np.arange(-reach, reach + 2) - 0.5)[None, :]
+    edge -= v[:, None]
+    edge /= math.sqrt(2.0) * psf_sigma_px
+    special.erf(edge, out=edge)
+    diff = np.subtract(edge[:, 1:], edge[:, :-1])
+    diff *= 0.5
+    diff *= w[:, None]
+    return base - reach, idx, diff
