@@ -110,6 +110,16 @@ def _runs(image: np.ndarray):
     return starts[run], ends[run]
 
 
+def _dot(a, b):
+    # row-wise dot product of (K, 2) arrays: a0 b0 + a1 b1, as np.einsum("ki,ki->k") sums it
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]
+
+
+def _norm(a):
+    # row-wise length of a (K, 2) array, as np.linalg.norm(a, axis=1) computes it
+    return np.sqrt(a[:, 0] * a[:, 0] + a[:, 1] * a[:, 1])
+
+
 def surface_samples(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int = N_ARC,
                     image=None):
     """Radiance-weighted samples of the visible surface of every rod of one image.
@@ -143,7 +153,7 @@ def surface_samples(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int =
     R = 0.5 * ill.rod_diameter_mm
     C = cam.center_w_mm
     to_cam = C - P
-    dist = np.linalg.norm(to_cam, axis=1)
+    dist = _norm(to_cam)
     if np.any(dist <= R):
         raise InputError("a rod contains the camera's projection centre")
     half = np.arccos(R / dist)                                        # visible half-arc
@@ -180,7 +190,7 @@ def surface_samples(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int =
     radiance = np.zeros(len(H))
     glossy = not ill.surface.is_matte
     if glossy:                                                        # unit vectors to the camera
-        to_c = (C - H) / np.linalg.norm(C - H, axis=1)[:, None]
+        to_c = (C - H) / _norm(C - H)[:, None]
     for las in ill.lasers:
         if las.power == 0:
             continue
@@ -189,9 +199,9 @@ def surface_samples(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int =
         d_ref = float(np.linalg.norm(aim))
         aim /= d_ref
         v = H - Lp
-        r = np.linalg.norm(v, axis=1)
+        r = _norm(v)
         z = v @ aim
-        cos_n = -np.einsum("ki,ki->k", nrm, v) / r                    # n · (towards laser)
+        cos_n = -_dot(nrm, v) / r                                     # n · (towards laser)
         across = v[:, 0] * aim[1] - v[:, 1] * aim[0]
         ok = (seen > 0) & (cos_n > 0) & (z > 0) & (np.abs(np.arctan2(across, z))
                                                     <= math.radians(las.fan_deg) / 2.0)
@@ -208,10 +218,9 @@ def surface_samples(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int =
         if glossy:                                                    # sr^-1: BRDF · irradiance
             to_l = -v / r[:, None]
             half = to_l + to_c
-            half /= np.linalg.norm(half, axis=1)[:, None]
+            half /= _norm(half)[:, None]
             E = E * brdf(ill.surface, ill.rod_reflectance, cos_n,
-                         np.einsum("ki,ki->k", nrm, to_c), np.einsum("ki,ki->k", nrm, half),
-                         np.einsum("ki,ki->k", to_c, half))
+                         _dot(nrm, to_c), _dot(nrm, half), _dot(to_c, half))
         radiance += np.where(ok, lit * E * overlap / (2.0 * h_pix), 0.0)
     if not glossy:
         radiance /= math.pi                                           # Lambert, up to the albedo
