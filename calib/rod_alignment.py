@@ -18,11 +18,55 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from .detector_params import DetectorParams
 
 __all__ = ["align_in_order", "affine_alignments"]
+
+
+@numba.njit(cache=True)
+def _isclose(a, b):
+    # math.isclose(a, b, abs_tol=1e-9), as CPython computes it (rel_tol 1e-9)
+    if a == b:
+        return True
+    if math.isinf(a) or math.isinf(b):
+        return False
+    diff = abs(b - a)
+    return diff <= abs(1e-9 * b) or diff <= abs(1e-9 * a) or diff <= 1e-9
+
+
+@numba.njit(cache=True)
+def _align_kernel(pu, qu, gate, shift):
+    # the table and the trace back of align_in_order; pairs (k, 2) in reverse order
+    m, n = pu.size, qu.size
+    skip = gate * gate
+    D = np.zeros((m + 1, n + 1))
+    for i in range(m + 1):
+        D[i, 0] = i * skip
+    for j in range(n + 1):
+        D[0, j] = j * skip
+    for i in range(1, m + 1):
+        for j in range(1, n + 1):
+            d = pu[i - 1] - qu[j - 1] - shift
+            up, left = D[i - 1, j], D[i, j - 1]
+            best = (left if left < up else up) + skip
+            diag = D[i - 1, j - 1] + d * d
+            D[i, j] = (diag if diag < best else best) if abs(d) <= gate else best
+    pairs = np.empty((min(m, n), 2), np.int64)
+    k, i, j = 0, m, n
+    while i > 0 and j > 0:
+        d = pu[i - 1] - qu[j - 1] - shift
+        if abs(d) <= gate and _isclose(D[i, j], D[i - 1, j - 1] + d * d):
+            pairs[k, 0], pairs[k, 1] = i - 1, j - 1
+            k += 1
+            i, j = i - 1, j - 1
+        elif _isclose(D[i, j], D[i - 1, j] + skip):
+            i -= 1
+        else:
+            j -= 1
+    return pairs[:k]
 
 
 def align_in_order(pu, qu, gate, shift=0.0):
@@ -43,28 +87,12 @@ def align_in_order(pu, qu, gate, shift=0.0):
     -------
     list of (int, int)
         (peak index, prediction index) pairs, increasing; a match costs (p − q − shift)².
+        (Dynamic programming over the m × n table, compiled: numba, the same operations
+        as the Python form it replaced, ``tests/test_bias_speed.py``.)
     """
-    m, n = pu.size, qu.size
-    skip = gate * gate
-    D = np.zeros((m + 1, n + 1))
-    D[:, 0] = np.arange(m + 1) * skip
-    D[0, :] = np.arange(n + 1) * skip
-    for i in range(1, m + 1):
-        for j in range(1, n + 1):
-            d = pu[i - 1] - qu[j - 1] - shift
-            best = min(D[i - 1, j], D[i, j - 1]) + skip
-            D[i, j] = min(best, D[i - 1, j - 1] + d * d) if abs(d) <= gate else best
-    pairs, i, j = [], m, n
-    while i > 0 and j > 0:
-        d = pu[i - 1] - qu[j - 1] - shift
-        if abs(d) <= gate and math.isclose(D[i, j], D[i - 1, j - 1] + d * d, abs_tol=1e-9):
-            pairs.append((i - 1, j - 1))
-            i, j = i - 1, j - 1
-        elif math.isclose(D[i, j], D[i - 1, j] + skip, abs_tol=1e-9):
-            i -= 1
-        else:
-            j -= 1
-    return pairs[::-1]
+    pairs = _align_kernel(np.ascontiguousarray(pu, dtype=float),
+                          np.ascontiguousarray(qu, dtype=float), float(gate), float(shift))
+    return [(int(i), int(j)) for i, j in pairs[::-1]]
 
 
 def _fit(pu, qu, pairs):

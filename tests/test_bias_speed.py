@@ -134,3 +134,42 @@ def test_the_compiled_spot_rule_equals_the_python_rule(monkeypatch):
         for a, b in zip(fast, slow):
             np.testing.assert_array_equal(a, b)
         assert np.isfinite(fast.u_detected_px).sum() > 0.8 * len(X)
+
+
+def _align_in_order_python(pu, qu, gate, shift=0.0):
+    # calib.rod_alignment.align_in_order as it was written in Python (before numba)
+    import math
+    m, n = pu.size, qu.size
+    skip = gate * gate
+    D = np.zeros((m + 1, n + 1))
+    D[:, 0] = np.arange(m + 1) * skip
+    D[0, :] = np.arange(n + 1) * skip
+    for i in range(1, m + 1):
+        for j in range(1, n + 1):
+            d = pu[i - 1] - qu[j - 1] - shift
+            best = min(D[i - 1, j], D[i, j - 1]) + skip
+            D[i, j] = min(best, D[i - 1, j - 1] + d * d) if abs(d) <= gate else best
+    pairs, i, j = [], m, n
+    while i > 0 and j > 0:
+        d = pu[i - 1] - qu[j - 1] - shift
+        if abs(d) <= gate and math.isclose(D[i, j], D[i - 1, j - 1] + d * d, abs_tol=1e-9):
+            pairs.append((i - 1, j - 1))
+            i, j = i - 1, j - 1
+        elif math.isclose(D[i, j], D[i - 1, j] + skip, abs_tol=1e-9):
+            i -= 1
+        else:
+            j -= 1
+    return pairs[::-1]
+
+
+def test_the_compiled_alignment_equals_the_python_one():
+    # random spots and rods, real-valued and on a coarse grid (exact ties between paths)
+    from calib.rod_alignment import align_in_order
+    rng = np.random.default_rng(5)
+    for k in range(3000):
+        m, n = int(rng.integers(0, 18)), int(rng.integers(0, 12))
+        scale = 1.0 if k % 2 else 0.0
+        pu = np.sort(rng.uniform(0, 400, m) * scale + rng.integers(0, 40, m) * 10.0)
+        qu = np.sort(rng.uniform(0, 400, n) * scale + rng.integers(0, 40, n) * 10.0)
+        gate, shift = float(rng.choice([3.0, 10.0, 25.0])), float(rng.normal(0, 5) * scale)
+        assert align_in_order(pu, qu, gate, shift) == _align_in_order_python(pu, qu, gate, shift)
