@@ -125,8 +125,22 @@ def _fwhm(x, peak):
 
 
 @numba.njit(cache=True)
+def _insertion_order(key):
+    # indices that sort key (n,) ascending (stable); n is a few rods: insertion sort
+    # (np.argsort compiles for seconds)
+    n = key.size
+    order = np.arange(n)
+    for i in range(1, n):
+        j = i
+        while j > 0 and key[order[j - 1]] > key[order[j]]:
+            order[j - 1], order[j] = order[j], order[j - 1]
+            j -= 1
+    return order
+
+
+@numba.njit(cache=True)
 def _median(w):
-    s = np.sort(w)
+    s = w[_insertion_order(w)]
     m = s.size
     if m % 2 == 1:
         return s[m // 2]
@@ -163,7 +177,7 @@ def _one_image(own, lo, u_axis, width_px, snr, rel, margin, min_sep, merge_valle
                 best, peak[j] = v, p
         if not has[j]:
             peak[j] = -1
-    order = np.argsort(peak)
+    order = _insertion_order(peak)
     order = order[n - int(has.sum()):]          # the lit rods, by their maximum's pixel
     m = order.size
     for k in range(m - 1):
