@@ -95,6 +95,7 @@ def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u_px=None, orientatio
     shift = 0.0
     if predicted_u_px is None:
         pk = _most_prominent(pk, n_rods)
+        arr = {c: pk[c].to_numpy() for c in pk.columns}
         if len(pk) < n_rods:               # which rods are missing cannot be told from order
             reason[:] = "unidentified"
             return _rod_table(col, reason, note, dict(extra_peaks=0, shift_px=0.0,
@@ -102,15 +103,16 @@ def match_rods(peaks: pd.DataFrame, n_rods: int, predicted_u_px=None, orientatio
         pairs = [(i, i if orientation == 1 else n_rods - 1 - i) for i in range(n_rods)]
         extra = len(peaks) - n_rods
     else:
+        arr = {c: pk[c].to_numpy() for c in pk.columns}     # each column read once
         col["u_pred_px"] = _predictions(predicted_u_px, n_rods)
         rods = _visible_rods(col["u_pred_px"], occ, width_px, reason)
         pairs, shift, moved, unsure = _align_to_predictions(
-            pk["u_px"].to_numpy(), col["u_pred_px"], rods, max_offset_px, params)
+            arr["u_px"], col["u_pred_px"], rods, max_offset_px, params)
         extra = len(pk) - len(pairs)
-    _copy_matched(col, reason, note, pk, pairs)
+    _copy_matched(col, reason, note, arr, pairs)
     if predicted_u_px is not None:
         _flag_crowded(col, occ, params)
-        _flag_shared_windows(col, pk, pairs, moved)
+        _flag_shared_windows(col, arr, pairs, moved)
         _flag_unsure(col, note, unsure)
     return _rod_table(col, reason, note, dict(extra_peaks=int(max(extra, 0)), shift_px=shift))
 
@@ -168,18 +170,19 @@ def _align_to_predictions(pu, pred, rods, max_offset_px, params):
     return [(i, int(rods[j])) for i, j in pairs], shift, moved, unsure
 
 
-def _copy_matched(col, reason, note, pk, pairs) -> None:
+def _copy_matched(col, reason, note, arr, pairs) -> None:
+    # arr: the peaks' columns as arrays
     if not pairs:
         return
     i_pk, i_rod = (np.array(v) for v in zip(*pairs))
     col["found"][i_rod] = True
     for c in ("u_px", "amplitude", "width_px"):
-        col[c][i_rod] = pk[c].to_numpy(float)[i_pk]
+        col[c][i_rod] = np.asarray(arr[c], float)[i_pk]
     for c in ("saturated", "ambiguous"):
-        col[c][i_rod] = pk[c].to_numpy(bool)[i_pk]
+        col[c][i_rod] = np.asarray(arr[c], bool)[i_pk]
     reason[i_rod] = ""
-    if "note" in pk.columns:
-        note[i_rod] = pk["note"].to_numpy(object)[i_pk]
+    if "note" in arr:
+        note[i_rod] = np.asarray(arr["note"], object)[i_pk]
 
 
 def _flag_crowded(col, occ, params) -> None:
@@ -199,12 +202,12 @@ def _flag_unsure(col, note, unsure) -> None:
         note[rod] = f"{note[rod]};label" if note[rod] else "label"
 
 
-def _flag_shared_windows(col, pk, pairs, moved) -> None:
+def _flag_shared_windows(col, arr, pairs, moved) -> None:
     # a spot whose estimation window holds another rod's predicted centre is two rods
     # taken as one (the window never runs past the valley towards a neighbour)
-    if not pairs or not {"window_lo", "window_hi"} <= set(pk.columns):
+    if not pairs or not {"window_lo", "window_hi"} <= set(arr):
         return
-    lo, hi = pk["window_lo"].to_numpy(float), pk["window_hi"].to_numpy(float)
+    lo, hi = np.asarray(arr["window_lo"], float), np.asarray(arr["window_hi"], float)
     q = moved
     for i, rod in pairs:
         inside = (q >= lo[i] - 0.5) & (q <= hi[i] + 0.5)
