@@ -41,7 +41,9 @@ exactly as ``linescan detect`` does on an image. It follows the renderer's physi
 The visible arc of each rod is integrated in its surface angle (midpoint rule, ``n_arc``
 samples), with the Jacobian ``dv/dφ`` of Eq. 2, 7, 8 (:func:`calib.model.jacobian_world`),
 so the limb needs no special care. The sampling and the pixel kernel live in
-:mod:`calib.rod_radiance`; the spot rule and the detector on the predicted line here.
+:mod:`calib.rod_radiance`; the spot rule and the detector on the predicted line here (the
+spot rule runs compiled, :mod:`calib.spot_rule`, for the centroid on matte rods: the same
+bits, ``tests/test_bias_speed.py``).
 Units and frames: ``docs/conventions.md``.
 """
 
