@@ -40,57 +40,84 @@ GLINT_SAMPLES_PER_ALPHA = 12.8
 
 
 @numba.njit(cache=True)
-def _clearance_kernel(A, B, owner, centres, radius, image, first, stop):
-    out = np.empty(A.shape[0])
-    for k in range(A.shape[0]):
-        dx, dy = B[k, 0] - A[k, 0], B[k, 1] - A[k, 1]
-        L2 = dx * dx + dy * dy
-        best = np.inf
-        for m in range(first[owner[k]], stop[owner[k]]):
-            if m == owner[k] or image[m] != image[owner[k]]:
+def _clear_kernel(A, bx, by, owner, centres, radius, image, first, stop, n_arc, shared):
+    # per sample k: the clearance c of the segment A[k] -> (bx, by) from the nearest other
+    # circle of its image (min over circles of the centre's distance from the segment,
+    # minus the radius; inf with none), then the clear fraction of its arc element from
+    # the clearances of its rod's consecutive samples (a shadow's or occluder's edge placed
+    # within its element by linear interpolation: midpoint rule error O(h^2), not O(h));
+    # 1 where the image holds no other rod
+    K = A.shape[0]
+    best = np.full(K, np.inf)
+    dx, dy, L2 = np.empty(K), np.empty(K), np.empty(K)
+    for k in range(K):
+        dx[k], dy[k] = bx - A[k, 0], by - A[k, 1]
+        L2[k] = dx[k] * dx[k] + dy[k] * dy[k]
+    for r0 in range(0, K, n_arc):             # one rod's samples: the same other circles
+        o = owner[r0]
+        for m in range(first[o], stop[o]):
+            if m == o or image[m] != image[o]:
                 continue
-            wx, wy = centres[m, 0] - A[k, 0], centres[m, 1] - A[k, 1]
-            s = min(max((wx * dx + wy * dy) / L2, 0.0), 1.0)
-            qx, qy = wx - s * dx, wy - s * dy
-            best = min(best, qx * qx + qy * qy)
-        out[k] = math.sqrt(best) - radius
-    return out
+            cx, cy = centres[m, 0], centres[m, 1]
+            for k in range(r0, r0 + n_arc):
+                wx, wy = cx - A[k, 0], cy - A[k, 1]
+                s = (wx * dx[k] + wy * dy[k]) / L2[k]
+                s = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
+                qx, qy = wx - s * dx[k], wy - s * dy[k]
+                d = qx * qx + qy * qy
+                if d < best[k]:
+                    best[k] = d
+    c = np.empty(K)
+    for k in range(K):
+        c[k] = math.sqrt(best[k]) - radius
+    f = np.empty(K)
+    for r0 in range(0, K, n_arc):
+        for i in range(n_arc):
+            k = r0 + i
+            if not shared[k]:
+                f[k] = 1.0
+                continue
+            rate = 0.0
+            if n_arc > 2:
+                if i == 0:
+                    rate = abs(c[k + 1] - c[k])
+                elif i == n_arc - 1:
+                    rate = abs(c[k] - c[k - 1])
+                else:
+                    rate = abs((c[k + 1] - c[k - 1]) / 2.0)
+            if rate > 0:
+                v = 0.5 + c[k] / rate
+                if v < 0.0:
+                    v = 0.0
+                elif v > 1.0:
+                    v = 1.0
+                f[k] = v
+            else:
+                f[k] = 1.0 if c[k] > 0 else 0.0
+    return f
 
 
-def _clearance(A: np.ndarray, B, owner: np.ndarray, centres: np.ndarray, radius: float,
-               image: np.ndarray):
-    """How far the segment from each A (K, 2) to B ((K, 2) or (2,)) passes outside the
-    nearest circle other than ``centres[owner[k]]`` of the same ``image`` (labels (M,)):
-    min over circles of (distance of the centre from the segment) - ``radius``, mm,
-    shape (K,); negative where blocked, inf where the image holds no other circle."""
-    B = np.ascontiguousarray(np.broadcast_to(np.asarray(B, float), A.shape))
-    image = np.ascontiguousarray(image, dtype=np.int64)
+def _runs(image: np.ndarray):
+    """For each rod of ``image`` (labels (M,), int64): the first and stop index of the rods
+    the clearance looks at, shape (M,) each: its image's run when each image's rods are
+    consecutive, else all."""
     M = image.size
-    first, stop = np.zeros(M, np.int64), np.full(M, M, np.int64)
     starts = np.flatnonzero(np.diff(image, prepend=image[:1] - 1))
-    if np.unique(image[starts]).size == starts.size:     # each image's rods in one run:
-        ends = np.append(starts[1:], M)                  # only they are looked at
-        run = np.repeat(np.arange(starts.size), np.diff(np.append(starts, M)))
-        first, stop = starts[run], ends[run]
-    return _clearance_kernel(np.ascontiguousarray(A, dtype=float), B,
-                             np.ascontiguousarray(owner, dtype=np.int64),
-                             np.ascontiguousarray(centres, dtype=float), float(radius),
-                             image, first, stop)
+    if np.unique(image[starts]).size != starts.size:
+        return np.zeros(M, np.int64), np.full(M, M, np.int64)
+    ends = np.append(starts[1:], M)
+    run = np.repeat(np.arange(starts.size), np.diff(np.append(starts, M)))
+    return starts[run], ends[run]
 
 
-def _clear_fraction(c: np.ndarray, n_arc: int) -> np.ndarray:
-    """Fraction of each sample's arc element that is clear, from the clearances ``c``
-    (n_rods * n_arc,) of consecutive samples: a shadow's or occluder's edge is placed within
-    its element by linear interpolation (midpoint rule error O(h^2), not O(h), at the edge)."""
-    cc = c.reshape(-1, n_arc)
-    rate = np.zeros_like(cc)
-    if n_arc > 2:     # np.gradient(cc, axis=1), the same operations, without its overhead
-        rate[:, 1:-1] = np.abs((cc[:, 2:] - cc[:, :-2]) / 2.0)
-        rate[:, 0] = np.abs(cc[:, 1] - cc[:, 0])
-        rate[:, -1] = np.abs(cc[:, -1] - cc[:, -2])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        f = np.where(rate > 0, np.clip(0.5 + cc / rate, 0.0, 1.0), (cc > 0).astype(float))
-    return f.ravel()
+def _dot(a, b):
+    # row-wise dot product of (K, 2) arrays: a0 b0 + a1 b1, as np.einsum("ki,ki->k") sums it
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]
+
+
+def _norm(a):
+    # row-wise length of a (K, 2) array, as np.linalg.norm(a, axis=1) computes it
+    return np.sqrt(a[:, 0] * a[:, 0] + a[:, 1] * a[:, 1])
 
 
 def surface_samples(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int = N_ARC,
@@ -126,7 +153,7 @@ def surface_samples(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int =
     R = 0.5 * ill.rod_diameter_mm
     C = cam.center_w_mm
     to_cam = C - P
-    dist = np.linalg.norm(to_cam, axis=1)
+    dist = _norm(to_cam)
     if np.any(dist <= R):
         raise InputError("a rod contains the camera's projection centre")
     half = np.arccos(R / dist)                                        # visible half-arc
@@ -145,12 +172,17 @@ def surface_samples(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int =
     shared = np.repeat(count[np.searchsorted(labels, img)] > 1, n_arc)
     any_shared = bool(shared.any())
 
+    if any_shared:
+        first, stop = _runs(img)
+        Hc, Pc = np.ascontiguousarray(H), np.ascontiguousarray(P)
+
     def clear(B):
+        # fraction of each sample's arc element from which the segment to B passes clear
+        # of the other rods of its image (K,)
         if not any_shared:
             return np.ones(len(H))
-        with np.errstate(invalid="ignore"):         # inf - inf of a lone rod's samples
-            f = _clear_fraction(_clearance(H, B, rod, P, R, img), n_arc)
-        return np.where(shared, f, 1.0)
+        return _clear_kernel(Hc, float(B[0]), float(B[1]), rod, Pc, float(R), img, first,
+                             stop, n_arc, shared)
 
     seen = clear(C)
     _, Z_c = camera_coords(cam, H[:, 0], H[:, 1])
@@ -158,7 +190,7 @@ def surface_samples(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int =
     radiance = np.zeros(len(H))
     glossy = not ill.surface.is_matte
     if glossy:                                                        # unit vectors to the camera
-        to_c = (C - H) / np.linalg.norm(C - H, axis=1)[:, None]
+        to_c = (C - H) / _norm(C - H)[:, None]
     for las in ill.lasers:
         if las.power == 0:
             continue
@@ -167,9 +199,9 @@ def surface_samples(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int =
         d_ref = float(np.linalg.norm(aim))
         aim /= d_ref
         v = H - Lp
-        r = np.linalg.norm(v, axis=1)
+        r = _norm(v)
         z = v @ aim
-        cos_n = -np.einsum("ki,ki->k", nrm, v) / r                    # n · (towards laser)
+        cos_n = -_dot(nrm, v) / r                                     # n · (towards laser)
         across = v[:, 0] * aim[1] - v[:, 1] * aim[0]
         ok = (seen > 0) & (cos_n > 0) & (z > 0) & (np.abs(np.arctan2(across, z))
                                                     <= math.radians(las.fan_deg) / 2.0)
@@ -186,10 +218,9 @@ def surface_samples(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int =
         if glossy:                                                    # sr^-1: BRDF · irradiance
             to_l = -v / r[:, None]
             half = to_l + to_c
-            half /= np.linalg.norm(half, axis=1)[:, None]
+            half /= _norm(half)[:, None]
             E = E * brdf(ill.surface, ill.rod_reflectance, cos_n,
-                         np.einsum("ki,ki->k", nrm, to_c), np.einsum("ki,ki->k", nrm, half),
-                         np.einsum("ki,ki->k", to_c, half))
+                         _dot(nrm, to_c), _dot(nrm, half), _dot(to_c, half))
         radiance += np.where(ok, lit * E * overlap / (2.0 * h_pix), 0.0)
     if not glossy:
         radiance /= math.pi                                           # Lambert, up to the albedo
@@ -234,6 +265,12 @@ def pixel_taps(v_px, w, psf_sigma_px: float):
     idx = base[:, None] + m[None, :]
     if psf_sigma_px <= 0:
         return base - reach, idx, w[:, None] * pixel_kernel(idx - v[:, None], psf_sigma_px)
-    edge = special.erf((np.append(idx - 0.5, idx[:, -1:] + 0.5, axis=1) - v[:, None])
-                       / (math.sqrt(2.0) * psf_sigma_px))
-    return base - reach, idx, w[:, None] * (0.5 * (edge[:, 1:] - edge[:, :-1]))
+    # the pixel edges idx - 1/2 and the last one's idx + 1/2 (exact half-integers), in place
+    edge = base[:, None] + (np.arange(-reach, reach + 2) - 0.5)[None, :]
+    edge -= v[:, None]
+    edge /= math.sqrt(2.0) * psf_sigma_px
+    special.erf(edge, out=edge)
+    diff = np.subtract(edge[:, 1:], edge[:, :-1])
+    diff *= 0.5
+    diff *= w[:, None]
+    return base - reach, idx, diff

@@ -107,3 +107,69 @@ def test_predicted_stop_returns_the_model_of_the_measured_stop(monkeypatch):
         np.testing.assert_array_equal(a.to_vector(), b.to_vector())
     for a, b in zip(fast.covariance, slow.covariance):
         np.testing.assert_array_equal(a, b)
+
+
+def test_the_compiled_spot_rule_equals_the_python_rule(monkeypatch):
+    # calib.spot_rule against the Python rule of calib.rod_bias (SPOT_KERNEL = False), bit
+    # for bit: the reference's images and random rows of 1-9 rods (spacings 8-60 mm with
+    # scatter: close, merged, occluded and off-sensor rods; the rule declines some images,
+    # which then take the Python rule and the detector on both sides)
+    import calib.rod_bias as rb
+    rng = np.random.default_rng(1)
+    ims = images()
+    for _ in range(150):
+        n = int(rng.integers(1, 10))
+        x0, y0, ang = rng.uniform(-500, 500), rng.uniform(-400, 400), rng.uniform(0, np.pi)
+        s = np.arange(n) * rng.uniform(8, 60) + rng.normal(0, rng.uniform(0, 10), n)
+        ims.append((x0 + s * np.cos(ang), y0 + s * np.sin(ang)))
+    X = np.concatenate([x for x, _ in ims])
+    Y = np.concatenate([y for _, y in ims])
+    label = np.repeat(np.arange(len(ims)), [len(x) for x, _ in ims])
+    ill = illuminations()["matte"]
+    for cam in TABLE1:
+        fast = predict_images(cam, X, Y, label, ill)
+        monkeypatch.setattr(rb, "SPOT_KERNEL", False)
+        slow = predict_images(cam, X, Y, label, ill)
+        monkeypatch.setattr(rb, "SPOT_KERNEL", True)
+        for a, b in zip(fast, slow):
+            np.testing.assert_array_equal(a, b)
+        assert np.isfinite(fast.u_detected_px).sum() > 0.8 * len(X)
+
+
+def _align_in_order_python(pu, qu, gate, shift=0.0):
+    # calib.rod_alignment.align_in_order as it was written in Python (before numba)
+    import math
+    m, n = pu.size, qu.size
+    skip = gate * gate
+    D = np.zeros((m + 1, n + 1))
+    D[:, 0] = np.arange(m + 1) * skip
+    D[0, :] = np.arange(n + 1) * skip
+    for i in range(1, m + 1):
+        for j in range(1, n + 1):
+            d = pu[i - 1] - qu[j - 1] - shift
+            best = min(D[i - 1, j], D[i, j - 1]) + skip
+            D[i, j] = min(best, D[i - 1, j - 1] + d * d) if abs(d) <= gate else best
+    pairs, i, j = [], m, n
+    while i > 0 and j > 0:
+        d = pu[i - 1] - qu[j - 1] - shift
+        if abs(d) <= gate and math.isclose(D[i, j], D[i - 1, j - 1] + d * d, abs_tol=1e-9):
+            pairs.append((i - 1, j - 1))
+            i, j = i - 1, j - 1
+        elif math.isclose(D[i, j], D[i - 1, j] + skip, abs_tol=1e-9):
+            i -= 1
+        else:
+            j -= 1
+    return pairs[::-1]
+
+
+def test_the_compiled_alignment_equals_the_python_one():
+    # random spots and rods, real-valued and on a coarse grid (exact ties between paths)
+    from calib.rod_alignment import align_in_order
+    rng = np.random.default_rng(5)
+    for k in range(3000):
+        m, n = int(rng.integers(0, 18)), int(rng.integers(0, 12))
+        scale = 1.0 if k % 2 else 0.0
+        pu = np.sort(rng.uniform(0, 400, m) * scale + rng.integers(0, 40, m) * 10.0)
+        qu = np.sort(rng.uniform(0, 400, n) * scale + rng.integers(0, 40, n) * 10.0)
+        gate, shift = float(rng.choice([3.0, 10.0, 25.0])), float(rng.normal(0, 5) * scale)
+        assert align_in_order(pu, qu, gate, shift) == _align_in_order_python(pu, qu, gate, shift)
