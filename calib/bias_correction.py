@@ -17,18 +17,22 @@ The detector reports the centre of a rod's lit, visible surface, not its axis
 2. predict every observation's bias ``b`` from the current cameras (all rods of its
    image: ``translation`` groups, or ``targets``);
 3. calibrate again from ``u - b``, without the rods the model finds no spot for or
-   flags (its noise-free detection would drop them, so ``b`` is not their spot's; the
-   detector kept them only because noise moved its thresholds: glossy rods,
-   ``docs/findings.md`` §9);
-   repeat 2-3 until ``b`` changes by less than ``tol_px`` (0.001 px) anywhere, at most
-   ``max_iterations`` times. While no row is left out, the last check is skipped when
-   the loop's contraction predicts it with a margin (``KAPPA``): after the refit from
-   ``b_k``, with ``theta = c_k / c_(k-1)`` the ratio of the last two changes,
+   flags at the current cameras (its noise-free detection would drop them, so ``b`` is
+   not their spot's; the detector kept them only because noise moved its thresholds:
+   glossy rods, ``docs/findings.md`` §9; judged at each pass, so that a flag raised only
+   at the uncorrected cameras does not cost the rod for good, and a rod that comes back
+   and is flagged again stays out, so that a flag near its threshold cannot make the
+   loop oscillate);
+   repeat 2-3 until ``b`` changes by less than ``tol_px`` (0.001 px) anywhere and the
+   rods left out are those of the last fit, at most ``max_iterations`` times. While no
+   row has been left out, the last check is skipped when the loop's contraction
+   predicts it with a margin (``KAPPA``): after the refit from ``b_k``, with
+   ``theta = c_k / c_(k-1)`` the ratio of the last two changes,
    ``theta / (1 - theta) * c_k < KAPPA * tol_px`` (the remaining change of a contraction
    of rate ``theta``); ``fit_info`` then says ``last_change_predicted``. Both stops return
    the same model, the fit from ``b_k``; only the bias pass that would confirm it is saved.
-   (Once a row is left out, every stop is measured: the confirming pass could leave out
-   another.)
+   (Once a row has been left out, every stop is measured: the confirming pass could leave
+   out another.)
 
 Measurement does the same per pair: triangulate, predict the bias of a single rod at
 the point in each camera, triangulate ``u - b`` again, until the point moves by less
@@ -44,6 +48,7 @@ from dataclasses import replace
 import numpy as np
 import pandas as pd
 
+from .detector_params import DEFAULT_DETECTOR
 from .errors import InputError, ModelFileError
 from .frozen import thaw
 from .image_plan import image_plan
@@ -68,6 +73,15 @@ MAX_ITERATIONS = 10
 #: iteration, kappa = 1e-1 ... 1e-2; we take its larger end: our choice).
 KAPPA = 0.1
 THETA_MAX = 0.5
+#: The detector's parameters for the flags of :func:`observation_bias` (``ambiguous``):
+#: the default ones, except that "wide" (a FWHM above 1.6 x the image's median, the
+#: detector's guess, without knowing whose light is whose, that two rods' spots merged)
+#: never flags: the model tells merged rods apart directly (a rod with no spot, a
+#: neighbour's predicted centre in the window, a spot off the silhouette), and the flag
+#: moves no centre. On a glossy rod the FWHM at the top glint spans one glint or both, so
+#: the image's median, and with it the flag, flips with the cameras' last 0.1 px
+#: (``docs/findings.md`` §9; our choice).
+VOUCH_DETECTOR = DEFAULT_DETECTOR.replace(max_width_ratio=1e9)
 
 
 def bias_camera(model, camera_id: int) -> CameraParams:
@@ -111,7 +125,8 @@ def observation_bias(cameras, obs: pd.DataFrame, ill: Illumination,
     plan : list, optional
         :func:`image_plan` of ``obs`` and ``targets``, if already computed.
     ambiguous : bool
-        Also return which rows the model cannot vouch for (below).
+        Also return which rows the model cannot vouch for (below; its detector's
+        parameters are then :data:`VOUCH_DETECTOR`, which moves no centre).
 
     Returns
     -------
@@ -134,7 +149,8 @@ def observation_bias(cameras, obs: pd.DataFrame, ill: Illumination,
         sizes = [len(entry[2]) for entry in mine]
         res = predict_images(cameras[cid], np.concatenate([entry[2] for entry in mine]),
                              np.concatenate([entry[3] for entry in mine]),
-                             np.repeat(np.arange(len(mine)), sizes), ill)
+                             np.repeat(np.arange(len(mine)), sizes), ill,
+                             params=VOUCH_DETECTOR if ambiguous else DEFAULT_DETECTOR)
         for (_, rows, X, Y, pos), off in zip(mine, np.cumsum([0] + sizes[:-1])):
             bias = res.bias_px[off + pos]
             b[rows] = bias
@@ -190,7 +206,7 @@ def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, fit,
     plan = image_plan(observations, targets)
     history = []
     out = np.zeros(len(u), bool)             # rows left out of the fit (see the loop)
-    out_fit = out.copy()
+    out_fit, back, stuck = out.copy(), out.copy(), out.copy()
     converged = predicted = False
     n_iter, next_change = 0, None
     for n_iter in range(1, int(max_iterations) + 1):
@@ -201,21 +217,24 @@ def calibrate_corrected(observations: pd.DataFrame, ill: Illumination, fit,
                                       placed_plan(plan, observations["translation"], block))
         b = np.nan_to_num(b_raw, nan=0.0)
         n_unpredicted = int(np.isnan(b_raw).sum())
-        # a rod the model finds no spot for, or flags (see observation_bias), is one the
-        # detector drops noise-free: its bias is unknown, and it is left out of the fit
-        # from then on (once out, out: a flag that flips near its threshold would make
-        # the loop oscillate; docs/findings.md §9)
-        out |= amb | np.isnan(b_raw)
+        # a rod the model finds no spot for, or flags (see observation_bias), at the
+        # current cameras is one the detector drops noise-free: its bias is unknown, and it
+        # is left out of this fit; one that came back and is flagged again stays out (a
+        # flag that flips near its threshold would make the loop oscillate; findings §9)
+        flag = amb | np.isnan(b_raw)
+        back |= out & ~flag
+        stuck |= back & flag
+        out = flag | stuck
         change = float(np.max(np.abs(b - b_prev)[~out])) if (~out).any() else 0.0
         history.append(change)
-        if n_iter > 1 and change < tol_px and not (out & ~out_fit).any():
+        if n_iter > 1 and change < tol_px and (out == out_fit).all():
             converged = True
             n_iter -= 1            # this bias is the one the current model was fitted to
             break
         corrected = observations.assign(u=u - b)
         model = fit(corrected[~out].reset_index(drop=True) if out.any() else corrected)
         b_prev, out_fit = b, out.copy()
-        next_change = None if out.any() else _predicted_change(history)
+        next_change = None if (out | back).any() else _predicted_change(history)
         if next_change is not None and next_change < KAPPA * tol_px:
             converged = predicted = True       # the next check would pass: not computed
             break

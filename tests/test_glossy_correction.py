@@ -3,7 +3,9 @@
 On glossy rods a noisy detector keeps some spots that its noise-free run would flag (two
 glints merged with a neighbour's): the model's bias there is that of the flagged spot, not
 of what was detected (plastic at GGX alpha 0.2: -8.6 px predicted, -0.9 px detected). The
-loop of :func:`calib.bias_correction.calibrate_corrected` fits without them.
+loop of :func:`calib.bias_correction.calibrate_corrected` fits without them, judged at the
+current cameras at each pass; the detector's "wide" flag, which moves no centre, does not
+count (findings §9: on glossy rods it flips with the cameras' last 0.1 px).
 """
 
 from __future__ import annotations
@@ -13,11 +15,14 @@ import functools
 import numpy as np
 import pytest
 
+import calib.bias_correction as bc
 from calib import synthetic
 from calib.bias_correction import calibrate_corrected, observation_bias
+from calib.image_plan import image_plan
 from calib.lasers import illumination_from_rig
 from calib.model import project
 from calib.rig import load_rig
+from calib.rod_bias import predict_images
 from calib.stereo import calibrate
 from experiments import protocol
 
@@ -66,12 +71,73 @@ def test_a_spot_off_the_rod_is_flagged():
 def test_correction_leaves_them_out_and_recovers_the_truth(case):
     rig, ill, obs, amb = case
     fit = functools.partial(calibrate, method="wang2022")
-    m = calibrate_corrected(obs, ill, fit, targets=rig.target.positions())
+    # tol_px 1e-5: the fixed point itself, not the default stop's ~1 um from it
+    m = calibrate_corrected(obs, ill, fit, targets=rig.target.positions(), tol_px=1e-5,
+                            max_iterations=20)
     info = m.fit_info["bias_correction"]
     assert info["converged"]
     assert info["n_left_out"] >= int(amb.sum())
     # the other rods carry the model's own bias: the loop lands on the true cameras
     assert _test_error_mm(rig, m) < 1e-3
+
+
+def test_a_wide_spot_is_vouched_for():
+    """The plastic rig at GGX alpha 0.2, at the true cameras: six spots whose FWHM at the
+    top glint spans both glints are "wide" to the detector (over 1.6 x the image's
+    median), which moves no centre; the loop keeps them (findings §9: the sweep's trial 5
+    lost three such rods at the estimated cameras, 0.48 -> 0.86 mm of its X)."""
+    rig = load_rig(overrides=GLOSSY)
+    ill = illumination_from_rig(rig)
+    cams = {c.id: c for c in rig.cameras}
+    obs = synthetic.observe(rig.cameras, rig.target.positions())
+    b, amb = observation_bias(cams, obs, ill, ambiguous=True)
+    wide = np.zeros(len(obs), bool)
+    bias = np.full(len(obs), np.nan)
+    for cid, rows, X, Y, pos in image_plan(obs, None):
+        res = predict_images(cams[cid], X, Y, np.zeros(len(X), int), ill)
+        wide[rows], bias[rows] = res.ambiguous[pos], res.bias_px[pos]
+    np.testing.assert_array_equal(b, bias)              # the same centres
+    assert set(np.flatnonzero(wide & ~amb)) == {25, 26, 27, 40, 41, 87}
+    assert not (amb & ~wide).any()
+
+
+def _flags_at_passes(monkeypatch, row, passes):
+    # observation_bias that also flags ``row`` at the given passes (1-based)
+    real, calls = bc.observation_bias, []
+
+    def fake(*args, **kwargs):
+        b, amb = real(*args, **kwargs)
+        calls.append(1)
+        amb = amb.copy()
+        amb[row] |= len(calls) in passes
+        return b, amb
+
+    monkeypatch.setattr(bc, "observation_bias", fake)
+    return calls
+
+
+def test_a_rod_flagged_only_at_the_uncorrected_cameras_comes_back(case, monkeypatch):
+    """Judged at the current cameras: a flag raised only at the first pass (the
+    uncorrected fit) does not cost the rod for good."""
+    rig, ill, obs, amb = case
+    row = int(np.flatnonzero(~amb)[0])
+    fit = functools.partial(calibrate, method="wang2022")
+    _flags_at_passes(monkeypatch, row, {1})
+    m = calibrate_corrected(obs, ill, fit, targets=rig.target.positions())
+    info = m.fit_info["bias_correction"]
+    assert info["converged"] and info["n_left_out"] == int(amb.sum())
+
+
+def test_a_rod_that_comes_back_and_is_flagged_again_stays_out(case, monkeypatch):
+    """Out, back, out again: it stays out, and the loop stops (no oscillation)."""
+    rig, ill, obs, amb = case
+    row = int(np.flatnonzero(~amb)[0])
+    fit = functools.partial(calibrate, method="wang2022")
+    _flags_at_passes(monkeypatch, row, {1, 3, 5, 7, 9})
+    m = calibrate_corrected(obs, ill, fit, targets=rig.target.positions())
+    info = m.fit_info["bias_correction"]
+    assert info["converged"] and info["n_left_out"] == int(amb.sum()) + 1
+    assert info["iterations"] < bc.MAX_ITERATIONS
 
 
 @pytest.mark.parametrize("method", ["wang2022", "ma2014"])
