@@ -18,6 +18,12 @@ input (the house method, ``docs/findings.md`` §9):
     (a) ``u - b_nf``, one fit, no loop: ``b_nf`` is the detector's centre on a noise-free
     render (``--nf-spp``, expected DN, no sensor noise) minus the truth, per calibration
     rod and test rod; rods the noise-free detector flags are dropped.
+``true_bias_kept``
+    (a) on the rods the floors below use (the model's at the true cameras, and ``b_nf``
+    finite): the like-for-like comparison with ``het_kept``.
+``exact_cal``
+    the calibration from the true ``u`` of those rods, scored with the test pairs ``u -
+    b_nf``: the test pairs' share of (a) (``het_exact_cal``: the floor's).
 ``model_true_cams``
     (b) ``u - b`` with the bias model evaluated at the true cameras, one fit.
 ``model_true_cams_drop``
@@ -31,7 +37,9 @@ input (the house method, ``docs/findings.md`` §9):
     summary's floor), on this trial's kept rods only (``iid_kept``), and per-rod
     N(0, s_i²) with ``s_i`` each rod's (and each test rod's) own spread over the trials
     (``het_kept``: the heteroscedastic floor; ``s_i²`` is unbiased, so the floor's mean
-    square is unbiased too), :data:`REPS` draws per trial.
+    square is unbiased too), :data:`REPS` draws per trial; ``het_kept_test_exact`` its
+    calibration scored with exact test pairs, ``het_exact_cal`` the exact calibration
+    scored with its noisy test pairs (the floor's two shares).
 
 It also prints (c) each rod's noise-dependent bias: its mean detected ``u`` over the trials
 minus the noise-free detection, against the standard error of that mean.
@@ -49,9 +57,10 @@ import numpy as np
 import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
-#: Noise draws per trial for the synthetic floors (ours: 5 keeps their mean's SE below the
-#: rendered trials').
-REPS = 5
+#: Noise draws per trial for the synthetic floors (ours: a few rods' s_i of 0.3-0.5 px, the
+#: spots whose glints the noise splits or not, carry much of the floor, so its RMS is
+#: skewed: 5 draws put plastic 0.2's at 0.502 ± 0.031 mm, 25 at 0.59 ± 0.01 mm).
+REPS = 25
 #: Samples per pixel of the noise-free renders (ours: MC noise ~1/4 of the sweep's 256 spp).
 NF_SPP = 4096
 KEY = ["camera", "translation", "rod"]
@@ -185,7 +194,7 @@ def run_finish(pt, cfg, trials, nf_spp, reps=REPS):
     from sim.truth import ground_truth
     full = full.merge(ground_truth(rig, full)[[*KEY, "u_true"]], on=["translation", "rod"])
     cols = [*KEY, "X_w", "Y_w", "u"]
-    rows = []
+    rows, n_out = [], []
     for k, d in enumerate(data):
         P = d.points_mm
         c = cal[cal["trial"] == k].reset_index(drop=True)
@@ -199,6 +208,8 @@ def run_finish(pt, cfg, trials, nf_spp, reps=REPS):
 
         m = calibrate_corrected(c[cols], ill, fit, targets=d.targets["wang2022"])
         add("sweep", _rms(m, *d.u_test_px, P, corrected=True))
+        add("sweep_test_exact", _rms(m, *exact, P))
+        n_out.append(m.fit_info["bias_correction"]["n_left_out"])
         for arm, col, drop in (("true_bias", "b_nf", False), ("model_true_cams", "b_model", False),
                                ("model_true_cams_drop", "b_model", True)):
             keep = np.isfinite(c[col].to_numpy(float))
@@ -210,6 +221,11 @@ def run_finish(pt, cfg, trials, nf_spp, reps=REPS):
             add(arm + "_test_exact", _rms(m, *exact, P))
         keep = (np.isfinite(c["b_model"]) & ~c["model_amb"]).to_numpy()
         kept = c[keep].merge(s_rod, on=KEY)
+        both = kept[np.isfinite(kept["b_nf"])]
+        tb = [(tu[cam]["u"] - tu[cam]["b_nf"]).to_numpy() for cam in (1, 2)]
+        add("true_bias_kept", _rms(fit(both.assign(u=both["u"] - both["b_nf"])[cols]), *tb, P))
+        m_exact = fit(kept.assign(u=kept["u_true"])[cols])
+        add("exact_cal", _rms(m_exact, *tb, P))
         st = [tu[cam].merge(s_test, on=KEY)["s_px"].to_numpy() for cam in (1, 2)]
         rng = np.random.default_rng([cfg.seed, pt.index, k, 16])
         for _ in range(int(reps)):
@@ -220,6 +236,8 @@ def run_finish(pt, cfg, trials, nf_spp, reps=REPS):
                 m = fit(obs.assign(u=obs["u_true"] + rng.normal(0.0, 1.0, len(obs)) * s_cal)[cols])
                 tt = [exact[i] + rng.normal(0.0, 1.0, len(exact[i])) * s_t[i] for i in (0, 1)]
                 add(arm, _rms(m, *tt, P))
+            add("het_kept_test_exact", _rms(m, *exact, P))
+            add("het_exact_cal", _rms(m_exact, *tt, P))
     nd, nd_se = noise_dependent_bias(cal)
     ndt, ndt_se = noise_dependent_bias(test)
     stats = {"finish": pt.sweep, "trials": trials, "sigma_px": sigma,
@@ -227,6 +245,7 @@ def run_finish(pt, cfg, trials, nf_spp, reps=REPS):
              "noise_bias_rms_px": nd, "noise_bias_se_px": nd_se,
              "noise_bias_test_rms_px": ndt, "noise_bias_test_se_px": ndt_se,
              "n_model_amb": int(cal["model_amb"].sum()), "n_obs": len(cal),
+             "n_left_out_sweep": int(sum(n_out)),
              "model_minus_nf_rms_px": math.sqrt(float(np.nanmean(
                  (cal["b_model"] - cal["b_nf"])[~cal["model_amb"]] ** 2))),
              "model_minus_nf_test_rms_px": math.sqrt(float(np.nanmean(
@@ -236,15 +255,20 @@ def run_finish(pt, cfg, trials, nf_spp, reps=REPS):
 
 #: Report order and wording of the arms.
 ARMS = {"sweep": "the sweep's corrected arm (loop at the estimated cameras)",
+        "sweep_test_exact": "the sweep's arm, test pairs exact",
         "true_bias": "(a) true bias: u - (noise-free detection - truth), one fit",
         "true_bias_test_exact": "(a), test pairs exact",
+        "true_bias_kept": "(a) on the floors' rods (the model's at the true cameras)",
+        "exact_cal": "exact calibration on the floors' rods, test pairs u - b_nf",
         "model_true_cams": "(b) model at the true cameras, every row the model predicts",
         "model_true_cams_test_exact": "(b), test pairs exact",
         "model_true_cams_drop": "(b) without the rows the correction leaves out",
         "model_true_cams_drop_test_exact": "(b) without them, test pairs exact",
         "iid_full": "(d) floor: i.i.d. σ, every rod (the summary's floor)",
         "iid_kept": "(d) floor: i.i.d. σ, this trial's kept rods",
-        "het_kept": "(d) floor: each rod's own σ, kept rods"}
+        "het_kept": "(d) floor: each rod's own σ, kept rods",
+        "het_kept_test_exact": "(d) that floor's calibration, test pairs exact",
+        "het_exact_cal": "(d) exact calibration, that floor's test pairs"}
 
 
 def write_report(rows: pd.DataFrame, stats: pd.DataFrame, path, argv) -> None:
@@ -267,8 +291,9 @@ def write_report(rows: pd.DataFrame, stats: pd.DataFrame, path, argv) -> None:
                   f"for none (test rods {st.noise_bias_test_rms_px:.3f} / "
                   f"{st.noise_bias_test_se_px:.3f}); model − noise-free "
                   f"{st.model_minus_nf_rms_px:.3f} px RMS (test rods "
-                  f"{st.model_minus_nf_test_rms_px:.3f}); rows left out "
-                  f"{int(st.n_model_amb)}.", "",
+                  f"{st.model_minus_nf_test_rms_px:.3f}); rows the model leaves out at the "
+                  f"true cameras {int(st.n_model_amb)}, the sweep's loop at the estimated "
+                  f"ones {int(st.n_left_out_sweep)}.", "",
                   "| arm | X (mm) | Y (mm) | n |", "|---|---|---|---|"]
         for arm, text in ARMS.items():
             a = g[g["arm"] == arm]
