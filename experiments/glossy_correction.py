@@ -57,9 +57,9 @@ import numpy as np
 import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
-#: Noise draws per trial for the synthetic floors (ours: a few rods' s_i of 0.3-0.5 px, the
-#: spots whose glints the noise splits or not, carry much of the floor, so its RMS is
-#: skewed: 5 draws put plastic 0.2's at 0.502 ± 0.031 mm, 25 at 0.59 ± 0.01 mm).
+#: Noise draws per trial for the synthetic floors (ours: with 5, plastic 0.2's
+#: heteroscedastic floor came out 0.502 ± 0.031 mm, 2.2 SE below 25 draws' 0.577 ± 0.015;
+#: a few rods of s_i 0.3-0.5 px, whose glints the noise splits or not, carry much of it).
 REPS = 25
 #: Samples per pixel of the noise-free renders (ours: MC noise ~1/4 of the sweep's 256 spp).
 NF_SPP = 4096
