@@ -2,6 +2,11 @@
 SHELL := /bin/bash
 PY    := .venv/bin/python
 STAMP := .venv/.installed
+# The installer: uv (from PyPI) resolves the same versions as pip (checked: the same
+# `pip freeze`) in ~6 s of CPU instead of pip's ~65 s; pip is the fallback when uv fails.
+# --compile-bytecode as pip does: with PYTHONDONTWRITEBYTECODE set, nothing else writes
+# the .pyc files and every test process would compile numpy, scipy, pandas... from source.
+UV    := .venv/bin/uv
 # Same path as sim/mitsuba_env.py:LLVM_LIBRARY (tests/test_house.py checks they agree).
 LLVM  := /usr/lib/x86_64-linux-gnu/libLLVM.so.19.1
 export DRJIT_LIBLLVM_PATH ?= $(LLVM)
@@ -17,8 +22,9 @@ $(STAMP): pyproject.toml
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libllvm19; \
 	fi
 	@test -x $(PY) || python3 -m venv .venv
-	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e ".[dev]"
+	($(PY) -m pip install -q uv && \
+	 $(UV) pip install -q --python $(PY) --compile-bytecode -e ".[dev]") \
+	  || $(PY) -m pip install -q -e ".[dev]"
 	@touch $(STAMP)
 
 reproduce: setup
