@@ -241,14 +241,19 @@ def surrogate(rows: pd.DataFrame, cfg: dict) -> pd.DataFrame:
 def predict(coef: pd.DataFrame, levels: dict) -> pd.Series:
     """``√E[F²]`` of every (method, figure) of ``coef`` at ``levels`` (:data:`FREE`, and
     optionally :data:`SPLIT`: then ma2014's ``map_placement_mm`` term takes that level)."""
-    v = coef["b"].copy()
-    ma = coef.index.get_level_values("method") == "ma2014"
+    # on the frame's array: the same element-wise float64 operations as on its Series, bit
+    # for bit, without pandas' per-operation overhead (the fits call this ~10^4 times)
+    col = {c: i for i, c in enumerate(coef.columns)}
+    a = coef.to_numpy(dtype=float)
+    v = a[:, col["b"]].copy()
+    at = coef.index.names.index("method")
+    ma = np.array([key[at] == "ma2014" for key in coef.index], dtype=bool)
     for k in FREE:
         s2 = np.full(len(v), float(levels[k]) ** 2)
         if k == "map_placement_mm" and SPLIT in levels:
             s2[ma] = float(levels[SPLIT]) ** 2
-        v = v + coef[k] * s2
-    return np.sqrt(v)
+        v = v + a[:, col[k]] * s2
+    return pd.Series(np.sqrt(v), index=coef.index)
 
 
 def objective(coef: pd.DataFrame, levels: dict) -> float:
