@@ -3,7 +3,7 @@ SHELL := /bin/bash
 PY    := .venv/bin/python
 STAMP := .venv/.installed
 # The installer: uv (from PyPI) resolves the same versions as pip (checked: the same
-# `pip freeze`) in ~6 s of CPU instead of pip's ~65 s; pip is the fallback when uv fails.
+# `pip freeze`): a fresh set-up 41-48 s against pip's 64-68 s; pip is the fallback.
 # --compile-bytecode as pip does: with PYTHONDONTWRITEBYTECODE set, nothing else writes
 # the .pyc files and every test process would compile numpy, scipy, pandas... from source.
 UV    := .venv/bin/uv
