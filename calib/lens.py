@@ -47,6 +47,7 @@ import numpy as np
 from numba import njit
 
 from .errors import DistortionNotInvertibleError, InputError
+from .numba_cache import readonly
 
 #: Number of lens coefficients (c0 … c5).
 N_COEFFS = 6
@@ -361,9 +362,10 @@ def solve(coeffs, setup: InverseSetup, xd, on):
     mask = np.ascontiguousarray(np.broadcast_to(on, xd.shape)).reshape(-1)
     out = np.empty(flat.size)
     M = setup.table.shape[0] - 1
-    _invert_all(flat, mask, np.asarray(coeffs, dtype=float), setup.b_lo, setup.b_hi,
+    _invert_all(readonly(flat), readonly(mask), readonly(np.asarray(coeffs, dtype=float)),
+                setup.b_lo, setup.b_hi,
                 float(setup.identity), setup.xd_lo, M / (setup.xd_hi - setup.xd_lo), setup.K,
-                float(M), setup.table, 0.5 * (setup.xd_lo + setup.xd_hi), out)
+                float(M), readonly(setup.table), 0.5 * (setup.xd_lo + setup.xd_hi), out)
     return out.reshape(xd.shape)
 
 

@@ -4,6 +4,7 @@ SYNOPSIS::
 
     from calib.numba_cache import ensure_numba_cache
     note = ensure_numba_cache()     # None, or the one-line notice of a fallback
+    kernel(readonly(x_mm), ...)     # one compiled specialisation, writable input or not
 
 The kernels of ``calib.refine`` and ``calib.triangulate`` are compiled with
 ``numba.njit(cache=True)``. Numba stores that cache in ``$NUMBA_CACHE_DIR`` when it is set
@@ -15,6 +16,12 @@ order (by creating a file, as numba does) and, when none is writable, points
 too, turns caching off (each process then compiles its kernels again, ~1 s each). Either
 way it returns a one-line notice, which the command line prints. ``linescan`` calls it
 before running a verb; the Python API's user may call it before importing ``calib``.
+
+Numba compiles one specialisation per argument type, and an array's type includes whether
+it is writable: the same kernel called with a writable array and with a read-only one (a
+pandas column, ``np.broadcast_to``) compiles twice (``calib.triangulate``'s kernel: ~5 s of
+CPU each on a fresh clone). The input arrays of the kernels are therefore passed through
+:func:`readonly`, so that each kernel compiles once.
 """
 
 from __future__ import annotations
@@ -45,6 +52,14 @@ def user_cache_dir() -> Path:
     return Path(base) / "numba"
 
 
+def readonly(a):
+    """A read-only view of the ndarray ``a`` (any shape and dtype; no copy): what the
+    kernels' input arrays are passed as, so that each compiles one specialisation."""
+    v = a.view()
+    v.flags.writeable = False
+    return v
+
+
 def disable_caching() -> None:
     """Make ``njit(cache=True)`` compile without caching: the dispatcher keeps numba's
     ``NullCache`` instead of looking for a cache folder."""
@@ -72,5 +87,5 @@ def ensure_numba_cache() -> str | None:
             "uncached (kernels compile again in every process)")
 
 
-__all__ = ["SOURCE_DIRS", "disable_caching", "ensure_numba_cache", "user_cache_dir",
-           "writable"]
+__all__ = ["SOURCE_DIRS", "disable_caching", "ensure_numba_cache", "readonly",
+           "user_cache_dir", "writable"]

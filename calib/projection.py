@@ -40,6 +40,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .numba_cache import readonly
+
 #: Columns of ``J_params`` with the Eq. 7 lens: alpha, u0, θ, tx, tz, k0, k1, k2.
 N_EQ7 = 8
 #: Columns of ``J_params`` with a lens polynomial: alpha, u0, θ, tx, tz, c0 … c5.
@@ -174,7 +176,8 @@ def project(cam, X_w, Y_w, lens_coeffs=None, get_gradients=False):
     """
     X, Y = np.broadcast_arrays(np.asarray(X_w, dtype=float), np.asarray(Y_w, dtype=float))
     shape = X.shape
-    X, Y = np.ascontiguousarray(X).reshape(-1), np.ascontiguousarray(Y).reshape(-1)
+    # read-only views: one compiled specialisation of each kernel (calib.numba_cache)
+    X, Y = (readonly(np.ascontiguousarray(a).reshape(-1)) for a in (X, Y))
     n = X.size
     s, c = math.sin(cam.theta_rad), math.cos(cam.theta_rad)
     q = [cam.alpha_px, cam.u0_px, s, c, float(cam.sign), cam.tx_mm, cam.tz_mm]
@@ -185,7 +188,7 @@ def project(cam, X_w, Y_w, lens_coeffs=None, get_gradients=False):
     if lens_coeffs is None:
         _project_eq7(np.array(q + [cam.k0, cam.k1, cam.k2]), X, Y, u, J, Jw, get_gradients)
     else:
-        cf = np.ascontiguousarray(lens_coeffs, dtype=float)
+        cf = readonly(np.ascontiguousarray(lens_coeffs, dtype=float))
         _project_poly(np.array(q), cf, X, Y, u, J, Jw, get_gradients)
     u = u.reshape(shape) if shape else u[0]
     return (u, J, Jw) if get_gradients else u

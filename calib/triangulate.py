@@ -61,6 +61,7 @@ from . import lens
 from .errors import InputError, MeasurementError
 from .lens import invert_point
 from .model import CameraParams, R_cam_world
+from .numba_cache import readonly
 
 #: Rays whose ``|sin(angle)|`` is below this are treated as parallel (Status.PARALLEL).
 PARALLEL_SIN_TOL = 1e-6
@@ -277,5 +278,6 @@ def triangulate(cam1, cam2, u1_px, u2_px, lens_coeffs1=None, lens_coeffs2=None, 
     # the parallel kernel only from the main thread: callers may run us in worker threads
     par = n >= PARALLEL_MIN and threading.current_thread() is threading.main_thread()
     kernel = _kernel_parallel if par else _kernel_serial
-    kernel(u1, u2, g1, q1, g2, q2, X, Y, st)
+    # read-only inputs: one compiled specialisation (calib.numba_cache.readonly)
+    kernel(readonly(u1), readonly(u2), g1, readonly(q1), g2, readonly(q2), X, Y, st)
     return finish_pairs(X, Y, st, shape, on_invalid, return_status, u1, u2, (cam1, cam2))

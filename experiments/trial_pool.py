@@ -17,6 +17,8 @@ for any Dr.Jit thread count (``docs/rendering.md``).
 
 from __future__ import annotations
 
+import numpy as np
+
 from . import trial
 
 
@@ -59,7 +61,8 @@ def compile_kernels(rig_path=None) -> None:
     """Compile the numba kernels of a trial's evaluation here, or load them from numba's
     cache, by evaluating one analytic trial of the rig ``rig_path`` with every arm
     (:func:`experiments.trial.evaluate`, the corrected ones included: σ = 0.1 px, our
-    choice, any σ at which every arm calibrates does). Forked workers then inherit them,
+    choice, any σ at which every arm calibrates does), and the sensor noise's
+    (:func:`sim.noise.apply_sensor` of a tiny frame). Forked workers then inherit them,
     instead of each compiling its own: about 8 s of CPU per process on a fresh clone,
     ~0.5 s here once they are in numba's cache. Only serial kernels run (the parallel
     triangulation kernel starts at :data:`calib.triangulate.PARALLEL_MIN` pairs), so no
@@ -67,11 +70,13 @@ def compile_kernels(rig_path=None) -> None:
     the workers, which compile what they need as before."""
     from calib.errors import LinescanError
     from calib.lasers import illumination_from_rig
+    from sim.noise import apply_sensor
 
     from . import rendered
 
     try:
         rig = rendered.load_rig(rig_path)
+        apply_sensor(np.zeros(8), rig.sensor, np.random.default_rng(0))
         d = trial.analytic_data(rig.cameras, 0.1, 0, 0, 0, placements=rig.target.positions(),
                                 illumination=illumination_from_rig(rig))
         trial.evaluate(d, rig.cameras)

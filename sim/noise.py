@@ -21,14 +21,18 @@ Unsaturated and unclipped, ``E[DN] = dark + g λ`` and
 Every row is drawn independently, so rows are repeated exposures of the same line.
 Shot noise is drawn only for pixels with light (``λ > 0``; Poisson(0) is 0) and the
 arithmetic is float32: a 300-row frame of a mostly dark line then costs a few ms
-(``benchmarks/bench_render.py``) instead of ~25 ms.
+(``benchmarks/bench_render.py``) instead of ~25 ms. The read noise is numpy's float32
+normals, drawn by :func:`sim.normal_draws.standard_normal_f32` (the same bits, faster).
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from calib.errors import InputError
+
+from .normal_draws import standard_normal_f32
 
 __all__ = ["apply_sensor", "expected_mean_var", "mean_electrons", "saturation_dn",
            "exposure_for"]
@@ -75,7 +79,7 @@ def apply_sensor(radiance_line, sensor, rng: np.random.Generator) -> np.ndarray:
     g = sensor.gain_dn_per_e
     # float32 is exact enough here (DN < 2**16, steps of ~1e-3 DN) and halves the cost
     if sensor.read_noise_e > 0:
-        x = rng.standard_normal(shape, dtype=np.float32)
+        x = standard_normal_f32(rng, shape)   # rng.standard_normal(shape, float32)'s bits
         x *= np.float32(g * sensor.read_noise_e)
         x += np.float32(sensor.dark_offset_dn + 0.5)
     else:
@@ -87,9 +91,16 @@ def apply_sensor(radiance_line, sensor, rng: np.random.Generator) -> np.ndarray:
         e = rng.poisson(lam_lit).astype(np.float32)
         np.minimum(e, np.float32(sensor.full_well_e), out=e)
         x[:, lit] += np.float32(g) * e
-    np.floor(x, out=x)
-    np.clip(x, 0, 2 ** sensor.bit_depth - 1, out=x)
-    return x.astype(np.uint16)
+    dn = np.empty(shape, dtype=np.uint16)
+    _adc(x.reshape(-1), np.float32(2 ** sensor.bit_depth - 1), dn.reshape(-1))
+    return dn
+
+
+@njit(cache=True)
+def _adc(x, top_dn, out):
+    # step 6 in one pass: floor, clip to 0 .. top_dn, uint16 (np.floor, np.clip, astype)
+    for i in range(x.size):
+        out[i] = np.uint16(min(max(np.floor(x[i]), np.float32(0.0)), top_dn))
 
 
 def expected_mean_var(radiance, sensor) -> tuple[np.ndarray, np.ndarray]:
