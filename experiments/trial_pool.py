@@ -66,20 +66,76 @@ def compile_kernels(rig_path=None) -> None:
     instead of each compiling its own: about 8 s of CPU per process on a fresh clone,
     ~0.5 s here once they are in numba's cache. Only serial kernels run (the parallel
     triangulation kernel starts at :data:`calib.triangulate.PARALLEL_MIN` pairs), so no
-    numba thread pool is started before the fork. A rig this cannot evaluate is left to
+    numba thread pool is started before the fork. The triangulation kernel compiles
+    meanwhile in a forked helper process (:func:`_start_helper`), on the core that would
+    otherwise wait, into numba's cache, from which this process then loads it (where
+    caching is off, this process compiles it again). A rig this cannot evaluate is left to
     the workers, which compile what they need as before."""
     from calib.errors import LinescanError
     from calib.lasers import illumination_from_rig
-    from sim.noise import apply_sensor
 
     from . import rendered
 
     try:
         rig = rendered.load_rig(rig_path)
-        apply_sensor(np.zeros(8), rig.sensor, np.random.default_rng(0))
+    except LinescanError:
+        return
+    helper = _start_helper(rig.cameras)       # two kernels on the other core meanwhile
+    try:
+        _compile_direct(rig)
+    except LinescanError:
+        pass
+    finally:
+        if helper is not None:                # its kernel is then in numba's cache
+            helper.join()
+    try:
         d = trial.analytic_data(rig.cameras, 0.1, 0, 0, 0, placements=rig.target.positions(),
                                 illumination=illumination_from_rig(rig))
         trial.evaluate(d, rig.cameras)
+    except LinescanError:
+        pass
+
+
+def _compile_direct(rig) -> None:
+    # kernels a trial runs, called here directly (each normalises its arguments, so these
+    # calls compile the specialisation a trial uses): the sensor noise, the Eq. 7
+    # projection, the lens inversion
+    from calib import lens
+    from calib.projection import project
+    from sim.noise import apply_sensor
+
+    apply_sensor(np.zeros(8), rig.sensor, np.random.default_rng(0))
+    cam = rig.cameras[0]
+    project(cam, [0.0], [1000.0])
+    lens.undistort(cam, [cam.u0_px], lens.eq7_coeffs(cam.k))
+
+
+def _start_helper(cameras):
+    # a forked process that compiles the triangulation kernel (the largest, ~40 % of the
+    # compile) and the lens-polynomial projection into numba's cache while this one
+    # compiles others (about half the compile each); None where fork is not
+    # available or Dr.Jit runs here (its threads do not survive a fork)
+    import multiprocessing
+    import sys
+
+    if "drjit" in sys.modules or "fork" not in multiprocessing.get_all_start_methods():
+        return None
+    p = multiprocessing.get_context("fork").Process(target=_compile_triangulation,
+                                                    args=(tuple(cameras),), daemon=True)
+    p.start()
+    return p
+
+
+def _compile_triangulation(cameras) -> None:
+    from calib import lens
+    from calib.errors import LinescanError
+    from calib.projection import project
+    from calib.triangulate import triangulate
+
+    c1, c2 = cameras
+    try:
+        triangulate(c1, c2, [c1.u0_px], [c2.u0_px], on_invalid="nan")
+        project(c1, [0.0], [1000.0], lens_coeffs=lens.eq7_coeffs(c1.k))
     except LinescanError:
         pass
 

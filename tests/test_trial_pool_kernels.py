@@ -1,6 +1,7 @@
 """reproduce's parent compiles the numba kernels before it forks its workers
 (experiments.trial_pool.compile_kernels): it must not start Dr.Jit (whose threads do not
-survive a fork) and must leave every kernel a trial runs compiled in the parent."""
+survive a fork) and must leave every kernel a trial runs compiled in the parent, once (the
+triangulation kernel compiled by its helper process and loaded from numba's cache)."""
 
 import os
 import subprocess
@@ -13,10 +14,12 @@ import sys
 from experiments import trial_pool
 trial_pool.compile_kernels()
 from calib import lens, projection, rod_radiance, triangulate
+from sim import noise, normal_draws
 assert "drjit" not in sys.modules and "mitsuba" not in sys.modules
 for f in (projection._project_eq7, projection.residuals_eq7, projection.jacobian_eq7,
-          triangulate._kernel_serial, rod_radiance._clearance_kernel):
-    assert f.signatures, f
+          projection._project_poly, lens._invert_all, triangulate._kernel_serial,
+          rod_radiance._clearance_kernel, normal_draws._fill, noise._adc):
+    assert len(f.signatures) == 1, (f, f.signatures)
 assert not triangulate._kernel_parallel.signatures      # no numba thread pool before the fork
 print("ok")
 """

@@ -1,0 +1,32 @@
+"""Each numba kernel compiles one specialisation, whether its caller's arrays are writable or
+not (calib.numba_cache.readonly): on a fresh clone a second one cost ~5 s of compile for the
+triangulation kernel alone."""
+
+import numpy as np
+import pandas as pd
+
+from calib import lens, projection, triangulate
+from calib.projection import project
+from calib.triangulate import triangulate as tri
+from experiments import rendered
+
+
+def _both(a):
+    a = np.asarray(a, dtype=float)
+    ro = a.copy()
+    ro.flags.writeable = False
+    return [a.copy(), ro, pd.Series(a).to_numpy(), np.broadcast_to(a, a.shape)]
+
+
+def test_one_specialisation_per_kernel():
+    c1, c2 = rendered.load_rig(None).cameras
+    coeffs = lens.eq7_coeffs(c1.k)
+    for i, arr in enumerate(_both([c1.u0_px, c1.u0_px + 10.0])):
+        tri(c1, c2, arr, arr, on_invalid="nan")
+        project(c1, arr, arr + 1000.0)
+        project(c1, arr, arr + 1000.0, lens_coeffs=_both(coeffs)[i])
+        lens.undistort(c1, arr, coeffs)
+        lens.invert(coeffs, arr * 0.0)
+    for f in (triangulate._kernel_serial, projection._project_eq7, projection._project_poly,
+              lens._invert_all):
+        assert len(f.signatures) == 1, (f.py_func.__name__, f.signatures)
