@@ -45,22 +45,28 @@ def align_in_order(pu, qu, gate, shift=0.0):
         (peak index, prediction index) pairs, increasing; a match costs (p − q − shift)².
     """
     m, n = pu.size, qu.size
-    skip = gate * gate
-    D = np.zeros((m + 1, n + 1))
-    D[:, 0] = np.arange(m + 1) * skip
-    D[0, :] = np.arange(n + 1) * skip
+    # Python floats and lists, not numpy scalars: the same IEEE double arithmetic (the same
+    # table and pairs), several times faster in these small loops
+    p, q, skip, shift = pu.tolist(), qu.tolist(), float(gate * gate), float(shift)
+    gate = float(gate)
+    D = [[0.0] * (n + 1) for _ in range(m + 1)]
+    for i in range(m + 1):
+        D[i][0] = i * skip
+    for j in range(n + 1):
+        D[0][j] = j * skip
     for i in range(1, m + 1):
+        row, up, pi = D[i], D[i - 1], p[i - 1]
         for j in range(1, n + 1):
-            d = pu[i - 1] - qu[j - 1] - shift
-            best = min(D[i - 1, j], D[i, j - 1]) + skip
-            D[i, j] = min(best, D[i - 1, j - 1] + d * d) if abs(d) <= gate else best
+            d = pi - q[j - 1] - shift
+            best = min(up[j], row[j - 1]) + skip
+            row[j] = min(best, up[j - 1] + d * d) if abs(d) <= gate else best
     pairs, i, j = [], m, n
     while i > 0 and j > 0:
-        d = pu[i - 1] - qu[j - 1] - shift
-        if abs(d) <= gate and math.isclose(D[i, j], D[i - 1, j - 1] + d * d, abs_tol=1e-9):
+        d = p[i - 1] - q[j - 1] - shift
+        if abs(d) <= gate and math.isclose(D[i][j], D[i - 1][j - 1] + d * d, abs_tol=1e-9):
             pairs.append((i - 1, j - 1))
             i, j = i - 1, j - 1
-        elif math.isclose(D[i, j], D[i - 1, j] + skip, abs_tol=1e-9):
+        elif math.isclose(D[i][j], D[i - 1][j] + skip, abs_tol=1e-9):
             i -= 1
         else:
             j -= 1
