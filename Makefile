@@ -19,7 +19,14 @@ $(STAMP): pyproject.toml
 	@test -x $(PY) || python3 -m venv .venv
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e ".[dev]"
+	$(PY) -c "$$COMPILE_KERNELS"
 	@touch $(STAMP)
+
+# An install step: numba's kernels compiled once, into its cache (NUMBA_CACHE_DIR, else the
+# __pycache__ beside the sources), so that the first `make reproduce` loads them (~0.5 s)
+# instead of compiling them (~10 s of CPU before its workers start).
+export COMPILE_KERNELS := from calib.numba_cache import ensure_numba_cache; \
+  ensure_numba_cache(); from experiments.trial_pool import compile_kernels; compile_kernels()
 
 reproduce: setup
 	.venv/bin/linescan reproduce --reports reports
