@@ -4,6 +4,7 @@ triangulation kernel alone."""
 
 import numpy as np
 import pandas as pd
+from numba.core.registry import CPUDispatcher
 
 from calib import lens, projection, triangulate
 from calib.projection import project
@@ -11,7 +12,8 @@ from calib.triangulate import triangulate as tri
 from experiments import rendered
 
 
-def _both(a):
+def _variants(a):
+    # the same values as a writable array, a read-only copy, a pandas column, a broadcast
     a = np.asarray(a, dtype=float)
     ro = a.copy()
     ro.flags.writeable = False
@@ -21,12 +23,14 @@ def _both(a):
 def test_one_specialisation_per_kernel():
     c1, c2 = rendered.load_rig(None).cameras
     coeffs = lens.eq7_coeffs(c1.k)
-    for i, arr in enumerate(_both([c1.u0_px, c1.u0_px + 10.0])):
+    for i, arr in enumerate(_variants([c1.u0_px, c1.u0_px + 10.0])):
         tri(c1, c2, arr, arr, on_invalid="nan")
         project(c1, arr, arr + 1000.0)
-        project(c1, arr, arr + 1000.0, lens_coeffs=_both(coeffs)[i])
+        project(c1, arr, arr + 1000.0, lens_coeffs=_variants(coeffs)[i])
         lens.undistort(c1, arr, coeffs)
         lens.invert(coeffs, arr * 0.0)
-    for f in (triangulate._kernel_serial, projection._project_eq7, projection._project_poly,
-              lens._invert_all):
-        assert len(f.signatures) == 1, (f.py_func.__name__, f.signatures)
+    kernels = {f"{m.__name__}.{k}": v for m in (triangulate, projection, lens)
+               for k, v in vars(m).items() if isinstance(v, CPUDispatcher) and v.signatures}
+    assert len(kernels) >= 4            # the triangulation, both projections, the inversion
+    for name, kernel in kernels.items():
+        assert len(kernel.signatures) == 1, (name, kernel.signatures)
