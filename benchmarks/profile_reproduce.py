@@ -151,6 +151,25 @@ def whole_runs(src_dirs: list, repeat: int, workers=None) -> dict:
     return times
 
 
+def record_compiles() -> list:
+    """Record each numba compile of this process from now on: ``[(kernel, signature, CPU s)]``
+    (CPU of the whole process while it compiled; a cache load is not recorded)."""
+    from numba.core import dispatcher
+
+    rec, orig = [], dispatcher.Dispatcher.compile
+
+    def compile(self, sig):
+        c0, n = time.process_time(), len(self.overloads)
+        out = orig(self, sig)
+        if len(self.overloads) > n and self._cache_misses.get(sig, 0):
+            rec.append((f"{self.py_func.__module__}.{self.py_func.__qualname__}", str(sig),
+                        time.process_time() - c0))
+        return out
+
+    dispatcher.Dispatcher.compile = compile
+    return rec
+
+
 def breakdown(cpu: dict) -> list[tuple[str, float]]:
     """Stages in :data:`ORDER` (calibrate split per arm), with their CPU seconds."""
     out = []
@@ -171,6 +190,8 @@ def main(argv=None) -> int:
                     help="instead: time whole default runs of this checkout and of the source "
                          "tree SRC (e.g. the baseline commit's git archive), alternated")
     ap.add_argument("--repeat", type=int, default=2, help="--versus runs of each (default 2)")
+    ap.add_argument("--compiles", action="store_true",
+                    help="also list every numba kernel compiled, with its signature and CPU s")
     ap.add_argument("extra", nargs="*", help="more linescan reproduce arguments (after --)")
     args = ap.parse_args(argv)
     from sim.mitsuba_env import LLVM_LIBRARY
@@ -189,6 +210,7 @@ def main(argv=None) -> int:
             Path(args.out).write_text("\n".join(lines) + "\n")
         return 0
     start = interpreter_start_s()
+    compiles = record_compiles() if args.compiles else None
     sampler = Sampler(args.interval)
     t0, c0 = time.perf_counter(), time.process_time()
     sampler.start()
@@ -207,6 +229,10 @@ def main(argv=None) -> int:
     total = sum(v for _, v in rows) or 1.0
     lines += [f"| {k} | {v:.1f} | {100 * v / total:.0f} % |" for k, v in rows]
     lines.append(f"| **sampled total** | **{total:.1f}** | |")
+    if compiles is not None:
+        lines += ["", "| numba kernel compiled | CPU s | signature |", "|---|---:|---|"]
+        lines += [f"| {k} | {c:.2f} | `{sig[:90]}` |"
+                  for k, sig, c in sorted(compiles, key=lambda r: -r[2]) if c >= 0.1]
     text = "\n".join(lines)
     print(text)
     if args.out:
