@@ -118,7 +118,8 @@ def _start_helper(cameras):
     import multiprocessing
     import sys
 
-    if "drjit" in sys.modules or "fork" not in multiprocessing.get_all_start_methods():
+    if ("drjit" in sys.modules or "fork" not in multiprocessing.get_all_start_methods()
+            or multiprocessing.current_process().daemon):     # a daemon may not fork one
         return None
     p = multiprocessing.get_context("fork").Process(target=_compile_triangulation,
                                                     args=(tuple(cameras),), daemon=True)
