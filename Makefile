@@ -25,7 +25,14 @@ $(STAMP): pyproject.toml
 	($(PY) -m pip install -q uv && \
 	 $(UV) pip install -q --python $(PY) --compile-bytecode -e ".[dev]") \
 	  || $(PY) -m pip install -q -e ".[dev]"
+	$(PY) -c "$$COMPILE_KERNELS"
 	@touch $(STAMP)
+
+# An install step: numba's kernels compiled once, into its cache (NUMBA_CACHE_DIR, else the
+# __pycache__ beside the sources), so that the first `make reproduce` loads them (~0.5 s)
+# instead of compiling them (~10 s of CPU before its workers start).
+export COMPILE_KERNELS := from calib.numba_cache import ensure_numba_cache; \
+  ensure_numba_cache(); from experiments.trial_pool import compile_kernels; compile_kernels()
 
 reproduce: setup
 	.venv/bin/linescan reproduce --reports reports

@@ -22,6 +22,7 @@ import numba
 import numpy as np
 
 from .detector_params import DetectorParams
+from .numba_cache import readonly
 
 __all__ = ["align_in_order", "affine_alignments"]
 
@@ -90,8 +91,9 @@ def align_in_order(pu, qu, gate, shift=0.0):
         (Dynamic programming over the m × n table, compiled: numba, the same operations
         as the Python form it replaced, ``tests/test_bias_speed.py``.)
     """
-    pairs = _align_kernel(np.ascontiguousarray(pu, dtype=float),
-                          np.ascontiguousarray(qu, dtype=float), float(gate), float(shift))
+    pairs = _align_kernel(readonly(np.ascontiguousarray(pu, dtype=float)),
+                          readonly(np.ascontiguousarray(qu, dtype=float)), float(gate),
+                          float(shift))
     return [(int(i), int(j)) for i, j in pairs[::-1]]
 
 
