@@ -41,14 +41,14 @@ def umask_mode(base: int = 0o666) -> int:
     return base & ~mask
 
 
-def write_beside(path, raw, digest=None) -> Path:
+def write_beside(path, raw, digest=None, durable: bool = True) -> Path:
     """Write ``raw`` (bytes-like, or an iterable of bytes-like chunks written as they come)
     to a new hidden temporary file beside ``path``; return its path.
 
-    The file is ``.NAME.XXXX.tmp`` in ``path``'s folder, flushed, fsync'ed and given the
-    umask's mode, ready to be renamed over ``path``. ``OSError`` names ``path``; if
-    producing a chunk raises, the temporary file is removed. ``digest`` (a
-    ``hashlib`` object), when given, is updated with every chunk, and its
+    The file is ``.NAME.XXXX.tmp`` in ``path``'s folder, flushed, fsync'ed (unless
+    ``durable`` is false) and given the umask's mode, ready to be renamed over ``path``.
+    ``OSError`` names ``path``; if producing a chunk raises, the temporary file is removed.
+    ``digest`` (a ``hashlib`` object), when given, is updated with every chunk, and its
     ``n_bytes`` attribute is set to the file's length.
     """
     path = Path(path)
@@ -66,7 +66,8 @@ def write_beside(path, raw, digest=None) -> Path:
                 if digest is not None:
                     digest.update(chunk)
             fh.flush()
-            os.fsync(fh.fileno())
+            if durable:
+                os.fsync(fh.fileno())
         os.chmod(tmp, umask_mode())          # mkstemp makes 0600; a plain open() would not
         if digest is not None:
             digest.n_bytes = n_bytes
@@ -78,7 +79,7 @@ def write_beside(path, raw, digest=None) -> Path:
     return Path(tmp)
 
 
-def write_atomic(path, data: str | bytes) -> Path:
+def write_atomic(path, data: str | bytes, durable: bool = True) -> Path:
     """Write ``data`` to ``path`` atomically; return the path.
 
     Parameters
@@ -87,6 +88,10 @@ def write_atomic(path, data: str | bytes) -> Path:
         Target file. Its folder must exist.
     data : str, bytes or any buffer
         Text (written as UTF-8) or raw bytes (not copied).
+    durable : bool
+        fsync the data before the rename (default). Only a cache whose entries carry
+        their own checksum passes False: after a crash, an entry the rename made visible
+        before its data reached the disk fails that checksum and is computed again.
 
     Raises
     ------
@@ -94,10 +99,10 @@ def write_atomic(path, data: str | bytes) -> Path:
         With ``filename`` set to ``path`` (not to the temporary file).
     """
     raw = data.encode("utf-8") if isinstance(data, str) else memoryview(data)
-    return write_atomic_chunks(path, (raw,))
+    return write_atomic_chunks(path, (raw,), durable)
 
 
-def write_atomic_chunks(path, chunks) -> Path:
+def write_atomic_chunks(path, chunks, durable: bool = True) -> Path:
     """Write the concatenation of ``chunks`` (an iterable of bytes-like) to ``path`` atomically.
 
     As :func:`write_atomic`, for output made piece by piece: each chunk is written
@@ -110,7 +115,7 @@ def write_atomic_chunks(path, chunks) -> Path:
     if output_set is not None and output_set.stage(path, chunks):
         return path                      # moved in with the rest of its set
     digest = new_digest() if ledger.WRITER.get() is not None else None   # a verb records
-    tmp = write_beside(path, chunks, digest)
+    tmp = write_beside(path, chunks, digest, durable)
     try:
         os.replace(tmp, path)
     except BaseException as exc:

@@ -152,10 +152,13 @@ class RenderCache:
             buf = io.BytesIO()
             np.save(buf, array, allow_pickle=False)
             data = buf.getvalue()
-            write_atomic(npy, data)
+            # no fsync: get() checks the checksum, so an entry torn by a crash is
+            # rendered again (two fsyncs per entry were ~8 s of a sweep's wall time)
+            write_atomic(npy, data, durable=False)
             write_atomic(meta, json.dumps(
                 {"sha256": hashlib.sha256(data).hexdigest(), "shape": list(array.shape),
-                 "dtype": str(array.dtype), "info": _canonical(info)}, indent=1).encode())
+                 "dtype": str(array.dtype), "info": _canonical(info)}, indent=1).encode(),
+                durable=False)
         except OSError as exc:
             raise RenderError(f"cannot write the render cache in {str(self.root)!r}: "
                               f"{exc.strerror or exc}") from None

@@ -55,6 +55,27 @@ def test_render_cache_entries_honour_the_umask(tmp_path, umask_022):
     np.testing.assert_array_equal(cache.get(key), np.arange(4.0))
 
 
+
+def test_outputs_are_fsynced_and_only_the_checksummed_cache_is_not(tmp_path, monkeypatch):
+    import numpy as np
+
+    from calib.fileio import write_atomic
+    from sim.cache import RenderCache
+    synced = []
+    real = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (synced.append(fd), real(fd)))
+    write_atomic(tmp_path / "out.txt", "x")
+    assert len(synced) == 1                         # a user's output reaches the disk
+    cache = RenderCache(tmp_path / "cache")
+    key = cache.key(a=1)
+    cache.put(key, np.arange(4.0))
+    assert len(synced) == 1                         # a cache entry is not waited for...
+    npy = next((tmp_path / "cache").rglob("*.npy"))
+    npy.write_bytes(npy.read_bytes()[:-8])          # ...since a torn one fails its checksum
+    with pytest.warns(UserWarning, match="corrupt|inconsistent"):
+        assert cache.get(key) is None
+
+
 def test_no_private_writer_left():
     """Every module writes through calib.fileio.write_atomic (no second atomic writer)."""
     for f in [*ROOT.glob("calib/*.py"), *ROOT.glob("sim/*.py"), *ROOT.glob("experiments/*.py")]:
