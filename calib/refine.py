@@ -30,9 +30,9 @@ from .errors import ConvergenceError, InputError
 from .frozen import readonly
 from .lm import least_squares_lm
 from .model import N_PARAMS, CameraParams, camera_coords
+from .numba_cache import readonly as readonly_view
 from .parametrisation import Parametrisation, joint_reduced, parse
-from .projection import jacobian_eq7 as _jacobian
-from .projection import residuals_eq7 as _residual
+from .projection import jacobian_eq7, residuals_eq7
 
 #: Typical size of each parameter (PARAM_NAMES order), the solver's ``x_scale``.
 X_SCALE = np.array([100.0, 10.0, 0.01, 10.0, 10.0, 0.01, 0.01, 0.01])
@@ -42,6 +42,16 @@ MAX_NFEV = 5000
 #: Stopping tolerances of both fits: 1e-15, so that LM does not stop short along the flat
 #: u0–θ–tx–k0 direction (docs/method.md, "Pipeline" and "Conditioning").
 LM_TOL = dict(ftol=1e-15, xtol=1e-15, gtol=1e-15)
+
+
+def _residual(p, g, X, Y, u, r):
+    # the kernels' inputs as read-only views, whoever owns them (a pandas column, a frozen
+    # fit): one compiled specialisation each (calib.numba_cache.readonly)
+    residuals_eq7(readonly_view(p), g, readonly_view(X), readonly_view(Y), readonly_view(u), r)
+
+
+def _jacobian(p, g, X, Y, J):
+    jacobian_eq7(readonly_view(p), g, readonly_view(X), readonly_view(Y), J)
 
 
 def _lm(fun, jac, q0, x_scale, max_nfev):

@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 from numba.core.registry import CPUDispatcher
 
-from calib import lens, projection, triangulate
+from calib import lens, projection, refine, triangulate
 from calib.projection import project
 from calib.triangulate import triangulate as tri
 from experiments import rendered
@@ -29,8 +29,9 @@ def test_one_specialisation_per_kernel():
         project(c1, arr, arr + 1000.0, lens_coeffs=_variants(coeffs)[i])
         lens.undistort(c1, arr, coeffs)
         lens.invert(coeffs, arr * 0.0)
+        refine.residual_jacobian(_variants(c1.to_vector())[i], c1.sign, arr, arr + 1000.0, arr)
     kernels = {f"{m.__name__}.{k}": v for m in (triangulate, projection, lens)
                for k, v in vars(m).items() if isinstance(v, CPUDispatcher) and v.signatures}
-    assert len(kernels) >= 4            # the triangulation, both projections, the inversion
+    assert len(kernels) >= 6        # triangulation, both projections, inversion, Eq. 14's two
     for name, kernel in kernels.items():
         assert len(kernel.signatures) == 1, (name, kernel.signatures)
