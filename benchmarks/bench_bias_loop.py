@@ -26,31 +26,19 @@ import time
 from pathlib import Path
 
 import numpy as np
+from timing import median_time, paired_times
 
 
 def cpu(fn, repeats):
     """Median process CPU time of ``fn()``, s (one warm-up call first)."""
-    fn()
-    t = np.empty(repeats)
-    for i in range(repeats):
-        t0 = time.process_time()
-        fn()
-        t[i] = time.process_time() - t0
-    return float(np.median(t))
+    return median_time(fn, repeats, time.process_time)
 
 
 def paired(fa, fb, repeats):
     """CPU times of ``fa`` and ``fb`` back to back in each repeat: their medians, s, and
     the quartiles (25, 50, 75 %) of the per-repeat ratio ``fb / fa``."""
-    fa(), fb()
-    ta, tb = np.empty(repeats), np.empty(repeats)
-    for i in range(repeats):
-        t0 = time.process_time()
-        fa()
-        t1 = time.process_time()
-        fb()
-        ta[i], tb[i] = t1 - t0, time.process_time() - t1
-    return float(np.median(ta)), float(np.median(tb)), np.percentile(tb / ta, [25, 50, 75])
+    ta, tb, r = paired_times(fa, fb, repeats, time.process_time)
+    return ta, tb, np.percentile(r, [25, 50, 75])
 
 
 def stages(method, repeats):

@@ -22,10 +22,10 @@ below 3 ms and no slower than the plain solve.
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
 from scipy.optimize import least_squares
+from timing import median_time, paired_times
 
 from calib import calibrate, synthetic
 from calib.defaults import DEFAULT_SIGMA_PX
@@ -49,31 +49,6 @@ def plain_solve(per_camera):
                             method="lm", x_scale="jac", **LM_TOL)
         out.append(res)
     return out
-
-
-def median_time(fn, repeats):
-    fn()  # warm up
-    t = np.empty(repeats)
-    for i in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        t[i] = time.perf_counter() - t0
-    return float(np.median(t))
-
-
-def paired_times(fa, fb, repeats):
-    """Medians of ``fa()`` and ``fb()`` and the median of their per-repeat ratio, the two
-    timed back to back in each repeat so that both see the same load (the machine is
-    shared: a ratio of separate medians moved by ±40 % between runs)."""
-    fa(), fb()
-    ta, tb = np.empty(repeats), np.empty(repeats)
-    for i in range(repeats):
-        t0 = time.perf_counter()
-        fa()
-        t1 = time.perf_counter()
-        fb()
-        ta[i], tb[i] = t1 - t0, time.perf_counter() - t1
-    return float(np.median(ta)), float(np.median(tb)), float(np.median(tb / ta))
 
 
 def main(argv=None):
@@ -107,7 +82,7 @@ def main(argv=None):
                 lambda kw=kw, S=S: calibrate(obs, estimate_placement=True,
                                              placement_sigma_mm=S, **kw), args.repeats)
             print(f"wang2022 / wang2022p S={S!s:4}, {what}: {t_w * 1e3:8.3f} / "
-                  f"{t_p * 1e3:8.3f} ms, median paired ratio {r:6.3f}  (target <= 2)")
+                  f"{t_p * 1e3:8.3f} ms, median paired ratio {np.median(r):6.3f}  (target <= 2)")
 
 
 if __name__ == "__main__":

@@ -24,17 +24,7 @@ from __future__ import annotations
 import argparse
 import time
 
-import numpy as np
-
-
-def median_time(fn, repeats, clock=time.perf_counter):
-    fn()  # warm up
-    t = np.empty(repeats)
-    for i in range(repeats):
-        t0 = clock()
-        fn()
-        t[i] = clock() - t0
-    return float(np.median(t))
+from timing import median_time
 
 
 def both(fn, repeats):
