@@ -155,7 +155,8 @@ def detect_profile(cam: CameraParams, line, X_w, Y_w, rod_diameter_mm: float,
     if np.ndim(group) != 0:                       # to the line's own pixel index
         group = (group[0] - offset_px, group[1])
     peaks = detect_line(np.asarray(line, float), None, estimator, group_px=group, params=params)
-    peaks["u_px"] += offset_px
+    for key in ("u_px", "window_lo", "window_hi"):   # to sensor pixels, as the predictions
+        peaks[key] += offset_px
     return match_rods(peaks, len(X_w), pred, width_px=cam.width_px, occluded=occ, params=params)
 
 
@@ -174,7 +175,7 @@ def _detect_compiled(cam, line, X_w, Y_w, rod_diameter_mm, offset_px, params, oc
     nan = np.full(n, np.nan)                          # (read only by match_arrays)
     arr = {"u_px": spots.u_px + offset_px, "amplitude": nan, "width_px": nan,
            "saturated": np.zeros(n, bool), "ambiguous": spots.ambiguous,
-           "window_lo": spots.window_lo, "window_hi": spots.window_hi}
+           "window_lo": spots.window_lo + offset_px, "window_hi": spots.window_hi + offset_px}
     if occ is None and len(X_w) > 1:
         occ = occluded_rods(cam, X_w, Y_w, rod_diameter_mm)
     col = match_arrays(arr, len(X_w), pred, width_px=cam.width_px, occluded=occ,

@@ -8,8 +8,11 @@ evaluates them with the current code. ``tests/data/bias_reference.npz`` holds wh
 branch ``biasspeed``'s first change), except the ``corrected/wang2022p`` entries: those
 were saved again when the merge brought ``placementvce``'s change to wang2022p's
 σ-estimating passes (one loose pass, then full fits; a change of ~1e-7 relative, not of the
-bias loop), with the bias loop as batched and every other entry unchanged. Regenerate it
-only on purpose:
+bias loop), with the bias loop as batched and every other entry unchanged; and three glossy
+entries (``metal0.2/img0/cam1``, ``plastic0.2/img0/cam1``, ``plastic0.2/img0/cam2``), each one
+rod's ``ambiguous`` flag, saved again when the model's detector learned to compare its spots'
+windows with the predictions in sensor pixels, not in the cropped line's index
+(``tests/test_rod_bias.py``, the crop test). Regenerate it only on purpose:
 
     .venv/bin/python -m tests.bias_reference
 """

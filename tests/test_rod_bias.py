@@ -231,3 +231,36 @@ def test_a_faint_rod_beside_a_bright_one_goes_to_the_detector_not_an_index_error
     slow = predict_image(cam, X, Y, ill, path="detect")
     np.testing.assert_array_equal(fast.bias_px, slow.bias_px)      # the fallback is that path
     assert np.isfinite(fast.bias_px).sum() >= 4
+
+
+@pytest.mark.parametrize("finish", ["metal0.2", "plastic0.2"])
+def test_the_detection_does_not_depend_on_where_the_line_is_cropped(finish):
+    # The model detects on its predicted line cropped around the rods (offset_px: the
+    # crop's first pixel). The same line over the whole sensor gives the same centres and
+    # flags: the spots' windows meet the predictions in sensor pixels (a window left in the
+    # crop's index flagged "two rods in one window" by the wrong pixels).
+    from calib.rod_bias import CROP_MARGIN_PX, detect_profile
+    from tests.bias_reference import illuminations, images
+    ill = illuminations()[finish]
+    d = ill.rod_diameter_mm
+    flagged = 0
+    for X, Y in images()[:7]:
+        for cam in TABLE1:
+            lo, prof = predict_profile(cam, X, Y, ill)
+            full = np.zeros(cam.width_px)
+            i0, i1 = max(lo, 0), min(lo + prof.size, cam.width_px)
+            full[i0:i1] = prof[i0 - lo:i1 - lo]
+            a, b = max(i0 - CROP_MARGIN_PX, 0), min(i1 + CROP_MARGIN_PX, cam.width_px)
+            whole = detect_profile(cam, full, X, Y, d)
+            part = detect_profile(cam, full[a:b], X, Y, d, offset_px=a)
+            model = predict_image(cam, X, Y, ill)          # the compiled detector
+            for got in (part, model):
+                found = np.asarray(got.found if got is model else got["found"], bool)
+                amb = np.asarray(got.ambiguous if got is model else got["ambiguous"], bool)
+                u = np.asarray(got.u_detected_px if got is model else got["u_px"], float)
+                np.testing.assert_array_equal(found, whole["found"].to_numpy(bool))
+                np.testing.assert_array_equal(amb, whole["ambiguous"].to_numpy(bool))
+                np.testing.assert_allclose(u, whole["u_px"].to_numpy(float), rtol=0,
+                                           atol=1e-9, equal_nan=True)
+            flagged += int(whole["ambiguous"].sum())
+    assert flagged > 0
