@@ -26,7 +26,7 @@ from .detector_params import DetectorParams
 from .numba_cache import readonly
 from .spot_rule import PAIRWISE_BLOCK, median_small, pairwise_sum
 
-__all__ = ["align_in_order", "affine_alignments", "polyfit1", "shift_alignment"]
+__all__ = ["align_in_order", "affine_alignments", "polyfit1", "shift_alignment", "unrivalled"]
 
 
 @numba.njit(cache=True)
@@ -239,7 +239,7 @@ def _first_alignments(pu, qu, hyp, gate):
     return out
 
 
-def affine_alignments(pu, qu, gate, params: DetectorParams):
+def affine_alignments(pu, qu, gate, params: DetectorParams, seed_pairs=()):
     """Distinct in-order assignments of peaks to predictions under ``u = a + b q``, best first.
 
     Every pairing of one or two peaks with one or two predictions proposes (a, b)
@@ -255,6 +255,9 @@ def affine_alignments(pu, qu, gate, params: DetectorParams):
     gate : float
         As :func:`align_in_order`, px.
     params : DetectorParams
+    seed_pairs : list of (int, int), optional
+        Pairs refined as well, after the candidates' (the shift's own, from
+        :func:`calib.rod_matching.match_rods`): the result is never worse than they are.
 
     Returns
     -------
@@ -282,7 +285,7 @@ def affine_alignments(pu, qu, gate, params: DetectorParams):
     # mostly share them: each refinement, fit and alignment is computed once per call
     # (a repeated first refines to the same pairs, which are then seen: each is taken once)
     fits, aligned = {}, {}
-    for k1 in dict.fromkeys(tuple(f) for f in firsts if f):
+    for k1 in dict.fromkeys(tuple(f) for f in [*firsts, list(seed_pairs)] if f):
         pairs, a, b = _refine(pu, qu, list(k1), gate, fits, aligned)
         if (abs(b - 1) > params.match_max_scale
                 or abs(a + (b - 1) * mid) > params.match_max_shift_px):
@@ -292,6 +295,22 @@ def affine_alignments(pu, qu, gate, params: DetectorParams):
             seen.add(key)
             out.append((_cost(pu, qu, pairs, a, b, gate), pairs, a, b))
     return sorted(out, key=lambda c: c[0])
+
+
+def unrivalled(pu, qu, pairs, gate, params: DetectorParams) -> bool:
+    """Whether :func:`affine_alignments` seeded with ``pairs`` can only confirm them (px, as
+    :func:`shift_alignment` returns them): as many peaks as predictions, each matched to its
+    own in order, whose least-squares ``(a, b)`` is within the bounds and whose cost is below
+    ``2 gate² - match_ambiguity_px²``. Any other in-order assignment then leaves a peak and a
+    prediction over, a cost of at least ``2 gate²``: none comes first, none is about as good."""
+    m = pu.size
+    if m == 0 or qu.size != m or len(pairs) != m or any(i != j for i, j in pairs):
+        return False
+    a, b = _fit(pu, qu, pairs)
+    if (abs(b - 1) > params.match_max_scale
+            or abs(a + (b - 1) * 0.5 * (qu[0] + qu[-1])) > params.match_max_shift_px):
+        return False
+    return _cost(pu, qu, pairs, a, b, gate) < 2.0 * gate * gate - params.match_ambiguity_px ** 2
 
 
 def _refine(pu, qu, pairs, gate, fits, aligned):

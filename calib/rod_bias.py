@@ -155,8 +155,7 @@ def detect_profile(cam: CameraParams, line, X_w, Y_w, rod_diameter_mm: float,
     if np.ndim(group) != 0:                       # to the line's own pixel index
         group = (group[0] - offset_px, group[1])
     peaks = detect_line(np.asarray(line, float), None, estimator, group_px=group, params=params)
-    for key in ("u_px", "window_lo", "window_hi"):   # to sensor pixels, as the predictions
-        peaks[key] += offset_px
+    peaks[["u_px", "window_lo", "window_hi"]] += offset_px   # sensor pixels, as predictions
     return match_rods(peaks, len(X_w), pred, width_px=cam.width_px, occluded=occ, params=params)
 
 

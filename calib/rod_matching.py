@@ -27,8 +27,12 @@ from .detector_params import DEFAULT_DETECTOR, DetectorParams
 from .errors import InputError
 from .line_image import LineImage, load_line_image
 from .model import CameraParams, camera_coords, project
-from .rod_alignment import affine_alignments, shift_alignment
+from .rod_alignment import affine_alignments, shift_alignment, unrivalled
 
+#: Skip the shift-and-scale search where it can only confirm the shift's pairs
+#: (:func:`calib.rod_alignment.unrivalled`); off, the search runs always (the same result:
+#: ``tests/test_line_kernel.py``).
+AFFINE_SHORTCUT = True
 ROD_COLUMNS = ("rod", "found", "u_px", "u_pred_px", "amplitude", "width_px", "saturated",
                "ambiguous", "reason", "note")
 
@@ -169,7 +173,9 @@ def _align_to_predictions(pu, pred, rods, max_offset_px, params):
         max_offset_px = max(0.5 * float(gaps.min()), 3.0) if gaps.size else 50.0
     pairs, shift = shift_alignment(pu, qu, max_offset_px)   # in order, for a common shift
     moved, unsure = pred + shift, []
-    alts = affine_alignments(pu, qu, max_offset_px, params)   # ... and for shift and scale
+    if AFFINE_SHORTCUT and unrivalled(pu, qu, pairs, max_offset_px, params):
+        return [(i, int(rods[j])) for i, j in pairs], shift, moved, unsure   # (same result)
+    alts = affine_alignments(pu, qu, max_offset_px, params, pairs)   # ... shift and scale
     if alts and alts[0][1] != pairs:
         _, pairs, a, b = alts[0]
         moved = a + b * pred

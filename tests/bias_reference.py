@@ -70,20 +70,22 @@ def scattered_rows(ims, seed: int, count: int):
     return X, Y, np.repeat(np.arange(len(ims)), [len(x) for x, _ in ims])
 
 
-def assert_switch_changes_nothing(monkeypatch, switch, X, Y, label, ill):
-    """``calib.rod_bias.predict_images`` for each of Table 1's cameras with the compiled path
-    ``switch`` (a module flag of calib.rod_bias, e.g. "SPOT_KERNEL") on and off: every array
-    bit for bit the same. Returns the compiled path's predictions, one per camera."""
+def assert_switch_changes_nothing(monkeypatch, switch, X, Y, label, ill, module=None):
+    """``calib.rod_bias.predict_images`` for each of Table 1's cameras with the fast path
+    ``switch`` (a module flag of ``module``, default calib.rod_bias, e.g. "SPOT_KERNEL") on
+    and off: every array bit for bit the same. Returns the fast path's predictions, one per
+    camera."""
     import calib.rod_bias as rb
     from calib.model import TABLE1
     from calib.rod_bias import predict_images
 
+    module = rb if module is None else module
     out = []
     for cam in TABLE1:
         fast = predict_images(cam, X, Y, label, ill)
-        monkeypatch.setattr(rb, switch, False)
+        monkeypatch.setattr(module, switch, False)
         slow = predict_images(cam, X, Y, label, ill)
-        monkeypatch.setattr(rb, switch, True)
+        monkeypatch.setattr(module, switch, True)
         for a, b in zip(fast, slow):
             np.testing.assert_array_equal(a, b)
         out.append(fast)

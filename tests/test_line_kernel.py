@@ -122,6 +122,58 @@ def test_the_compiled_detector_equals_the_detector(monkeypatch, finish):
         assert np.isfinite(fast.u_detected_px).sum() > 0.5 * len(X)
 
 
+@pytest.mark.parametrize("finish", ["metal0.2", "plastic0.4"])
+def test_the_affine_shortcut_changes_nothing_on_the_model(monkeypatch, finish):
+    # calib.rod_matching skips the shift-and-scale search where the shift's pairs are
+    # unrivalled: the model's detector on random rows of 1-9 rods, with it and without
+    import calib.rod_matching as rm
+    X, Y, label = scattered_rows(images()[:7], 17, 40)
+    assert_switch_changes_nothing(monkeypatch, "AFFINE_SHORTCUT", X, Y, label,
+                                  illuminations()[finish], module=rm)
+
+
+def test_the_affine_shortcut_changes_nothing_on_noisy_peaks(monkeypatch):
+    # match_arrays with the shortcut and without, on as many peaks as rods: scattered about
+    # shifted and scaled predictions, and on even rows with offsets of either sign near the
+    # gate (half the spacing), where the shift's pairs are the identity but another
+    # assignment comes close (the shortcut must then decline): the same columns
+    import calib.rod_matching as rm
+    from calib.rod_alignment import shift_alignment, unrivalled
+    from calib.rod_matching import match_arrays
+    rng = np.random.default_rng(18)
+    taken = declined = 0
+    for t in range(600):
+        n = int(rng.integers(1, 10)) if t % 2 else int(rng.integers(3, 8))
+        if t % 2:
+            pred = np.sort(rng.uniform(100, 1900, n)) if t % 3 else \
+                100 + np.cumsum(rng.uniform(4, 40, n))
+            u = (1 + rng.uniform(-0.02, 0.02)) * pred + rng.uniform(-3, 3) \
+                + rng.normal(0, rng.choice([0.1, 1.0, 4.0]), n)
+        else:
+            s = rng.uniform(6, 20)
+            pred = 300 + s * np.arange(n)
+            u = pred + rng.uniform(-2, 2) + rng.choice([-1, 1], n) * rng.uniform(0.3, 0.98) * s / 2
+        u = np.sort(u)
+        arr = {"u_px": u, "amplitude": np.ones(n), "width_px": np.full(n, 3.0),
+               "saturated": np.zeros(n, bool), "ambiguous": np.zeros(n, bool),
+               "window_lo": np.floor(u) - 1, "window_hi": np.ceil(u) + 1}
+        got = []
+        for flag in (True, False):
+            monkeypatch.setattr(rm, "AFFINE_SHORTCUT", flag)
+            got.append(match_arrays(arr, n, pred, width_px=2048))
+        for k in got[0][0]:
+            np.testing.assert_array_equal(got[0][0][k], got[1][0][k], err_msg=f"{t} {k}")
+        np.testing.assert_array_equal(got[0][2], got[1][2])
+        assert got[0][3] == got[1][3]
+        gate = max(0.5 * float(np.diff(pred).min()), 3.0) if n > 1 else 50.0
+        pairs, _ = shift_alignment(u, pred, gate)
+        identity = len(pairs) == n and all(i == j for i, j in pairs)
+        ok = unrivalled(u, pred, pairs, gate, P)
+        taken += ok
+        declined += identity and not ok
+    assert taken > 100 and declined > 25          # both branches exercised
+
+
 def _affine_python(pu, qu, gate, params):
     # calib.rod_alignment.affine_alignments as it was written in Python (before numba)
     def fit(pairs):
