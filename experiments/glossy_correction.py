@@ -40,6 +40,11 @@ input (the house method, ``docs/findings.md`` §9):
     square is unbiased too), :data:`REPS` draws per trial; ``het_kept_test_exact`` its
     calibration scored with exact test pairs, ``het_exact_cal`` the exact calibration
     scored with its noisy test pairs (the floor's two shares).
+``iid_corrected``, ``iid_corrected_rows``
+    (e) the sweep's corrected arm on the noise-free detections ``u_true + b_nf`` plus i.i.d.
+    N(0, σ²) (the renders' Monte Carlo noise swapped for the noise the floor assumes, the
+    bias kept), :data:`CORRECTED_REPS` draws per trial; and its floor, the truth plus the same
+    draws on the rows the loop's last fit kept, uncorrected: what the correction adds.
 
 It also prints (c) each rod's noise-dependent bias: its mean detected ``u`` over the trials
 minus the noise-free detection, against the standard error of that mean.
@@ -57,11 +62,16 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from .glossy_correction_report import write_report
+
 ROOT = Path(__file__).resolve().parents[1]
 #: Noise draws per trial for the synthetic floors (ours: with 5, plastic 0.2's
 #: heteroscedastic floor came out 0.502 ± 0.031 mm, 2.2 SE below 25 draws' 0.577 ± 0.015;
 #: a few rods of s_i 0.3-0.5 px, whose glints the noise splits or not, carry much of it).
 REPS = 25
+#: Draws per trial of the corrected arm on i.i.d. noise (``iid_corrected``; ours: each is a
+#: whole corrected calibration, ~3x an uncorrected one, so fewer than the floors' REPS).
+CORRECTED_REPS = 5
 #: Samples per pixel of the noise-free renders (ours: MC noise ~1/4 of the sweep's 256 spp).
 NF_SPP = 4096
 KEY = ["camera", "translation", "rod"]
@@ -178,7 +188,7 @@ def noise_dependent_bias(df):
             math.sqrt(float((s[ok] ** 2 / n[ok]).mean())))
 
 
-def run_finish(pt, cfg, trials, nf_spp, reps=REPS):
+def run_finish(pt, cfg, trials, nf_spp, reps=REPS, corrected_reps=CORRECTED_REPS):
     """Rows ``finish, trial, arm, rms_x_mm, rms_y_mm`` (module docstring) and a dict of
     per-finish statistics."""
     from calib.bias_correction import calibrate_corrected
@@ -239,6 +249,10 @@ def run_finish(pt, cfg, trials, nf_spp, reps=REPS):
                 add(arm, _rms(m, *tt, P))
             add("het_kept_test_exact", _rms(m, *exact, P))
             add("het_exact_cal", _rms(m_exact, *tt, P))
+        for arm, xy in iid_corrected_arm(c, tu, exact, sigma, ill, fit, d.targets["wang2022"],
+                                      P, np.random.default_rng([cfg.seed, pt.index, k, 17]),
+                                      corrected_reps):
+            add(arm, xy)
     nd, nd_se = noise_dependent_bias(cal)
     ndt, ndt_se = noise_dependent_bias(test)
     stats = {"finish": pt.sweep, "trials": trials, "spp": cfg.spp, "sigma_px": sigma,
@@ -254,57 +268,37 @@ def run_finish(pt, cfg, trials, nf_spp, reps=REPS):
     return rows, stats
 
 
-#: Report order and wording of the arms.
-ARMS = {"sweep": "the sweep's corrected arm (loop at the estimated cameras)",
-        "sweep_test_exact": "the sweep's arm, test pairs exact",
-        "true_bias": "(a) true bias: u - (noise-free detection - truth), one fit",
-        "true_bias_test_exact": "(a), test pairs exact",
-        "true_bias_kept": "(a) on the floors' rods (the model's at the true cameras)",
-        "exact_cal": "exact calibration on the floors' rods, test pairs u - b_nf",
-        "model_true_cams": "(b) model at the true cameras, every row the model predicts",
-        "model_true_cams_test_exact": "(b), test pairs exact",
-        "model_true_cams_drop": "(b) without the rows the correction leaves out",
-        "model_true_cams_drop_test_exact": "(b) without them, test pairs exact",
-        "iid_full": "(d) floor: i.i.d. σ, every rod (the summary's floor)",
-        "iid_kept": "(d) floor: i.i.d. σ, this trial's kept rods",
-        "het_kept": "(d) floor: each rod's own σ, kept rods",
-        "het_kept_test_exact": "(d) that floor's calibration, test pairs exact",
-        "het_exact_cal": "(d) exact calibration, that floor's test pairs"}
+def iid_corrected_arm(c, tu, exact, sigma, ill, fit, targets, P, rng, reps):
+    """Arm (e) and its floor (module docstring): ``(arm, (rms_x_mm, rms_y_mm))`` per draw.
 
+    ``c``: a trial's calibration rows (``camera, translation, rod, X_w, Y_w, u_true, b_nf``,
+    px, b_nf NaN where the noise-free detector drops the rod); ``tu``: camera -> its test
+    rows in the order of ``P`` (``u_true, b_nf``); ``exact``: the two cameras' true test u;
+    ``sigma`` (px); ``fit``: the uncorrected calibration; ``targets``: as
+    :func:`calib.bias_correction.calibrate_corrected`; ``P`` (21, 2) mm; ``rng``: its own
+    stream, so that the other arms keep their draws."""
+    from calib.bias_correction import calibrate_corrected
 
-def write_report(rows: pd.DataFrame, stats: pd.DataFrame, path, argv) -> None:
-    """``reports/glossy_correction.md``: per finish, each arm's mean ± SE over trials (X, Y)
-    and the per-finish statistics."""
-    from calib.fileio import write_atomic
+    cols = [*KEY, "X_w", "Y_w", "u"]
+    nf = c[np.isfinite(c["b_nf"])]
+    nf_test = [tu[cam]["u_true"].to_numpy() + tu[cam]["b_nf"].to_numpy() for cam in (1, 2)]
+    for _ in range(int(reps)):
+        noise = rng.normal(0.0, sigma, len(nf))
+        last = {}
 
-    spp = ", ".join(str(int(v)) for v in
-                    (stats["spp"].unique() if "spp" in stats else [256]))   # 256: older CSVs
-    lines = ["# Why the correction missed the floor on glossy rods: one input swapped at a time",
-             "", f"Made by `python -m experiments.glossy_correction {' '.join(argv)}` "
-             "(module docstring: the arms). wang2022, Table 2's RMS against the truth, mean ± "
-             "SE over the trials (the floors: over trials × draws); the sweep's rig, exposure, "
-             f"{spp} spp and seeds (trial k is the sweep's trial k).", ""]
-    for name, g in rows.groupby("finish", sort=False):
-        st = stats[stats["finish"] == name].iloc[0]
-        lines += [f"## {name}", "",
-                  f"{int(st.trials)} trials, {int(st.n_obs)} calibration observations; random σ "
-                  f"{st.sigma_px:.4f} px (test rods {st.sigma_test_px:.4f}); noise-dependent "
-                  f"bias (each rod's mean over trials minus its noise-free detection) "
-                  f"{st.noise_bias_rms_px:.3f} px RMS against {st.noise_bias_se_px:.3f} px "
-                  f"for none (test rods {st.noise_bias_test_rms_px:.3f} / "
-                  f"{st.noise_bias_test_se_px:.3f}); model − noise-free "
-                  f"{st.model_minus_nf_rms_px:.3f} px RMS (test rods "
-                  f"{st.model_minus_nf_test_rms_px:.3f}); rows the model leaves out at the "
-                  f"true cameras {int(st.n_model_amb)}, the sweep's loop at the estimated "
-                  f"ones {int(st.n_left_out_sweep)}.", "",
-                  "| arm | X (mm) | Y (mm) | n |", "|---|---|---|---|"]
-        for arm, text in ARMS.items():
-            a = g[g["arm"] == arm]
-            se = a[["rms_x_mm", "rms_y_mm"]].std() / math.sqrt(len(a))
-            lines.append(f"| {text} | {a['rms_x_mm'].mean():.3f} ± {se['rms_x_mm']:.3f} | "
-                         f"{a['rms_y_mm'].mean():.3f} ± {se['rms_y_mm']:.3f} | {len(a)} |")
-        lines.append("")
-    write_atomic(path, "\n".join(lines))
+        def fit_kept(obs, last=last):             # the rows of the loop's last fit
+            last["obs"] = obs
+            return fit(obs)
+
+        m = calibrate_corrected(nf.assign(u=nf["u_true"] + nf["b_nf"] + noise)[cols], ill,
+                                fit_kept, targets=targets)
+        t_noise = [rng.normal(0.0, sigma, len(v)) for v in nf_test]
+        yield "iid_corrected", _rms(m, *[v + e for v, e in zip(nf_test, t_noise)], P,
+                                    corrected=True)
+        kept = nf.assign(u=nf["u_true"] + noise).merge(last["obs"][KEY], on=KEY)
+        yield "iid_corrected_rows", _rms(fit(kept[cols]), *[
+            np.where(np.isfinite(v), x + e, np.nan) for v, x, e in zip(nf_test, exact, t_noise)],
+            P)
 
 
 def main(argv=None) -> int:

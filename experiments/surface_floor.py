@@ -109,7 +109,10 @@ def write(df: pd.DataFrame, path, argv) -> None:
              "Floor: wang2022 on analytic data with i.i.d. noise of the random σ (each "
              f"calibration rod's spread over the trials, pooled), {FLOOR_TRIALS} trials; "
              f"target: corrected within {WITHIN:.0%} of it. Model: the bias model minus "
-             "4096- or 16384-spp renders (`reports/surface_validation.md`), both cameras.",
+             "4096- or 16384-spp renders (`reports/surface_validation.md`), both cameras. "
+             "On glossy rods the renders' random part is not i.i.d. (`reports/random_part.md`): "
+             "the floors per rod and on the rows kept, and the correction on an i.i.d. random "
+             "part, are in `reports/glossy_correction*.md` (docs/findings.md §9).",
              "", head, "|" + "---|" * 11]
 
     def f(v, d=3):
