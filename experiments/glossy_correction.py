@@ -45,6 +45,11 @@ input (the house method, ``docs/findings.md`` §9):
     N(0, σ²) (the renders' Monte Carlo noise swapped for the noise the floor assumes, the
     bias kept), :data:`CORRECTED_REPS` draws per trial; and its floor, the truth plus the same
     draws on the rows the loop's last fit kept, uncorrected: what the correction adds.
+``ref_noise``, ``ref_noise_rows``
+    (f) the reference's own Monte Carlo noise alone: ``u_true + b_nf`` plus the same kind
+    of draws, corrected by ``b_nf2``, the reference rendered at a second seed (one fit), and
+    the truth plus the same draws on those rows: what (e) would show were the model exact
+    and the reference noisy by ``sqrt(2)`` times its own noise (stats: ``nf_mc_rms_px``).
 
 It also prints (c) each rod's noise-dependent bias: its mean detected ``u`` over the trials
 minus the noise-free detection, against the standard error of that mean.
@@ -101,9 +106,10 @@ def _sets(pos):
             for t, g in pos.groupby("translation", sort=True)]
 
 
-def noise_free_bias(rig, pos, spp):
-    """``camera, translation, rod, b_nf`` (px): the detector (:func:`experiments.rendered.
-    detect_u`) on a noise-free ``spp`` render of every image of ``pos``, minus the truth."""
+def noise_free_bias(rig, pos, spp, seed=None, name="b_nf"):
+    """``camera, translation, rod, <name>`` (px): the detector (:func:`experiments.rendered.
+    detect_u`) on a noise-free ``spp`` render of every image of ``pos`` (render seed ``seed``,
+    default the rig's ``sensor.seed``), minus the truth."""
     from sim.render import render_lines
     from sim.truth import ground_truth
 
@@ -113,11 +119,12 @@ def noise_free_bias(rig, pos, spp):
     tr = ground_truth(rig, pos).set_index(KEY)["u_true"]
     rows = []
     for cam in rig.cameras:
-        lines = render_lines(rig, [xy for _, xy in sets], cam.id, spp=spp, seed=rig.sensor.seed)
+        lines = render_lines(rig, [xy for _, xy in sets], cam.id, spp=spp,
+                             seed=rig.sensor.seed if seed is None else seed)
         for (t, xy), line in zip(sets, lines):
             u = detect_u(rig, cam, expected_dn(line, rig.sensor), xy[:, 0], xy[:, 1])
             rows += [(cam.id, t, r, u[r] - tr[(cam.id, t, r)]) for r in range(len(xy))]
-    return pd.DataFrame(rows, columns=[*KEY, "b_nf"])
+    return pd.DataFrame(rows, columns=[*KEY, name])
 
 
 def model_bias(rig, pos, ill):
@@ -162,6 +169,7 @@ def finish_tables(pt, cfg, trials, nf_spp):
         obs = (obs.drop(columns=[c for c in ("X_w", "Y_w") if c in obs])
                .merge(p, on=["translation", "rod"]).merge(tr, on=KEY)
                .merge(noise_free_bias(rig, p, nf_spp), on=KEY)
+               .merge(noise_free_bias(rig, p, nf_spp, rig.sensor.seed + 1, "b_nf2"), on=KEY)
                .merge(model_bias(rig, p, ill), on=KEY))
         out.append(obs.sort_values(["trial", *KEY], kind="stable").reset_index(drop=True))
     return rig, ill, out[0], out[1], data
@@ -253,6 +261,9 @@ def run_finish(pt, cfg, trials, nf_spp, reps=REPS, corrected_reps=CORRECTED_REPS
                                       P, np.random.default_rng([cfg.seed, pt.index, k, 17]),
                                       corrected_reps):
             add(arm, xy)
+        for arm, xy in reference_noise_arm(c, tu, exact, sigma, fit, P, np.random.default_rng(
+                [cfg.seed, pt.index, k, 18]), corrected_reps):
+            add(arm, xy)
     nd, nd_se = noise_dependent_bias(cal)
     ndt, ndt_se = noise_dependent_bias(test)
     stats = {"finish": pt.sweep, "trials": trials, "spp": cfg.spp, "sigma_px": sigma,
@@ -263,9 +274,35 @@ def run_finish(pt, cfg, trials, nf_spp, reps=REPS, corrected_reps=CORRECTED_REPS
              "n_left_out_sweep": int(sum(n_out)),
              "model_minus_nf_rms_px": math.sqrt(float(np.nanmean(
                  (cal["b_model"] - cal["b_nf"])[~cal["model_amb"]] ** 2))),
+             "nf_mc_rms_px": _reference_noise(cal),
              "model_minus_nf_test_rms_px": math.sqrt(float(np.nanmean(
                  (test["b_model"] - test["b_nf"]) ** 2)))}
     return rows, stats
+
+
+def _reference_noise(cal):
+    # the noise-free reference's own Monte Carlo part, px: RMS over the calibration rods of
+    # (b_nf - b_nf2) / sqrt(2), two render seeds (each rod once)
+    d = cal.drop_duplicates(KEY)
+    e = (d["b_nf"] - d["b_nf2"]).to_numpy(float)
+    return math.sqrt(float(np.nanmean(e ** 2)) / 2.0)
+
+
+def reference_noise_arm(c, tu, exact, sigma, fit, P, rng, reps):
+    """Arm (f) and its floor (module docstring): ``(arm, (rms_x_mm, rms_y_mm))`` per draw.
+    ``c``, ``tu``, ``exact``, ``sigma``, ``P`` as :func:`iid_corrected_arm`, with ``b_nf2``
+    (the reference at a second render seed) beside ``b_nf``; ``fit``: one uncorrected fit."""
+    cols = [*KEY, "X_w", "Y_w", "u"]
+    both = c[np.isfinite(c["b_nf"]) & np.isfinite(c["b_nf2"])]
+    b_t = [(tu[cam]["b_nf"] - tu[cam]["b_nf2"]).to_numpy() for cam in (1, 2)]
+    for _ in range(int(reps)):
+        noise = rng.normal(0.0, sigma, len(both))
+        t_noise = [rng.normal(0.0, sigma, len(v)) for v in exact]
+        m = fit(both.assign(u=both["u_true"] + both["b_nf"] - both["b_nf2"] + noise)[cols])
+        yield "ref_noise", _rms(m, *[x + b + e for x, b, e in zip(exact, b_t, t_noise)], P)
+        floor = fit(both.assign(u=both["u_true"] + noise)[cols])
+        yield "ref_noise_rows", _rms(floor, *[np.where(np.isfinite(b), x + e, np.nan)
+                                             for x, b, e in zip(exact, b_t, t_noise)], P)
 
 
 def iid_corrected_arm(c, tu, exact, sigma, ill, fit, targets, P, rng, reps):

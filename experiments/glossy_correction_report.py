@@ -27,7 +27,9 @@ ARMS = {"sweep": "the sweep's corrected arm (loop at the estimated cameras)",
         "het_kept_test_exact": "(d) that floor's calibration, test pairs exact",
         "het_exact_cal": "(d) exact calibration, that floor's test pairs",
         "iid_corrected": "(e) noise-free detections + i.i.d. σ, the sweep's corrected arm",
-        "iid_corrected_rows": "(e)'s floor: the truth + the same draws, on the rows it kept"}
+        "iid_corrected_rows": "(e)'s floor: the truth + the same draws, on the rows it kept",
+        "ref_noise": "(f) as (e), corrected by a second seed's noise-free render, one fit",
+        "ref_noise_rows": "(f)'s floor: the truth + the same draws"}
 
 
 def paired_ratio(g, arm, floor, label):
@@ -66,7 +68,10 @@ def write_report(rows: pd.DataFrame, stats: pd.DataFrame, path, argv) -> None:
                   f"for none (test rods {st.noise_bias_test_rms_px:.3f} / "
                   f"{st.noise_bias_test_se_px:.3f}); model − noise-free "
                   f"{st.model_minus_nf_rms_px:.3f} px RMS (test rods "
-                  f"{st.model_minus_nf_test_rms_px:.3f}); rows the model leaves out at the "
+                  f"{st.model_minus_nf_test_rms_px:.3f})"
+                  + (f", the reference's own Monte Carlo part {st.nf_mc_rms_px:.3f} px RMS "
+                     "(two render seeds)" if "nf_mc_rms_px" in st else "")
+                  + "; rows the model leaves out at the "
                   f"true cameras {int(st.n_model_amb)}, the sweep's loop at the estimated "
                   f"ones {int(st.n_left_out_sweep)}.", "",
                   "| arm | X (mm) | Y (mm) | n |", "|---|---|---|---|"]
@@ -76,5 +81,6 @@ def write_report(rows: pd.DataFrame, stats: pd.DataFrame, path, argv) -> None:
             lines.append(f"| {text} | {a['rms_x_mm'].mean():.3f} ± {se['rms_x_mm']:.3f} | "
                          f"{a['rms_y_mm'].mean():.3f} ± {se['rms_y_mm']:.3f} | {len(a)} |")
         lines += ["", *paired_ratio(g, "iid_corrected", "iid_corrected_rows",
-                                     "(e) over its floor"), ""]
+                                     "(e) over its floor"),
+                  *paired_ratio(g, "ref_noise", "ref_noise_rows", "(f) over its floor"), ""]
     write_atomic(path, "\n".join(lines))

@@ -64,3 +64,30 @@ def test_a_bias_the_model_does_not_know_shows():
     rng = np.random.default_rng(5)
     e, floor = _arm(lambda n: rng.normal(0.0, SIGMA_PX, n))
     assert e[:, 0].mean() > 1.15 * floor[:, 0].mean()
+
+
+def _reference_arm(spread_px, draws=4):
+    # arm (f) with a second reference that differs from the first by N(0, spread²) per rod
+    from experiments.glossy_correction import reference_noise_arm
+    c, tu, exact, _, P = _inputs(lambda n: np.zeros(n))
+    rng = np.random.default_rng(9)
+    c = c.assign(b_nf2=c["b_nf"] + rng.normal(0.0, 1.0, len(c)) * spread_px)
+    tu = {k: t.assign(b_nf2=t["b_nf"] + rng.normal(0.0, 1.0, len(t)) * spread_px)
+          for k, t in tu.items()}
+    rows = list(reference_noise_arm(c, tu, exact, SIGMA_PX,
+                                    functools.partial(calibrate, method="wang2022"), P,
+                                    np.random.default_rng(18), draws))
+    f = np.array([xy for arm, xy in rows if arm == "ref_noise"])
+    floor = np.array([xy for arm, xy in rows if arm == "ref_noise_rows"])
+    assert f.shape == floor.shape == (draws, 2)
+    return f, floor
+
+
+def test_the_reference_arm_is_its_floor_for_two_equal_references():
+    f, floor = _reference_arm(0.0)
+    np.testing.assert_allclose(f, floor, rtol=1e-6)
+
+
+def test_the_reference_arm_shows_two_references_that_differ():
+    f, floor = _reference_arm(SIGMA_PX)
+    assert f[:, 0].mean() > 1.15 * floor[:, 0].mean()
