@@ -41,15 +41,21 @@ def _inputs(extra_px):
     return c, tu, exact, ill, P
 
 
+FIT = functools.partial(calibrate, method="wang2022")
+
+
+def _split(rows, arm, floor_arm, draws):
+    # an arm's (X, Y) per draw and its floor's, (draws, 2) each
+    got = [np.array([xy for a, xy in rows if a == k]) for k in (arm, floor_arm)]
+    assert got[0].shape == got[1].shape == (draws, 2)
+    return got
+
+
 def _arm(extra_px, draws=4):
     c, tu, exact, ill, P = _inputs(extra_px)
-    rows = list(iid_corrected_arm(c, tu, exact, SIGMA_PX, ill,
-                                  functools.partial(calibrate, method="wang2022"), None, P,
+    rows = list(iid_corrected_arm(c, tu, exact, SIGMA_PX, ill, FIT, None, P,
                                   np.random.default_rng(16), draws))
-    e = np.array([xy for arm, xy in rows if arm == "iid_corrected"])
-    floor = np.array([xy for arm, xy in rows if arm == "iid_corrected_rows"])
-    assert e.shape == floor.shape == (draws, 2)
-    return e, floor
+    return _split(rows, "iid_corrected", "iid_corrected_rows", draws)
 
 
 def test_a_bias_the_model_predicts_costs_nothing():
@@ -74,13 +80,9 @@ def _reference_arm(spread_px, draws=4):
     c = c.assign(b_nf2=c["b_nf"] + rng.normal(0.0, 1.0, len(c)) * spread_px)
     tu = {k: t.assign(b_nf2=t["b_nf"] + rng.normal(0.0, 1.0, len(t)) * spread_px)
           for k, t in tu.items()}
-    rows = list(reference_noise_arm(c, tu, exact, SIGMA_PX,
-                                    functools.partial(calibrate, method="wang2022"), P,
-                                    np.random.default_rng(18), draws))
-    f = np.array([xy for arm, xy in rows if arm == "ref_noise"])
-    floor = np.array([xy for arm, xy in rows if arm == "ref_noise_rows"])
-    assert f.shape == floor.shape == (draws, 2)
-    return f, floor
+    rows = list(reference_noise_arm(c, tu, exact, SIGMA_PX, FIT, P, np.random.default_rng(18),
+                                    draws))
+    return _split(rows, "ref_noise", "ref_noise_rows", draws)
 
 
 def test_the_reference_arm_is_its_floor_for_two_equal_references():
