@@ -150,6 +150,15 @@ def median_filter(p, size):
 
 
 @numba.njit(cache=True)
+def _on_segment(v, j, xp, fp):
+    # np.interp's value at v within [xp[0], xp[-1]], j the largest index with xp[j] <= v
+    if j == xp.size - 1 or xp[j] == v:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    return slope * (v - xp[j]) + fp[j]
+
+
+@numba.njit(cache=True)
 def interp_int(n, xp, fp):
     """``np.interp(np.arange(n), xp, fp)``, bit for bit, for ``xp`` (k,) increasing
     integers (as floats) in [0, n), px, and ``fp`` (k,) (any unit)."""
@@ -164,11 +173,8 @@ def interp_int(n, xp, fp):
             out[i] = fp[0]
         elif x > xp[L - 1]:
             out[i] = fp[L - 1]
-        elif j == L - 1 or xp[j] == x:
-            out[i] = fp[j]
         else:
-            slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
-            out[i] = slope * (x - xp[j]) + fp[j]
+            out[i] = _on_segment(x, j, xp, fp)
     return out
 
 
@@ -193,10 +199,5 @@ def interp(x, xp, fp):
                 lo = mid + 1
             else:
                 hi = mid
-        j = lo - 1
-        if j == L - 1 or xp[j] == v:
-            out[i] = fp[j]
-        else:
-            slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
-            out[i] = slope * (v - xp[j]) + fp[j]
+        out[i] = _on_segment(v, lo - 1, xp, fp)
     return out

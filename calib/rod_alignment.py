@@ -165,6 +165,13 @@ def polyfit1(x, y):
     return c / scale
 
 
+def _in_bounds(a, b, mid, params):
+    # u = a + b q within the search's bounds: |b - 1| and the shift at the pattern's middle
+    # ``mid`` (px)
+    return not (abs(b - 1) > params.match_max_scale
+                or abs(a + (b - 1) * mid) > params.match_max_shift_px)
+
+
 def _cost(pu, qu, pairs, a, b, gate):
     # matched: squared residual; each peak or rod left over: gate²
     i, j = np.array(pairs).T
@@ -287,8 +294,7 @@ def affine_alignments(pu, qu, gate, params: DetectorParams, seed_pairs=()):
     fits, aligned = {}, {}
     for k1 in dict.fromkeys(tuple(f) for f in [*firsts, list(seed_pairs)] if f):
         pairs, a, b = _refine(pu, qu, list(k1), gate, fits, aligned)
-        if (abs(b - 1) > params.match_max_scale
-                or abs(a + (b - 1) * mid) > params.match_max_shift_px):
+        if not _in_bounds(a, b, mid, params):
             continue
         key = tuple(pairs)
         if key not in seen:
@@ -307,8 +313,7 @@ def unrivalled(pu, qu, pairs, gate, params: DetectorParams) -> bool:
     if m == 0 or qu.size != m or len(pairs) != m or any(i != j for i, j in pairs):
         return False
     a, b = _fit(pu, qu, pairs)
-    if (abs(b - 1) > params.match_max_scale
-            or abs(a + (b - 1) * 0.5 * (qu[0] + qu[-1])) > params.match_max_shift_px):
+    if not _in_bounds(a, b, 0.5 * (qu[0] + qu[-1]), params):
         return False
     return _cost(pu, qu, pairs, a, b, gate) < 2.0 * gate * gate - params.match_ambiguity_px ** 2
 

@@ -309,23 +309,22 @@ def render_dataset(rig, out_dir, n_translations: int | None = None, spp: int | N
     frames = [(cid, int(t), line) for cid, cam_lines in lines.items()
               for t, line in zip(sorted(pos["translation"].unique()), cam_lines)]
     # drawn and encoded in threads (numpy and cv2 release the GIL) while this one writes the rest
-    pool = ThreadPoolExecutor(thread_count())
-    pngs = pool.map(lambda f: png_bytes(noisy_image(rig, f[2], seed, f[0], f[1])), frames)
-    write_atomic(out / "targets.csv", pos.to_csv(index=False))     # the map: as known
-    truth = ground_truth(ab.rig, built)                              # as built
-    write_atomic(out / "truth.csv", truth[["camera", "translation", "rod", "X_w", "Y_w",
-                                           "u_true", "visible"]].to_csv(index=False,
-                                                                      float_format="%.17g"))
-    cameras_to_json(ab.known.cameras, out / "rig.json")             # design: as known
-    man = _manifest(rig, spp=spp, seed=seed, cache=cache, integrator=integrator,
-                    rod_shape="mesh", extra={"translations": int(n_img),
-                                             "cache_hits": cache.hits,
-                                             "cache_misses": cache.misses,
-                                             "known_rig": ab.known.to_dict(),
-                                             "as_built": {**ab.manifest(),
-                                                          "positions": built.to_dict("list")}})
-    write_atomic(out / "manifest.json", json.dumps(man, indent=1, sort_keys=True))
-    with pool:
+    with ThreadPoolExecutor(thread_count()) as pool:
+        pngs = pool.map(lambda f: png_bytes(noisy_image(rig, f[2], seed, f[0], f[1])), frames)
+        write_atomic(out / "targets.csv", pos.to_csv(index=False))     # the map: as known
+        truth = ground_truth(ab.rig, built)                              # as built
+        write_atomic(out / "truth.csv", truth[["camera", "translation", "rod", "X_w", "Y_w",
+                                               "u_true", "visible"]].to_csv(index=False,
+                                                                          float_format="%.17g"))
+        cameras_to_json(ab.known.cameras, out / "rig.json")             # design: as known
+        man = _manifest(rig, spp=spp, seed=seed, cache=cache, integrator=integrator,
+                        rod_shape="mesh", extra={"translations": int(n_img),
+                                                 "cache_hits": cache.hits,
+                                                 "cache_misses": cache.misses,
+                                                 "known_rig": ab.known.to_dict(),
+                                                 "as_built": {**ab.manifest(),
+                                                              "positions": built.to_dict("list")}})
+        write_atomic(out / "manifest.json", json.dumps(man, indent=1, sort_keys=True))
         for (cid, t, _), png in zip(frames, pngs):      # the frames, written here in order
             write_atomic(out / f"cam{cid}_t{t:02d}.png", png)
     return out

@@ -62,6 +62,24 @@ def test_the_pieces_equal_scipy():
             np.testing.assert_array_equal(r, r0)
 
 
+def test_the_interpolations_equal_numpy():
+    # filters_1d.interp and interp_int against np.interp, bit for bit: repeated nodes,
+    # points on nodes, before the first and past the last
+    from calib.filters_1d import interp, interp_int
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        n = int(rng.integers(1, 80))
+        xp = np.sort(rng.choice(np.arange(n, dtype=float), int(rng.integers(1, n + 1)),
+                                replace=False))
+        fp = rng.normal(size=xp.size) * 10.0
+        np.testing.assert_array_equal(interp_int(n, xp, fp), np.interp(np.arange(n), xp, fp))
+        k = int(rng.integers(1, 12))
+        xq = np.sort(np.round(rng.uniform(-5, 25, k), int(rng.integers(0, 2))))  # ties too
+        fq = rng.normal(size=k)
+        x = np.r_[rng.uniform(-10, 30, 40), xq]
+        np.testing.assert_array_equal(interp(x, xq, fq), np.interp(x, xq, fq))
+
+
 def _predicted_lines():
     # (line, group_u, group_px) of every image of the bias reference, as rod_bias crops it
     for ill in illuminations().values():
