@@ -30,10 +30,11 @@ $(STAMP): pyproject.toml
 
 # An install step: numba's kernels compiled once, into its cache (NUMBA_CACHE_DIR, else the
 # __pycache__ beside the sources), so that the first `make reproduce` loads them (~0.5 s)
-# instead of compiling them (~10 s of CPU before its workers start). Then the parallel
-# triangulation kernel (calib.triangulate, >= PARALLEL_MIN pairs), which compile_kernels
-# leaves out (no numba thread pool before its fork): ~6 s of CPU that each test process
-# of a fresh clone's `make test` otherwise spent compiling it (benchmarks/SUITE.md).
+# instead of compiling them (~10 s of CPU before its workers start): ~21 s on 2 cores, the
+# largest two in a helper process (experiments.trial_pool.compile_kernels). One of them is
+# the parallel triangulation kernel (calib.triangulate, >= PARALLEL_MIN pairs), which each
+# test process of a fresh clone's `make test` otherwise compiled (~6 s of CPU,
+# benchmarks/SUITE.md); the last call loads it (or compiles it where no helper could run).
 export COMPILE_KERNELS := from calib.numba_cache import ensure_numba_cache; \
   ensure_numba_cache(); from experiments.trial_pool import compile_kernels; compile_kernels(); \
   import numpy as np; from calib.model import TABLE1 as C; \

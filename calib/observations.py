@@ -63,14 +63,17 @@ def numeric_column(df: pd.DataFrame, col: str, source: str | None) -> np.ndarray
     s = df[col]
     if s.dtype == bool:
         raise InputError(f"column {col!r} must be numeric, got booleans")
-    conv = pd.to_numeric(s, errors="coerce")
-    bad = conv.isna() & s.notna()
-    if bad.any():
-        i = int(np.flatnonzero(bad.to_numpy())[0])
-        v = s.iloc[i]
-        v = v.item() if isinstance(v, np.generic) else v
-        raise InputError(f"column {col!r} is not numeric at {_where(i, source)}: {v!r}")
-    a = conv.to_numpy(dtype=float)
+    if isinstance(s.dtype, np.dtype) and s.dtype.kind in "fiu":
+        a = s.to_numpy(dtype=float)        # numeric already: what to_numeric would return
+    else:
+        conv = pd.to_numeric(s, errors="coerce")
+        bad = conv.isna() & s.notna()
+        if bad.any():
+            i = int(np.flatnonzero(bad.to_numpy())[0])
+            v = s.iloc[i]
+            v = v.item() if isinstance(v, np.generic) else v
+            raise InputError(f"column {col!r} is not numeric at {_where(i, source)}: {v!r}")
+        a = conv.to_numpy(dtype=float)
     nonfinite = ~np.isfinite(a)
     if nonfinite.any():
         i = int(np.flatnonzero(nonfinite)[0])

@@ -66,11 +66,13 @@ def compile_kernels(rig_path=None) -> None:
     instead of each compiling its own: about 8 s of CPU per process on a fresh clone,
     ~0.5 s here once they are in numba's cache. Only serial kernels run (the parallel
     triangulation kernel starts at :data:`calib.triangulate.PARALLEL_MIN` pairs), so no
-    numba thread pool is started before the fork. The triangulation kernel compiles
+    numba thread pool is started before the fork. The two largest kernels compile
     meanwhile in a forked helper process (:func:`_start_helper`), on the core that would
-    otherwise wait, into numba's cache, from which this process then loads it (where
-    caching is off, this process compiles it again). A rig this cannot evaluate is left to
-    the workers, which compile what they need as before."""
+    otherwise wait, into numba's cache: the compiled detector, which this process then
+    loads from there (where caching is off, it compiles it again), and the parallel
+    triangulation kernel, which it does not load (the helper runs it; ``measure`` of many
+    pairs and the tests find it in the cache). A rig this cannot evaluate is left to the
+    workers, which compile what they need as before."""
     from calib.errors import LinescanError
     from calib.lasers import illumination_from_rig
 
@@ -82,32 +84,33 @@ def compile_kernels(rig_path=None) -> None:
         return
     helper = _start_helper(rig.cameras)       # two kernels on the other core meanwhile
     try:
-        _compile_direct(rig)
-    except LinescanError:
-        pass
+        for step in (lambda: _compile_direct(rig, detector=helper is None),
+                     lambda: _compile_triangulation(rig.cameras),
+                     lambda: trial.evaluate(trial.analytic_data(
+                         rig.cameras, 0.1, 0, 0, 0, placements=rig.target.positions(),
+                         illumination=illumination_from_rig(rig)), rig.cameras)):
+            try:          # (a matte rig's evaluation does not run the detector)
+                step()
+            except LinescanError:
+                pass
     finally:
-        if helper is not None:                # its kernel is then in numba's cache
+        if helper is not None:                # its kernels are then in numba's cache
             helper.join()
-    try:
-        d = trial.analytic_data(rig.cameras, 0.1, 0, 0, 0, placements=rig.target.positions(),
-                                illumination=illumination_from_rig(rig))
-        trial.evaluate(d, rig.cameras)
-    except LinescanError:
-        pass
+    _compile_detector()                       # here too: loaded from the cache, or compiled
 
 
-def _compile_direct(rig) -> None:
+def _compile_direct(rig, detector: bool = True) -> None:
     # kernels a trial runs, called here directly (each normalises its arguments, so these
     # calls compile the specialisation a trial uses): the sensor noise, the Eq. 7
     # projection, the lens inversion, the detector's rod alignment (in order, for a shift,
-    # under a shift and a scale), the compiled detector on a predicted line and the glossy
-    # lobe's shading (a metal finish of GGX 0.5: any glossy finish compiles the same)
+    # under a shift and a scale), the compiled detector on a predicted line (unless
+    # ``detector`` is False: the helper compiles it) and the glossy lobe's shading (a metal
+    # finish of GGX 0.5: any glossy finish compiles the same)
     import dataclasses
 
     from calib import lens
     from calib.detector_params import DEFAULT_DETECTOR
     from calib.lasers import illumination_from_rig
-    from calib.line_kernel import line_spots
     from calib.projection import project
     from calib.rod_alignment import affine_alignments, align_in_order, shift_alignment
     from calib.rod_radiance import surface_samples
@@ -121,41 +124,61 @@ def _compile_direct(rig) -> None:
     align_in_order(np.zeros(2), np.zeros(2), 1.0)
     shift_alignment(np.zeros(2), np.zeros(2), 1.0)
     affine_alignments(np.array([0.0, 10.0]), np.array([0.0, 10.0]), 3.0, DEFAULT_DETECTOR)
-    line_spots(np.zeros(8), np.zeros(1), np.zeros(1), DEFAULT_DETECTOR)
+    if detector:
+        _compile_detector()
     ill = dataclasses.replace(illumination_from_rig(rig), surface=RodSurface(
         "metal", 0.5, (2.9,) * 3, (3.0,) * 3))
     surface_samples(cam, [0.0, 30.0], [1000.0, 1000.0], ill)
 
 
+def _compile_detector() -> None:
+    # the compiled detector on a predicted line (calib.line_kernel; the largest kernel,
+    # ~12-15 s of a cold compile)
+    from calib.detector_params import DEFAULT_DETECTOR
+    from calib.line_kernel import line_spots
+
+    line_spots(np.zeros(8), np.zeros(1), np.zeros(1), DEFAULT_DETECTOR)
+
+
 def _start_helper(cameras):
-    # a forked process that compiles the triangulation kernel (the largest, ~40 % of the
-    # compile) and the lens-polynomial projection into numba's cache while this one
-    # compiles others (about half the compile each); None where fork is not
-    # available or Dr.Jit runs here (its threads do not survive a fork)
+    # a forked process that compiles the compiled detector and the parallel triangulation
+    # kernel (~40 % of a cold compile) into numba's cache while this one compiles the
+    # others; None where fork is not available or Dr.Jit runs here (its threads do not
+    # survive a fork)
     import multiprocessing
     import sys
 
     if ("drjit" in sys.modules or "fork" not in multiprocessing.get_all_start_methods()
             or multiprocessing.current_process().daemon):     # a daemon may not fork one
         return None
-    p = multiprocessing.get_context("fork").Process(target=_compile_triangulation,
+    p = multiprocessing.get_context("fork").Process(target=_compile_in_helper,
                                                     args=(tuple(cameras),), daemon=True)
     p.start()
     return p
 
 
-def _compile_triangulation(cameras) -> None:
-    from calib import lens
+def _compile_in_helper(cameras) -> None:
     from calib.errors import LinescanError
+    from calib.triangulate import PARALLEL_MIN, triangulate
+
+    c1, c2 = cameras
+    _compile_detector()
+    try:                   # the parallel kernel: PARALLEL_MIN pairs (its thread pool is ours)
+        triangulate(c1, c2, np.full(PARALLEL_MIN, c1.u0_px), np.full(PARALLEL_MIN, c2.u0_px),
+                    on_invalid="nan")
+    except LinescanError:
+        pass
+
+
+def _compile_triangulation(cameras) -> None:
+    # the serial triangulation kernel and the lens-polynomial projection
+    from calib import lens
     from calib.projection import project
     from calib.triangulate import triangulate
 
     c1, c2 = cameras
-    try:
-        triangulate(c1, c2, [c1.u0_px], [c2.u0_px], on_invalid="nan")
-        project(c1, [0.0], [1000.0], lens_coeffs=lens.eq7_coeffs(c1.k))
-    except LinescanError:
-        pass
+    triangulate(c1, c2, [c1.u0_px], [c2.u0_px], on_invalid="nan")
+    project(c1, [0.0], [1000.0], lens_coeffs=lens.eq7_coeffs(c1.k))
 
 
 def _init_worker(threads: int) -> None:

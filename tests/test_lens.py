@@ -63,6 +63,34 @@ def test_inverse_table_is_the_inverse():
     assert s.b_lo < s.table[0, 0] and s.table[-1, 0] < s.b_hi and not s.identity
 
 
+LENSES = [CUBIC, lens.eq7_coeffs(CAM1.k), np.array([0.0, 1.0, 0.03, -0.2, 0.05, -0.16]),
+          np.array([-0.001, 0.98, 0.0, 0.0, 0.0, 0.0])]
+
+
+@pytest.mark.parametrize("coeffs", LENSES)
+def test_bisection_ends_where_numpys_ends_bit_for_bit(coeffs):
+    """The compiled bisection (lens._bisect) against the vectorised numpy one it replaced,
+    and the scalar Horner of the root brackets (lens._horner) against polyval: equal bits,
+    so the inverse's table, and every triangulation, are as before."""
+    xd = np.linspace(-0.6, 0.6, 257) + np.random.default_rng(1).uniform(-1e-3, 1e-3, 257)
+    lo, hi = -0.8, 0.8
+    a, b = np.full(xd.shape, lo), np.full(xd.shape, hi)
+    for _ in range(lens.BISECT_STEPS):
+        mid = 0.5 * (a + b)
+        above = lens.evaluate(coeffs, mid) > xd
+        b, a = np.where(above, mid, b), np.where(above, a, mid)
+    x = 0.5 * (a + b)
+    want = x - (lens.evaluate(coeffs, x) - xd) / lens.derivative(coeffs, x)
+    got = lens.invert_bisect(coeffs, xd, lo, hi)
+    assert got.tobytes() == want.tobytes()
+    c = tuple(float(v) for v in coeffs)
+    d = np.polynomial.polynomial.polyder(coeffs)
+    for t in xd[::16]:
+        assert lens._horner(c, float(t)) == float(lens.evaluate(coeffs, t))
+        assert lens._horner(lens._derivative_coeffs(coeffs), float(t)) == \
+            float(np.polynomial.polynomial.polyval(t, d))
+
+
 @pytest.mark.parametrize("bad", [[0, 1, 0], [0, 1, np.nan, 0, 0, 0], "abc"])
 def test_bad_coefficients(bad):
     with pytest.raises(InputError, match="6 finite numbers"):

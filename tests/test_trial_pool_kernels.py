@@ -1,7 +1,8 @@
 """reproduce's parent compiles the numba kernels before it forks its workers
 (experiments.trial_pool.compile_kernels): it must not start Dr.Jit (whose threads do not
 survive a fork) and must leave every kernel a trial runs compiled in the parent, once (the
-triangulation kernel compiled by its helper process and loaded from numba's cache)."""
+compiled detector compiled by its helper process and loaded from numba's cache), and not the
+parallel triangulation kernel, which only the helper runs."""
 
 import os
 import subprocess
@@ -18,7 +19,7 @@ from calib import (lens, line_kernel, microfacet, projection, rod_alignment, rod
 from sim import noise, normal_draws
 assert "drjit" not in sys.modules and "mitsuba" not in sys.modules
 for f in (projection._project_eq7, projection.residuals_eq7, projection.jacobian_eq7,
-          projection._project_poly, lens._invert_all, triangulate._kernel_serial,
+          projection._project_poly, lens._invert_all, lens._bisect, triangulate._kernel_serial,
           rod_radiance._clear_kernel, spot_rule._images, rod_alignment._align_kernel,
           rod_alignment._shift_kernel, rod_alignment._scored_hypotheses,
           rod_alignment._align_each, line_kernel._spots, microfacet.ggx_lobe,

@@ -2,7 +2,8 @@
 
 ``linescan plan`` runs its searches in a process pool. The test starts it in a session of
 its own, waits for its workers, ends the parent (SIGTERM, SIGKILL or SIGINT) and checks,
-from ``/proc``, that no process of that session is alive 5 s later.
+from ``/proc``, that no process of that session is alive 5 s later (polled: the test
+ends as soon as none is).
 """
 
 from __future__ import annotations
@@ -45,6 +46,15 @@ def _cmdline(pid: int) -> str:
         return "?"
 
 
+def _left_after(pgid: int, grace_s: float = 5.0) -> list[int]:
+    """The processes of group ``pgid`` still alive ``grace_s`` after its leader ended
+    (polled: none left returns at once)."""
+    deadline = time.monotonic() + grace_s
+    while (left := _alive_in_group(pgid)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return left
+
+
 def _children(pid: int) -> list[int]:
     return [p for p, pp, _, st in _procs() if pp == pid and st != "Z"]
 
@@ -77,8 +87,7 @@ def test_plan_workers_end_with_their_parent(tmp_path, sig):
     workers = _children(proc.pid)
     os.kill(proc.pid, sig)
     proc.wait(timeout=30)
-    time.sleep(5)
-    left = _alive_in_group(proc.pid)
+    left = _left_after(proc.pid)
     for p in left:                           # do not leave them to the next test
         os.kill(p, signal.SIGKILL)
     assert not left, f"after {sig.name} to plan (workers {workers}): {left} still alive"
@@ -114,8 +123,7 @@ def test_sweep_workers_end_with_their_parent(tmp_path, when):
             time.sleep(0.2)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(timeout=30)
-    time.sleep(5)
-    left = _alive_in_group(proc.pid)
+    left = _left_after(proc.pid)
     cmds = [_cmdline(p) for p in left]
     for p in left:
         os.kill(p, signal.SIGKILL)
