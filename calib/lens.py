@@ -46,6 +46,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from . import horner
 from .errors import DistortionNotInvertibleError, InputError
 from .numba_cache import readonly
 
@@ -116,20 +117,6 @@ def derivative(coeffs, x, order: int = 1):
     return np.polynomial.polynomial.polyval(np.asarray(x, dtype=float), c)
 
 
-def _horner(c: tuple, x: float) -> float:
-    # p(x) for a scalar x, as numpy's polyval rounds it (c[-1] + x * 0, then c[i] + p * x;
-    # the same IEEE operations in the same order): a tenth of its time in brentq's loops
-    p = c[-1] + x * 0.0
-    for ci in c[-2::-1]:
-        p = ci + p * x
-    return p
-
-
-def _derivative_coeffs(c) -> tuple:
-    # p' as numpy's polyder writes it (j * c_j, j = 1 … 5), as floats for _horner
-    return tuple(j * float(c[j]) for j in range(1, len(c)))
-
-
 def monotonic_interval(coeffs) -> tuple[float, float]:
     """Largest interval ``(x_lo, x_hi)`` around 0 on which p increases.
 
@@ -169,7 +156,7 @@ def invertible_interval(coeffs) -> tuple[float, float]:
     m_lo, m_hi = monotonic_interval(c)
     m_lo, m_hi = max(m_lo, -X_MAX), min(m_hi, X_MAX)
     thr = MIN_SLOPE * c[1]
-    d = _derivative_coeffs(c)
+    d = horner.derivative_coeffs(c)
     out = []
     for end in (m_lo, m_hi):
         xs = np.linspace(0.0, end, SLOPE_SAMPLES)
@@ -178,7 +165,7 @@ def invertible_interval(coeffs) -> tuple[float, float]:
             out.append(end)
             continue
         j = int(below[0])
-        f = lambda x: _horner(d, x) - thr  # noqa: E731
+        f = lambda x: horner.horner(d, x) - thr  # noqa: E731
         out.append(_brentq(f, xs[j - 1], xs[j], xtol=1e-15))
     return out[0], out[1]
 
@@ -210,49 +197,13 @@ def check_invertible(coeffs, xd_lo: float, xd_hi: float, what: str = "lens") -> 
 def preimage(coeffs, xd: float, m_lo: float, m_hi: float) -> float:
     """x in the increasing stretch ``(m_lo, m_hi)`` (bounds may be ±inf) with p(x) = xd."""
     c = tuple(float(v) for v in np.asarray(coeffs, dtype=float))
-    f = lambda x: _horner(c, x) - xd  # noqa: E731
+    f = lambda x: horner.horner(c, x) - xd  # noqa: E731
     a, b = max(-1.0, m_lo), min(1.0, m_hi)
     while f(a) > 0:             # p(m_lo) < xd (checked) and p → −inf where unbounded
         a = max(2.0 * a, m_lo)
     while f(b) < 0:
         b = min(2.0 * b, m_hi)
     return _brentq(f, a, b, xtol=1e-16, maxiter=200)
-
-
-#: Bisection steps of :func:`invert_bisect` (2⁻⁸⁰ of the bracket: below a double's step).
-BISECT_STEPS = 80
-
-
-def invert_bisect(coeffs, xd, lo, hi):
-    """Bisection + one Newton polish of p(x) = xd on the increasing ``[lo, hi]``.
-
-    ``coeffs`` shape (6,); ``xd`` array-like (any shape); returns x̃ of its shape. The
-    bisection is :func:`_bisect` (numba), the polish numpy's.
-    """
-    xd = np.asarray(xd, dtype=float)
-    c = np.asarray(coeffs, dtype=float)
-    x = _bisect(readonly(np.ascontiguousarray(c)), readonly(np.ascontiguousarray(xd.ravel())),
-                float(lo), float(hi), BISECT_STEPS).reshape(xd.shape)
-    return x - (evaluate(c, x) - xd) / derivative(c, x)
-
-
-@njit(cache=True)
-def _bisect(c, xd, lo, hi, steps):
-    # `steps` halvings of [lo, hi] per point on p(mid) > xd, p by numpy's polyval rounding
-    # (_horner: c[-1] + mid * 0, then c[i] + p * mid), so that each point ends where a
-    # vectorised numpy bisection ends, bit for bit (tests/test_lens.py); its midpoint.
-    # Points in the inner loop: the Horner chains of many points overlap.
-    a, b = np.full(xd.size, lo), np.full(xd.size, hi)
-    c0, c1, c2, c3, c4, c5 = c[0], c[1], c[2], c[3], c[4], c[5]
-    for _ in range(steps):
-        for i in range(xd.size):
-            mid = 0.5 * (a[i] + b[i])
-            p = c4 + (c5 + mid * 0.0) * mid
-            p = c0 + (c1 + (c2 + (c3 + p * mid) * mid) * mid) * mid
-            above = p > xd[i]
-            b[i] = mid if above else b[i]
-            a[i] = a[i] if above else mid
-    return 0.5 * (a + b)
 
 
 class InverseSetup(NamedTuple):
@@ -312,7 +263,7 @@ def inverse_setup(coeffs: tuple, xd_lo: float, xd_hi: float, camera_id: int) -> 
     K = 2.0 * np.abs(derivative(c, xs, 2)).max() / (2.0 * derivative(c, xs).min())
     M = TABLE_INTERVALS
     h = (xd_hi - xd_lo) / M
-    xt = invert_bisect(c, xd_lo + h * np.arange(M + 1), b_lo, b_hi)
+    xt = horner.invert_bisect(c, xd_lo + h * np.arange(M + 1), b_lo, b_hi)
     table = np.stack([xt, h / derivative(c, xt)], axis=1)
     return InverseSetup(False, b_lo, b_hi, float(K), table, xd_lo, xd_hi)
 

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 from scipy import special
 
-from calib import lens
+from calib import horner, lens
 from calib.model import TABLE1, H_from_params, project
 from calib.triangulate import (
     PARALLEL_SIN_TOL,
@@ -27,11 +27,11 @@ MA_TRUE_COEFFS = (np.array([0.0, 1.0, 0.004, -0.05, 0.0, 0.0]),
 
 
 def undistort_reference(cam, coeffs, xd):
-    """Plain-numpy lens inverse, independent of calib.lens.invert_point: bisection + Newton
-    polish (:func:`calib.lens.invert_bisect`) in the sensor's bracket."""
+    """A lens inverse independent of calib.lens.invert_point: bisection + Newton polish
+    (:func:`calib.horner.invert_bisect`, numpy's rounding) in the sensor's bracket."""
     c = lens.eq7_coeffs(cam.k) if coeffs is None else np.asarray(coeffs, dtype=float)
     s = lens.camera_setup(cam, c)
-    return lens.invert_bisect(c, xd, s.b_lo, s.b_hi)
+    return horner.invert_bisect(c, xd, s.b_lo, s.b_hi)
 
 
 def triangulate_reference(cam1, cam2, u1_px, u2_px, lens_coeffs1=None, lens_coeffs2=None,

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from calib import lens
+from calib import horner, lens
 from calib.errors import DistortionNotInvertibleError, InputError
 from calib.model import TABLE1, camera_coords, project
 
@@ -69,25 +69,26 @@ LENSES = [CUBIC, lens.eq7_coeffs(CAM1.k), np.array([0.0, 1.0, 0.03, -0.2, 0.05, 
 
 @pytest.mark.parametrize("coeffs", LENSES)
 def test_bisection_ends_where_numpys_ends_bit_for_bit(coeffs):
-    """The compiled bisection (lens._bisect) against the vectorised numpy one it replaced,
-    and the scalar Horner of the root brackets (lens._horner) against polyval: equal bits,
-    so the inverse's table, and every triangulation, are as before."""
+    """The compiled bisection (calib.horner.bisect, under horner.invert_bisect) against the
+    vectorised numpy one it replaced, and the scalar Horner of the root brackets
+    (horner.horner) against polyval: equal bits, so the inverse's table, and every
+    triangulation, are as before."""
     xd = np.linspace(-0.6, 0.6, 257) + np.random.default_rng(1).uniform(-1e-3, 1e-3, 257)
     lo, hi = -0.8, 0.8
     a, b = np.full(xd.shape, lo), np.full(xd.shape, hi)
-    for _ in range(lens.BISECT_STEPS):
+    for _ in range(horner.BISECT_STEPS):
         mid = 0.5 * (a + b)
         above = lens.evaluate(coeffs, mid) > xd
         b, a = np.where(above, mid, b), np.where(above, a, mid)
     x = 0.5 * (a + b)
     want = x - (lens.evaluate(coeffs, x) - xd) / lens.derivative(coeffs, x)
-    got = lens.invert_bisect(coeffs, xd, lo, hi)
+    got = horner.invert_bisect(coeffs, xd, lo, hi)
     assert got.tobytes() == want.tobytes()
     c = tuple(float(v) for v in coeffs)
     d = np.polynomial.polynomial.polyder(coeffs)
     for t in xd[::16]:
-        assert lens._horner(c, float(t)) == float(lens.evaluate(coeffs, t))
-        assert lens._horner(lens._derivative_coeffs(coeffs), float(t)) == \
+        assert horner.horner(c, float(t)) == float(lens.evaluate(coeffs, t))
+        assert horner.horner(horner.derivative_coeffs(coeffs), float(t)) == \
             float(np.polynomial.polynomial.polyval(t, d))
 
 
