@@ -56,7 +56,7 @@ from .lasers import Illumination
 from .methods import lens_model
 from .model import CameraParams, camera_coords
 from .placement import placed_plan
-from .rod_bias import predict_image, predict_images
+from .rod_bias import predict_images
 
 #: Pairs above which :func:`measure_corrected` reads the lone-rod bias from a table.
 TABLE_ABOVE = 256
@@ -281,8 +281,9 @@ def measure_corrected(model, u1_px, u2_px, ill: Illumination | None = None, *,
     table_above : int
         Above this many pairs the lone-rod bias is read from a
         :class:`calib.layout_bias.LoneTable` over the measured points (bilinear, within
-        ~0.002 px of the model, ``docs/method.md``) instead of one model call per pair,
-        camera and iteration; at or below it, the model itself.
+        ~0.002 px of the model, ``docs/method.md``); at or below it, the model itself
+        (each iteration one :func:`calib.rod_bias.predict_images` call per camera, every
+        pair a lone rod of its own image: the same bits as a call per pair).
     return_unpredicted : bool
         Also return which pairs had a bias the model could not predict.
 
@@ -320,12 +321,12 @@ def measure_corrected(model, u1_px, u2_px, ill: Illumination | None = None, *,
         if table is not None:
             new[:, ok] = table(X[ok], Y[ok])
             unpredicted[ok] = table.unpredicted_at(X[ok], Y[ok]).any(axis=0)
-        else:
-            for i in np.flatnonzero(ok):
-                for k, cam in enumerate(cams):
-                    v = predict_image(cam, [X[i]], [Y[i]], ill).bias_px[0]   # a lone rod
-                    new[k, i] = v if np.isfinite(v) else 0.0
-                    unpredicted[i] |= not np.isfinite(v)
+        else:              # each pair a lone rod, an image of its own: one call per camera
+            at = np.flatnonzero(ok)
+            for k, cam in enumerate(cams):
+                v = predict_images(cam, X[at], Y[at], np.arange(at.size), ill).bias_px
+                new[k, at] = np.where(np.isfinite(v), v, 0.0)
+                unpredicted[at] |= ~np.isfinite(v)
         change = float(np.max(np.abs(new - b))) if b.size else 0.0
         b = new
         X, Y = model.measure(u1 - b[0], u2 - b[1], on_invalid=on_invalid)

@@ -254,6 +254,32 @@ def _blind_right(real):
     return predict
 
 
+def _blind_right_images(real):
+    """predict_images likewise (measure_corrected's per-pair path calls it once per camera)."""
+    def predict(cam, X_w, Y_w, image, ill, *a, **k):
+        return _blind_right(lambda c, x, y, i, *b, **kw: real(c, x, y, image, i, *b, **kw))(
+            cam, X_w, Y_w, ill, *a, **k)
+    return predict
+
+
+def test_per_pair_path_is_a_lone_rod_call_per_pair(wang, ill):
+    """measure_corrected's model path predicts all pairs of an iteration in one
+    predict_images call per camera, each pair an image of its own: the same bits as the
+    lone-rod predict_image call per pair it replaced, found spots and none alike."""
+    from calib.bias_correction import bias_camera
+    from calib.rod_bias import predict_image, predict_images
+    _, _, fixed = wang
+    rng = np.random.default_rng(8)
+    X = np.r_[rng.uniform(-500, 500, 30), 1300.0]       # the last: off camera 2's sensor
+    Y = np.r_[rng.uniform(-400, 400, 30), 0.0]
+    for k in (1, 2):
+        cam = bias_camera(fixed, k)
+        one = np.array([predict_image(cam, [x], [y], ill).bias_px[0] for x, y in zip(X, Y)])
+        all_ = predict_images(cam, X, Y, np.arange(X.size), ill).bias_px
+        assert one.tobytes() == all_.tobytes()
+    assert np.isnan(one[-1]) and np.isfinite(one[:-1]).all()
+
+
 @pytest.mark.parametrize("table_above", [256, 10])
 def test_unpredicted_bias_is_flagged(wang, ill, monkeypatch, table_above):
     """A bias the model cannot predict is left at 0 and reported, per pair and via the
@@ -263,7 +289,7 @@ def test_unpredicted_bias_is_flagged(wang, ill, monkeypatch, table_above):
     _, _, fixed = wang
     P, u1, u2 = biased_pairs(ill)
     X0, Y0, _ = measure_corrected(fixed, u1, u2, table_above=table_above)
-    monkeypatch.setattr(bc, "predict_image", _blind_right(bc.predict_image))
+    monkeypatch.setattr(bc, "predict_images", _blind_right_images(bc.predict_images))
     monkeypatch.setattr(lb, "predict_image", _blind_right(lb.predict_image))
     X, Y, _, un = measure_corrected(fixed, u1, u2, table_above=table_above,
                                     return_unpredicted=True)
@@ -285,7 +311,7 @@ def test_cli_measure_counts_unpredicted_bias(files, capsys, monkeypatch):
     assert main(["calibrate", str(obs_csv), "--correct-bias", "--rig", RIG,
                  "--out", str(model)]) == 0
     capsys.readouterr()
-    monkeypatch.setattr(bc, "predict_image", _blind_right(bc.predict_image))
+    monkeypatch.setattr(bc, "predict_images", _blind_right_images(bc.predict_images))
     out = d / "points.csv"
     assert main(["measure", str(model), str(pairs), "--correct-bias", "--out", str(out)]) == 0
     got = pd.read_csv(out)
