@@ -36,7 +36,7 @@ import math
 import numpy as np
 
 from .lasers import Illumination
-from .rod_bias import predict_image
+from .rod_bias import predict_image, predict_images
 from .workers import process_pool
 
 #: Margin added to the ``2 R`` screen of :func:`may_shadow`, mm (rounding of the model's arc).
@@ -95,10 +95,10 @@ def row_bias(cameras, ill: Illumination, X_w, Y_w):
     X_w, Y_w = np.asarray(X_w, float), np.asarray(Y_w, float)
     total = np.stack([predict_image(cam, X_w, Y_w, ill).bias_px for cam in cameras])
     shadow = np.zeros_like(total)
-    for i in np.flatnonzero(may_shadow(cameras, ill, X_w, Y_w)):
-        for k, cam in enumerate(cameras):
-            alone = predict_image(cam, X_w[i:i + 1], Y_w[i:i + 1], ill).bias_px[0]
-            shadow[k, i] = total[k, i] - alone
+    at = np.flatnonzero(may_shadow(cameras, ill, X_w, Y_w))
+    for k, cam in enumerate(cameras):          # each rod alone: an image of its own
+        alone = predict_images(cam, X_w[at], Y_w[at], np.arange(at.size), ill).bias_px
+        shadow[k, at] = total[k, at] - alone
     return total, shadow
 
 
@@ -146,8 +146,9 @@ class LoneTable:
                  step_mm=None):
         step = LONE_STEP_MM if step_mm is None else step_mm
         xs, ys = _axis(x_range_mm, step[0]), _axis(y_range_mm, step[1])
-        vals = np.array([[[predict_image(cam, [x], [y], ill).bias_px[0]
-                           for cam in cameras] for y in ys] for x in xs])
+        X, Y = np.repeat(xs, len(ys)), np.tile(ys, len(xs))     # node (i, j) at i ny + j
+        vals = np.stack([predict_images(cam, X, Y, np.arange(X.size), ill).bias_px
+                         for cam in cameras], axis=-1).reshape(len(xs), len(ys), len(cameras))
         self.grid = (xs, ys)
         self.missing = np.isnan(vals)                            # no spot at the node
         self.values = np.nan_to_num(vals)                        # (nx, ny, 2) px, 0 there

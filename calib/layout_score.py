@@ -57,7 +57,7 @@ from .errors import InputError, RigError
 from .layout_bias import row_bias
 from .model import project
 from .plan_rig import PlanRig, field_points, layout_points
-from .rod_bias import predict_image
+from .rod_bias import predict_images
 from .rod_matching import occluded_rods
 
 #: Objective added per violating rod, and as much per unit of gap shortfall: far above
@@ -312,9 +312,12 @@ def _sigma_p(a, b):
 
 def lone_bias(rig: PlanRig, X_w, Y_w) -> np.ndarray:
     """Predicted detected-centre bias of a lone rod at each point (the measured object),
-    shape (2, N) px (:func:`calib.rod_bias.predict_image`; NaN counts as 0)."""
-    return np.array([[np.nan_to_num(predict_image(cam, [x], [y], rig.illumination).bias_px[0])
-                      for x, y in zip(np.ravel(X_w), np.ravel(Y_w))] for cam in rig.cameras])
+    shape (2, N) px (:func:`calib.rod_bias.predict_images`, each point an image of its own:
+    the bits of a lone-rod call per point; NaN counts as 0)."""
+    X, Y = np.ravel(np.asarray(X_w, float)), np.ravel(np.asarray(Y_w, float))
+    return np.array([np.nan_to_num(predict_images(cam, X, Y, np.arange(X.size),
+                                                  rig.illumination).bias_px)
+                     for cam in rig.cameras]).reshape(len(rig.cameras), X.size)
 
 
 def predicted_rms(rig: PlanRig, placement, X_w, Y_w, sigma_px: float) -> dict:

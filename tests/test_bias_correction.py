@@ -290,7 +290,7 @@ def test_unpredicted_bias_is_flagged(wang, ill, monkeypatch, table_above):
     P, u1, u2 = biased_pairs(ill)
     X0, Y0, _ = measure_corrected(fixed, u1, u2, table_above=table_above)
     monkeypatch.setattr(bc, "predict_images", _blind_right_images(bc.predict_images))
-    monkeypatch.setattr(lb, "predict_image", _blind_right(lb.predict_image))
+    monkeypatch.setattr(lb, "predict_images", _blind_right_images(lb.predict_images))
     X, Y, _, un = measure_corrected(fixed, u1, u2, table_above=table_above,
                                     return_unpredicted=True)
     assert un.dtype == bool and un.shape == X.shape
