@@ -71,13 +71,7 @@ from .lasers import Illumination
 from .line_kernel import line_spots
 from .model import CameraParams, project
 from .rod_matching import group_px_for, match_arrays, match_rods, occluded_rods
-from .rod_radiance import (
-    GLINT_SAMPLES_PER_ALPHA,
-    N_ARC,
-    pixel_kernel,
-    pixel_taps,
-    surface_samples,
-)
+from .rod_radiance import GLINT_SAMPLES_PER_ALPHA, N_ARC, pixel_kernel, pixel_taps, surface_samples
 from .spot_rule import DECLINED, OK, spot_rule_images
 
 __all__ = ["CROP_MARGIN_PX", "LINE_KERNEL", "SPOT_KERNEL", "GLINT_SAMPLES_PER_ALPHA", "N_ARC",
@@ -94,6 +88,10 @@ SPOT_KERNEL = True
 #: The fast path's detector on a predicted line (glossy rods, matte images the spot rule
 #: declines) runs compiled (:mod:`calib.line_kernel`, the same bits; False: the detector).
 LINE_KERNEL = True
+#: Samples further than this from the sensor's centre are dropped, px (our choice, 500
+#: sensor widths): no pixel is within their reach, and the profile of a rod nearly in a
+#: camera's plane (u ~ 1e11 px) would not fit in memory; such a rod has no spot.
+FAR_PX = 1e6
 
 
 class ImageBias(NamedTuple):
@@ -127,7 +125,7 @@ def predict_profile(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int =
     profile : ndarray, shape (M,), or (N, M) with ``per_rod`` (each rod's own share)
     """
     v, w, rod = surface_samples(cam, X_w, Y_w, ill, n_arc)
-    good = np.isfinite(v) & (w > 0)
+    good = np.isfinite(v) & (w > 0) & (np.abs(v - 0.5 * cam.width_px) < FAR_PX)
     n = len(np.atleast_1d(X_w))
     if not good.any():
         return 0, np.zeros((n, 0) if per_rod else 0)
@@ -312,7 +310,7 @@ def predict_images(cam: CameraParams, X_w, Y_w, image, ill: Illumination, n_arc:
     _, first = np.unique(img, return_index=True)
     bounds = np.append(first, len(img))
     v, w, rod = surface_samples(cam, Xs, Ys, ill, n_arc, image=img)
-    good = np.isfinite(v) & (w > 0)
+    good = np.isfinite(v) & (w > 0) & (np.abs(v - 0.5 * cam.width_px) < FAR_PX)
     rod = rod[good]
     start, idx, vals = pixel_taps(v[good], w[good], ill.psf_sigma_px)
     u_axis = project(cam, Xs, Ys)

@@ -264,3 +264,21 @@ def test_the_detection_does_not_depend_on_where_the_line_is_cropped(finish):
                                            atol=1e-9, equal_nan=True)
             flagged += int(whole["ambiguous"].sum())
     assert flagged > 0
+
+
+@pytest.mark.parametrize("finish", ["matte", "plastic0.2"])
+def test_a_rod_nearly_in_a_cameras_plane_has_no_spot_not_a_memory_error(finish):
+    """A rod 1.3 mm in front of camera 1's plane projects to u ~ -5e11 px: its samples lie
+    beyond FAR_PX and are dropped, so the model finds no spot (NaN); a rod in view beside it
+    keeps its spot (lit by laser 2: the first rod stands in front of laser 1). (Before: a
+    profile over the samples' whole span, a MemoryError.) measure --correct-bias then
+    counts such a pair as unpredicted."""
+    from calib.model import camera_coords, project
+    from tests.bias_reference import illuminations
+    ill = illuminations()[finish]
+    cam = TABLE1[0]
+    _, Z_c = camera_coords(cam, np.array([-1367.0]), np.array([-510.0]))
+    assert 0 < Z_c[0] < 2 and abs(project(cam, [-1367.0], [-510.0])[0]) > 1e11
+    r = predict_image(cam, [-1367.0, 0.0], [-510.0, 0.0], ill)
+    assert np.isnan(r.bias_px[0]) and not r.found[0]
+    assert np.isfinite(r.bias_px[1]) and r.found[1]
