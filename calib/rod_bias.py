@@ -74,13 +74,12 @@ from .rod_matching import group_px_for, match_arrays, match_rods, occluded_rods
 from .rod_radiance import GLINT_SAMPLES_PER_ALPHA, N_ARC, pixel_kernel, pixel_taps, surface_samples
 from .spot_rule import DECLINED, OK, spot_rule_images
 
-__all__ = ["CROP_MARGIN_PX", "LINE_KERNEL", "SPOT_KERNEL", "GLINT_SAMPLES_PER_ALPHA", "N_ARC",
-           "ImageBias", "detect_profile", "pixel_kernel", "pixel_taps", "predict_image",
+__all__ = ["CROP_MARGIN_PX", "FAR_PX", "LINE_KERNEL", "SPOT_KERNEL", "GLINT_SAMPLES_PER_ALPHA",
+           "N_ARC", "ImageBias", "detect_profile", "pixel_kernel", "pixel_taps", "predict_image",
            "predict_images", "predict_profile", "surface_samples"]
 
-#: Zero pixels kept on each side of the rods before detection: wider than half the
-#: detector's background window (101 px) plus its mask dilation, so cropping the line
-#: changes nothing the detector computes.
+#: Zero pixels kept each side of the rods before detection: over half the detector's
+#: background window (101 px) plus its mask dilation, so the crop changes nothing it computes.
 CROP_MARGIN_PX = 64
 #: The fast path's spot rule runs compiled (:mod:`calib.spot_rule`, the same bits) for the
 #: centroid on matte rods; False: the Python rule of every image (the tests compare them).
@@ -88,10 +87,13 @@ SPOT_KERNEL = True
 #: The fast path's detector on a predicted line (glossy rods, matte images the spot rule
 #: declines) runs compiled (:mod:`calib.line_kernel`, the same bits; False: the detector).
 LINE_KERNEL = True
-#: Samples further than this from the sensor's centre are dropped, px (our choice, 500
-#: sensor widths): no pixel is within their reach, and the profile of a rod nearly in a
-#: camera's plane (u ~ 1e11 px) would not fit in memory; such a rod has no spot.
+#: Samples further than this from the sensor's centre are dropped, px (our choice: 500 widths,
+#: beyond any pixel's reach; a rod nearly in a camera's plane, u ~ 1e11 px, has no spot).
 FAR_PX = 1e6
+
+
+def _samples_on_line(cam, v, w):
+    return np.isfinite(v) & (w > 0) & (np.abs(v - 0.5 * cam.width_px) < FAR_PX)
 
 
 class ImageBias(NamedTuple):
@@ -125,7 +127,7 @@ def predict_profile(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int =
     profile : ndarray, shape (M,), or (N, M) with ``per_rod`` (each rod's own share)
     """
     v, w, rod = surface_samples(cam, X_w, Y_w, ill, n_arc)
-    good = np.isfinite(v) & (w > 0) & (np.abs(v - 0.5 * cam.width_px) < FAR_PX)
+    good = _samples_on_line(cam, v, w)
     n = len(np.atleast_1d(X_w))
     if not good.any():
         return 0, np.zeros((n, 0) if per_rod else 0)
@@ -310,7 +312,7 @@ def predict_images(cam: CameraParams, X_w, Y_w, image, ill: Illumination, n_arc:
     _, first = np.unique(img, return_index=True)
     bounds = np.append(first, len(img))
     v, w, rod = surface_samples(cam, Xs, Ys, ill, n_arc, image=img)
-    good = np.isfinite(v) & (w > 0) & (np.abs(v - 0.5 * cam.width_px) < FAR_PX)
+    good = _samples_on_line(cam, v, w)
     rod = rod[good]
     start, idx, vals = pixel_taps(v[good], w[good], ill.psf_sigma_px)
     u_axis = project(cam, Xs, Ys)

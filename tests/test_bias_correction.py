@@ -245,21 +245,15 @@ def test_cli_prints_the_loop_state(files, capsys):
                      r"\((last change|next change predicted)", out, re.M)
 
 
+def _blinded(res, X_w):
+    # an ImageBias with no spot for the rods at X_w > 0 (an unpredictable bias)
+    return res._replace(bias_px=np.where(np.asarray(X_w, float) > 0, np.nan, res.bias_px))
+
+
 def _blind_right(real):
-    """predict_image that finds no spot for a rod at X_w > 0 (an unpredictable bias)."""
-    def predict(cam, X_w, Y_w, ill, *a, **k):
-        res = real(cam, X_w, Y_w, ill, *a, **k)
-        blind = np.asarray(X_w, float) > 0
-        return res._replace(bias_px=np.where(blind, np.nan, res.bias_px))
-    return predict
-
-
-def _blind_right_images(real):
-    """predict_images likewise (measure_corrected's per-pair path calls it once per camera)."""
-    def predict(cam, X_w, Y_w, image, ill, *a, **k):
-        return _blind_right(lambda c, x, y, i, *b, **kw: real(c, x, y, image, i, *b, **kw))(
-            cam, X_w, Y_w, ill, *a, **k)
-    return predict
+    """predict_image or predict_images (the rods come first in both) that finds no spot for
+    a rod at X_w > 0."""
+    return lambda cam, X_w, Y_w, *a, **k: _blinded(real(cam, X_w, Y_w, *a, **k), X_w)
 
 
 def test_per_pair_path_is_a_lone_rod_call_per_pair(wang, ill):
@@ -289,8 +283,8 @@ def test_unpredicted_bias_is_flagged(wang, ill, monkeypatch, table_above):
     _, _, fixed = wang
     P, u1, u2 = biased_pairs(ill)
     X0, Y0, _ = measure_corrected(fixed, u1, u2, table_above=table_above)
-    monkeypatch.setattr(bc, "predict_images", _blind_right_images(bc.predict_images))
-    monkeypatch.setattr(lb, "predict_images", _blind_right_images(lb.predict_images))
+    monkeypatch.setattr(bc, "predict_images", _blind_right(bc.predict_images))
+    monkeypatch.setattr(lb, "predict_images", _blind_right(lb.predict_images))
     X, Y, _, un = measure_corrected(fixed, u1, u2, table_above=table_above,
                                     return_unpredicted=True)
     assert un.dtype == bool and un.shape == X.shape
@@ -311,7 +305,7 @@ def test_cli_measure_counts_unpredicted_bias(files, capsys, monkeypatch):
     assert main(["calibrate", str(obs_csv), "--correct-bias", "--rig", RIG,
                  "--out", str(model)]) == 0
     capsys.readouterr()
-    monkeypatch.setattr(bc, "predict_images", _blind_right_images(bc.predict_images))
+    monkeypatch.setattr(bc, "predict_images", _blind_right(bc.predict_images))
     out = d / "points.csv"
     assert main(["measure", str(model), str(pairs), "--correct-bias", "--out", str(out)]) == 0
     got = pd.read_csv(out)
