@@ -150,9 +150,19 @@ def invertible_interval(coeffs) -> tuple[float, float]:
 
     Where ``p' >= MIN_SLOPE · c1`` (:data:`MIN_SLOPE`) and ``|x̃| <=`` :data:`X_MAX`;
     inside :func:`monotonic_interval`. ``coeffs`` shape (6,); raises
-    DistortionNotInvertibleError if ``c1 <= 0``.
+    DistortionNotInvertibleError if ``c1 <= 0``. Cached per coefficients' bits (every rig
+    that is built checks its cameras' lenses: ~1 ms each).
     """
     c = np.asarray(coeffs, dtype=float)
+    return _invertible_interval(c.tobytes()) if c.shape == (N_COEFFS,) else _interval_of(c)
+
+
+@lru_cache(maxsize=256)
+def _invertible_interval(bits: bytes) -> tuple[float, float]:
+    return _interval_of(np.frombuffer(bits, dtype=float))
+
+
+def _interval_of(c) -> tuple[float, float]:
     m_lo, m_hi = monotonic_interval(c)
     m_lo, m_hi = max(m_lo, -X_MAX), min(m_hi, X_MAX)
     thr = MIN_SLOPE * c[1]

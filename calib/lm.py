@@ -1,4 +1,5 @@
-"""Levenberg–Marquardt (``scipy.optimize.least_squares(method="lm")``) made repeatable.
+"""Levenberg–Marquardt (MINPACK's ``lmder``, as ``least_squares(method="lm")`` runs it) made
+repeatable.
 
 SYNOPSIS::
 
@@ -16,15 +17,25 @@ pivoted last and its norm never recomputed, and the stray element read for the
 column before it is that zero column's first entry. Its gradient is zero, so LM
 never moves it. With fewer residuals than unknowns, zero residuals are appended
 (they change no sum).
+
+MINPACK is called through :func:`scipy.optimize.leastsq`, the same ``lmder`` with the
+same arguments as ``least_squares(method="lm")`` passes (``diag = 1 / x_scale``,
+``factor = 100``, the Jacobian by rows), so the same iterates bit for bit
+(``tests/test_lm.py``), without ``least_squares``' bookkeeping around each evaluation:
+on Eq. 14's 8-parameter fits that bookkeeping was most of the time.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import OptimizeResult, leastsq
+
+#: MINPACK's ``info`` → ``least_squares``' ``status`` (> 0: converged; 0: max_nfev reached).
+STATUS = {0: -1, 1: 2, 2: 3, 3: 4, 4: 1, 5: 0}
 
 
-def least_squares_lm(fun, x0, jac, *, x_scale=1.0, guard_in_jac=False, **kwargs):
+def least_squares_lm(fun, x0, jac, *, x_scale=1.0, guard_in_jac=False, ftol: float = 1e-8,
+                     xtol: float = 1e-8, gtol: float = 1e-8, max_nfev: int | None = None):
     """``least_squares(fun, x0, jac, method="lm", ...)`` with the zero guard column.
 
     Parameters
@@ -35,19 +46,24 @@ def least_squares_lm(fun, x0, jac, *, x_scale=1.0, guard_in_jac=False, **kwargs)
         ``J`` of shape (m, n), or (m, n + 1) with a zero last column when
         ``guard_in_jac`` (saves a copy in hot loops).
     x_scale : float or array-like, shape (n,)
-    **kwargs
-        Passed to :func:`scipy.optimize.least_squares` (tolerances, ``max_nfev``).
+    ftol, xtol, gtol, max_nfev :
+        As :func:`scipy.optimize.least_squares` (``max_nfev`` default ``100 (n + 1)``).
 
     Returns
     -------
     scipy.optimize.OptimizeResult
-        As from ``least_squares``, with ``x``, ``fun`` and ``jac`` cut back to
-        the caller's ``n`` parameters and ``m`` residuals.
+        ``x`` (n,), ``fun`` (m,) at ``x``, ``nfev``, ``njev``, ``status`` and ``success``
+        as from ``least_squares``, and MINPACK's ``message``.
     """
     x0 = np.asarray(x0, dtype=float)
     n = x0.size
     r0 = np.asarray(fun(x0))
     m = r0.size
+    if not np.all(np.isfinite(r0)):               # least_squares' own checks, its words
+        raise ValueError("Residuals are not finite in the initial point.")
+    xs = np.asarray(x_scale, dtype=float)
+    if not (np.all(np.isfinite(xs)) and np.all(xs > 0)):
+        raise ValueError("`x_scale` must be 'jac' or array_like with positive numbers.")
     extra = max(0, n + 1 - m)
 
     def fun_g(q):
@@ -60,10 +76,12 @@ def least_squares_lm(fun, x0, jac, *, x_scale=1.0, guard_in_jac=False, **kwargs)
             J = np.concatenate([J, np.zeros((J.shape[0], 1))], axis=1)
         return np.concatenate([J, np.zeros((extra, n + 1))]) if extra else J
 
-    scale = np.append(np.broadcast_to(np.asarray(x_scale, dtype=float), (n,)), 1.0)
-    res = least_squares(fun_g, np.append(x0, 0.0), jac=jac_g, method="lm", x_scale=scale,
-                        **kwargs)
-    res.x = res.x[:-1]
-    res.fun = res.fun[:m]
-    res.jac = res.jac[:m, :-1]
-    return res
+    scale = np.append(np.broadcast_to(xs, (n,)), 1.0)
+    x, _, info, message, ier = leastsq(
+        fun_g, np.append(x0, 0.0), Dfun=jac_g, full_output=True, ftol=ftol, xtol=xtol,
+        gtol=gtol, maxfev=100 * (n + 1) if max_nfev is None else int(max_nfev),
+        factor=100.0, diag=1.0 / scale)
+    status = STATUS.get(int(ier), -1)
+    return OptimizeResult(x=x[:-1], fun=info["fvec"][:m], nfev=int(info["nfev"]),
+                          njev=int(info["njev"]), status=status, success=status > 0,
+                          message=message)

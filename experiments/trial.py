@@ -145,7 +145,7 @@ def analytic_data(cameras, sigma_px: float, seed: int, point: int, trial: int,
     obs, u_true, offsets = {}, {}, {}
     for m in protocol.DATA_METHODS:
         built = pos[m] if ab is None else ab.place(pos[m], m)
-        offsets[m] = _mean_offsets(pos[m], built)
+        offsets[m] = _mean_offsets(pos[m], built if ab is not None else None)
         seen = pos[m] if ab is None else _cut(ab, built)
         o = synthetic.observe(true_cams, seen, sigma_px=sigma_px,
                               rng=seeds.rng(seed, point, trial, f"calib_{m}"))
@@ -185,8 +185,13 @@ def _with_placement(rig, placement_mm: float, placement_rot_deg: float):
                                                "map_placement_rot_deg": float(placement_rot_deg)}})
 
 
-def _mean_offsets(map_pos: pd.DataFrame, built: pd.DataFrame) -> pd.DataFrame:
-    """Per translation, the mean displacement of its rods from the map, mm."""
+def _mean_offsets(map_pos: pd.DataFrame, built: pd.DataFrame | None) -> pd.DataFrame:
+    """Per translation, the mean displacement of its rods from the map, mm (``built``
+    None: the rods stand on the map, every offset 0)."""
+    if built is None:                           # what the groupby gives, without its ~6 ms
+        t = np.unique(map_pos["translation"].to_numpy())
+        return pd.DataFrame({"translation": t, "dx_mm": np.zeros(t.size),
+                             "dy_mm": np.zeros(t.size)})
     d = built[["X_w", "Y_w"]].to_numpy(float) - map_pos[["X_w", "Y_w"]].to_numpy(float)
     df = pd.DataFrame({"translation": map_pos["translation"].to_numpy(),
                        "dx_mm": d[:, 0], "dy_mm": d[:, 1]})
