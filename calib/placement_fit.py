@@ -82,7 +82,7 @@ class JointProblem:
     """
 
     def __init__(self, layout, per_camera, sigma_px, sigma_mm, rod_sigma_mm, width_px):
-        self.lay, self.width = layout, width_px
+        self.lay = layout
         self.u = [np.asarray(per_camera[k][2], dtype=float) for k in (1, 2)]
         self.n = [u.size for u in self.u]
         self.s = [max(float(v), SIGMA_FLOOR_PX) for v in sigma_px]
@@ -91,11 +91,11 @@ class JointProblem:
         self.n_q = 2 * N_PARAMS + 3 * self.nt + (2 * self.nr if self.rods else 0)
         w = np.column_stack([np.full(self.nt, sigma_mm), np.full(self.nt, sigma_mm),
                              sigma_mm / np.maximum(layout.half_length_mm, 1e-300)])
-        self.sigma_mm = float(sigma_mm)
         self.prior_w = 1.0 / w.ravel()                      # 1/σ of each pose unknown
         if self.rods:
             self.prior_w = np.concatenate([self.prior_w, np.full(2 * self.nr, 1 / rod_sigma_mm)])
         self.o_pose = 2 * N_PARAMS
+        self._last = None        # (q, raw(q)): LM asks for J at the q it has just evaluated
 
     def split(self, q):
         poses = q[self.o_pose:self.o_pose + 3 * self.nt].reshape(self.nt, 3)
@@ -108,6 +108,8 @@ class JointProblem:
         The numba kernels of Eq. 14 (:func:`calib.refine.residual_jacobian`); ∂u/∂(X, Y)
         from its tx, tz columns, since X and Y enter Eq. 2 only through X_c and Z_c:
         ∂u/∂X = −sin θ ∂u/∂tx + g cos θ ∂u/∂tz, ∂u/∂Y = cos θ ∂u/∂tx + g sin θ ∂u/∂tz."""
+        if self._last is not None and np.array_equal(self._last[0], q):
+            return self._last[1]
         p1, p2, poses, rods = self.split(q)
         P = rods_placed(self.lay, poses, rods)
         out = []
@@ -119,6 +121,7 @@ class JointProblem:
             Jw = np.column_stack([-s * Jp[:, 3] + g * c * Jp[:, 4],
                                   c * Jp[:, 3] + g * s * Jp[:, 4]])
             out.append((r, Jp, Jw))
+        self._last = (np.array(q, dtype=float), out)
         return out
 
     def residuals(self, q):
@@ -151,18 +154,15 @@ class JointProblem:
             J[rows, self.o_pose + 3 * t + 2] = (Jw[:, 0] * D[:, 0, 2] + Jw[:, 1] * D[:, 1, 2]) / s
             if self.rods:
                 h = np.einsum("ni,nij->nj", Jw, R) / s
-                rr = self.lay.row_rod[k - 1]
-                for j in range(2):
-                    J[rows, self.o_pose + 3 * self.nt + 2 * rr + j] = h[:, j]
+                rr = self.lay.row_rod[k - 1][:, None]           # its rod's δx, δy columns
+                J[rows[:, None], self.o_pose + 3 * self.nt + 2 * rr + [0, 1]] = h
             row += n
         J[row:, self.o_pose:] = np.diag(self.prior_w)
         return r, J
 
     def scale(self):
-        parts = [X_SCALE, X_SCALE, np.tile(POSE_SCALE, self.nt)]
-        if self.rods:
-            parts.append(np.full(2 * self.nr, ROD_SCALE))
-        return np.concatenate(parts)
+        rods = [np.full(2 * self.nr, ROD_SCALE)] if self.rods else []
+        return np.concatenate([X_SCALE, X_SCALE, np.tile(POSE_SCALE, self.nt), *rods])
 
 
 #: Gauss–Newton stops when its step would lower the whitened cost by less than this:

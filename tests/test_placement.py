@@ -99,6 +99,15 @@ def test_joint_jacobian_matches_central_differences(obs):
         num[:, j] = (prob.residuals(q + e) - prob.residuals(q - e)) / (2 * step[j])
     scale = np.abs(J).max(axis=0) + 1e-30
     assert np.max(np.abs(num - J) / scale) < 1e-6
+    # the problem keeps the last point's evaluation (LM asks for J where it has just
+    # evaluated r): after other points, and with that point changed in place, J is still
+    # a fresh problem's, bit for bit
+    fresh = JointProblem(lay, per, (0.05, 0.07), 0.3, 0.02, 2048)
+    assert np.array_equal(prob.jacobian(q), fresh.jacobian(q.copy()))
+    q2 = q + step
+    prob.residuals(q2)
+    q2[20] += 1e-3
+    assert np.array_equal(prob.jacobian(q2), fresh.jacobian(q2.copy()))
 
 
 @pytest.mark.parametrize("S", [0.5, None])        # the former default, stated; the default
