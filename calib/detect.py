@@ -33,6 +33,7 @@ from .centre_estimators import (  # noqa: F401  (estimate_centre: re-exported, t
 from .defaults import DETECT_BACKGROUND_WINDOW_PX
 from .detector_params import DEFAULT_DETECTOR, DetectorParams
 from .errors import InputError
+from .filters_1d import mask_moments
 from .line_image import LineImage
 
 PEAK_COLUMNS = ("u_px", "amplitude", "width_px", "prominence", "saturated", "ambiguous", "note",
@@ -53,9 +54,11 @@ def _local_linear(p, w, half):
     d = np.arange(-half, half + 1, dtype=float)
     one = np.ones_like(d)
     kw = dict(mode="constant", cval=0.0)
-    S0 = ndimage.correlate1d(w, one, **kw)
-    S1 = ndimage.correlate1d(w, d, **kw)
-    S2 = ndimage.correlate1d(w, d * d, **kw)
+    # the 0/1 mask's own moments are sums of integers: exact in any order, so from running
+    # sums (scipy's correlate1d's bits, tests/test_line_kernel.py) while below 2**53. w is
+    # a fresh float array, the type the compiled detector passes: one specialisation
+    S0, S1, S2 = (mask_moments(w, half) if float(w.size) ** 3 < 2.0**52 else
+                  (ndimage.correlate1d(w, k, **kw) for k in (one, d, d * d)))
     T0 = ndimage.correlate1d(w * p, one, **kw)
     T1 = ndimage.correlate1d(w * p, d, **kw)
     det = S0 * S2 - S1 * S1
@@ -88,10 +91,14 @@ def subtract_background(profile, window_px: int = DETECT_BACKGROUND_WINDOW_PX,
     bg = ndimage.median_filter(p, size=2 * half + 1, mode="nearest")
     scale = float(np.max(np.abs(p - bg))) if p.size else 0.0
     sigma = max(sigma, 1e-12 * max(scale, 1.0))
+    last = None
     for _ in range(n_iter):
         r = p - bg
         thresh = max(mask_snr * sigma, 1e-2 * float(r.max(initial=0.0)))
         mask = ndimage.maximum_filter1d((r > thresh).astype(np.uint8), 2 * mask_margin_px + 1)
+        if last is not None and np.array_equal(mask, last):
+            break                     # the last pass's mask: its background again, bit for bit
+        last = mask
         new = _local_linear(p, (mask == 0).astype(float), half)
         good = np.isfinite(new)
         if not good.any():

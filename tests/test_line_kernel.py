@@ -51,7 +51,9 @@ def test_the_pieces_equal_scipy():
                 np.testing.assert_array_equal(np.signbit(a), np.signbit(b))
         w = (rng.random(n) < rng.random()).astype(float)
         for k, fw in zip(mask_moments(w, h), (np.ones(2 * h + 1), d, d * d)):
-            np.testing.assert_array_equal(k, ndimage.correlate1d(w, fw, mode="constant"))
+            ref = ndimage.correlate1d(w, fw, mode="constant")
+            np.testing.assert_array_equal(k, ref)
+            np.testing.assert_array_equal(np.signbit(k), np.signbit(ref))
         p = np.round(rng.random(n) * (rng.random(n) < 0.5), int(rng.integers(1, 4)))
         np.testing.assert_array_equal(median_filter(p, 2 * h + 1),
                                       ndimage.median_filter(p, size=2 * h + 1, mode="nearest"))
