@@ -61,6 +61,8 @@ def least_squares_lm(fun, x0, jac, *, x_scale=1.0, guard_in_jac=False, ftol: flo
     m = r0.size
     if not np.all(np.isfinite(r0)):               # least_squares' own checks, its words
         raise ValueError("Residuals are not finite in the initial point.")
+    if min(ftol, xtol, gtol) < np.finfo(float).eps:
+        raise ValueError("All tolerances must be higher than machine epsilon for method 'lm'.")
     xs = np.asarray(x_scale, dtype=float)
     if not (np.all(np.isfinite(xs)) and np.all(xs > 0)):
         raise ValueError("`x_scale` must be 'jac' or array_like with positive numbers.")

@@ -8,7 +8,8 @@ SYNOPSIS::
     joint = refine_stereo(fit1.camera, fit2.camera, (X1, Y1, u1), (X2, Y2, u2))
     joint.cameras, joint.rms_px, joint.phi_rad, joint.T_mm
 
-Both fits are ``scipy.optimize.least_squares(method="lm")`` with the analytic
+Both fits are Levenberg–Marquardt (:mod:`calib.lm`: ``least_squares(method="lm")``'s
+MINPACK call, bit for bit) with the analytic
 Jacobian of the one projection, :func:`calib.projection.eq7_point`, looped by
 the numba kernels :func:`calib.projection.residuals_eq7` and
 :func:`calib.projection.jacobian_eq7` on plain vectors (no ``CameraParams`` per

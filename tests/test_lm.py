@@ -84,3 +84,5 @@ def test_non_finite_start_raises_as_least_squares_does():
         least_squares_lm(lambda q: np.array([math.nan, 1.0, 2.0]), [0.0], lambda q: np.ones((3, 1)))
     with pytest.raises(ValueError, match="x_scale"):
         least_squares_lm(lambda q: q - 1, [0.0, 0.0], lambda q: np.eye(2), x_scale=[1.0, 0.0])
+    with pytest.raises(ValueError, match="machine epsilon"):
+        least_squares_lm(lambda q: q - 1, [0.0, 0.0], lambda q: np.eye(2), ftol=1e-17)
