@@ -24,10 +24,14 @@ import multiprocessing
 import os
 import signal
 import sys
+import threading
 from concurrent.futures import ProcessPoolExecutor
 
 #: ``PR_SET_PDEATHSIG`` of ``<linux/prctl.h>``.
 PR_SET_PDEATHSIG = 1
+#: How long an interrupted pool's manager thread is given to close its pipes, s (ours: it
+#: takes milliseconds once its workers are terminated).
+SHUTDOWN_WAIT_S = 5.0
 
 
 def die_with_parent(parent_pid: int) -> bool:
@@ -65,9 +69,17 @@ def process_pool(workers: int, *, start_method: str = "fork", initializer=None,
     try:
         yield pool
     except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
+        # the pending jobs cancelled and the pool's manager thread joined (in a thread of
+        # its own, for at most SHUTDOWN_WAIT_S: a stuck manager must not hang Ctrl-C), so
+        # that it has closed its pipes before exit: Python 3.11's concurrent.futures wakes
+        # it at exit through one unlocked, and a close racing that wake printed "OSError:
+        # Bad file descriptor" after "interrupted"
+        closer = threading.Thread(target=pool.shutdown, kwargs={"cancel_futures": True},
+                                  daemon=True)
+        closer.start()
         for p in set(multiprocessing.active_children()) - before:   # this pool's workers
             p.terminate()
+        closer.join(timeout=SHUTDOWN_WAIT_S)
         raise
     pool.shutdown(wait=True)
 
@@ -92,4 +104,4 @@ def concat_map(fn, jobs, workers: int, chunksize: int = 1, on_done=None) -> list
     return out
 
 
-__all__ = ["PR_SET_PDEATHSIG", "concat_map", "die_with_parent", "process_pool"]
+__all__ = ["PR_SET_PDEATHSIG", "SHUTDOWN_WAIT_S", "concat_map", "die_with_parent", "process_pool"]

@@ -137,3 +137,21 @@ def test_a_worker_whose_parent_is_gone_exits():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
                        cwd=Path(__file__).resolve().parents[1])
     assert r.returncode == 1 and "still here" not in r.stdout
+
+
+def test_an_interrupted_pool_has_joined_its_manager_thread_when_it_reraises():
+    """Python 3.11's concurrent.futures wakes a pool's manager thread at exit without its
+    lock; a manager still closing its pipes then made `linescan plan`'s Ctrl-C print
+    "OSError: Bad file descriptor" after "interrupted" (seen once in CI). The pool's
+    workers are terminated and its manager joined before the exception goes on."""
+    import threading
+
+    from calib.workers import process_pool
+
+    with pytest.raises(KeyboardInterrupt):
+        with process_pool(2) as pool:
+            pool.submit(time.sleep, 30)
+            time.sleep(0.5)
+            raise KeyboardInterrupt
+    assert not [t for t in threading.enumerate()
+                if type(t).__name__ == "_ExecutorManagerThread" and t.is_alive()]
