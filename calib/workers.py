@@ -24,7 +24,6 @@ import multiprocessing
 import os
 import signal
 import sys
-import threading
 from concurrent.futures import ProcessPoolExecutor
 
 #: ``PR_SET_PDEATHSIG`` of ``<linux/prctl.h>``.
@@ -69,17 +68,16 @@ def process_pool(workers: int, *, start_method: str = "fork", initializer=None,
     try:
         yield pool
     except BaseException:
-        # the pending jobs cancelled and the pool's manager thread joined (in a thread of
-        # its own, for at most SHUTDOWN_WAIT_S: a stuck manager must not hang Ctrl-C), so
-        # that it has closed its pipes before exit: Python 3.11's concurrent.futures wakes
-        # it at exit through one unlocked, and a close racing that wake printed "OSError:
-        # Bad file descriptor" after "interrupted"
-        closer = threading.Thread(target=pool.shutdown, kwargs={"cancel_futures": True},
-                                  daemon=True)
-        closer.start()
+        # the pool's manager thread (Python >= 3.9), joined below for at most
+        # SHUTDOWN_WAIT_S, so that it has closed its pipes before exit: Python 3.11's
+        # concurrent.futures wakes it at exit through one unlocked, and a close racing that
+        # wake printed "OSError: Bad file descriptor" after "interrupted"
+        manager = getattr(pool, "_executor_manager_thread", None)
+        pool.shutdown(wait=False, cancel_futures=True)
         for p in set(multiprocessing.active_children()) - before:   # this pool's workers
             p.terminate()
-        closer.join(timeout=SHUTDOWN_WAIT_S)
+        if manager is not None:
+            manager.join(timeout=SHUTDOWN_WAIT_S)
         raise
     pool.shutdown(wait=True)
 
