@@ -282,7 +282,7 @@ def measure_corrected(model, u1_px, u2_px, ill: Illumination | None = None, *,
         Above this many pairs the lone-rod bias is read from a
         :class:`calib.layout_bias.LoneTable` over the measured points (bilinear, within
         ~0.002 px of the model, ``docs/method.md``); at or below it, the model itself
-        (each iteration one :func:`calib.rod_bias.predict_images` call per camera, every
+        (each iteration one :func:`calib.layout_bias.alone_bias` call per camera, every
         pair a lone rod of its own image: the same bits as a call per pair).
     return_unpredicted : bool
         Also return which pairs had a bias the model could not predict.
@@ -322,9 +322,10 @@ def measure_corrected(model, u1_px, u2_px, ill: Illumination | None = None, *,
             new[:, ok] = table(X[ok], Y[ok])
             unpredicted[ok] = table.unpredicted_at(X[ok], Y[ok]).any(axis=0)
         else:              # each pair a lone rod, an image of its own: one call per camera
+            from .layout_bias import alone_bias
             at = np.flatnonzero(ok)
             for k, cam in enumerate(cams):
-                v = predict_images(cam, X[at], Y[at], np.arange(at.size), ill).bias_px
+                v = alone_bias(cam, X[at], Y[at], ill)
                 new[k, at] = np.where(np.isfinite(v), v, 0.0)
                 unpredicted[at] |= ~np.isfinite(v)
         change = float(np.max(np.abs(new - b))) if b.size else 0.0

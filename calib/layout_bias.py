@@ -73,6 +73,14 @@ def may_shadow(cameras, ill: Illumination, X_w, Y_w) -> np.ndarray:
     return out
 
 
+def alone_bias(cam, X_w, Y_w, ill: Illumination) -> np.ndarray:
+    """Detected-centre bias of each rod standing alone, px, shape (N,): every rod an image
+    of its own in one :func:`calib.rod_bias.predict_images` call (the bits of a
+    ``predict_image`` call per rod); NaN where the model finds no spot. ``X_w, Y_w`` mm."""
+    X, Y = np.ravel(np.asarray(X_w, float)), np.ravel(np.asarray(Y_w, float))
+    return predict_images(cam, X, Y, np.arange(X.size), ill).bias_px
+
+
 def row_bias(cameras, ill: Illumination, X_w, Y_w):
     """Predicted detected-centre bias of the rods of one translation in each camera.
 
@@ -96,9 +104,8 @@ def row_bias(cameras, ill: Illumination, X_w, Y_w):
     total = np.stack([predict_image(cam, X_w, Y_w, ill).bias_px for cam in cameras])
     shadow = np.zeros_like(total)
     at = np.flatnonzero(may_shadow(cameras, ill, X_w, Y_w))
-    for k, cam in enumerate(cameras):          # each rod alone: an image of its own
-        alone = predict_images(cam, X_w[at], Y_w[at], np.arange(at.size), ill).bias_px
-        shadow[k, at] = total[k, at] - alone
+    for k, cam in enumerate(cameras):
+        shadow[k, at] = total[k, at] - alone_bias(cam, X_w[at], Y_w[at], ill)
     return total, shadow
 
 
@@ -147,8 +154,8 @@ class LoneTable:
         step = LONE_STEP_MM if step_mm is None else step_mm
         xs, ys = _axis(x_range_mm, step[0]), _axis(y_range_mm, step[1])
         X, Y = np.repeat(xs, len(ys)), np.tile(ys, len(xs))     # node (i, j) at i ny + j
-        vals = np.stack([predict_images(cam, X, Y, np.arange(X.size), ill).bias_px
-                         for cam in cameras], axis=-1).reshape(len(xs), len(ys), len(cameras))
+        vals = np.stack([alone_bias(cam, X, Y, ill) for cam in cameras],
+                        axis=-1).reshape(len(xs), len(ys), len(cameras))
         self.grid = (xs, ys)
         self.missing = np.isnan(vals)                            # no spot at the node
         self.values = np.nan_to_num(vals)                        # (nx, ny, 2) px, 0 there
@@ -232,4 +239,4 @@ class ShadowTable:
 
 
 __all__ = ["LONE_STEP_MM", "LoneTable", "SCREEN_MARGIN_MM", "ShadowTable", "TABLE_STEP_MM",
-           "bilinear", "may_shadow", "row_bias"]
+           "alone_bias", "bilinear", "may_shadow", "row_bias"]

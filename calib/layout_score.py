@@ -54,10 +54,9 @@ import pandas as pd
 from . import uncertainty as unc
 from .defaults import DEFAULT_SIGMA_PX, PLAN_BIAS_BOUND_PX, PLAN_GAP_PX
 from .errors import InputError, RigError
-from .layout_bias import row_bias
+from .layout_bias import alone_bias, row_bias
 from .model import project
 from .plan_rig import PlanRig, field_points, layout_points
-from .rod_bias import predict_images
 from .rod_matching import occluded_rods
 
 #: Objective added per violating rod, and as much per unit of gap shortfall: far above
@@ -312,12 +311,9 @@ def _sigma_p(a, b):
 
 def lone_bias(rig: PlanRig, X_w, Y_w) -> np.ndarray:
     """Predicted detected-centre bias of a lone rod at each point (the measured object),
-    shape (2, N) px (:func:`calib.rod_bias.predict_images`, each point an image of its own:
-    the bits of a lone-rod call per point; NaN counts as 0)."""
-    X, Y = np.ravel(np.asarray(X_w, float)), np.ravel(np.asarray(Y_w, float))
-    return np.array([np.nan_to_num(predict_images(cam, X, Y, np.arange(X.size),
-                                                  rig.illumination).bias_px)
-                     for cam in rig.cameras]).reshape(len(rig.cameras), X.size)
+    shape (2, N) px (:func:`calib.layout_bias.alone_bias`; NaN counts as 0)."""
+    return np.array([np.nan_to_num(alone_bias(cam, X_w, Y_w, rig.illumination))
+                     for cam in rig.cameras]).reshape(len(rig.cameras), np.size(X_w))
 
 
 def predicted_rms(rig: PlanRig, placement, X_w, Y_w, sigma_px: float) -> dict:

@@ -300,12 +300,14 @@ def test_unpredicted_bias_is_flagged(wang, ill, monkeypatch, table_above):
 
 def test_cli_measure_counts_unpredicted_bias(files, capsys, monkeypatch):
     import calib.bias_correction as bc
+    import calib.layout_bias as lb
     d, obs_csv, pairs, P = files
     model = d / "model.json"
     assert main(["calibrate", str(obs_csv), "--correct-bias", "--rig", RIG,
                  "--out", str(model)]) == 0
     capsys.readouterr()
     monkeypatch.setattr(bc, "predict_images", _blind_right(bc.predict_images))
+    monkeypatch.setattr(lb, "predict_images", _blind_right(lb.predict_images))
     out = d / "points.csv"
     assert main(["measure", str(model), str(pairs), "--correct-bias", "--out", str(out)]) == 0
     got = pd.read_csv(out)
