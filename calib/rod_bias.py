@@ -39,11 +39,11 @@ exactly as ``linescan detect`` does on an image. It follows the renderer's physi
   integrated over each pixel ``[i - 1/2, i + 1/2]`` (kernel ``box ⊛ Gaussian``, exact).
 
 The visible arc of each rod is integrated in its surface angle (midpoint rule, ``n_arc``
-samples), with the Jacobian ``dv/dφ`` of Eq. 2, 7, 8 (:func:`calib.model.jacobian_world`),
-so the limb needs no special care. The sampling and the pixel kernel live in
-:mod:`calib.rod_radiance`; the spot rule and the detector on the predicted line here (the
-spot rule runs compiled, :mod:`calib.spot_rule`, for the centroid on matte rods, and so
-does the detector, :mod:`calib.line_kernel`, on glossy ones: the same bits,
+samples), with the Jacobian ``dv/dφ`` of Eq. 2, 7, 8 (:mod:`calib.projection`), so the
+limb needs no special care. The sampling lives in :mod:`calib.rod_radiance`, the pixel
+kernel in :mod:`calib.pixel_response` (both compiled: ``tests/test_rod_radiance.py``); the
+spot rule and the detector on the predicted line here (compiled, :mod:`calib.spot_rule`,
+for the centroid on matte rods, :mod:`calib.line_kernel` on glossy ones: the same bits,
 ``tests/test_bias_speed.py``, ``tests/test_line_kernel.py``).
 Units and frames: ``docs/conventions.md``.
 """
@@ -70,13 +70,13 @@ from .errors import InputError
 from .lasers import Illumination
 from .line_kernel import line_spots
 from .model import CameraParams, project
+from .pixel_response import pixel_taps
 from .rod_matching import group_px_for, match_arrays, match_rods, occluded_rods
-from .rod_radiance import GLINT_SAMPLES_PER_ALPHA, N_ARC, pixel_kernel, pixel_taps, surface_samples
+from .rod_radiance import N_ARC, surface_samples
 from .spot_rule import DECLINED, OK, spot_rule_images
 
-__all__ = ["CROP_MARGIN_PX", "FAR_PX", "LINE_KERNEL", "SPOT_KERNEL", "GLINT_SAMPLES_PER_ALPHA",
-           "N_ARC", "ImageBias", "detect_profile", "pixel_kernel", "pixel_taps", "predict_image",
-           "predict_images", "predict_profile", "surface_samples"]
+__all__ = ["CROP_MARGIN_PX", "FAR_PX", "LINE_KERNEL", "SPOT_KERNEL", "N_ARC", "ImageBias",
+           "detect_profile", "predict_image", "predict_images", "predict_profile"]
 
 #: Zero pixels kept each side of the rods before detection: over half the detector's
 #: background window (101 px) plus its mask dilation, so the crop changes nothing it computes.

@@ -2,7 +2,7 @@
 
 SYNOPSIS::
 
-    from calib.rod_radiance import surface_samples, pixel_kernel
+    from calib.rod_radiance import surface_samples
     v_px, w, rod = surface_samples(cam, X_w_mm, Y_w_mm, ill)        # one image's rods
     v_px, w, rod = surface_samples(cam, X_w_mm, Y_w_mm, ill, image=labels)   # many images
 
@@ -22,14 +22,14 @@ import math
 
 import numba
 import numpy as np
-from scipy import special
 
 from .beam_profile import band_irradiance
 from .errors import InputError
 from .lasers import Illumination
 from .microfacet import brdf
-from .model import CameraParams, camera_coords, jacobian_world, project
+from .model import CameraParams
 from .numba_cache import readonly
+from .projection import project
 
 #: Surface samples per rod over its visible arc (midpoint rule in the surface angle).
 N_ARC = 64
@@ -38,6 +38,12 @@ N_ARC = 64
 #: model moved by 0.013 px RMS from 64 to 256 samples and not at all from 256 to 1024
 #: (reports/surface_validation.csv, 16384-spp renders).
 GLINT_SAMPLES_PER_ALPHA = 12.8
+
+
+#: Rounding allowance of the clearance's culling (``_clear_kernel``), mm: circles whose
+#: lower bound exceeds the nearest distance found by more than this are skipped. The
+#: distances' rounding is ~1e-13 mm at 10^3 mm; 1e-6 mm is our choice, far above it.
+CLEAR_MARGIN_MM = 1e-6
 
 
 @numba.njit(cache=True)
@@ -54,12 +60,38 @@ def _clear_kernel(A, bx, by, owner, centres, radius, image, first, stop, n_arc, 
     for k in range(K):
         dx[k], dy[k] = bx - A[k, 0], by - A[k, 1]
         L2[k] = dx[k] * dx[k] + dy[k] * dy[k]
+    lb, order = np.empty(centres.shape[0]), np.empty(centres.shape[0], np.int64)
     for r0 in range(0, K, n_arc):             # one rod's samples: the same other circles
         o = owner[r0]
+        # each other circle's distance from the segment rod centre -> B, minus the radius:
+        # a lower bound of its distance from every sample's segment (each lies within
+        # the radius of it); nearest first, and none whose bound exceeds the farthest
+        # sample's nearest distance so far (it cannot be any sample's nearest: the minimum,
+        # hence every bit, is the same as over all circles; CLEAR_MARGIN_MM covers rounding)
+        ex, ey = bx - centres[o, 0], by - centres[o, 1]
+        e2 = ex * ex + ey * ey
+        n_c = 0
         for m in range(first[o], stop[o]):
             if m == o or image[m] != image[o]:
                 continue
+            wx, wy = centres[m, 0] - centres[o, 0], centres[m, 1] - centres[o, 1]
+            s = (wx * ex + wy * ey) / e2 if e2 > 0.0 else 0.0
+            s = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
+            qx, qy = wx - s * ex, wy - s * ey
+            b = math.sqrt(qx * qx + qy * qy) - radius
+            j = n_c                                          # insertion by bound
+            while j > 0 and lb[j - 1] > b:
+                lb[j], order[j] = lb[j - 1], order[j - 1]
+                j -= 1
+            lb[j], order[j] = b, m
+            n_c += 1
+        far = np.inf
+        for i in range(n_c):
+            if lb[i] > far + CLEAR_MARGIN_MM:
+                break
+            m = order[i]
             cx, cy = centres[m, 0], centres[m, 1]
+            worst = 0.0
             for k in range(r0, r0 + n_arc):
                 wx, wy = cx - A[k, 0], cy - A[k, 1]
                 s = (wx * dx[k] + wy * dy[k]) / L2[k]
@@ -68,6 +100,8 @@ def _clear_kernel(A, bx, by, owner, centres, radius, image, first, stop, n_arc, 
                 d = qx * qx + qy * qy
                 if d < best[k]:
                     best[k] = d
+                worst = max(worst, best[k])
+            far = math.sqrt(worst)
     c = np.empty(K)
     for k in range(K):
         c[k] = math.sqrt(best[k]) - radius
@@ -99,11 +133,73 @@ def _clear_kernel(A, bx, by, owner, centres, radius, image, first, stop, n_arc, 
 
 
 @numba.njit(cache=True)
+def _lit_terms(H, nrm, Lp, z, fan_ok, pd, ht, d_ref, off, flat, s, c, g, tz, two_alpha,
+               any_shared, rod, centres, radius, image, first, stop, n_arc, shared, cx, cy):
+    # per sample k (K of H, nrm) and laser l (L): whether it is lit and seen (ok), its clear
+    # fraction towards camera and laser (lit), the irradiance E (power, inverse square,
+    # sheet spreading, cos n·l), the sheet's half-thickness h_las there and, for a flat
+    # sheet, the overlap of the band with the pixel's half-height h_pix (Z_c / 2 alpha,
+    # Eq. 2); the operations of surface_samples' numpy expressions, in their order
+    K, L = H.shape[0], Lp.shape[0]
+    if any_shared:
+        seen = _clear_kernel(H, cx, cy, rod, centres, radius, image, first, stop, n_arc,
+                             shared)
+    else:
+        seen = np.ones(K)
+    h_pix = np.empty(K)
+    for k in range(K):
+        h_pix[k] = (g * (c * H[k, 0] + s * H[k, 1]) + tz) / two_alpha
+    ok = np.zeros((L, K), np.bool_)
+    lit, E, h_las = np.empty((L, K)), np.empty((L, K)), np.empty((L, K))
+    overlap, cos_n, r = np.zeros((L, K)), np.empty((L, K)), np.empty((L, K))
+    for q in range(L):
+        if any_shared:
+            toward = _clear_kernel(H, Lp[q, 0], Lp[q, 1], rod, centres, radius, image,
+                                   first, stop, n_arc, shared)
+        else:
+            toward = np.ones(K)
+        for k in range(K):
+            vx, vy = H[k, 0] - Lp[q, 0], H[k, 1] - Lp[q, 1]
+            r[q, k] = np.sqrt(vx * vx + vy * vy)
+            cos_n[q, k] = -(nrm[k, 0] * vx + nrm[k, 1] * vy) / r[q, k]
+            ok[q, k] = (seen[k] > 0) & (cos_n[q, k] > 0) & (z[q, k] > 0) & fan_ok[q, k]
+            lit[q, k] = seen[k] * toward[k]
+            zz = z[q, k] if ok[q, k] else 1.0
+            rr = r[q, k] if ok[q, k] else 1.0
+            E[q, k] = pd[q] / (zz * zz * (zz / rr)) * cos_n[q, k]
+            h_las[q, k] = ht[q] * zz / d_ref[q]
+            if flat[q]:      # np.clip(np.minimum(..) - np.maximum(..), 0, None), its NaN and 0
+                a, b = h_pix[k], off[q] + h_las[q, k]
+                lo = a if (a <= b or a != a) else b
+                a, b = -h_pix[k], off[q] - h_las[q, k]
+                hi = a if (a >= b or a != a) else b
+                d = lo - hi
+                overlap[q, k] = d if (d > 0.0 or d != d) else 0.0
+    return ok, lit, E, h_las, overlap, cos_n, r, h_pix
+
+
+@numba.njit(cache=True)
+def _weights(ok, lit, E, f, overlap, h_pix, glossy, J, nrm, radius, dphi):
+    # each sample's radiance (every laser's lit * E [* BRDF f] * overlap / (2 h_pix), then
+    # Lambert's 1/pi unless glossy) times |du'/dphi| dphi (Eq. 2, 7, 8): the weight w
+    L, K = ok.shape
+    w = np.zeros(K)
+    for q in range(L):
+        for k in range(K):
+            e = E[q, k] * f[q, k] if glossy else E[q, k]
+            w[k] += lit[q, k] * e * overlap[q, k] / (2.0 * h_pix[k]) if ok[q, k] else 0.0
+    for k in range(K):
+        rad = w[k] if glossy else w[k] / math.pi
+        w[k] = rad * (np.abs(J[k, 0] * (-nrm[k, 1]) + J[k, 1] * nrm[k, 0]) * radius * dphi[k])
+    return w
+
+
+@numba.njit(cache=True)
 def _half_cosines(H, nrm, cx, cy, v, r):
     # per sample k (K of H, nrm) and each laser's (L K of v, r: H - laser, |v|) the cosines
     # of the BRDF: n·c (K,), n·h and c·h (L K,), with c = (C - H) / |C - H| towards the
     # camera at (cx, cy), l = -v / r towards the laser and h = (l + c) / |l + c|: numpy's
-    # operations in its order (_norm, _dot), element for element
+    # operations in its order (_norm, a0 b0 + a1 b1), element for element
     K = H.shape[0]
     tc = np.empty((K, 2))
     nv = np.empty(K)
@@ -134,11 +230,6 @@ def _runs(image: np.ndarray):
     ends = np.append(starts[1:], M)
     run = np.repeat(np.arange(starts.size), np.diff(np.append(starts, M)))
     return starts[run], ends[run]
-
-
-def _dot(a, b):
-    # row-wise dot product of (K, 2) arrays: a0 b0 + a1 b1, as np.einsum("ki,ki->k") sums it
-    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]
 
 
 def _norm(a):
@@ -198,115 +289,50 @@ def surface_samples(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int =
     shared = np.repeat(count[np.searchsorted(labels, img)] > 1, n_arc)
     any_shared = bool(shared.any())
 
-    if any_shared:
-        first, stop = _runs(img)
-        Hc, Pc = np.ascontiguousarray(H), np.ascontiguousarray(P)
+    first, stop = _runs(img) if any_shared else (np.zeros(n, np.int64),) * 2
 
-    def clear(B):
-        # fraction of each sample's arc element from which the segment to B passes clear
-        # of the other rods of its image (K,)
-        if not any_shared:
-            return np.ones(len(H))
-        return _clear_kernel(Hc, float(B[0]), float(B[1]), rod, Pc, float(R), img, first,
-                             stop, n_arc, shared)
-
-    seen = clear(C)
-    _, Z_c = camera_coords(cam, H[:, 0], H[:, 1])
-    h_pix = Z_c / (2.0 * cam.alpha_px)
-    radiance = np.zeros(len(H))
-    glossy = not ill.surface.is_matte
-    terms = []
-    for las in ill.lasers:
-        if las.power == 0:
-            continue
-        Lp = np.asarray(las.position_mm[:2], float)
-        aim = np.asarray(las.aim_mm[:2], float) - Lp
-        d_ref = float(np.linalg.norm(aim))
-        aim /= d_ref
-        v = H - Lp
-        r = _norm(v)
-        z = v @ aim
-        cos_n = -_dot(nrm, v) / r                                     # n · (towards laser)
+    # per laser in numpy, for their bits: the fan test's arctan2 (numpy's SIMD one is not
+    # the C library's that a kernel calls) and z = v · aim (a BLAS product, fused there)
+    lasers = [las for las in ill.lasers if las.power != 0]
+    L, K = len(lasers), len(H)
+    Lp, z, fan_ok = np.empty((L, 2)), np.empty((L, K)), np.empty((L, K), bool)
+    pd, ht, d_ref, off, v_all = np.empty(L), np.empty(L), np.empty(L), np.empty(L), []
+    for i, las in enumerate(lasers):
+        Lp[i] = las.position_mm[:2]
+        aim = np.asarray(las.aim_mm[:2], float) - Lp[i]
+        d = float(np.linalg.norm(aim))
+        aim /= d
+        v = H - Lp[i]
+        z[i] = v @ aim
         across = v[:, 0] * aim[1] - v[:, 1] * aim[0]
-        ok = (seen > 0) & (cos_n > 0) & (z > 0) & (np.abs(np.arctan2(across, z))
-                                                    <= math.radians(las.fan_deg) / 2.0)
-        lit = seen * clear(Lp)
-        zz = np.where(ok, z, 1.0)
-        E = las.power * d_ref**2 / (zz * zz * (zz / np.where(ok, r, 1.0))) * cos_n
-        h_las = 0.5 * las.thickness_mm * zz / d_ref
-        o = las.offset_mm
-        if las.profile == "flat":
-            overlap = np.clip(np.minimum(h_pix, o + h_las) - np.maximum(-h_pix, o - h_las), 0,
-                              None)
-        else:
-            overlap = band_irradiance(las.profile, -h_pix - o, h_pix - o, 2.0 * h_las)
-        if glossy:                                # the BRDF after the loop
-            terms.append((ok, lit, E, overlap, cos_n, v, r))
-        else:
-            radiance += np.where(ok, lit * E * overlap / (2.0 * h_pix), 0.0)
-    if terms:     # sr^-1: BRDF · irradiance, every laser's samples in one (elementwise) call
-        K = len(H)
+        fan_ok[i] = np.abs(np.arctan2(across, z[i])) <= math.radians(las.fan_deg) / 2.0
+        pd[i], ht[i], d_ref[i], off[i] = las.power * d**2, 0.5 * las.thickness_mm, d, \
+            las.offset_mm
+        v_all.append(v)
+    flat = [las.profile == "flat" for las in lasers]
+    ok, lit, E, h_las, overlap, cos_n, r, h_pix = _lit_terms(
+        readonly(np.ascontiguousarray(H)), readonly(nrm), readonly(Lp), readonly(z),
+        readonly(fan_ok), readonly(pd), readonly(ht), readonly(d_ref), readonly(off),
+        readonly(np.array(flat, bool)), math.sin(cam.theta_rad), math.cos(cam.theta_rad),
+        float(cam.sign), cam.tz_mm, 2.0 * cam.alpha_px, any_shared, readonly(rod),
+        readonly(np.ascontiguousarray(P)), float(R), readonly(img), readonly(first),
+        readonly(stop), n_arc, readonly(shared), float(C[0]), float(C[1]))
+    for i, las in enumerate(lasers):
+        if not flat[i]:
+            overlap[i] = band_irradiance(las.profile, -h_pix - off[i], h_pix - off[i],
+                                         2.0 * h_las[i])
+    glossy = not ill.surface.is_matte
+    f = np.empty((0, K))
+    if glossy and L:  # sr^-1: BRDF · irradiance, every laser's samples in one (elementwise) call
         nv, nh, vh = _half_cosines(readonly(np.ascontiguousarray(H)), readonly(nrm),
                                    float(C[0]), float(C[1]),
-                                   readonly(np.concatenate([t[5] for t in terms])),
-                                   readonly(np.concatenate([t[6] for t in terms])))
-        sel = np.concatenate([t[0] for t in terms])      # lit and seen: the others are 0
+                                   readonly(np.concatenate(v_all)), readonly(r.ravel()))
+        sel = ok.ravel()                                  # lit and seen: the others are 0
         f = np.zeros(sel.size)
-        f[sel] = brdf(ill.surface, ill.rod_reflectance,
-                      np.concatenate([t[4] for t in terms])[sel], np.tile(nv, len(terms))[sel],
-                      nh[sel], vh[sel])
-        for k, (ok, lit, E, overlap, *_) in enumerate(terms):
-            E = E * f[k * K:(k + 1) * K]
-            radiance += np.where(ok, lit * E * overlap / (2.0 * h_pix), 0.0)
-    if not glossy:
-        radiance /= math.pi                                           # Lambert, up to the albedo
-    J = jacobian_world(cam, H[:, 0], H[:, 1])
-    dv = np.abs(J[:, 0] * (-nrm[:, 1]) + J[:, 1] * nrm[:, 0]) * R * dphi
-    v_px = project(cam, H[:, 0], H[:, 1])
-    return v_px, radiance * dv, rod
-
-
-def pixel_kernel(x_px, sigma_px: float):
-    """Response of a pixel to a unit impulse at offset ``x_px`` from its centre: the box
-    ``[-1/2, 1/2]`` convolved with a Gaussian PSF of ``sigma_px`` (a box when 0)."""
-    x = np.asarray(x_px, float)
-    if sigma_px <= 0:
-        return ((x >= -0.5) & (x < 0.5)).astype(float)
-    s = math.sqrt(2.0) * sigma_px
-    return 0.5 * (special.erf((x + 0.5) / s) - special.erf((x - 0.5) / s))
-
-
-
-def pixel_taps(v_px, w, psf_sigma_px: float):
-    """Each sample's share of the pixels around it: the samples at ``v_px`` (K,), px, of
-    weights ``w`` (K,) spread by :func:`pixel_kernel` over the pixels within
-    ``6 psf_sigma_px + 1`` of their nearest one.
-
-    Returns
-    -------
-    start : ndarray of int (K,)
-        The first pixel of each sample's taps.
-    idx : ndarray of int (K, T)
-        The pixels.
-    vals : ndarray (K, T)
-        ``w * pixel_kernel(idx - v_px)``, with each pixel edge's erf computed once (a
-        pixel's upper edge is the next one's lower edge): equal to the definition to
-        rounding (``tests/test_bias_speed.py``).
-    """
-    reach = int(math.ceil(6.0 * psf_sigma_px + 1.0))   # kernel mass lost < 1e-8
-    v = np.asarray(v_px, float)
-    w = np.asarray(w, float)
-    base = np.rint(v).astype(int)
-    m = np.arange(-reach, reach + 1)
-    idx = base[:, None] + m[None, :]
-    if psf_sigma_px <= 0:
-        return base - reach, idx, w[:, None] * pixel_kernel(idx - v[:, None], psf_sigma_px)
-    # the pixel edges idx - 1/2 and the last one's idx + 1/2 (exact half-integers), in place
-    edge = base[:, None] + (np.arange(-reach, reach + 2) - 0.5)[None, :]
-    edge -= v[:, None]
-    edge /= math.sqrt(2.0) * psf_sigma_px
-    special.erf(edge, out=edge)
-    diff = np.subtract(edge[:, 1:], edge[:, :-1])
-    diff *= 0.5
-    diff *= w[:, None]
-    return base - reach, idx, diff
+        f[sel] = brdf(ill.surface, ill.rod_reflectance, cos_n.ravel()[sel],
+                      np.tile(nv, L)[sel], nh[sel], vh[sel])
+        f = f.reshape(L, K)
+    u_px, _, J = project(cam, H[:, 0], H[:, 1], get_gradients=True)
+    w = _weights(ok, lit, E, readonly(f), overlap, h_pix, glossy, readonly(J), readonly(nrm),
+                 float(R), readonly(dphi))
+    return u_px, w, rod

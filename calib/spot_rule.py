@@ -8,7 +8,7 @@ SYNOPSIS::
     res.u_px, res.has, res.ambiguous     # (N,) per rod, in the rods' order
 
 :mod:`calib.rod_bias` predicts the line a camera records off the rods as pixel taps
-(:func:`calib.rod_radiance.pixel_taps`) and, on the fast path, finds each rod's spot by
+(:func:`calib.pixel_response.pixel_taps`) and, on the fast path, finds each rod's spot by
 ``detect_line``'s own window and flag rules on the noise-free line, with the centroid
 (:func:`calib.detect.valley_index`, :func:`~calib.detect.window_threshold`,
 :func:`~calib.detect.spot_window`, :func:`~calib.detect.neighbour_flag`,
@@ -296,7 +296,7 @@ def spot_rule_images(idx, vals, rod, bounds, u_axis_px, width_px: int,
     Parameters
     ----------
     idx : ndarray of int, shape (K, T)
-        Each sample's pixels (:func:`calib.rod_radiance.pixel_taps`), increasing along T.
+        Each sample's pixels (:func:`calib.pixel_response.pixel_taps`), increasing along T.
     vals : ndarray, shape (K, T)
         Its share of them, radiance.
     rod : ndarray of int, shape (K,)

@@ -6,7 +6,7 @@
   was batched (``tests/bias_reference.py``). Today's code must give them again.
 * :func:`calib.rod_bias.predict_images` (many images in one call) equals
   :func:`calib.rod_bias.predict_image` per image, in any order of the rods.
-* The pixel kernel's shared-edge taps equal :func:`calib.rod_radiance.pixel_kernel`.
+* The pixel kernel's shared-edge taps equal :func:`calib.pixel_response.pixel_kernel`.
 * The predicted stop of the loop returns the same model as the measured one.
 """
 
@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from calib.model import TABLE1
+from calib.pixel_response import pixel_kernel, pixel_taps
 from calib.rod_bias import predict_image, predict_images
-from calib.rod_radiance import pixel_kernel, pixel_taps
 from tests.bias_reference import (
     REFERENCE,
     assert_switch_changes_nothing,

@@ -38,14 +38,15 @@ def test_one_specialisation_per_kernel():
 
 
 def test_one_specialisation_per_bias_model_kernel():
-    # the detector on a predicted line, the rod alignments and the glossy shading, called
-    # with writable, read-only, pandas and broadcast arrays
+    # the detector on a predicted line, the rod alignments, the glossy shading and the
+    # pixel taps, called with writable, read-only, pandas and broadcast arrays
     import dataclasses
 
-    from calib import line_kernel, microfacet, rod_alignment, rod_radiance
+    from calib import line_kernel, microfacet, pixel_response, rod_alignment, rod_radiance
     from calib.detector_params import DEFAULT_DETECTOR
     from calib.lasers import illumination_from_rig
     from calib.line_kernel import line_spots
+    from calib.pixel_response import pixel_taps
     from calib.rod_alignment import affine_alignments, shift_alignment
     from calib.rod_radiance import surface_samples
     from calib.rod_surface import RodSurface
@@ -60,13 +61,16 @@ def test_one_specialisation_per_bias_model_kernel():
         shift_alignment(pk, pk + 1.0, 3.0)
         affine_alignments(pk, pk + 1.0, 3.0, DEFAULT_DETECTOR)
         surface_samples(rig.cameras[0], pk, pk + 1000.0, ill)
+        pixel_taps(pk, pk + 1.0, 0.8)
     # each module's own kernels (the ones it imports are called from tests with any array)
-    kernels = {f"{m.__name__}.{k}": v for m in (line_kernel, microfacet, rod_alignment,
-                                                 rod_radiance)
+    kernels = {f"{m.__name__}.{k}": v for m in (line_kernel, microfacet, pixel_response,
+                                                 rod_alignment, rod_radiance)
                for k, v in vars(m).items() if isinstance(v, CPUDispatcher) and v.signatures
                and v.py_func.__module__ == m.__name__}
     assert {"calib.line_kernel._spots", "calib.microfacet.ggx_lobe",
-            "calib.rod_radiance._half_cosines", "calib.rod_alignment._scored_hypotheses",
+            "calib.rod_radiance._half_cosines", "calib.rod_radiance._lit_terms",
+            "calib.rod_radiance._weights", "calib.pixel_response._taps_kernel",
+            "calib.rod_alignment._scored_hypotheses",
             "calib.rod_alignment._align_each", "calib.rod_alignment._shift_kernel"} <= set(kernels)
     for name, kernel in kernels.items():
         assert len(kernel.signatures) == 1, (name, kernel.signatures)

@@ -14,13 +14,14 @@ CODE = """
 import sys
 from experiments import trial_pool
 trial_pool.compile_kernels()
-from calib import (horner, lens, line_kernel, microfacet, projection, rod_alignment,
-                   rod_radiance, spot_rule, triangulate)
+from calib import (horner, lens, line_kernel, microfacet, pixel_response, projection,
+                   rod_alignment, rod_radiance, spot_rule, triangulate)
 from sim import noise, normal_draws
 assert "drjit" not in sys.modules and "mitsuba" not in sys.modules
 for f in (projection._project_eq7, projection.residuals_eq7, projection.jacobian_eq7,
           projection._project_poly, lens._invert_all, horner.bisect, triangulate._kernel_serial,
-          rod_radiance._clear_kernel, spot_rule._images, rod_alignment._align_kernel,
+          rod_radiance._lit_terms, rod_radiance._weights, pixel_response._taps_kernel,
+          spot_rule._images, rod_alignment._align_kernel,
           rod_alignment._shift_kernel, rod_alignment._scored_hypotheses,
           rod_alignment._align_each, line_kernel._spots, microfacet.ggx_lobe,
           rod_radiance._half_cosines, normal_draws._fill, noise._adc):
