@@ -45,14 +45,20 @@ MAX_NFEV = 5000
 LM_TOL = dict(ftol=1e-15, xtol=1e-15, gtol=1e-15)
 
 
+def _kernel_inputs(*arrays):
+    # the kernels' inputs as contiguous float64 read-only views, whoever owns them (a pandas
+    # column, a frozen fit): one compiled specialisation each (calib.numba_cache.readonly);
+    # made once per fit, not per evaluation
+    return tuple(readonly_view(np.ascontiguousarray(a, dtype=float)) for a in arrays)
+
+
 def _residual(p, g, X, Y, u, r):
-    # the kernels' inputs as read-only views, whoever owns them (a pandas column, a frozen
-    # fit): one compiled specialisation each (calib.numba_cache.readonly)
-    residuals_eq7(readonly_view(p), g, readonly_view(X), readonly_view(Y), readonly_view(u), r)
+    # X, Y, u from _kernel_inputs; p, LM's new point, as a read-only view
+    residuals_eq7(readonly_view(p), g, X, Y, u, r)
 
 
 def _jacobian(p, g, X, Y, J):
-    jacobian_eq7(readonly_view(p), g, readonly_view(X), readonly_view(Y), J)
+    jacobian_eq7(readonly_view(p), g, X, Y, J)
 
 
 def _lm(fun, jac, q0, x_scale, max_nfev):
@@ -84,6 +90,7 @@ def residual_jacobian(p, g, X, Y, u, want_jac=True):
         ∂r/∂p, equal (bit for bit) to :func:`calib.model.jacobian_params`.
     """
     p = np.asarray(p, dtype=float)
+    X, Y, u = _kernel_inputs(X, Y, u)
     r = np.empty(X.size)
     _residual(p, float(g), X, Y, u, r)
     if not want_jac:
@@ -152,9 +159,7 @@ def refine_camera(cam0: CameraParams, X_w, Y_w, u_px, *, max_nfev: int | None = 
     if not par.is_default:
         return _refine_camera_reduced(cam0, X_w, Y_w, u_px, par, max_nfev, start_with_k_zero,
                                       sigma_px)
-    X = np.ascontiguousarray(X_w, dtype=float)
-    Y = np.ascontiguousarray(Y_w, dtype=float)
-    u = np.ascontiguousarray(u_px, dtype=float)
+    X, Y, u = _kernel_inputs(X_w, Y_w, u_px)
     g = cam0.sign
     p0 = cam0.to_vector()
     if start_with_k_zero:
@@ -185,7 +190,7 @@ def refine_camera(cam0: CameraParams, X_w, Y_w, u_px, *, max_nfev: int | None = 
 def _refine_camera_reduced(cam0, X_w, Y_w, u_px, par: Parametrisation, max_nfev,
                            start_with_k_zero, sigma_px):
     """:func:`refine_camera` under a non-default parametrisation (fixed entries, priors)."""
-    X, Y, u = (np.ascontiguousarray(a, dtype=float) for a in (X_w, Y_w, u_px))
+    X, Y, u = _kernel_inputs(X_w, Y_w, u_px)
     g, n = cam0.sign, X.size
     p0 = cam0.to_vector()
     if start_with_k_zero:
@@ -324,8 +329,8 @@ def refine_stereo(cam1: CameraParams, cam2: CameraParams, obs1, obs2, *,
     ConvergenceError
         If the solver stops without convergence or leaves the valid region.
     """
-    X1, Y1, u1 = (np.ascontiguousarray(a, dtype=float) for a in obs1)
-    X2, Y2, u2 = (np.ascontiguousarray(a, dtype=float) for a in obs2)
+    X1, Y1, u1 = _kernel_inputs(*obs1)
+    X2, Y2, u2 = _kernel_inputs(*obs2)
     n1 = X1.size
     phi, T = relative_pose(cam1, cam2)
     p1, p2 = cam1.to_vector(), cam2.to_vector()
