@@ -13,6 +13,11 @@ Eq. 2, 7, 8 that turns the integral over the surface angle into one over the pix
 coordinate. ``image`` groups rods into independent images (the placements of a
 calibration): rods shade and hide only rods of their own image, so that all images of
 one camera are sampled in one call, element for element as one call per image.
+
+The per-sample arithmetic runs compiled (``_lit_terms``, ``_weights``), each numpy
+expression's operations in its order; what numpy computes with other bits than a kernel
+would (``arccos``, ``arctan2``, ``cos``/``sin``, the BLAS product ``v @ aim``) stays in
+numpy. ``tests/test_rod_radiance.py`` pins every output bit against the numpy code.
 Units and frames: ``docs/conventions.md``.
 """
 
