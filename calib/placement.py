@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -68,6 +69,14 @@ class Layout:
     rod_xy_mm: np.ndarray
     rod_translation: np.ndarray
     row_rod: tuple
+
+    @cached_property
+    def rod_offset_mm(self) -> np.ndarray:
+        """Each rod relative to its translation's centre, ``rod_xy_mm - centre_mm[t]``,
+        (M, 2) mm (computed once: the poses' functions need it at every evaluation)."""
+        rel = self.rod_xy_mm - self.centre_mm[self.rod_translation]
+        rel.flags.writeable = False
+        return rel
 
     @property
     def n_translations(self) -> int:
@@ -154,7 +163,7 @@ def rods_placed(layout: Layout, poses, rod_offsets_mm=None) -> np.ndarray:
     """Every rod of the layout where the poses put it, shape (M, 2), mm."""
     poses = np.asarray(poses, dtype=float).reshape(layout.n_translations, 3)
     t = layout.rod_translation
-    rel = layout.rod_xy_mm - layout.centre_mm[t]
+    rel = layout.rod_offset_mm
     if rod_offsets_mm is not None:
         rel = rel + np.asarray(rod_offsets_mm, dtype=float).reshape(-1, 2)
     pt = poses[t]
@@ -171,7 +180,7 @@ def pose_jacobian(layout: Layout, poses, camera_id: int, rod_offsets_mm=None):
     poses = np.asarray(poses, dtype=float).reshape(layout.n_translations, 3)
     rr = layout.row_rod[camera_id - 1]
     t = layout.rod_translation[rr]
-    rel = layout.rod_xy_mm[rr] - layout.centre_mm[t]
+    rel = layout.rod_offset_mm[rr]
     if rod_offsets_mm is not None:
         rel = rel + np.asarray(rod_offsets_mm, dtype=float).reshape(-1, 2)[rr]
     c, s = np.cos(poses[t, 2]), np.sin(poses[t, 2])

@@ -96,6 +96,7 @@ class JointProblem:
             self.prior_w = np.concatenate([self.prior_w, np.full(2 * self.nr, 1 / rod_sigma_mm)])
         self.o_pose = 2 * N_PARAMS
         self._last = None        # (q, raw(q)): LM asks for J at the q it has just evaluated
+        self._rows = (np.arange(self.n[0]), np.arange(self.n[0], self.n[0] + self.n[1]))
 
     def split(self, q):
         poses = q[self.o_pose:self.o_pose + 3 * self.nt].reshape(self.nt, 3)
@@ -115,8 +116,7 @@ class JointProblem:
         out = []
         for k, p, g in ((1, p1, 1.0), (2, p2, -1.0)):
             Pk = P[self.lay.row_rod[k - 1]]
-            r, Jp = residual_jacobian(p, g, np.ascontiguousarray(Pk[:, 0]),
-                                      np.ascontiguousarray(Pk[:, 1]), self.u[k - 1])
+            r, Jp = residual_jacobian(p, g, Pk[:, 0], Pk[:, 1], self.u[k - 1])   # (contiguous)
             s, c = math.sin(p[2]), math.cos(p[2])
             Jw = np.column_stack([-s * Jp[:, 3] + g * c * Jp[:, 4],
                                   c * Jp[:, 3] + g * s * Jp[:, 4]])
@@ -145,13 +145,13 @@ class JointProblem:
         for k in (1, 2):
             _, Jp, Jw = raw[k - 1]
             n, s = self.n[k - 1], self.s[k - 1]
-            rows = np.arange(row, row + n)
+            rows = self._rows[k - 1]
             J[row:row + n, (k - 1) * N_PARAMS:k * N_PARAMS] = Jp / s
             D, R = pose_jacobian(self.lay, poses, k, rods)
-            t = self.lay.row_translation(k)
-            J[rows, self.o_pose + 3 * t] = Jw[:, 0] / s                # ∂P/∂d = I
-            J[rows, self.o_pose + 3 * t + 1] = Jw[:, 1] / s
-            J[rows, self.o_pose + 3 * t + 2] = (Jw[:, 0] * D[:, 0, 2] + Jw[:, 1] * D[:, 1, 2]) / s
+            col = self.o_pose + 3 * self.lay.row_translation(k)  # its translation's dx
+            J[rows, col] = Jw[:, 0] / s                                # ∂P/∂d = I
+            J[rows, col + 1] = Jw[:, 1] / s
+            J[rows, col + 2] = (Jw[:, 0] * D[:, 0, 2] + Jw[:, 1] * D[:, 1, 2]) / s
             if self.rods:
                 h = np.einsum("ni,nij->nj", Jw, R) / s
                 rr = self.lay.row_rod[k - 1][:, None]           # its rod's δx, δy columns
@@ -185,7 +185,7 @@ def _gauss_newton(prob: JointProblem, q0, gain_tol: float = GN_GAIN_TOL):
     for _ in range(GN_MAX_ITER):
         Js = J * d
         Qm, Rm = np.linalg.qr(Js)
-        z = solve_triangular(Rm, -(Qm.T @ r))
+        z = solve_triangular(Rm, -(Qm.T @ r), check_finite=False)   # J, r finite: evaluate
         gain = float(np.sum((Js @ z) ** 2))          # the step's predicted decrease
         if gain <= gain_tol:
             return q, J, n_ev, (Qm, Rm, d)
