@@ -11,8 +11,9 @@ SYNOPSIS::
 Numba's ``math.erf`` is the C library's, which differs from ``scipy.special.erf`` in the
 last bits of about 7 % of arguments; a kernel that replaces a numpy expression with
 ``special.erf`` in it must call scipy's own. Scipy exports it to C through
-``scipy.special.cython_special`` (``double erf(double x, int skip_dispatch)``); its
-address is registered with LLVM under a fixed symbol name, and kernels call that symbol.
+``scipy.special.cython_special`` (``double erf(double x, int skip_dispatch)``, the float64
+one of its fused specialisations, found by that signature); its address is registered
+with LLVM under a fixed symbol name, and kernels call that symbol.
 The symbol is resolved when a kernel is linked, so numba's on-disk cache, which holds the
 kernel's object code and not the address, stays valid in every process: each one
 registers the address again when it imports this module. ``tests/test_special_kernels.py``
@@ -29,8 +30,27 @@ from numba.extending import get_cython_function_address
 from scipy import special
 
 _SYMBOL = "linescan_scipy_special_erf"
-llvm.add_symbol(_SYMBOL, get_cython_function_address("scipy.special.cython_special",
-                                                     "__pyx_fuse_1erf"))
+#: The C signature of the function taken (Cython's ``cpdef``: a ``skip_dispatch`` flag).
+_SIGNATURE = b"double (double, int __pyx_skip_dispatch)"
+
+
+def _cython_special_address(name: str) -> int:
+    # the address of cython_special's float64 ``name``: the fused specialisation whose
+    # capsule carries _SIGNATURE (its number is the fused type's order: checked, not assumed)
+    import ctypes
+    import re
+
+    import scipy.special.cython_special as cs
+    capsule_name = ctypes.PYFUNCTYPE(ctypes.c_char_p, ctypes.py_object)(
+        ("PyCapsule_GetName", ctypes.pythonapi))
+    for key, capsule in cs.__pyx_capi__.items():
+        if re.fullmatch(rf"(__pyx_fuse_\d+)?{name}", key) and capsule_name(capsule) == _SIGNATURE:
+            return get_cython_function_address("scipy.special.cython_special", key)
+    raise ImportError(f"scipy.special.cython_special exports no float64 {name}: "
+                      f"calib.special_kernels needs it")
+
+
+llvm.add_symbol(_SYMBOL, _cython_special_address("erf"))
 _scipy_erf = types.ExternalFunction(_SYMBOL, types.float64(types.float64, types.intc))
 
 #: From here on, in |x|, scipy's erf is exactly ±1: erfc(6) = 2.2e-17 is below half an
