@@ -12,7 +12,9 @@ Times, on the default rig (Table 1, scenes/default.toml lasers, 10 mm rods):
   run side by side — target: corrected <= 3 × uncorrected; with the parts of one
   corrected calibration (its image plan, one bias prediction of every observation)
   so that the ratio can be read: the loop runs ``iterations + 1`` fits and as many
-  predictions.
+  predictions;
+* the lone-rod table that ``measure --correct-bias`` reads above 256 pairs
+  (:class:`calib.layout_bias.LoneTable`, 101 × 101 nodes: its largest).
 
 Prints medians and ratios.
 
@@ -68,6 +70,12 @@ def main(argv=None):
         print(f"model, 2 x 8 rods, {kind:7s} GGX 0.2:     wall {t_g * 1e3:7.2f} ms, CPU "
               f"{c_g * 1e3:7.2f} ms  vs matte {c_m * 1e3:.2f} ms side by side: CPU ratio "
               f"{c_g / c_m:.2f} (target <= 2)")
+    # the lone-rod table of measure --correct-bias over many pairs: 101 x 101 nodes (a
+    # 1 m x 1 m field at 10 mm, its largest), each rod alone, both cameras
+    from calib.layout_bias import LoneTable
+    _, c_lone = both(lambda: LoneTable(tuple(TABLE1), ill, (-500.0, 500.0), (-700.0, 300.0),
+                                       step_mm=(10.0, 10.0)), max(3, a.repeats // 15))
+    print(f"lone-rod table, 101 x 101 nodes, 2 cameras: CPU {c_lone:7.3f} s")
     true = {1: TABLE1[0], 2: TABLE1[1]}
 
     def corrected(obs, m):
