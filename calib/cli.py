@@ -20,7 +20,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import signal
 import sys
+import threading
 import traceback
 import warnings
 from importlib import import_module
@@ -95,25 +97,30 @@ def run(parser: argparse.ArgumentParser, argv=None) -> int:
     if note:
         print(f"linescan {args.command}: {note}", file=sys.stderr)
     from . import ledger
+    interrupts = []
     try:
-        with _one_line_warnings(args.command), ledger.writing_as(f"linescan {args.command}"):
+        with _one_line_warnings(args.command), ledger.writing_as(f"linescan {args.command}"), \
+                _counting_interrupts(interrupts):
             rc = args.func(args)
     except BrokenPipeError:            # the reader went away (``linescan … | head``)
         _silence_stdout()
         return 141                     # 128 + SIGPIPE, as a shell reports it
-    except LinescanError as exc:
-        print(f"linescan {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:  # unreadable or missing files named on the command line
-        print(f"linescan {args.command}: error: {exc.strerror or exc}: {exc.filename}",
-              file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print(f"linescan {args.command}: interrupted", file=sys.stderr)
         return 130
-    except Exception as exc:  # a bug, not bad input: one line, the traceback on request
-        if os.environ.get("LINESCAN_DEBUG"):
-            raise
+    except Exception as exc:
+        if interrupts:   # what an interrupt turned into (an import it cut short: ImportError)
+            print(f"linescan {args.command}: interrupted", file=sys.stderr)
+            return 130
+        if isinstance(exc, LinescanError):
+            print(f"linescan {args.command}: error: {exc}", file=sys.stderr)
+            return 2
+        if isinstance(exc, OSError):   # unreadable or missing files named on the command line
+            print(f"linescan {args.command}: error: {exc.strerror or exc}: {exc.filename}",
+                  file=sys.stderr)
+            return 2
+        if os.environ.get("LINESCAN_DEBUG"):   # a bug, not bad input: one line, the
+            raise                              # traceback on request
         where = traceback.extract_tb(exc.__traceback__)[-1]
         print(f"linescan {args.command}: internal error: {type(exc).__name__}: {exc} (at "
               f"{Path(where.filename).name}:{where.lineno}; a bug, please report it; "
@@ -121,6 +128,34 @@ def run(parser: argparse.ArgumentParser, argv=None) -> int:
               file=sys.stderr)
         return 1
     return int(rc or 0)
+
+
+@contextlib.contextmanager
+def _counting_interrupts(interrupts: list):
+    """SIGINT appends to ``interrupts``, then raises KeyboardInterrupt as Python's own
+    handler does. Only where SIGINT has Python's default handler (a process that ignores
+    SIGINT keeps ignoring it).
+
+    An interrupt can surface as another exception: one that cuts a C extension's import
+    short becomes ``ImportError: initialization failed``; :func:`run` reports such an
+    exception as the interrupt it was. (One raised inside a ctypes callback, llvmlite's
+    while numba writes its cache, is "ignored" by Python: printed, and the verb goes on.
+    Raising it again from a timer thread crashed the process in 2 of ~100 tries (SIGSEGV,
+    the mechanism not isolated), so it is left so: a second Ctrl-C ends the verb.)"""
+    if (signal.getsignal(signal.SIGINT) is not signal.default_int_handler
+            or threading.current_thread() is not threading.main_thread()):
+        yield
+        return
+
+    def on_sigint(signum, frame):
+        interrupts.append(signum)
+        signal.default_int_handler(signum, frame)
+
+    signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @contextlib.contextmanager

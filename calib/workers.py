@@ -9,10 +9,11 @@ SYNOPSIS::
 A worker of :func:`process_pool` asks the kernel for SIGKILL when its parent dies
 (Linux ``prctl(PR_SET_PDEATHSIG)``, through ``ctypes``), so a parent ended by SIGKILL,
 by SIGTERM's default action or by a crash leaves no worker behind; a worker that finds
-its parent already gone (the race before ``prctl``) exits at once. On an exception in
-the ``with`` block, KeyboardInterrupt (SIGINT) included, the pending jobs are cancelled
-and the pool's workers terminated instead of waited for. On systems without ``prctl``
-only the last guard applies.
+its parent already gone (the race before ``prctl``) exits at once. A worker ignores SIGINT
+(a terminal's Ctrl-C reaches the whole process group): the parent handles it. On an
+exception in the ``with`` block, KeyboardInterrupt (SIGINT) included, the pending jobs are
+cancelled and the pool's workers terminated instead of waited for. On systems without
+``prctl`` only the last guard applies.
 """
 
 from __future__ import annotations
@@ -51,8 +52,30 @@ def die_with_parent(parent_pid: int) -> bool:
 
 def _init_worker(parent_pid: int, initializer, initargs) -> None:
     die_with_parent(parent_pid)
+    # SIGINT is the parent's to handle (it terminates the pool); a terminal's Ctrl-C reaches
+    # the whole process group, and a worker's KeyboardInterrupt printed a traceback. The
+    # fork left SIGINT blocked (_sigint_held): ignored first, so one already pending is
+    # discarded, then unblocked
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     if initializer is not None:
         initializer(*initargs)
+
+
+@contextlib.contextmanager
+def _sigint_held():
+    # SIGINT blocked in this thread meanwhile: a process forked here starts with it
+    # blocked, so that it cannot raise KeyboardInterrupt before _init_worker ignores it
+    # (a pending one is delivered here once unblocked)
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 @contextlib.contextmanager
@@ -66,6 +89,8 @@ def process_pool(workers: int, *, start_method: str = "fork", initializer=None,
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
                                initargs=(os.getpid(), initializer, initargs))
     try:
+        with _sigint_held():   # the first job forks every worker (fork; spawn: the first)
+            pool.submit(int)
         yield pool
     except BaseException:
         # the pool's manager thread (Python >= 3.9), joined below for at most

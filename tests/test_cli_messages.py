@@ -46,3 +46,30 @@ def test_a_closed_pipe_stops_quietly():
                             "echo ${PIPESTATUS[0]}", shell=True, capture_output=True,
                             text=True, timeout=60, executable="/bin/bash")
     assert status.stdout.strip() == "141"
+
+
+def test_an_interrupt_that_became_another_exception_is_reported_as_the_interrupt(capsys):
+    # Ctrl-C while a C extension is being imported surfaces as "ImportError:
+    # initialization failed" (scipy's HiGHS wrapper, numba's _devicearray: seen in
+    # `linescan plan`); it is an interrupt, not an internal error
+    import signal
+
+    def func(args):
+        try:
+            signal.raise_signal(signal.SIGINT)
+        except KeyboardInterrupt:
+            raise ImportError("initialization failed") from None
+        return 0
+
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)  # (xdist may ignore it)
+    try:
+        assert cli.run(_verb_parser(func), ["demo"]) == 130
+        assert capsys.readouterr().err.strip() == "linescan demo: interrupted"
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # restored
+
+        def broken(args):
+            raise ImportError("initialization failed")      # no interrupt: a real error
+        assert cli.run(_verb_parser(broken), ["demo"]) == 1
+        assert "internal error: ImportError" in capsys.readouterr().err
+    finally:
+        signal.signal(signal.SIGINT, before)

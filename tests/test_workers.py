@@ -155,3 +155,26 @@ def test_an_interrupted_pool_has_joined_its_manager_thread_when_it_reraises():
             raise KeyboardInterrupt
     assert not [t for t in threading.enumerate()
                 if type(t).__name__ == "_ExecutorManagerThread" and t.is_alive()]
+
+
+WORKERS_CTRL_C = """
+import multiprocessing, os, signal, sys, time
+from calib.workers import process_pool
+with process_pool(2) as pool:
+    fut = pool.submit(time.sleep, 1.5)      # one worker busy, the other idle
+    time.sleep(0.7)
+    for p in multiprocessing.active_children():
+        os.kill(p.pid, signal.SIGINT)       # what a terminal's Ctrl-C sends them
+    print("job:", fut.result())
+"""
+
+
+def test_workers_leave_a_terminals_ctrl_c_to_their_parent():
+    """A terminal's Ctrl-C reaches the whole process group. The workers ignore it (their
+    parent handles it and terminates them): the busy worker's job completes and the idle
+    one prints no traceback. Before, the busy worker's job ended in KeyboardInterrupt
+    and the idle worker printed one from ``call_queue.get``."""
+    r = subprocess.run([sys.executable, "-c", WORKERS_CTRL_C], capture_output=True, text=True,
+                       timeout=60, cwd=Path(__file__).resolve().parents[1])
+    assert r.returncode == 0 and "job: None" in r.stdout, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr, r.stderr[-2000:]
