@@ -37,7 +37,6 @@ def pixel_kernel(x_px, sigma_px: float):
     return 0.5 * (special.erf((x + 0.5) / s) - special.erf((x - 0.5) / s))
 
 
-
 def pixel_taps(v_px, w, psf_sigma_px: float):
     """Each sample's share of the pixels around it: the samples at ``v_px`` (K,), px, of
     weights ``w`` (K,) spread by :func:`pixel_kernel` over the pixels within
@@ -52,7 +51,8 @@ def pixel_taps(v_px, w, psf_sigma_px: float):
     vals : ndarray (K, T)
         ``w * pixel_kernel(idx - v_px)``, with each pixel edge's erf computed once (a
         pixel's upper edge is the next one's lower edge): equal to the definition to
-        rounding (``tests/test_bias_speed.py``).
+        rounding (``tests/test_bias_speed.py``), and bit for bit to the numpy expression
+        it replaced (``tests/test_rod_radiance.py``).
     """
     reach = int(math.ceil(6.0 * psf_sigma_px + 1.0))   # kernel mass lost < 1e-8
     v = np.asarray(v_px, float)

@@ -315,8 +315,9 @@ def surface_samples(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int =
             las.offset_mm
         v_all.append(v)
     flat = [las.profile == "flat" for las in lasers]
+    Hk = readonly(np.ascontiguousarray(H))                 # the kernels' surface points
     ok, lit, E, h_las, overlap, cos_n, r, h_pix = _lit_terms(
-        readonly(np.ascontiguousarray(H)), readonly(nrm), readonly(Lp), readonly(z),
+        Hk, readonly(nrm), readonly(Lp), readonly(z),
         readonly(fan_ok), readonly(pd), readonly(ht), readonly(d_ref), readonly(off),
         readonly(np.array(flat, bool)), math.sin(cam.theta_rad), math.cos(cam.theta_rad),
         float(cam.sign), cam.tz_mm, 2.0 * cam.alpha_px, any_shared, readonly(rod),
@@ -329,7 +330,7 @@ def surface_samples(cam: CameraParams, X_w, Y_w, ill: Illumination, n_arc: int =
     glossy = not ill.surface.is_matte
     f = np.empty((0, K))
     if glossy and L:  # sr^-1: BRDF · irradiance, every laser's samples in one (elementwise) call
-        nv, nh, vh = _half_cosines(readonly(np.ascontiguousarray(H)), readonly(nrm),
+        nv, nh, vh = _half_cosines(Hk, readonly(nrm),
                                    float(C[0]), float(C[1]),
                                    readonly(np.concatenate(v_all)), readonly(r.ravel()))
         sel = ok.ravel()                                  # lit and seen: the others are 0

@@ -16,8 +16,8 @@ one of its fused specialisations, found by that signature); its address is regis
 with LLVM under a fixed symbol name, and kernels call that symbol.
 The symbol is resolved when a kernel is linked, so numba's on-disk cache, which holds the
 kernel's object code and not the address, stays valid in every process: each one
-registers the address again when it imports this module. ``tests/test_special_kernels.py``
-compares the two on 10⁷ arguments.
+registers the address again when it imports this module. ``tests/test_rod_radiance.py``
+compares the two on 1.2·10⁶ arguments.
 """
 
 from __future__ import annotations
