@@ -141,7 +141,8 @@ def _maxima(r, sigma, gw, min_snr, min_rel):
     floor = max(min_snr * sigma, min_rel * top)
     x = np.empty(n + 2)
     x[0], x[n + 1] = low, low
-    x[1:n + 1] = smooth
+    for i in range(n):              # (not a slice assignment: +2 s of compile, its
+        x[i + 1] = smooth[i]        # shape-mismatch message's string code)
     idx = np.empty(n, np.int64)
     prom = np.empty(n)
     m = 0

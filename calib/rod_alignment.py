@@ -230,7 +230,9 @@ def _align_each(pu, qu, hyp, gate):
     k = 0
     for h in range(hyp.shape[0]):
         pairs = _align_kernel(pu, hyp[h, 0] + hyp[h, 1] * qu, gate, 0.0)
-        out[k:k + pairs.shape[0]] = pairs
+        for r in range(pairs.shape[0]):   # (a slice assignment: +3 s of compile, its
+            out[k + r, 0] = pairs[r, 0]   # shape-mismatch message's string code)
+            out[k + r, 1] = pairs[r, 1]
         count[h] = pairs.shape[0]
         k += pairs.shape[0]
     return out[:k], count
