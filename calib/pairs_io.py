@@ -36,7 +36,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from .errors import InputError
-from .fileio import write_atomic, write_atomic_chunks
+from .fileio import write_atomic_chunks
 
 #: Extensions read and written as Parquet (case-insensitive); anything else is CSV.
 PARQUET_SUFFIXES = (".parquet", ".pq")
@@ -45,6 +45,10 @@ NA_TEXT = ("", "#N/A", "#N/A N/A", "#NA", "-1.#IND", "-1.#QNAN", "-NaN", "-nan",
            "1.#QNAN", "<NA>", "N/A", "NA", "NULL", "NaN", "None", "n/a", "nan", "null")
 #: Rows formatted and written per step of a CSV (bounds the memory of the text).
 CSV_CHUNK_ROWS = 1 << 15
+#: Rows per row group of a Parquet output, each encoded and written as it comes (bounds the
+#: memory of the file; polars' default row-group size, our choice: 10^6 measured rows peak
+#: at 367 MB with it, against 486 MB holding the whole file, benchmarks/bench_measure_cli.py).
+PARQUET_GROUP_ROWS = 1 << 18
 #: |v| where pyarrow writes a non-integral float exactly as ``repr`` (:func:`float_text`).
 POSITIONAL = (1e-4, 1e10)
 #: Text that a CSV field must be quoted for (QUOTE_MINIMAL).
@@ -161,7 +165,9 @@ def _read_parquet(path) -> pa.Table:
 
     Path(path).stat()                                   # a missing file is an OSError
     try:
-        return pq.read_table(path)
+        # one thread, no read-ahead of the whole file: 54 MB less at 10^6 rows than
+        # read_table, as fast (benchmarks/bench_measure_cli.py)
+        return pq.ParquetFile(path, pre_buffer=False).read(use_threads=False)
     except (pa.ArrowInvalid, pa.ArrowNotImplementedError, OSError) as exc:
         if isinstance(exc, FileNotFoundError):
             raise
@@ -311,13 +317,44 @@ def write_points(path, pairs: Pairs, new_columns: dict) -> Path:
         v = np.asarray(values)
         table = table.append_column(name, _arrow(v if v.dtype.kind in "iub" else
                                                  v.astype(np.float64, copy=False)))
-    if is_parquet(path):
-        import pyarrow.parquet as pq
+    return write_atomic_chunks(path, _parquet_chunks(table) if is_parquet(path)
+                               else _csv_chunks(table))
 
-        sink = pa.BufferOutputStream()
-        pq.write_table(table, sink)
-        return write_atomic(path, memoryview(sink.getvalue()))
-    return write_atomic_chunks(path, _csv_chunks(table))
+
+class _Pieces:
+    # a write-only file for pyarrow.PythonFile: what is written, kept until taken
+    closed = False
+
+    def __init__(self):
+        self.parts = []
+
+    def write(self, data) -> int:
+        self.parts.append(bytes(data))
+        return len(data)
+
+    def flush(self):
+        pass
+
+    def take(self) -> list:
+        parts, self.parts = self.parts, []
+        return parts
+
+
+def _parquet_chunks(table: pa.Table):
+    """The Parquet file of ``table`` as byte buffers, a row group of
+    :data:`PARQUET_GROUP_ROWS` rows at a time (the whole file is never held in memory)."""
+    import pyarrow.parquet as pq
+
+    sink = _Pieces()
+    # floats without a dictionary: measured values are all distinct, and each row group's
+    # dictionary (up to 1 MB before the writer gives up on it) only makes the file larger
+    coded = [f.name for f in table.schema if not pa.types.is_floating(f.type)]
+    with pq.ParquetWriter(pa.PythonFile(sink, mode="w"), table.schema,
+                          use_dictionary=coded) as writer:
+        for start in range(0, table.num_rows, PARQUET_GROUP_ROWS):
+            writer.write_table(table.slice(start, PARQUET_GROUP_ROWS))
+            yield from sink.take()
+    yield from sink.take()                     # the footer
 
 
 __all__ = ["CSV_CHUNK_ROWS", "NA_TEXT", "PARQUET_SUFFIXES", "Pairs", "float_text",

@@ -88,6 +88,38 @@ def test_parquet_in_and_out_same_numbers_as_csv(tmp_path, model_file):
     assert open(tmp_path / "a.csv").read() == open(tmp_path / "c.csv").read()
 
 
+@pytest.mark.parametrize("extra", [{"id": np.arange(11), "tag": list("abcabcabcab")}, {}])
+def test_parquet_written_a_row_group_at_a_time(tmp_path, monkeypatch, extra):
+    """The Parquet output is streamed in row groups of PARQUET_GROUP_ROWS (here 4 of 11 rows)
+    and reads back as what one pq.write_table of the same table gives: values, types,
+    schema and pandas metadata; the float columns carry no dictionary, the other
+    dictionary-encodable ones do (as write_table's default); an all-float table too."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from calib import pairs_io
+    monkeypatch.setattr(pairs_io, "PARQUET_GROUP_ROWS", 4)
+    rng = np.random.default_rng(2)
+    pd.DataFrame({**extra, "u1": rng.uniform(0, 2048, 11), "u2": rng.uniform(0, 2048, 11)}
+                 ).to_parquet(tmp_path / "p.parquet", index=False)
+    pairs = read_pairs(tmp_path / "p.parquet")
+    new = {"X_w": rng.normal(size=11), "n": np.arange(11, dtype=np.int8),
+           "flag": np.arange(11) % 2 == 0}
+    write_points(tmp_path / "o.parquet", pairs, new)
+    want = pairs.table
+    for name, v in new.items():
+        want = want.append_column(name, pa.array(v))
+    pq.write_table(want, tmp_path / "want.parquet")
+    got = pq.ParquetFile(tmp_path / "o.parquet")
+    assert got.metadata.num_row_groups == 3
+    assert got.read().equals(pq.read_table(tmp_path / "want.parquet"), check_metadata=True)
+    for g in range(3):
+        for i in range(got.metadata.num_columns):
+            col = got.metadata.row_group(g).column(i)
+            coded = col.path_in_schema in ("id", "tag", "n")
+            assert col.has_dictionary_page == coded, (col.path_in_schema, col.encodings)
+
+
 def test_parquet_bad_input(tmp_path, model_file, capsys):
     (tmp_path / "x.parquet").write_text("not parquet")
     pd.DataFrame({"u1": ["a"], "u2": [1.0]}).to_parquet(tmp_path / "s.parquet")
