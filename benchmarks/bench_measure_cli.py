@@ -13,8 +13,8 @@ peak RSS), interleaved so that machine noise hits them alike; medians are printe
 
 The model is calibrated from Table 1's synthetic observations; the pairs carry two
 extra columns (an integer id and a text tag) that must come through. Targets: 5 s and
-400 MB for ``measure csv``. On a shared, loaded machine the CPU time (user + system)
-is the steadier figure of the code's own cost.
+400 MB for ``measure csv`` and ``measure parquet`` (issue 18). On a shared, loaded
+machine the CPU time (user + system) is the steadier figure of the code's own cost.
 """
 
 from __future__ import annotations
@@ -94,7 +94,7 @@ def main(argv=None) -> int:
     for k, m in med.items():
         print(f"{k:17s}{m['wall']:8.2f}{m['cpu']:8.2f}{m['rss']:8.0f}   "
               f"{m['wall'] / b['wall']:5.1f}x {m['cpu'] / b['cpu']:5.1f}x")
-    print("targets: measure csv <= 5 s, <= 400 MB")
+    print("targets: measure csv and measure parquet <= 5 s, <= 400 MB")
     return 0
 
 

@@ -25,6 +25,7 @@ BENCHMARKS = {
     "bias_loop": "bench_bias_loop.py",   # corrected vs uncorrected calibration, by stage
     "reproduce": "bench_reproduce.py",   # reproduce cold/warm, serial vs parallel
     "profile": "profile_reproduce.py",   # reproduce's CPU time by stage
+    "compile": "bench_compile.py",       # the set-up's cold compile of the kernels
 }
 
 
