@@ -1,5 +1,6 @@
 """House rules, checked on the source with ``ast``: no import cycles, modules of a few
-hundred lines, no private names used across modules, no test importing another test.
+hundred lines, no private names used across modules, no test importing another test, no
+array copied into a slice inside a numba kernel.
 
 Every import counts, also one inside a function: a deferred import hides a
 cycle from Python's start-up but not from a reader.
@@ -96,6 +97,70 @@ def test_finds_a_planted_cycle():
 def test_no_import_cycle():
     cycle = find_cycle(import_graph())
     assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+def _compiled(fn: ast.FunctionDef) -> bool:
+    # decorated with numba's njit or jit, called or not, by any path (numba.njit, njit)
+    for d in fn.decorator_list:
+        d = d.func if isinstance(d, ast.Call) else d
+        if (d.attr if isinstance(d, ast.Attribute) else getattr(d, "id", "")) in ("njit", "jit"):
+            return True
+    return False
+
+
+def slice_copies(source: str) -> list[tuple[str, int]]:
+    """(kernel, line) of each ``a[i:j] = b`` (or ``+=``) inside a numba-compiled function
+    whose ``b`` is not a constant (``np.nan``, ``0.0``, ``-1``): numba compiles such a slice
+    assignment with its shape-mismatch message, string formatting included, 2-3 s of a
+    fresh clone's set-up each (docs/GUIDE.md; benchmarks/bench_compile.py)."""
+    found = []
+    for fn in ast.walk(ast.parse(source)):
+        if not isinstance(fn, ast.FunctionDef) or not _compiled(fn):
+            continue
+        for node in ast.walk(fn):
+            targets = (node.targets if isinstance(node, ast.Assign) else
+                       [node.target] if isinstance(node, ast.AugAssign) else [])
+            value = getattr(node, "value", None)
+            constant = isinstance(value, ast.Constant | ast.Attribute) or (
+                isinstance(value, ast.UnaryOp) and isinstance(value.operand, ast.Constant))
+            for t in targets:
+                index = t.slice if isinstance(t, ast.Subscript) else None
+                parts = index.elts if isinstance(index, ast.Tuple) else [index]
+                if any(isinstance(p, ast.Slice) for p in parts) and not constant:
+                    found.append((fn.name, node.lineno))
+    return found
+
+
+def test_finds_a_planted_slice_copy():
+    """The checker itself: an array into a slice is found, in either form of the decorator,
+    with a 2-D index too; a scalar into a slice, element copies and Python code are not."""
+    src = """
+import numba
+import numpy as np
+from numba import njit
+
+@numba.njit(cache=True)
+def a(out, x, k):
+    out[k:k + x.size] = x
+    out[0, 1:] += x
+
+@njit
+def b(out, x):
+    out[1:3] = np.nan
+    out[:2] = -1
+    for i in range(x.size):
+        out[i + 1] = x[i]
+
+def c(out, x):
+    out[1:] = x
+"""
+    assert slice_copies(src) == [("a", 8), ("a", 9)]
+
+
+def test_no_array_copied_into_a_slice_in_a_kernel():
+    found = {m: s for m, p in package_modules().items()
+             if (s := slice_copies(p.read_text(encoding="utf-8")))}
+    assert not found, f"slice assignments of arrays in numba kernels: {found}"
 
 
 def test_modules_are_a_few_hundred_lines():
