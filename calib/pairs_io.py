@@ -21,7 +21,9 @@ the same float64, exactly as ``pandas.DataFrame.to_csv`` writes floats (``repr``
 NaN empty).
 
 Parquet. Columns keep their types; ``u1, u2`` must be numeric (nulls are NaN); new
-columns are float64 (NaN where invalid). Units and column names: ``docs/conventions.md``.
+columns are float64 (NaN where invalid). The output is written a row group of
+:data:`PARQUET_GROUP_ROWS` at a time, its float columns without a dictionary. Units and
+column names: ``docs/conventions.md``.
 """
 
 from __future__ import annotations
@@ -46,8 +48,9 @@ NA_TEXT = ("", "#N/A", "#N/A N/A", "#NA", "-1.#IND", "-1.#QNAN", "-NaN", "-nan",
 #: Rows formatted and written per step of a CSV (bounds the memory of the text).
 CSV_CHUNK_ROWS = 1 << 15
 #: Rows per row group of a Parquet output, each encoded and written as it comes (bounds the
-#: memory of the file; polars' default row-group size, our choice: 10^6 measured rows peak
-#: at 367 MB with it, against 486 MB holding the whole file, benchmarks/bench_measure_cli.py).
+#: memory of the file; polars' default row-group size, our choice: ``linescan measure`` of
+#: 10^6 pairs peaks at 370 MB with it, against 487 MB holding the whole file,
+#: benchmarks/bench_measure_cli.py).
 PARQUET_GROUP_ROWS = 1 << 18
 #: |v| where pyarrow writes a non-integral float exactly as ``repr`` (:func:`float_text`).
 POSITIONAL = (1e-4, 1e10)
@@ -166,7 +169,7 @@ def _read_parquet(path) -> pa.Table:
     Path(path).stat()                                   # a missing file is an OSError
     try:
         # one thread, no read-ahead of the whole file: 54 MB less at 10^6 rows than
-        # read_table, as fast (benchmarks/bench_measure_cli.py)
+        # read_table, and no slower (benchmarks/bench_measure_cli.py)
         return pq.ParquetFile(path, pre_buffer=False).read(use_threads=False)
     except (pa.ArrowInvalid, pa.ArrowNotImplementedError, OSError) as exc:
         if isinstance(exc, FileNotFoundError):
@@ -335,6 +338,9 @@ class _Pieces:
     def flush(self):
         pass
 
+    def close(self):
+        self.closed = True
+
     def take(self) -> list:
         parts, self.parts = self.parts, []
         return parts
@@ -357,5 +363,5 @@ def _parquet_chunks(table: pa.Table):
     yield from sink.take()                     # the footer
 
 
-__all__ = ["CSV_CHUNK_ROWS", "NA_TEXT", "PARQUET_SUFFIXES", "Pairs", "float_text",
-           "is_parquet", "quote_text", "read_pairs", "write_points"]
+__all__ = ["CSV_CHUNK_ROWS", "NA_TEXT", "PARQUET_GROUP_ROWS", "PARQUET_SUFFIXES", "Pairs",
+           "float_text", "is_parquet", "quote_text", "read_pairs", "write_points"]
