@@ -36,6 +36,10 @@ from tests.bias_reference import (
 
 
 def test_the_pieces_equal_scipy():
+    # the pieces are called with the array flags the compiled detector passes them
+    # (read-only where its arguments are), so that they load its compiled specialisations
+    # instead of compiling new ones (only correlate's plain bool is new: the kernel passes
+    # literals); the flags change no value
     rng = np.random.default_rng(7)
     for t in range(200):
         n, h = int(rng.integers(1, 300)), int(rng.integers(1, 60))
@@ -45,7 +49,7 @@ def test_the_pieces_equal_scipy():
         d = np.arange(-h, h + 1.0)
         for fw in (np.ones(2 * h + 1), d, d * d, lk.GAUSS_WEIGHTS, rng.normal(size=2 * h)):
             for nearest in (False, True):
-                a = correlate(x, fw, nearest)
+                a = correlate(x, readonly(fw), nearest)
                 b = ndimage.correlate1d(x, fw, mode="nearest" if nearest else "constant")
                 np.testing.assert_array_equal(a, b)
                 np.testing.assert_array_equal(np.signbit(a), np.signbit(b))
@@ -55,10 +59,10 @@ def test_the_pieces_equal_scipy():
             np.testing.assert_array_equal(k, ref)
             np.testing.assert_array_equal(np.signbit(k), np.signbit(ref))
         p = np.round(rng.random(n) * (rng.random(n) < 0.5), int(rng.integers(1, 4)))
-        np.testing.assert_array_equal(median_filter(p, 2 * h + 1),
+        np.testing.assert_array_equal(median_filter(readonly(p), 2 * h + 1),
                                       ndimage.median_filter(p, size=2 * h + 1, mode="nearest"))
         if n >= 3:
-            r, sigma = lk.background(p, 50)
+            r, sigma = lk.background(readonly(p), 50)
             r0, _, sigma0 = subtract_background(p)
             assert sigma == sigma0
             np.testing.assert_array_equal(r, r0)
@@ -79,7 +83,8 @@ def test_the_interpolations_equal_numpy():
         xq = np.sort(np.round(rng.uniform(-5, 25, k), int(rng.integers(0, 2))))  # ties too
         fq = rng.normal(size=k)
         x = np.r_[rng.uniform(-10, 30, 40), xq]
-        np.testing.assert_array_equal(interp(x, xq, fq), np.interp(x, xq, fq))
+        np.testing.assert_array_equal(interp(x, readonly(xq), readonly(fq)),
+                                      np.interp(x, xq, fq))     # the detector's flags
 
 
 def _predicted_lines():
