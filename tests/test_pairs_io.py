@@ -88,8 +88,9 @@ def test_parquet_in_and_out_same_numbers_as_csv(tmp_path, model_file):
     assert open(tmp_path / "a.csv").read() == open(tmp_path / "c.csv").read()
 
 
-@pytest.mark.parametrize("extra", [{"id": np.arange(11), "tag": list("abcabcabcab")}, {}])
-def test_parquet_written_a_row_group_at_a_time(tmp_path, monkeypatch, extra):
+@pytest.mark.parametrize("extra, all_float", [
+    ({"id": np.arange(11), "tag": list("abcabcabcab")}, False), ({}, False), ({}, True)])
+def test_parquet_written_a_row_group_at_a_time(tmp_path, monkeypatch, extra, all_float):
     """The Parquet output is streamed in row groups of PARQUET_GROUP_ROWS (here 4 of 11 rows)
     and reads back as what one pq.write_table of the same table gives: values, types,
     schema and pandas metadata; the float columns carry no dictionary, the other
@@ -103,8 +104,9 @@ def test_parquet_written_a_row_group_at_a_time(tmp_path, monkeypatch, extra):
     pd.DataFrame({**extra, "u1": rng.uniform(0, 2048, 11), "u2": rng.uniform(0, 2048, 11)}
                  ).to_parquet(tmp_path / "p.parquet", index=False)
     pairs = read_pairs(tmp_path / "p.parquet")
-    new = {"X_w": rng.normal(size=11), "n": np.arange(11, dtype=np.int8),
-           "flag": np.arange(11) % 2 == 0}
+    new = {"X_w": rng.normal(size=11)}
+    if not all_float:
+        new.update(n=np.arange(11, dtype=np.int8), flag=np.arange(11) % 2 == 0)
     write_points(tmp_path / "o.parquet", pairs, new)
     want = pairs.table
     for name, v in new.items():
