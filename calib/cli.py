@@ -105,11 +105,9 @@ def run(parser: argparse.ArgumentParser, argv=None) -> int:
     except BrokenPipeError:            # the reader went away (``linescan … | head``)
         _silence_stdout()
         return 141                     # 128 + SIGPIPE, as a shell reports it
-    except KeyboardInterrupt:
-        print(f"linescan {args.command}: interrupted", file=sys.stderr)
-        return 130
-    except Exception as exc:
-        if interrupts:   # what an interrupt turned into (an import it cut short: ImportError)
+    except (KeyboardInterrupt, Exception) as exc:
+        # an interrupt, or what one turned into (an import it cut short: ImportError)
+        if isinstance(exc, KeyboardInterrupt) or interrupts:
             print(f"linescan {args.command}: interrupted", file=sys.stderr)
             return 130
         if isinstance(exc, LinescanError):

@@ -116,7 +116,7 @@ class JointProblem:
         out = []
         for k, p, g in ((1, p1, 1.0), (2, p2, -1.0)):
             Pk = P[self.lay.row_rod[k - 1]]
-            r, Jp = residual_jacobian(p, g, Pk[:, 0], Pk[:, 1], self.u[k - 1])   # (contiguous)
+            r, Jp = residual_jacobian(p, g, Pk[:, 0], Pk[:, 1], self.u[k - 1])   # (copies X, Y)
             s, c = math.sin(p[2]), math.cos(p[2])
             Jw = np.column_stack([-s * Jp[:, 3] + g * c * Jp[:, 4],
                                   c * Jp[:, 3] + g * s * Jp[:, 4]])

@@ -48,6 +48,16 @@ def test_a_closed_pipe_stops_quietly():
     assert status.stdout.strip() == "141"
 
 
+def test_a_keyboard_interrupt_is_reported_as_interrupted(capsys):
+    # also one no SIGINT raised (a library's own KeyboardInterrupt, or SIGINT handled
+    # elsewhere): the same one line and 130
+    def func(args):
+        raise KeyboardInterrupt
+
+    assert cli.run(_verb_parser(func), ["demo"]) == 130
+    assert capsys.readouterr().err.strip() == "linescan demo: interrupted"
+
+
 def test_an_interrupt_that_became_another_exception_is_reported_as_the_interrupt(capsys):
     # Ctrl-C while a C extension is being imported surfaces as "ImportError:
     # initialization failed" (scipy's HiGHS wrapper, numba's _devicearray: seen in

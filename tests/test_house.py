@@ -9,6 +9,7 @@ cycle from Python's start-up but not from a reader.
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 import pytest
@@ -17,6 +18,12 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("calib", "sim", "experiments")
 #: Most lines a module of the packages may have (docs/GUIDE.md, "The house rules": "≤ ~400").
 MAX_LINES = 400
+
+
+@functools.cache
+def parsed(path: Path) -> ast.Module:
+    """The syntax tree of ``path``, parsed once for every check of this module."""
+    return ast.parse(path.read_text(encoding="utf-8"))
 
 
 def module_name(path: Path) -> str:
@@ -46,7 +53,7 @@ def _absolute(node: ast.ImportFrom, name: str, path: Path) -> str:
 def imports(name: str, path: Path, known) -> list[tuple[str, list[str], int]]:
     """``(target module, imported names, line)`` of every import of a known module."""
     out = []
-    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+    for node in ast.walk(parsed(path)):
         if isinstance(node, ast.Import):
             out += [(a.name, [], node.lineno) for a in node.names if a.name in known]
         elif isinstance(node, ast.ImportFrom):
@@ -108,13 +115,13 @@ def _compiled(fn: ast.FunctionDef) -> bool:
     return False
 
 
-def slice_copies(source: str) -> list[tuple[str, int]]:
+def slice_copies(tree: ast.Module) -> list[tuple[str, int]]:
     """(kernel, line) of each ``a[i:j] = b`` (or ``+=``) inside a numba-compiled function
     whose ``b`` is not a constant (``np.nan``, ``0.0``, ``-1``): numba compiles such a slice
     assignment with its shape-mismatch message, string formatting included, 2-3 s of a
     fresh clone's set-up each (docs/GUIDE.md; benchmarks/bench_compile.py)."""
     found = []
-    for fn in ast.walk(ast.parse(source)):
+    for fn in ast.walk(tree):
         if not isinstance(fn, ast.FunctionDef) or not _compiled(fn):
             continue
         for node in ast.walk(fn):
@@ -154,12 +161,12 @@ def b(out, x):
 def c(out, x):
     out[1:] = x
 """
-    assert slice_copies(src) == [("a", 8), ("a", 9)]
+    assert slice_copies(ast.parse(src)) == [("a", 8), ("a", 9)]
 
 
 def test_no_array_copied_into_a_slice_in_a_kernel():
     found = {m: s for m, p in package_modules().items()
-             if (s := slice_copies(p.read_text(encoding="utf-8")))}
+             if (s := slice_copies(parsed(p)))}
     assert not found, f"slice assignments of arrays in numba kernels: {found}"
 
 
@@ -180,7 +187,7 @@ def test_no_private_names_across_modules(where):
     files = known if where == "packages" else suite_modules(where)
     bad = []
     for name, path in files.items():
-        tree = ast.parse(path.read_text(encoding="utf-8"))
+        tree = parsed(path)
         bound = {}                                  # local name -> our module
         for target, names, line in imports(name, path, known):
             bad += [f"{path.relative_to(ROOT)}:{line} imports {target}.{n}"
